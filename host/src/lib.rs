@@ -1,0 +1,2 @@
+//! faultflow on the desktop.
+pub mod reference;
