@@ -28,8 +28,9 @@ impl SplitMix64 {
         g
     }
 
-    /// Next 64 random bits.
+    /// Next 64 random bits (an endless stream, so not an `Iterator`).
     #[inline]
+    #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> u64 {
         self.state = self.state.wrapping_add(GOLDEN);
         mix(self.state)

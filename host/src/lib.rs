@@ -1,2 +1,11 @@
-//! faultflow on the desktop.
+//! faultflow on the desktop: the pieces behind the `faultflow` CLI.
+//!
+//! - [`reference`]: MuJoCo reference files and the replay that checks the simulator;
+//! - [`sim_check`]: `faultflow sim-check`;
+//! - [`env`]: envs by name (faults, severities, coupled and progressive);
+//! - [`bench`]: `faultflow bench ...`.
+
+pub mod bench;
+pub mod env;
 pub mod reference;
+pub mod sim_check;

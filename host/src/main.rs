@@ -1,16 +1,218 @@
-use faultflow_host::reference::*;
-fn main() {
-    for (name, text) in BUNDLED {
-        let f = ReferenceFile::parse(text, name).unwrap();
-        for prec in [0, 1] {
-            let r = if prec == 0 {
-                check_file::<f64>(&f, name).unwrap()
-            } else {
-                check_file::<f32>(&f, name).unwrap()
-            };
-            for (c, e) in &r.cases {
-                println!("{name} {prec} {c} {e:?}");
-            }
+//! The `faultflow` command line.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use faultflow_host::bench::sim::SimBench;
+use faultflow_host::env::{ENV_HELP, parse_env};
+use faultflow_host::reference::BUNDLED;
+use faultflow_host::sim_check::{self, Precision};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "faultflow",
+    version,
+    about = "CFlowNets that keep a robot arm working after a hardware fault",
+    long_about = "faultflow trains continuous generative flow networks on the MuJoCo Reacher arm, \
+injects the study's machine faults, adapts, and exports the result for a microcontroller.",
+    after_help = ENV_HELP
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Replay MuJoCo reference trajectories and check our simulator against them.
+    ///
+    /// Each file's own `params` define the arm, so any variant generated the same way can be
+    /// checked (tools/make_reference.py writes such files with your own MuJoCo). With no file,
+    /// the five bundled files (normal, rom, damping, actuator, structural) are checked.
+    /// Exits with status 1 when any error exceeds its gate.
+    SimCheck {
+        /// Reference files (`reacher-reference/1` JSON).
+        files: Vec<PathBuf>,
+        /// More reference files (same as positional).
+        #[arg(long = "reference", value_name = "FILE")]
+        reference: Vec<PathBuf>,
+        /// Plant precision(s) to check.
+        #[arg(long, value_enum, default_value_t = Precision::Both)]
+        precision: Precision,
+        /// Print the results as JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Throughput benchmarks.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCmd,
+    },
+    /// Show the arm parameters an env name resolves to (JSON).
+    Env {
+        /// Env name, e.g. `rom`, `damping@0.5+actuator`, `structural~20000`.
+        name: String,
+        /// Env steps after the fault's onset (for progressive faults).
+        #[arg(long, default_value_t = 0)]
+        after: u64,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Env steps per second of the simulator (one thread), vs gymnasium + MuJoCo.
+    Sim {
+        /// Print a JSON object (key `env_steps_per_s`) instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Env steps per repeat.
+        #[arg(long, default_value_t = 2_000_000)]
+        steps: u64,
+        /// Repeats; the median and minimum are reported.
+        #[arg(long, default_value_t = 7)]
+        repeats: usize,
+        /// Skip timing gymnasium + MuJoCo through python3 (the peers.md figure is used).
+        #[arg(long)]
+        no_gymnasium: bool,
+        /// Env steps per gymnasium repeat.
+        #[arg(long, default_value_t = 50_000)]
+        gymnasium_steps: u64,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
         }
     }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Cmd::SimCheck {
+            mut files,
+            reference,
+            precision,
+            json,
+        } => {
+            files.extend(reference);
+            let inputs: Vec<(String, String)> = if files.is_empty() {
+                BUNDLED
+                    .iter()
+                    .map(|(n, t)| (format!("bundled/{n}"), t.to_string()))
+                    .collect()
+            } else {
+                files
+                    .iter()
+                    .map(|p| {
+                        let text = std::fs::read_to_string(p)
+                            .with_context(|| format!("cannot read {}", p.display()))?;
+                        Ok((p.display().to_string(), text))
+                    })
+                    .collect::<Result<_>>()?
+            };
+            let rows = sim_check::check(&inputs, precision)?;
+            let failed = rows.iter().filter(|r| !r.failed.is_empty()).count();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print!("{}", sim_check::table(&rows));
+                println!(
+                    "{} checks over {} files: {} passed, {} failed",
+                    rows.len(),
+                    inputs.len(),
+                    rows.len() - failed,
+                    failed
+                );
+            }
+            Ok(if failed == 0 {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Cmd::Bench { what } => match what {
+            BenchCmd::Sim {
+                json,
+                steps,
+                repeats,
+                no_gymnasium,
+                gymnasium_steps,
+            } => {
+                if steps == 0 {
+                    bail!("--steps must be positive");
+                }
+                let report = faultflow_host::bench::sim::run(&SimBench {
+                    steps,
+                    repeats,
+                    gymnasium: !no_gymnasium,
+                    gymnasium_steps,
+                })?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&report)?);
+                } else {
+                    print_sim_bench(&report);
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+        },
+        Cmd::Env { name, after } => {
+            let spec = parse_env(&name)?;
+            let p = spec.params_at(&faultflow_core::ReacherParams::HEALTHY, after);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({
+                    "env": spec.to_string(),
+                    "steps_after_onset": after,
+                    "settle_steps": spec.settle_steps(),
+                    "joint_range": p.joint_range,
+                    "damping": p.damping,
+                    "armature": p.armature,
+                    "gear": p.gear,
+                    "link1_bend_rad": p.link1_bend,
+                    "fingertip_pos_in_link1": p.fingertip_in_link1(),
+                }))?
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_sim_bench(r: &serde_json::Value) {
+    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    let busy = r["timing_f64"]["other_cores_busy_fraction"].as_f64();
+    println!("simulator            env steps/s (median)   best");
+    println!(
+        "faultflow f64        {:>20.0} {:>10.0}",
+        f("env_steps_per_s"),
+        f("env_steps_per_s_best")
+    );
+    println!(
+        "faultflow f32        {:>20.0} {:>10.0}",
+        f("env_steps_per_s_f32"),
+        f("env_steps_per_s_f32_best")
+    );
+    let g = &r["gymnasium"];
+    println!(
+        "gymnasium Reacher-v5 {:>20.0} {}",
+        g["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+        if g["measured_in_this_run"].as_bool() == Some(true) {
+            "(this run)"
+        } else {
+            "(peers.md)"
+        }
+    );
+    if let Some(raw) = g["raw_mj_step_x2_per_s"].as_f64() {
+        println!("raw mj_step x2       {raw:>20.0} (this run)");
+    }
+    println!(
+        "ratio faultflow f64 / gymnasium: {:.1}x; other cores busy during ours: {}",
+        f("ratio_vs_gymnasium"),
+        busy.map(|b| format!("{:.0}%", 100.0 * b))
+            .unwrap_or("unknown".into())
+    );
 }

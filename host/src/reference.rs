@@ -343,7 +343,7 @@ impl Gate {
         checks
             .iter()
             // NaN errors fail too.
-            .filter(|(_, err, bound)| !(err <= bound))
+            .filter(|(_, err, bound)| err.is_nan() || err > bound)
             .map(|(n, _, _)| *n)
             .collect()
     }

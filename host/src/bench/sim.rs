@@ -1,0 +1,160 @@
+//! `faultflow bench sim`: env steps per second of our simulator, one thread, against
+//! gymnasium + MuJoCo measured in the same run when Python has them.
+
+use super::{Timing, time_repeats};
+use anyhow::Result;
+use faultflow_core::env::{EnvConfig, ReacherEnv};
+use faultflow_core::{Real, SplitMix64};
+use serde_json::{Value, json};
+use std::process::Command;
+
+/// gymnasium `Reacher-v5` `env.step` rate on this kind of machine, from
+/// `../shared/reference/peers.md` (35,000–40,000): the yardstick when Python is unavailable.
+pub const PEERS_GYMNASIUM_STEPS_PER_S: f64 = 38_000.0;
+
+/// Steps `env` `steps` times with uniform random actions, resetting every episode.
+fn run_env<R: Real>(env: &mut ReacherEnv<R>, rng: &mut SplitMix64, steps: u64) -> f64 {
+    let mut acc = 0.0;
+    for _ in 0..steps {
+        let a = [
+            R::from_f64(rng.uniform(-1.0, 1.0)),
+            R::from_f64(rng.uniform(-1.0, 1.0)),
+        ];
+        match env.step(a) {
+            Ok(out) => {
+                acc += out.reward.to_f64();
+                if out.done {
+                    env.reset();
+                }
+            }
+            Err(_) => {
+                env.reset();
+            }
+        }
+    }
+    acc
+}
+
+fn bench_env<R: Real>(steps: u64, repeats: usize) -> Result<Timing> {
+    let mut env = ReacherEnv::<R>::new(EnvConfig::default(), 0)?;
+    let mut rng = SplitMix64::new(1);
+    Ok(time_repeats(repeats, 1, || {
+        std::hint::black_box(run_env(&mut env, &mut rng, steps));
+    }))
+}
+
+const GYM_SCRIPT: &str = r#"
+import sys, time
+import numpy as np, gymnasium as gym, mujoco
+n, repeats = int(sys.argv[1]), int(sys.argv[2])
+env = gym.make("Reacher-v5")
+env.reset(seed=0)
+acts = np.random.default_rng(0).uniform(-1, 1, (n, 2))
+def run():
+    t = time.perf_counter()
+    for i in range(n):
+        _, _, term, trunc, _ = env.step(acts[i])
+        if term or trunc:
+            env.reset()
+    return n / (time.perf_counter() - t)
+run()
+gym_rates = sorted(run() for _ in range(repeats))
+m, d = env.unwrapped.model, env.unwrapped.data
+def raw():
+    t = time.perf_counter()
+    for i in range(n):
+        d.ctrl[:] = acts[i]
+        mujoco.mj_step(m, d)
+        mujoco.mj_step(m, d)
+    return n / (time.perf_counter() - t)
+raw_rates = sorted(raw() for _ in range(repeats))
+print(gym_rates[len(gym_rates) // 2], max(gym_rates), raw_rates[len(raw_rates) // 2], mujoco.__version__, gym.__version__)
+"#;
+
+/// gymnasium and raw MuJoCo rates (median, best, raw median, versions), if Python has them.
+fn bench_gymnasium(steps: u64, repeats: usize) -> Option<(f64, f64, f64, String, String)> {
+    let out = Command::new("python3")
+        .args(["-c", GYM_SCRIPT, &steps.to_string(), &repeats.to_string()])
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let f: Vec<&str> = text.split_whitespace().collect();
+    if f.len() < 5 {
+        return None;
+    }
+    Some((
+        f[0].parse().ok()?,
+        f[1].parse().ok()?,
+        f[2].parse().ok()?,
+        f[3].to_string(),
+        f[4].to_string(),
+    ))
+}
+
+/// Options of `bench sim`.
+#[derive(Clone, Debug)]
+pub struct SimBench {
+    /// Env steps per repeat.
+    pub steps: u64,
+    /// Repeats (median and min are reported).
+    pub repeats: usize,
+    /// Also time gymnasium + MuJoCo through `python3` when importable.
+    pub gymnasium: bool,
+    /// Env steps per gymnasium repeat.
+    pub gymnasium_steps: u64,
+}
+
+/// Runs the benchmark; returns the JSON report.
+pub fn run(o: &SimBench) -> Result<Value> {
+    let t64 = bench_env::<f64>(o.steps, o.repeats)?;
+    let t32 = bench_env::<f32>(o.steps, o.repeats)?;
+    let rate = |t: &Timing| o.steps as f64 / t.median_s;
+    let best = |t: &Timing| o.steps as f64 / t.min_s;
+    let ours = rate(&t64);
+    let gym = if o.gymnasium {
+        bench_gymnasium(o.gymnasium_steps, 3)
+    } else {
+        None
+    };
+    let (gym_json, ratio, yardstick) = match &gym {
+        Some((median, max, raw, mj, gv)) => (
+            json!({
+                "env_steps_per_s": median,
+                "best_env_steps_per_s": max,
+                "raw_mj_step_x2_per_s": raw,
+                "mujoco_version": mj,
+                "gymnasium_version": gv,
+                "steps": o.gymnasium_steps,
+                "measured_in_this_run": true,
+            }),
+            ours / median,
+            "gymnasium measured in this run",
+        ),
+        None => (
+            json!({
+                "env_steps_per_s": PEERS_GYMNASIUM_STEPS_PER_S,
+                "measured_in_this_run": false,
+            }),
+            ours / PEERS_GYMNASIUM_STEPS_PER_S,
+            "gymnasium figure from peers.md",
+        ),
+    };
+    Ok(json!({
+        "bench": "sim",
+        "threads": 1,
+        "steps_per_repeat": o.steps,
+        "repeats": o.repeats,
+        "env_steps_per_s": ours,
+        "env_steps_per_s_best": best(&t64),
+        "env_steps_per_s_f32": rate(&t32),
+        "env_steps_per_s_f32_best": best(&t32),
+        "timing_f64": t64,
+        "timing_f32": t32,
+        "gymnasium": gym_json,
+        "ratio_vs_gymnasium": ratio,
+        "ratio_basis": yardstick,
+    }))
+}

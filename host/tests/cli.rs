@@ -1,0 +1,130 @@
+//! The `faultflow` binary as a user runs it: exit codes, tables, JSON and one-line errors.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn faultflow(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_faultflow"))
+        .args(args)
+        .output()
+        .expect("run faultflow")
+}
+
+fn data(p: &str) -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/data")
+        .join(p)
+        .display()
+        .to_string()
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn sim_check_passes_on_bundled_and_named_files() {
+    let o = faultflow(&["sim-check"]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}{err}");
+    assert!(
+        out.contains("50 checks over 5 files: 50 passed, 0 failed"),
+        "{out}"
+    );
+    let files: Vec<String> = ["normal", "rom", "damping", "actuator", "structural"]
+        .iter()
+        .map(|v| data(&format!("reacher/{v}.json")))
+        .collect();
+    let mut args = vec!["sim-check", "--precision", "f64"];
+    args.extend(files.iter().map(String::as_str));
+    let o = faultflow(&args);
+    assert!(o.status.success());
+    assert!(
+        text(&o)
+            .0
+            .contains("25 checks over 5 files: 25 passed, 0 failed")
+    );
+    let r = data("reacher/rom.json");
+    let o = faultflow(&["sim-check", "--reference", &r, "--json"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v.as_array().unwrap().len(), 10);
+}
+
+#[test]
+fn sim_check_fails_on_a_variant_we_do_not_simulate_right() {
+    // Claim the file's arm has gear 190: our replay then disagrees with MuJoCo's data.
+    let text_in = std::fs::read_to_string(data("reacher/normal.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text_in).unwrap();
+    v["params"]["gear"] = serde_json::json!([190.0, 200.0]);
+    let path = std::env::temp_dir().join(format!("ff-wrong-{}.json", std::process::id()));
+    std::fs::write(&path, v.to_string()).unwrap();
+    let o = faultflow(&["sim-check", path.to_str().unwrap()]);
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).0.contains("FAIL (qpos"), "{}", text(&o).0);
+}
+
+#[test]
+fn bad_input_gives_one_line_errors() {
+    let path = std::env::temp_dir().join(format!("ff-trunc-{}.json", std::process::id()));
+    let t = std::fs::read_to_string(data("reacher/normal.json")).unwrap();
+    std::fs::write(&path, &t[..1000]).unwrap();
+    for args in [
+        vec!["sim-check", path.to_str().unwrap()],
+        vec!["sim-check", "/nonexistent/file.json"],
+        vec!["env", "rom@7"],
+        vec!["env", "lasers"],
+    ] {
+        let o = faultflow(&args);
+        let (_, err) = text(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.starts_with("error: ") && err.trim_end().lines().count() == 1,
+            "{args:?}: {err}"
+        );
+    }
+    let _ = std::fs::remove_file(&path);
+    let o = faultflow(&["sim-check", "--precision", "f16"]);
+    assert!(!o.status.success());
+    assert!(text(&o).1.contains("f16"));
+}
+
+#[test]
+fn env_shows_resolved_parameters() {
+    let o = faultflow(&["env", "rom+actuator@0.5~100", "--after", "50"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["joint_range"][1], serde_json::json!([-1.0, 1.0]));
+    assert_eq!(v["gear"], serde_json::json!([175.0, 175.0]));
+    assert_eq!(v["settle_steps"], 100);
+}
+
+#[test]
+fn bench_sim_json_has_the_rate() {
+    let o = faultflow(&[
+        "bench",
+        "sim",
+        "--json",
+        "--steps",
+        "20000",
+        "--repeats",
+        "3",
+        "--no-gymnasium",
+    ]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rate = v["env_steps_per_s"].as_f64().unwrap();
+    assert!(rate.is_finite() && rate > 0.0);
+    assert_eq!(v["timing_f64"]["samples_s"].as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn help_explains_env_names() {
+    let o = faultflow(&["--help"]);
+    let (out, _) = text(&o);
+    assert!(out.contains("sim-check") && out.contains("structural") && out.contains("~RAMP"));
+}
