@@ -5,7 +5,11 @@
 //! - [`env`]: envs by name (faults, severities, coupled and progressive);
 //! - [`bench`]: `faultflow bench ...`.
 
+pub mod atomic;
 pub mod bench;
 pub mod env;
+pub mod kernels;
+pub mod plot;
 pub mod reference;
 pub mod sim_check;
+pub mod stats;
