@@ -8,6 +8,7 @@
 pub mod atomic;
 pub mod bench;
 pub mod env;
+pub mod eval;
 pub mod kernels;
 pub mod plot;
 pub mod reference;

@@ -117,3 +117,11 @@ mod tests {
         }
     }
 }
+
+/// Peak resident memory of this process so far (MiB), from `/proc/self/status`.
+pub fn peak_rss_mb() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}

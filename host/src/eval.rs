@@ -1,0 +1,110 @@
+//! Policy evaluation as the study measures it: dense return over fixed episodes.
+
+use crate::stats::{Summary, summarize};
+use anyhow::{Result, anyhow};
+use faultflow_core::SplitMix64;
+use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
+
+/// Anything that maps an observation to an action in `[-1, 1]²`.
+pub trait Policy {
+    /// The action for `obs` (the policy may keep state, e.g. a random generator).
+    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2];
+}
+
+/// Zero torque: the study's weakest reference point.
+pub struct ZeroPolicy;
+
+impl Policy for ZeroPolicy {
+    fn act(&mut self, _obs: &[f32; 10]) -> [f32; 2] {
+        [0.0, 0.0]
+    }
+}
+
+/// Uniform random actions, seeded.
+pub struct RandomPolicy(pub SplitMix64);
+
+impl Policy for RandomPolicy {
+    fn act(&mut self, _obs: &[f32; 10]) -> [f32; 2] {
+        [
+            self.0.uniform(-1.0, 1.0) as f32,
+            self.0.uniform(-1.0, 1.0) as f32,
+        ]
+    }
+}
+
+/// Returns and final fingertip distances of an evaluation.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Evaluation {
+    /// Dense return per episode.
+    pub returns: Vec<f64>,
+    /// Fingertip–target distance after each episode's last step (m).
+    pub final_distances: Vec<f64>,
+    /// Summary of `returns`.
+    pub ret: Summary,
+    /// Summary of `final_distances`.
+    pub distance: Summary,
+}
+
+/// Runs `episodes` episodes of `cfg` (reward kind forced to dense) from starts fixed by
+/// `seed`, so every evaluation with the same seed sees the same episodes.
+pub fn evaluate(
+    policy: &mut dyn Policy,
+    cfg: &EnvConfig,
+    episodes: usize,
+    seed: u64,
+) -> Result<Evaluation> {
+    let cfg = EnvConfig {
+        kind: RewardKind::Dense,
+        ..*cfg
+    };
+    let mut env = ReacherEnv::<f64>::new(cfg, seed).map_err(|e| anyhow!("eval env: {e}"))?;
+    let mut returns = Vec::with_capacity(episodes);
+    let mut final_distances = Vec::with_capacity(episodes);
+    for ep in 0..episodes {
+        let mut obs = if ep == 0 {
+            env.plant().observation()
+        } else {
+            env.reset()
+        };
+        let mut ret = 0.0;
+        loop {
+            let o32 = obs.map(|x| x as f32);
+            let a = policy.act(&o32);
+            let out = env
+                .step([a[0] as f64, a[1] as f64])
+                .map_err(|e| anyhow!("eval episode {ep}: {e}"))?;
+            ret += out.reward;
+            obs = out.obs;
+            if out.done {
+                final_distances.push(out.distance);
+                break;
+            }
+        }
+        returns.push(ret);
+    }
+    Ok(Evaluation {
+        ret: summarize(&returns),
+        distance: summarize(&final_distances),
+        returns,
+        final_distances,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reference_policies_score_like_peers_md() {
+        // peers.md (gymnasium Reacher-v5, 100 episodes): random −42.5 ± 4.0, zero −11.4 ± 3.9.
+        let cfg = EnvConfig::default();
+        let zero = evaluate(&mut ZeroPolicy, &cfg, 100, 7).unwrap();
+        let rand = evaluate(&mut RandomPolicy(SplitMix64::new(1)), &cfg, 100, 7).unwrap();
+        assert!((zero.ret.mean + 11.4).abs() < 1.5, "{:?}", zero.ret);
+        assert!((rand.ret.mean + 42.5).abs() < 2.0, "{:?}", rand.ret);
+        assert!((zero.distance.mean - 0.23).abs() < 0.04, "{:?}", zero.distance);
+        // Same seed, same episodes.
+        let again = evaluate(&mut ZeroPolicy, &cfg, 100, 7).unwrap();
+        assert_eq!(again.returns, zero.returns);
+    }
+}
