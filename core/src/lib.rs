@@ -1,11 +1,25 @@
 //! # faultflow-core
 //!
 //! Everything that must run on the microcontroller, with no heap and no `unsafe`:
-//! the Reacher plant, the fault catalog and the episode environment around them.
+//! the Reacher plant, the fault catalog and the episode environment around them, and the
+//! CFlowNet policy that acts in it and keeps learning after a fault.
 //!
 //! Design goals are simplicity and robustness: static shapes, one implementation of each
 //! piece shared by the desktop trainer and the firmware, and a `Result` for every input that
 //! can be wrong.
+//!
+//! | module      | what                                                               |
+//! |-------------|--------------------------------------------------------------------|
+//! | [`real`]    | scalar of the plant (f32/f64 through libm)                          |
+//! | [`rng`]     | seeded SplitMix64                                                   |
+//! | [`reacher`], [`fault`], [`env`] | plant, faults, episodes                         |
+//! | [`math`]    | scalar of the networks; libm or `micromath`                         |
+//! | [`nn`]      | dense layers, ReLU/softplus, Adam, the flow and retrieval networks  |
+//! | [`sampler`] | streamed CFlowNet action selection                                  |
+//! | [`replay`]  | ring of whole episodes                                              |
+//! | [`flow`]    | flow-matching fine-tuning step, sliced                              |
+//! | [`bundle`]  | model blob: header, networks, CRC                                   |
+//! | [`device`]  | default device configuration and its memory table                   |
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
@@ -13,14 +27,28 @@
 #[cfg(test)]
 extern crate std;
 
+pub mod bundle;
+pub mod device;
 pub mod env;
 pub mod fault;
+pub mod flow;
+pub mod math;
+pub mod nn;
 pub mod reacher;
 pub mod real;
+pub mod replay;
 pub mod rng;
+pub mod sampler;
 
+pub use bundle::{BundleError, PolicyBundle};
+pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};
 pub use fault::{Fault, FaultKind, FaultSpec};
+pub use flow::{FineTuneConfig, FineTuneError, FineTuner, Progress, StepStats};
+pub use math::Float;
+pub use nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
 pub use reacher::{Plant, PlantError, ReacherModel, ReacherParams};
 pub use real::Real;
+pub use replay::{Episode, Replay, ReplayError};
 pub use rng::SplitMix64;
+pub use sampler::{ActionBox, SampleMode, SamplerError, select_action};

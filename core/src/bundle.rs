@@ -1,0 +1,375 @@
+//! The model format: a [`PolicyBundle`] (both networks, the sampler's hyperparameters and
+//! the observation normalisation) as a self-checking byte blob.
+//!
+//! # Layout
+//!
+//! ```text
+//! postcard(BundleHeader) | postcard(body: flow, retrieval, obs_norm) | CRC-32/ISCSI, 4 bytes LE
+//! ```
+//!
+//! The header starts with the 4 raw magic bytes and records the format version, the network
+//! dimensions and the body length, so a loader can reject a blob for the wrong firmware
+//! *before* decoding any weights. The CRC covers header and body. postcard writes `f32` as 4
+//! little-endian bytes and fixed arrays without length prefixes, so the body is exactly
+//! `4 × (flow params + retrieval params + 2·S)` bytes.
+//!
+//! [`PolicyBundle::decode`] never panics: every byte string yields a bundle or a
+//! [`BundleError`], checked in this order: truncated/bad magic, header decoding, version,
+//! length (truncated/trailing bytes), CRC, dimensions, body decoding, finiteness.
+
+use crate::nn::{FlowNet, Params, RetrievalNet};
+use crate::sampler::{ActionBox, SampleMode};
+use core::fmt;
+use serde::{Deserialize, Serialize};
+use serde_with::serde_as;
+
+/// First four bytes of every bundle.
+pub const MAGIC: [u8; 4] = *b"FFPB";
+/// The format version this build writes and reads.
+pub const FORMAT_VERSION: u16 = 1;
+/// Upper bound of an encoded header (postcard varints of its fields).
+pub const HEADER_MAX: usize = 64;
+
+const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
+
+/// What the sampler and the fine-tuner need to run the networks as they were trained.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SamplerParams {
+    /// Lower bound of every action component.
+    pub action_low: f32,
+    /// Upper bound of every action component.
+    pub action_high: f32,
+    /// Candidates `M` per action selection when exploring.
+    pub explore_candidates: u32,
+    /// Candidates `M` per action selection when evaluating.
+    pub eval_candidates: u32,
+    /// Default mode of the deployed policy.
+    pub mode: SampleMode,
+    /// `K`, uniform actions per state in the flow-matching loss during training.
+    pub flow_actions: u32,
+    /// `R = reward_shift + r_last` in the terminal target.
+    pub reward_shift: f32,
+}
+
+impl SamplerParams {
+    /// Reacher defaults: actions in `[−1, 1]`, `M = 256` for both modes, argmax, `K = 15`.
+    pub const DEFAULT: Self = Self {
+        action_low: -1.0,
+        action_high: 1.0,
+        explore_candidates: 256,
+        eval_candidates: 256,
+        mode: SampleMode::Argmax,
+        flow_actions: 15,
+        reward_shift: 1.0,
+    };
+
+    /// The action box these parameters describe.
+    pub fn action_box<const A: usize>(&self) -> ActionBox<f32, A> {
+        ActionBox::uniform(self.action_low, self.action_high)
+    }
+
+    fn is_valid(&self) -> bool {
+        self.action_box::<1>().is_valid()
+            && self.explore_candidates > 0
+            && self.eval_candidates > 0
+            && self.reward_shift.is_finite()
+    }
+}
+
+impl Default for SamplerParams {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// The fixed-layout front of a blob.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct BundleHeader {
+    /// [`MAGIC`].
+    pub magic: [u8; 4],
+    /// [`FORMAT_VERSION`].
+    pub version: u16,
+    /// Network dimensions.
+    pub dims: Dims,
+    /// Bytes of the body that follows the header.
+    pub body_len: u32,
+    /// Sampler hyperparameters.
+    pub sampler: SamplerParams,
+}
+
+/// Network dimensions recorded in a blob.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Dims {
+    /// State size `S`.
+    pub state: u32,
+    /// Action size `A`.
+    pub action: u32,
+    /// Hidden width `H`.
+    pub hidden: u32,
+}
+
+/// Observation normalisation `x ↦ (x − mean) · scale`, applied before the networks (and to
+/// observations stored for fine-tuning). The identity when unused.
+#[serde_as]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObsNorm<const S: usize> {
+    /// Subtracted first.
+    #[serde_as(as = "[_; S]")]
+    pub mean: [f32; S],
+    /// Multiplied after (1 / standard deviation).
+    #[serde_as(as = "[_; S]")]
+    pub scale: [f32; S],
+}
+
+impl<const S: usize> ObsNorm<S> {
+    /// No normalisation.
+    pub const IDENTITY: Self = Self {
+        mean: [0.0; S],
+        scale: [1.0; S],
+    };
+
+    /// Normalises `obs` into `out`.
+    pub fn apply(&self, obs: &[f32; S], out: &mut [f32; S]) {
+        for (((o, x), m), s) in out.iter_mut().zip(obs).zip(&self.mean).zip(&self.scale) {
+            *o = (*x - *m) * *s;
+        }
+    }
+}
+
+impl<const S: usize> Default for ObsNorm<S> {
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
+/// Why a blob was rejected (decoding) or could not be written (encoding).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum BundleError {
+    /// The blob does not start with [`MAGIC`].
+    BadMagic,
+    /// A version this build cannot read.
+    UnsupportedVersion {
+        /// Version in the blob.
+        found: u16,
+    },
+    /// The blob's networks have other dimensions than the type it is loaded into.
+    DimensionMismatch {
+        /// Dimensions of the type.
+        expected: Dims,
+        /// Dimensions in the blob.
+        found: Dims,
+    },
+    /// The checksum does not match (the blob is corrupt).
+    CrcMismatch {
+        /// CRC stored in the blob.
+        stored: u32,
+        /// CRC computed over its contents.
+        computed: u32,
+    },
+    /// The blob ends before its header or body does.
+    Truncated,
+    /// Bytes follow the checksum.
+    TrailingBytes {
+        /// How many.
+        extra: u32,
+    },
+    /// The header or body does not decode, or a hyperparameter is invalid.
+    Malformed,
+    /// A weight is NaN or infinite.
+    NonFinite,
+    /// The output buffer is too small to encode into.
+    BufferTooSmall,
+}
+
+impl fmt::Display for BundleError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::BadMagic => f.write_str("not a faultflow policy bundle (bad magic)"),
+            Self::UnsupportedVersion { found } => {
+                write!(
+                    f,
+                    "bundle format version {found} is not supported (this build reads {FORMAT_VERSION})"
+                )
+            }
+            Self::DimensionMismatch { expected, found } => write!(
+                f,
+                "bundle is for S={} A={} H={}, expected S={} A={} H={}",
+                found.state,
+                found.action,
+                found.hidden,
+                expected.state,
+                expected.action,
+                expected.hidden
+            ),
+            Self::CrcMismatch { stored, computed } => {
+                write!(
+                    f,
+                    "bundle CRC mismatch (stored {stored:#010x}, computed {computed:#010x})"
+                )
+            }
+            Self::Truncated => f.write_str("bundle is truncated"),
+            Self::TrailingBytes { extra } => write!(f, "{extra} trailing bytes after the bundle"),
+            Self::Malformed => f.write_str("bundle contents do not decode"),
+            Self::NonFinite => f.write_str("bundle holds non-finite weights"),
+            Self::BufferTooSmall => f.write_str("output buffer too small for the bundle"),
+        }
+    }
+}
+
+impl core::error::Error for BundleError {}
+
+/// Everything a device needs to act and to keep learning.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyBundle<const S: usize, const A: usize, const H: usize> {
+    /// Sampler hyperparameters.
+    pub sampler: SamplerParams,
+    /// Edge-flow network.
+    pub flow: FlowNet<f32, S, A, H>,
+    /// Retrieval network.
+    pub retrieval: RetrievalNet<f32, S, A, H>,
+    /// Observation normalisation.
+    pub obs_norm: ObsNorm<S>,
+}
+
+#[derive(Serialize)]
+#[serde(bound = "")]
+struct BodyRef<'a, const S: usize, const A: usize, const H: usize> {
+    flow: &'a FlowNet<f32, S, A, H>,
+    retrieval: &'a RetrievalNet<f32, S, A, H>,
+    obs_norm: &'a ObsNorm<S>,
+}
+
+#[derive(Deserialize)]
+#[serde(bound = "")]
+struct Body<const S: usize, const A: usize, const H: usize> {
+    flow: FlowNet<f32, S, A, H>,
+    retrieval: RetrievalNet<f32, S, A, H>,
+    obs_norm: ObsNorm<S>,
+}
+
+impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
+    /// The dimensions of this type.
+    pub const DIMS: Dims = Dims {
+        state: S as u32,
+        action: A as u32,
+        hidden: H as u32,
+    };
+    /// Exact body size in bytes.
+    pub const BODY_LEN: usize =
+        4 * (FlowNet::<f32, S, A, H>::PARAMS + RetrievalNet::<f32, S, A, H>::PARAMS + 2 * S);
+    /// An upper bound of the encoded size (a buffer this large always suffices).
+    pub const MAX_ENCODED_LEN: usize = HEADER_MAX + Self::BODY_LEN + 4;
+
+    /// Writes the blob into `buf`, returning its length.
+    pub fn encode(&self, buf: &mut [u8]) -> Result<usize, BundleError> {
+        // The body is written first, after room for the largest header, because the header
+        // records the body's length; then the body is moved up behind the real header.
+        let body_room = buf
+            .get_mut(HEADER_MAX..)
+            .ok_or(BundleError::BufferTooSmall)?;
+        let body = BodyRef {
+            flow: &self.flow,
+            retrieval: &self.retrieval,
+            obs_norm: &self.obs_norm,
+        };
+        let body_len = postcard::to_slice(&body, body_room)
+            .map_err(|_| BundleError::BufferTooSmall)?
+            .len();
+        let header = BundleHeader {
+            magic: MAGIC,
+            version: FORMAT_VERSION,
+            dims: Self::DIMS,
+            body_len: u32::try_from(body_len).map_err(|_| BundleError::BufferTooSmall)?,
+            sampler: self.sampler,
+        };
+        let mut head_buf = [0u8; HEADER_MAX];
+        let head_len = postcard::to_slice(&header, &mut head_buf)
+            .map_err(|_| BundleError::BufferTooSmall)?
+            .len();
+        let content = head_len + body_len;
+        if buf.len() < content + 4 {
+            return Err(BundleError::BufferTooSmall);
+        }
+        buf.copy_within(HEADER_MAX..HEADER_MAX + body_len, head_len);
+        buf[..head_len].copy_from_slice(&head_buf[..head_len]);
+        let crc = CRC.checksum(&buf[..content]);
+        buf[content..content + 4].copy_from_slice(&crc.to_le_bytes());
+        Ok(content + 4)
+    }
+
+    /// Reads only the header of a blob (magic, version and postcard decoding checked).
+    pub fn peek_header(bytes: &[u8]) -> Result<(BundleHeader, usize), BundleError> {
+        let magic = bytes.get(..4).ok_or(BundleError::Truncated)?;
+        if magic != MAGIC {
+            return Err(BundleError::BadMagic);
+        }
+        let (header, rest) =
+            postcard::take_from_bytes::<BundleHeader>(bytes).map_err(|e| match e {
+                postcard::Error::DeserializeUnexpectedEnd => BundleError::Truncated,
+                _ => BundleError::Malformed,
+            })?;
+        if header.version != FORMAT_VERSION {
+            return Err(BundleError::UnsupportedVersion {
+                found: header.version,
+            });
+        }
+        Ok((header, bytes.len() - rest.len()))
+    }
+
+    /// Decodes and validates a blob written by [`encode`](Self::encode).
+    pub fn decode(bytes: &[u8]) -> Result<Self, BundleError> {
+        let (header, head_len) = Self::peek_header(bytes)?;
+        let body_len = header.body_len as usize;
+        let content = head_len
+            .checked_add(body_len)
+            .ok_or(BundleError::Truncated)?;
+        let total = content.checked_add(4).ok_or(BundleError::Truncated)?;
+        if bytes.len() < total {
+            return Err(BundleError::Truncated);
+        }
+        if bytes.len() > total {
+            let extra = u32::try_from(bytes.len() - total).unwrap_or(u32::MAX);
+            return Err(BundleError::TrailingBytes { extra });
+        }
+        let mut stored = [0u8; 4];
+        stored.copy_from_slice(&bytes[content..total]);
+        let stored = u32::from_le_bytes(stored);
+        let computed = CRC.checksum(&bytes[..content]);
+        if stored != computed {
+            return Err(BundleError::CrcMismatch { stored, computed });
+        }
+        if header.dims != Self::DIMS {
+            return Err(BundleError::DimensionMismatch {
+                expected: Self::DIMS,
+                found: header.dims,
+            });
+        }
+        if body_len != Self::BODY_LEN || !header.sampler.is_valid() {
+            return Err(BundleError::Malformed);
+        }
+        let (body, rest) = postcard::take_from_bytes::<Body<S, A, H>>(&bytes[head_len..content])
+            .map_err(|_| BundleError::Malformed)?;
+        if !rest.is_empty() {
+            return Err(BundleError::Malformed);
+        }
+        let norm_finite = body
+            .obs_norm
+            .mean
+            .iter()
+            .chain(&body.obs_norm.scale)
+            .all(|x| x.is_finite());
+        if !body.flow.all_finite() || !body.retrieval.all_finite() || !norm_finite {
+            return Err(BundleError::NonFinite);
+        }
+        Ok(Self {
+            sampler: header.sampler,
+            flow: body.flow,
+            retrieval: body.retrieval,
+            obs_norm: body.obs_norm,
+        })
+    }
+}

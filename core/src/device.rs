@@ -1,0 +1,193 @@
+//! The default on-device configuration, the complete adaptation state as one value, and
+//! its memory table.
+//!
+//! # Choosing the sizes
+//!
+//! Budget: 96 KiB of the STM32F405's 128 KiB main SRAM for all adaptation state (the rest is
+//! stack, plant, drivers), and a model blob of at most 64 KiB of its 1 MiB flash.
+//!
+//! The study's H = 256 is far out of reach, and even H = 64 is not: weights, gradient and
+//! two Adam moments of both networks are 16 bytes per parameter, and at H = 64 the two
+//! networks have ≈ 14.7 k parameters, ≈ 235 KB. At **H = 32** they have 1 505 + 2 858 =
+//! 4 363 parameters, 69.8 KB with full Adam state for *both* networks. We keep Adam for the
+//! retrieval network on purpose: a fault changes the dynamics, and `G` (which predicts parent
+//! states from the dynamics) is the network that most needs to re-learn.
+//!
+//! That leaves ≈ 26 KB for data and scratch. An episode stores its 51 observations once
+//! (`s'_t = s_{t+1}`), 50 actions and 50 rewards: 660 `f32` = 2 640 B. **8 episodes**
+//! (400 transitions, 21.1 KB) fit; a ring that small also turns over within 8 episodes after
+//! a fault, so adaptation trains on post-fault data quickly. Minibatches of **B = 4**
+//! episodes, **K = 15** uniform actions per state (so λ = 16) keep one step's cost at
+//! ≈ 80 MFLOP; the fine-tuning scratch (K parents, 2K actions, one trace per network) is
+//! under 2 KB because the backward pass recomputes activations instead of storing them. See
+//! the memory test (`tests/memory_budget.rs`) for the table, computed with `size_of` of these
+//! very types.
+
+use crate::bundle::PolicyBundle;
+use crate::flow::FineTuner;
+use crate::math::Float;
+use crate::nn::{Adam, FlowNet, RetrievalNet};
+use crate::replay::Replay;
+use crate::sampler::SamplerScratch;
+use core::mem::size_of;
+
+/// State size (gymnasium Reacher observation).
+pub const STATE: usize = 10;
+/// Action size.
+pub const ACTION: usize = 2;
+/// Hidden width of both networks on the device.
+pub const HIDDEN: usize = 32;
+/// Steps per episode.
+pub const EPISODE_LEN: usize = 50;
+/// Episodes in the replay ring.
+pub const REPLAY_EPISODES: usize = 8;
+/// Episodes per fine-tuning minibatch.
+pub const BATCH: usize = 4;
+/// Uniform actions per state in the flow-matching loss.
+pub const FLOW_ACTIONS: usize = 15;
+/// Candidates per action selection (a run-time choice; this is the benchmarked default).
+pub const SELECT_CANDIDATES: u32 = 256;
+/// Bytes allowed for [`DeviceAdapter`].
+pub const ADAPTATION_BUDGET: usize = 96 * 1024;
+/// Bytes allowed for an encoded [`DeviceBundle`].
+pub const BLOB_BUDGET: usize = 64 * 1024;
+
+/// Everything a device needs to act and to keep learning: both networks, the replay ring,
+/// the sampler scratch and the fine-tuner (gradients, Adam moments, scratch).
+#[derive(Clone, Debug)]
+pub struct Adapter<
+    T,
+    const S: usize,
+    const A: usize,
+    const H: usize,
+    const LEN: usize,
+    const CAP: usize,
+    const B: usize,
+    const K: usize,
+> {
+    /// Edge-flow network.
+    pub flow: FlowNet<T, S, A, H>,
+    /// Retrieval network.
+    pub retrieval: RetrievalNet<T, S, A, H>,
+    /// Recent episodes.
+    pub replay: Replay<T, S, A, LEN, CAP>,
+    /// Scratch of `select_action`.
+    pub sampler: SamplerScratch<T, A, H>,
+    /// Fine-tuning state.
+    pub tuner: FineTuner<T, S, A, H, LEN, B, K>,
+}
+
+impl<
+    T: Float,
+    const S: usize,
+    const A: usize,
+    const H: usize,
+    const LEN: usize,
+    const CAP: usize,
+    const B: usize,
+    const K: usize,
+> Adapter<T, S, A, H, LEN, CAP, B, K>
+{
+    /// All zero (networks included: load or initialise them before use). `const`, so a
+    /// firmware can put the adapter in a `static`.
+    pub const fn new() -> Self {
+        Self {
+            flow: FlowNet::zeroed(),
+            retrieval: RetrievalNet::zeroed(),
+            replay: Replay::new(),
+            sampler: SamplerScratch::new(),
+            tuner: FineTuner::new(),
+        }
+    }
+}
+
+impl<
+    T: Float,
+    const S: usize,
+    const A: usize,
+    const H: usize,
+    const LEN: usize,
+    const CAP: usize,
+    const B: usize,
+    const K: usize,
+> Default for Adapter<T, S, A, H, LEN, CAP, B, K>
+{
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<
+    const S: usize,
+    const A: usize,
+    const H: usize,
+    const LEN: usize,
+    const CAP: usize,
+    const B: usize,
+    const K: usize,
+> Adapter<f32, S, A, H, LEN, CAP, B, K>
+{
+    /// Copies the networks of a loaded bundle in (and resets the optimiser state).
+    pub fn load(&mut self, bundle: &PolicyBundle<S, A, H>) {
+        self.flow.clone_from(&bundle.flow);
+        self.retrieval.clone_from(&bundle.retrieval);
+        self.tuner.reset();
+    }
+}
+
+/// The default device flow network.
+pub type DeviceFlowNet = FlowNet<f32, STATE, ACTION, HIDDEN>;
+/// The default device retrieval network.
+pub type DeviceRetrievalNet = RetrievalNet<f32, STATE, ACTION, HIDDEN>;
+/// The default device replay ring.
+pub type DeviceReplay = Replay<f32, STATE, ACTION, EPISODE_LEN, REPLAY_EPISODES>;
+/// The default device fine-tuner.
+pub type DeviceFineTuner = FineTuner<f32, STATE, ACTION, HIDDEN, EPISODE_LEN, BATCH, FLOW_ACTIONS>;
+/// The default device sampler scratch.
+pub type DeviceSamplerScratch = SamplerScratch<f32, ACTION, HIDDEN>;
+/// The complete default on-device adaptation state.
+pub type DeviceAdapter =
+    Adapter<f32, STATE, ACTION, HIDDEN, EPISODE_LEN, REPLAY_EPISODES, BATCH, FLOW_ACTIONS>;
+/// The default device model.
+pub type DeviceBundle = PolicyBundle<STATE, ACTION, HIDDEN>;
+
+/// One row of the memory table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct MemoryLine {
+    /// Component.
+    pub name: &'static str,
+    /// Bytes.
+    pub bytes: usize,
+}
+
+/// Bytes of each component of [`DeviceAdapter`], from `size_of` of the real types. The rows
+/// add up to `size_of::<DeviceAdapter>()` (the last row is whatever the fine-tuner holds
+/// besides gradients and moments, padding included).
+pub fn memory_table() -> [MemoryLine; 9] {
+    let line = |name, bytes| MemoryLine { name, bytes };
+    let flow = size_of::<DeviceFlowNet>();
+    let retr = size_of::<DeviceRetrievalNet>();
+    let flow_adam = size_of::<Adam<f32, DeviceFlowNet>>();
+    let retr_adam = size_of::<Adam<f32, DeviceRetrievalNet>>();
+    let tuner = size_of::<DeviceFineTuner>();
+    let parts = [
+        line("flow net weights", flow),
+        line("retrieval net weights", retr),
+        line("flow net gradient", flow),
+        line("retrieval net gradient", retr),
+        line("flow net Adam moments", flow_adam),
+        line("retrieval net Adam moments", retr_adam),
+        line("replay ring", size_of::<DeviceReplay>()),
+        line("sampler scratch", size_of::<DeviceSamplerScratch>()),
+        line(
+            "fine-tuning scratch",
+            tuner.saturating_sub(flow + retr + flow_adam + retr_adam),
+        ),
+    ];
+    let sum: usize = parts.iter().map(|l| l.bytes).sum();
+    // Any padding between the adapter's fields goes to the scratch row.
+    let mut parts = parts;
+    parts[8].bytes += size_of::<DeviceAdapter>().saturating_sub(sum);
+    parts
+}

@@ -1,0 +1,63 @@
+//! Fixed-size networks: const-generic layers, activations, parameter traversal, Adam, and
+//! the two CFlowNet networks built from them.
+//!
+//! Everything is generic over the scalar ([`Float`](crate::math::Float)): the device and the
+//! trainer use `f32`, the gradient tests run the same code in `f64` against finite
+//! differences. Values are plain structs of arrays (row-major weights `[[T; IN]; OUT]`), so
+//! a gradient is simply a second value of the same type, and Adam's moments are two more.
+//! All methods work in place on `&mut` references, so large host networks can live in a
+//! `Box` without ever being built on the stack.
+
+mod act;
+mod adam;
+mod dense;
+mod flow_net;
+mod params;
+mod retrieval_net;
+
+pub use act::{relu, relu_backward};
+pub use adam::{Adam, AdamConfig, AdamError, AdamReport};
+pub use dense::{Dense, SplitDense};
+pub use flow_net::{FlowNet, FlowTrace};
+pub use params::Params;
+pub use retrieval_net::{RetrievalNet, RetrievalTrace};
+
+use crate::math::Float;
+use rand_core::Rng;
+
+/// Uniform in `[0, 1)` from 24 random bits, so `f32` and `f64` runs draw identical numbers.
+#[inline]
+pub fn unit<T: Float, R: Rng + ?Sized>(rng: &mut R) -> T {
+    T::from_f64((rng.next_u64() >> 40) as f64 * (1.0 / (1u64 << 24) as f64))
+}
+
+/// `Σ a[i]·b[i]` with four independent accumulators: fixed summation order (so results are
+/// reproducible bit for bit), and no loop-carried dependency on one register, which lets the
+/// compiler pipeline or vectorise it.
+#[inline]
+pub fn dot<T: Float>(a: &[T], b: &[T]) -> T {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [T::ZERO; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        acc[0] += x[0] * y[0];
+        acc[1] += x[1] * y[1];
+        acc[2] += x[2] * y[2];
+        acc[3] += x[3] * y[3];
+    }
+    let mut tail = T::ZERO;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += *x * *y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// `y[i] += alpha·x[i]`.
+#[inline]
+pub fn axpy<T: Float>(alpha: T, x: &[T], y: &mut [T]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += alpha * *xi;
+    }
+}

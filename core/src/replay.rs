@@ -1,0 +1,455 @@
+//! A fixed-capacity ring of whole episodes, overwriting the oldest, sampled uniformly.
+//!
+//! # Indexing
+//!
+//! An episode of `LEN` steps is stored as its observations `s_0 … s_LEN`, actions
+//! `a_0 … a_{LEN−1}` and rewards `r_0 … r_{LEN−1}`. Transition `t` is
+//! `(s_t, a_t, r_t, s_{t+1}, done = (t == LEN − 1))`. Each observation is stored once
+//! (`s'_t = s_{t+1}`), which halves the ring compared with storing `(s, a, r, s', done)`
+//! tuples; `done` is implicit because Reacher episodes always run their full length.
+//!
+//! Episodes are written in place one step at a time ([`Replay::begin_episode`], then
+//! [`Replay::record`] `LEN` times), so the device needs no separate episode buffer. Starting
+//! an episode when the ring is full evicts the oldest one at once; a slot being written is
+//! never sampled. Every slot carries a generation counter so a sampled [`EpisodeHandle`]
+//! detects that its episode was overwritten since.
+
+use crate::math::Float;
+use core::fmt;
+use rand_core::Rng;
+
+/// One stored episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Episode<T, const S: usize, const A: usize, const LEN: usize> {
+    /// `s_0`, the observation after reset.
+    pub first_obs: [T; S],
+    /// `next_obs[t] = s_{t+1}`.
+    pub next_obs: [[T; S]; LEN],
+    /// `actions[t] = a_t`.
+    pub actions: [[T; A]; LEN],
+    /// `rewards[t] = r_t`.
+    pub rewards: [T; LEN],
+}
+
+/// Transition `t` of an episode, by reference.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition<'a, T, const S: usize, const A: usize> {
+    /// `s_t`.
+    pub s: &'a [T; S],
+    /// `a_t`.
+    pub a: &'a [T; A],
+    /// `r_t`.
+    pub r: T,
+    /// `s_{t+1}`.
+    pub s_next: &'a [T; S],
+    /// True for the episode's last transition.
+    pub done: bool,
+}
+
+impl<T: Float, const S: usize, const A: usize, const LEN: usize> Episode<T, S, A, LEN> {
+    /// Bytes of one episode.
+    pub const BYTES: usize = core::mem::size_of::<Self>();
+
+    /// All zeros.
+    pub const fn zeroed() -> Self {
+        Self {
+            first_obs: [T::ZERO; S],
+            next_obs: [[T::ZERO; S]; LEN],
+            actions: [[T::ZERO; A]; LEN],
+            rewards: [T::ZERO; LEN],
+        }
+    }
+
+    /// `s_t` for `t` in `0..=LEN`.
+    #[inline]
+    pub fn state(&self, t: usize) -> Option<&[T; S]> {
+        if t == 0 {
+            Some(&self.first_obs)
+        } else {
+            self.next_obs.get(t - 1)
+        }
+    }
+
+    /// `a_t` for `t` in `0..LEN`.
+    #[inline]
+    pub fn action(&self, t: usize) -> Option<&[T; A]> {
+        self.actions.get(t)
+    }
+
+    /// Transition `t` for `t` in `0..LEN`.
+    pub fn transition(&self, t: usize) -> Option<Transition<'_, T, S, A>> {
+        Some(Transition {
+            s: self.state(t)?,
+            a: self.actions.get(t)?,
+            r: *self.rewards.get(t)?,
+            s_next: self.next_obs.get(t)?,
+            done: t + 1 == LEN,
+        })
+    }
+
+    /// `r_{LEN−1}`, the reward of the last transition (the only non-zero one when rewards
+    /// are sparse).
+    pub fn terminal_reward(&self) -> T {
+        self.rewards.last().copied().unwrap_or(T::ZERO)
+    }
+}
+
+/// Refers to a stored episode as it was when sampled.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct EpisodeHandle {
+    slot: usize,
+    generation: u32,
+}
+
+impl EpisodeHandle {
+    /// A handle that matches no episode until a slot has been written.
+    pub const NONE: Self = Self {
+        slot: 0,
+        generation: 0,
+    };
+}
+
+/// Why the ring refused a call.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ReplayError {
+    /// [`Replay::record`] without [`Replay::begin_episode`] (or after the episode ended).
+    NotRecording,
+    /// An observation, action or reward is NaN or infinite; nothing was stored.
+    NonFinite,
+    /// Sampling from a ring with no complete episode.
+    Empty,
+    /// The ring has no slots (`CAP == 0`).
+    NoCapacity,
+}
+
+impl fmt::Display for ReplayError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::NotRecording => "no episode is being recorded",
+            Self::NonFinite => "non-finite value refused",
+            Self::Empty => "no complete episode to sample",
+            Self::NoCapacity => "replay ring has zero capacity",
+        })
+    }
+}
+
+impl core::error::Error for ReplayError {}
+
+/// Ring of `CAP` episodes of `LEN` steps.
+#[derive(Clone, Debug)]
+pub struct Replay<T, const S: usize, const A: usize, const LEN: usize, const CAP: usize> {
+    slots: [Episode<T, S, A, LEN>; CAP],
+    generation: [u32; CAP],
+    /// Slot the next episode is (or is being) written to.
+    head: usize,
+    /// Complete episodes stored.
+    len: usize,
+    /// Steps recorded into slot `head`, when an episode is being recorded.
+    recording: Option<usize>,
+    completed: u64,
+}
+
+fn all_finite<T: Float>(xs: &[T]) -> bool {
+    xs.iter().all(|x| x.is_finite())
+}
+
+/// Uniform integer in `0..n` (`n > 0`), Lemire's multiply-shift with rejection.
+pub(crate) fn below<R: Rng + ?Sized>(rng: &mut R, n: u64) -> u64 {
+    if n == 0 {
+        return 0;
+    }
+    let threshold = n.wrapping_neg() % n;
+    loop {
+        let m = (rng.next_u64() as u128) * (n as u128);
+        if (m as u64) >= threshold {
+            return (m >> 64) as u64;
+        }
+    }
+}
+
+impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usize>
+    Replay<T, S, A, LEN, CAP>
+{
+    /// An empty ring.
+    pub const fn new() -> Self {
+        Self {
+            slots: [const { Episode::zeroed() }; CAP],
+            generation: [0; CAP],
+            head: 0,
+            len: 0,
+            recording: None,
+            completed: 0,
+        }
+    }
+
+    /// Empties the ring in place (no large temporary on the stack).
+    pub fn clear(&mut self) {
+        for g in self.generation.iter_mut() {
+            *g = g.wrapping_add(1);
+        }
+        self.head = 0;
+        self.len = 0;
+        self.recording = None;
+    }
+
+    /// Capacity in episodes.
+    pub const fn capacity(&self) -> usize {
+        CAP
+    }
+
+    /// Complete episodes stored.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when no complete episode is stored.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// True while an episode is being recorded.
+    pub fn is_recording(&self) -> bool {
+        self.recording.is_some()
+    }
+
+    /// Episodes completed since creation (including overwritten ones).
+    pub fn completed(&self) -> u64 {
+        self.completed
+    }
+
+    fn slot_of(&self, i: usize) -> usize {
+        // Complete episodes occupy the `len` slots just before `head` (oldest first).
+        (self.head + CAP - self.len + i) % CAP
+    }
+
+    /// Complete episode `i`, 0 being the oldest.
+    pub fn get(&self, i: usize) -> Option<&Episode<T, S, A, LEN>> {
+        if i >= self.len {
+            return None;
+        }
+        self.slots.get(self.slot_of(i))
+    }
+
+    /// Starts recording an episode at observation `s_0`, evicting the oldest episode if the
+    /// ring is full. A partially recorded episode is discarded.
+    pub fn begin_episode(&mut self, s0: &[T; S]) -> Result<(), ReplayError> {
+        if CAP == 0 {
+            return Err(ReplayError::NoCapacity);
+        }
+        if !all_finite(s0) {
+            return Err(ReplayError::NonFinite);
+        }
+        if self.recording.is_none() && self.len == CAP {
+            self.len -= 1; // the oldest lives in `head`
+        }
+        let head = self.head;
+        if let Some(g) = self.generation.get_mut(head) {
+            *g = g.wrapping_add(1);
+        }
+        if let Some(ep) = self.slots.get_mut(head) {
+            ep.first_obs = *s0;
+        }
+        self.recording = Some(0);
+        Ok(())
+    }
+
+    /// Records step `(a_t, r_t, s_{t+1})` of the episode being recorded. Returns true when
+    /// this completed the episode (it is then sampleable).
+    pub fn record(&mut self, a: &[T; A], r: T, s_next: &[T; S]) -> Result<bool, ReplayError> {
+        let t = self.recording.ok_or(ReplayError::NotRecording)?;
+        if !all_finite(a) || !r.is_finite() || !all_finite(s_next) {
+            return Err(ReplayError::NonFinite);
+        }
+        let ep = self
+            .slots
+            .get_mut(self.head)
+            .ok_or(ReplayError::NoCapacity)?;
+        if let (Some(aa), Some(rr), Some(ss)) = (
+            ep.actions.get_mut(t),
+            ep.rewards.get_mut(t),
+            ep.next_obs.get_mut(t),
+        ) {
+            *aa = *a;
+            *rr = r;
+            *ss = *s_next;
+        }
+        if t + 1 >= LEN {
+            self.recording = None;
+            self.head = (self.head + 1) % CAP;
+            self.len = (self.len + 1).min(CAP);
+            self.completed = self.completed.wrapping_add(1);
+            Ok(true)
+        } else {
+            self.recording = Some(t + 1);
+            Ok(false)
+        }
+    }
+
+    /// Stores a whole episode (begin + `LEN` records).
+    pub fn push_episode(&mut self, ep: &Episode<T, S, A, LEN>) -> Result<(), ReplayError> {
+        let finite = all_finite(&ep.first_obs)
+            && all_finite(ep.next_obs.as_flattened())
+            && all_finite(ep.actions.as_flattened())
+            && all_finite(&ep.rewards);
+        if !finite {
+            return Err(ReplayError::NonFinite);
+        }
+        self.begin_episode(&ep.first_obs)?;
+        for t in 0..LEN {
+            self.record(&ep.actions[t], ep.rewards[t], &ep.next_obs[t])?;
+        }
+        Ok(())
+    }
+
+    /// One complete episode, uniformly.
+    pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> Result<EpisodeHandle, ReplayError> {
+        if self.len == 0 {
+            return Err(ReplayError::Empty);
+        }
+        let slot = self.slot_of(below(rng, self.len as u64) as usize);
+        Ok(EpisodeHandle {
+            slot,
+            generation: self.generation.get(slot).copied().unwrap_or(0),
+        })
+    }
+
+    /// A minibatch of episodes, uniformly and independently (with replacement, as the
+    /// reference's `randint` does).
+    pub fn sample_batch<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+        out: &mut [EpisodeHandle],
+    ) -> Result<(), ReplayError> {
+        for h in out.iter_mut() {
+            *h = self.sample(rng)?;
+        }
+        Ok(())
+    }
+
+    /// The episode `h` refers to, unless it has been overwritten since it was sampled.
+    pub fn episode(&self, h: EpisodeHandle) -> Option<&Episode<T, S, A, LEN>> {
+        if self.generation.get(h.slot).copied() != Some(h.generation) {
+            return None;
+        }
+        // A slot being recorded has a fresh generation, so it never matches an old handle.
+        self.slots.get(h.slot)
+    }
+}
+
+impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usize> Default
+    for Replay<T, S, A, LEN, CAP>
+{
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::SplitMix64;
+
+    type R = Replay<f32, 2, 1, 3, 4>;
+
+    fn ep(tag: f32) -> Episode<f32, 2, 1, 3> {
+        let mut e = Episode::zeroed();
+        e.first_obs = [tag, 0.0];
+        for t in 0..3 {
+            e.next_obs[t] = [tag, t as f32 + 1.0];
+            e.actions[t] = [tag + 0.5];
+            e.rewards[t] = if t == 2 { -tag } else { 0.0 };
+        }
+        e
+    }
+
+    #[test]
+    fn indexing_of_transitions() {
+        let e = ep(7.0);
+        let tr = e.transition(1).unwrap();
+        assert_eq!(tr.s, &[7.0, 1.0]);
+        assert_eq!(tr.s_next, &[7.0, 2.0]);
+        assert!(!tr.done);
+        assert!(e.transition(2).unwrap().done);
+        assert!(e.transition(3).is_none());
+        assert_eq!(e.state(3), Some(&[7.0, 3.0]));
+        assert_eq!(e.state(4), None);
+        assert_eq!(e.terminal_reward(), -7.0);
+    }
+
+    #[test]
+    fn wraps_around_overwriting_oldest() {
+        let mut r = R::new();
+        assert_eq!(r.sample(&mut SplitMix64::new(0)), Err(ReplayError::Empty));
+        for k in 0..6 {
+            r.push_episode(&ep(k as f32)).unwrap();
+            assert_eq!(r.len(), (k + 1).min(4));
+        }
+        // Oldest first: episodes 2, 3, 4, 5 survive.
+        let tags: [f32; 4] = core::array::from_fn(|i| r.get(i).unwrap().first_obs[0]);
+        assert_eq!(tags, [2.0, 3.0, 4.0, 5.0]);
+        assert!(r.get(4).is_none());
+        assert_eq!(r.completed(), 6);
+    }
+
+    #[test]
+    fn recording_evicts_and_invalidates_handles() {
+        let mut r = R::new();
+        for k in 0..4 {
+            r.push_episode(&ep(k as f32)).unwrap();
+        }
+        // Find a handle to the oldest episode (tag 0).
+        let mut rng = SplitMix64::new(5);
+        let h = loop {
+            let h = r.sample(&mut rng).unwrap();
+            if r.episode(h).unwrap().first_obs[0] == 0.0 {
+                break h;
+            }
+        };
+        r.begin_episode(&[9.0, 0.0]).unwrap();
+        assert_eq!(r.len(), 3, "oldest is evicted as soon as recording starts");
+        assert!(r.episode(h).is_none(), "stale handle detected");
+        // The slot being recorded is never sampled.
+        for _ in 0..200 {
+            let e = r.episode(r.sample(&mut rng).unwrap()).unwrap();
+            assert_ne!(e.first_obs[0], 9.0);
+        }
+        assert_eq!(r.record(&[1.0], 0.0, &[9.0, 1.0]), Ok(false));
+        assert_eq!(
+            r.record(&[f32::NAN], 0.0, &[9.0, 1.0]),
+            Err(ReplayError::NonFinite)
+        );
+        assert_eq!(r.record(&[1.0], 0.0, &[9.0, 2.0]), Ok(false));
+        assert_eq!(r.record(&[1.0], -1.0, &[9.0, 3.0]), Ok(true));
+        assert_eq!(
+            r.record(&[1.0], 0.0, &[9.0, 3.0]),
+            Err(ReplayError::NotRecording)
+        );
+        assert_eq!(r.get(3).unwrap().first_obs[0], 9.0);
+        assert_eq!(r.get(3).unwrap().terminal_reward(), -1.0);
+    }
+
+    #[test]
+    fn sampling_is_uniform() {
+        let mut r = R::new();
+        for k in 0..7 {
+            r.push_episode(&ep(k as f32)).unwrap();
+        }
+        let mut rng = SplitMix64::new(11);
+        let mut counts = [0u32; 7];
+        let n = 40_000;
+        let mut batch = [EpisodeHandle::default(); 8];
+        for _ in 0..n / 8 {
+            r.sample_batch(&mut rng, &mut batch).unwrap();
+            for h in batch {
+                counts[r.episode(h).unwrap().first_obs[0] as usize] += 1;
+            }
+        }
+        assert_eq!(&counts[..3], &[0, 0, 0]);
+        // 10,000 expected each; binomial sd ≈ 87, allow 5 sd.
+        for c in &counts[3..] {
+            assert!((*c as i64 - 10_000).abs() < 435, "{counts:?}");
+        }
+    }
+}

@@ -1,0 +1,222 @@
+//! The CFlowNet action sampler: at state `s`, draw `M` actions uniformly from the action
+//! box, score each by `F(s, a)`, and return one with probability ∝ F (exploration) or the
+//! best one (evaluation).
+//!
+//! The draw is streamed, so `M` costs time and never memory: the state part of the first
+//! layer is computed once, each candidate is scored and then either kept or dropped at once.
+//! Sampling ∝ F uses single-item weighted reservoir sampling: after `i` candidates with
+//! running total `W_i`, candidate `i` replaces the kept one with probability `F_i / W_i`,
+//! which leaves candidate `j` kept with probability exactly `F_j / W_M`.
+//!
+//! Candidate actions and the keep/drop decisions come from two separate streams
+//! ([`select_action_split`]), so a test can hold the candidate set fixed and check the
+//! choice frequencies exactly; [`select_action`] forks both from one generator.
+
+use crate::math::Float;
+use crate::nn::{FlowNet, FlowTrace, unit};
+use crate::rng::SplitMix64;
+use core::fmt;
+use rand_core::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Exploration or evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum SampleMode {
+    /// Sample a candidate with probability ∝ F (training, adaptation).
+    #[default]
+    Proportional,
+    /// The candidate with the largest F (evaluation).
+    Argmax,
+}
+
+/// A box `[lo, hi]` per action component.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActionBox<T, const A: usize> {
+    /// Lower bounds.
+    pub lo: [T; A],
+    /// Upper bounds.
+    pub hi: [T; A],
+}
+
+impl<T: Float, const A: usize> ActionBox<T, A> {
+    /// The same interval `[lo, hi]` for every component (Reacher: `[−1, 1]`).
+    pub fn uniform(lo: T, hi: T) -> Self {
+        Self {
+            lo: [lo; A],
+            hi: [hi; A],
+        }
+    }
+
+    /// True when every bound is finite and `lo ≤ hi`.
+    pub fn is_valid(&self) -> bool {
+        self.lo
+            .iter()
+            .zip(&self.hi)
+            .all(|(l, h)| l.is_finite() && h.is_finite() && l <= h)
+    }
+
+    /// A uniform draw from the box.
+    #[inline]
+    pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R, out: &mut [T; A]) {
+        for ((o, l), h) in out.iter_mut().zip(&self.lo).zip(&self.hi) {
+            *o = *l + (*h - *l) * unit::<T, R>(rng);
+        }
+    }
+}
+
+/// What [`select_action`] chose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Selection<T, const A: usize> {
+    /// The action.
+    pub action: [T; A],
+    /// Its flow `F(s, a)`.
+    pub flow: T,
+    /// Position of the chosen candidate in the draw (0-based).
+    pub index: u32,
+    /// `Σ F` over all candidates (the sampler's normaliser).
+    pub total_flow: T,
+}
+
+/// Why a selection was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum SamplerError {
+    /// `M = 0`.
+    NoCandidates,
+    /// The state holds a NaN or an infinity.
+    NonFiniteState,
+    /// The action box has a non-finite bound or `lo > hi`.
+    InvalidActionBox,
+    /// The network produced a NaN or infinite flow (its weights are broken).
+    NonFiniteFlow,
+}
+
+impl fmt::Display for SamplerError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::NoCandidates => "need at least one candidate action",
+            Self::NonFiniteState => "state is not finite",
+            Self::InvalidActionBox => "action box is invalid",
+            Self::NonFiniteFlow => "flow network produced a non-finite flow",
+        })
+    }
+}
+
+impl core::error::Error for SamplerError {}
+
+/// Scratch of one selection (the state part and one candidate's activations). Owned by the
+/// caller so its size is visible in the memory budget and large-`H` hosts can box it.
+#[derive(Clone, Debug)]
+pub struct SamplerScratch<T, const A: usize, const H: usize> {
+    state_part: [T; H],
+    trace: FlowTrace<T, H>,
+    candidate: [T; A],
+}
+
+impl<T: Float, const A: usize, const H: usize> SamplerScratch<T, A, H> {
+    /// Zeroed scratch.
+    pub const fn new() -> Self {
+        Self {
+            state_part: [T::ZERO; H],
+            trace: FlowTrace::new(),
+            candidate: [T::ZERO; A],
+        }
+    }
+}
+
+impl<T: Float, const A: usize, const H: usize> Default for SamplerScratch<T, A, H> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// FLOPs of one selection over `m` candidates: the state part once, then per candidate the
+/// network from the state part and 2 for the running sum and keep test.
+pub const fn select_flop<const S: usize, const A: usize, const H: usize>(m: u32) -> u64 {
+    FlowNet::<f32, S, A, H>::STATE_FLOP + m as u64 * (FlowNet::<f32, S, A, H>::CANDIDATE_FLOP + 2)
+}
+
+/// Chooses an action at `state` from `m` uniform candidates (see the module docs).
+/// Deterministic in `rng`.
+pub fn select_action<T: Float, R: Rng + ?Sized, const S: usize, const A: usize, const H: usize>(
+    net: &FlowNet<T, S, A, H>,
+    scratch: &mut SamplerScratch<T, A, H>,
+    state: &[T; S],
+    actions: &ActionBox<T, A>,
+    m: u32,
+    mode: SampleMode,
+    rng: &mut R,
+) -> Result<Selection<T, A>, SamplerError> {
+    let base = SplitMix64::new(rng.next_u64());
+    select_action_split(
+        net,
+        scratch,
+        state,
+        actions,
+        m,
+        mode,
+        &mut base.fork(0),
+        &mut base.fork(1),
+    )
+}
+
+/// [`select_action`] with the candidate stream and the choice stream given separately.
+#[allow(clippy::too_many_arguments)]
+pub fn select_action_split<
+    T: Float,
+    R1: Rng + ?Sized,
+    R2: Rng + ?Sized,
+    const S: usize,
+    const A: usize,
+    const H: usize,
+>(
+    net: &FlowNet<T, S, A, H>,
+    scratch: &mut SamplerScratch<T, A, H>,
+    state: &[T; S],
+    actions: &ActionBox<T, A>,
+    m: u32,
+    mode: SampleMode,
+    candidates: &mut R1,
+    choice: &mut R2,
+) -> Result<Selection<T, A>, SamplerError> {
+    if m == 0 {
+        return Err(SamplerError::NoCandidates);
+    }
+    if !state.iter().all(|x| x.is_finite()) {
+        return Err(SamplerError::NonFiniteState);
+    }
+    if !actions.is_valid() {
+        return Err(SamplerError::InvalidActionBox);
+    }
+    net.state_part(state, &mut scratch.state_part);
+    let mut best = Selection {
+        action: [T::ZERO; A],
+        flow: T::ZERO,
+        index: 0,
+        total_flow: T::ZERO,
+    };
+    for i in 0..m {
+        actions.draw(candidates, &mut scratch.candidate);
+        let f = net.forward_from_state_part(
+            &scratch.state_part,
+            &scratch.candidate,
+            &mut scratch.trace,
+        );
+        if !f.is_finite() {
+            return Err(SamplerError::NonFiniteFlow);
+        }
+        best.total_flow += f;
+        let keep = match mode {
+            // The first candidate is always kept, so an all-zero flow still returns one.
+            SampleMode::Proportional => i == 0 || unit::<T, R2>(choice) * best.total_flow < f,
+            SampleMode::Argmax => i == 0 || f > best.flow,
+        };
+        if keep {
+            best.action = scratch.candidate;
+            best.flow = f;
+            best.index = i;
+        }
+    }
+    Ok(best)
+}
