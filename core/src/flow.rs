@@ -327,6 +327,12 @@ impl<
         &self.retrieval_grad
     }
 
+    /// Flow-matching loss and retrieval MSE of the current (or last) step, in the network
+    /// scalar (the `f32` values in [`StepStats`] are rounded; gradient tests need these).
+    pub fn losses(&self) -> (T, T) {
+        (self.flow_loss, self.retrieval_loss)
+    }
+
     /// True while a step is in progress.
     pub fn in_progress(&self) -> bool {
         self.phase != Phase::Idle

@@ -61,6 +61,23 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum BenchCmd {
+    /// The no_std core at the device configuration: one action selection and one
+    /// fine-tuning step (one thread), with FLOP counts and the rate they imply.
+    Core {
+        /// Print the JSON object (keys `select_us`, `finetune_step_ms`, `select_flop`,
+        /// `finetune_flop`, ...) instead of a summary.
+        #[arg(long)]
+        json: bool,
+        /// Candidate actions per selection.
+        #[arg(long, default_value_t = faultflow_core::device::SELECT_CANDIDATES)]
+        candidates: u32,
+        /// Repeats; the median and minimum are reported.
+        #[arg(long, default_value_t = 15)]
+        repeats: usize,
+        /// Seed of the random weights and episodes.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Env steps per second of the simulator (one thread), vs gymnasium + MuJoCo.
     Sim {
         /// Print a JSON object (key `env_steps_per_s`) instead of a table.
@@ -136,6 +153,39 @@ fn run(cli: Cli) -> Result<ExitCode> {
             })
         }
         Cmd::Bench { what } => match what {
+            BenchCmd::Core {
+                json,
+                candidates,
+                repeats,
+                seed,
+            } => {
+                let r =
+                    faultflow_host::bench::core::run(&faultflow_host::bench::core::CoreBench {
+                        candidates,
+                        repeats,
+                        seed,
+                    })?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&r)?);
+                } else {
+                    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+                    println!(
+                        "select ({} candidates): {:.1} us median, {:.1} us best, {:.2} GFLOP/s",
+                        candidates,
+                        f("select_us"),
+                        f("select_us_best"),
+                        f("select_gflop_per_s")
+                    );
+                    println!(
+                        "fine-tuning step: {:.2} ms median, {:.2} ms best, {:.2} GFLOP/s ({:.1} MFLOP)",
+                        f("finetune_step_ms"),
+                        f("finetune_step_ms_best"),
+                        f("finetune_gflop_per_s"),
+                        f("finetune_flop") / 1e6
+                    );
+                }
+                Ok(ExitCode::SUCCESS)
+            }
             BenchCmd::Sim {
                 json,
                 steps,
