@@ -161,6 +161,11 @@ impl<R: Real> ReacherEnv<R> {
         self.since_onset
     }
 
+    /// Sets the step count since the faults' onset (to resume a saved run mid-ramp).
+    pub fn set_steps_since_onset(&mut self, steps: u64) {
+        self.since_onset = steps;
+    }
+
     /// Replaces the faults from now on (onset now); the episode continues.
     pub fn inject(&mut self, faults: FaultSpec) -> Result<(), EnvError> {
         let model = ReacherModel::new(&faults.params_at(&self.cfg.base, 0))?;

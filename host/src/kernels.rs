@@ -75,6 +75,83 @@ pub fn dense_forward(x: &[f32], w: &[f32], bias: &[f32], inp: usize, out: usize,
     sgemm(batch, inp, out, x, (inp, 1), w, (1, inp), 1.0, y, (out, 1));
 }
 
+/// `y[b][o] += Σ_i x[b][i]·w[o][i]`: a product without bias, accumulated into `y` (the
+/// second half of a split first layer).
+pub fn dense_accumulate(x: &[f32], w: &[f32], inp: usize, out: usize, y: &mut [f32]) {
+    let batch = x.len() / inp;
+    assert_eq!(x.len(), batch * inp);
+    assert_eq!(w.len(), out * inp);
+    assert_eq!(y.len(), batch * out);
+    sgemm(batch, inp, out, x, (inp, 1), w, (1, inp), 1.0, y, (out, 1));
+}
+
+/// [`dense_accumulate`] for a narrow input (`inp` of a few columns, e.g. the action part of
+/// a split first layer), where packing for a GEMM would cost more than the product: one axpy
+/// over the output row per input column.
+pub fn narrow_accumulate(x: &[f32], w: &[f32], inp: usize, out: usize, y: &mut [f32]) {
+    assert_eq!(w.len(), out * inp);
+    assert_eq!(x.len() / inp.max(1), y.len() / out.max(1));
+    // Wᵀ, so each input column's weights are contiguous over the outputs.
+    let mut wt = vec![0.0f32; inp * out];
+    for o in 0..out {
+        for i in 0..inp {
+            wt[i * out + o] = w[o * inp + i];
+        }
+    }
+    for (xr, yr) in x.chunks_exact(inp).zip(y.chunks_exact_mut(out)) {
+        for (xi, wrow) in xr.iter().zip(wt.chunks_exact(out)) {
+            for (yo, wo) in yr.iter_mut().zip(wrow) {
+                *yo += xi * wo;
+            }
+        }
+    }
+}
+
+/// Weight gradient of [`narrow_accumulate`]: `dw[o][i] += Σ_b dy[b][o]·x[b][i]`.
+pub fn narrow_backward(x: &[f32], dy: &[f32], inp: usize, out: usize, dw: &mut [f32]) {
+    assert_eq!(dw.len(), out * inp);
+    let mut acc = vec![0.0f32; inp * out];
+    for (xr, dr) in x.chunks_exact(inp).zip(dy.chunks_exact(out)) {
+        for (xi, arow) in xr.iter().zip(acc.chunks_exact_mut(out)) {
+            for (a, d) in arow.iter_mut().zip(dr) {
+                *a += xi * d;
+            }
+        }
+    }
+    for o in 0..out {
+        for i in 0..inp {
+            dw[o * inp + i] += acc[i * out + o];
+        }
+    }
+}
+
+/// A single-output layer: `y[b] = bias + x[b]·w` (a GEMM with one column is a poor fit).
+pub fn dense_forward_1(x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
+    let inp = w.len();
+    for (xr, yo) in x.chunks_exact(inp).zip(y.iter_mut()) {
+        *yo = bias + xr.iter().zip(w).map(|(a, b)| a * b).sum::<f32>();
+    }
+}
+
+/// Gradients of [`dense_forward_1`]: `dw += Σ_b dy[b]·x[b]`, `db += Σ dy`, `dx[b] = dy[b]·w`.
+pub fn dense_backward_1(
+    x: &[f32],
+    dy: &[f32],
+    w: &[f32],
+    dx: &mut [f32],
+    dw: &mut [f32],
+    db: &mut f32,
+) {
+    let inp = w.len();
+    for ((xr, d), dxr) in x.chunks_exact(inp).zip(dy).zip(dx.chunks_exact_mut(inp)) {
+        *db += d;
+        for ((g, xi), (dxi, wi)) in dw.iter_mut().zip(xr).zip(dxr.iter_mut().zip(w)) {
+            *g += d * xi;
+            *dxi = d * wi;
+        }
+    }
+}
+
 /// Gradients of [`dense_forward`]: accumulates `dw += dyᵀ·x`, `db += Σ_b dy`, and writes
 /// `dx = dy·w` when asked (the first layer of a network needs no input gradient).
 #[allow(clippy::too_many_arguments)]
@@ -194,6 +271,42 @@ mod tests {
                 assert!((db[o] as f64 - want).abs() < tol(want));
             }
         }
+    }
+
+    #[test]
+    fn narrow_and_single_output_match_gemm_path() {
+        let mut g = SplitMix64::new(9);
+        let (b, inp, out) = (37, 2, 24);
+        let x = rand_vec(&mut g, b * inp);
+        let w = rand_vec(&mut g, out * inp);
+        let mut y1 = rand_vec(&mut g, b * out);
+        let mut y2 = y1.clone();
+        dense_accumulate(&x, &w, inp, out, &mut y1);
+        narrow_accumulate(&x, &w, inp, out, &mut y2);
+        assert!(y1.iter().zip(&y2).all(|(a, b)| (a - b).abs() < 1e-5));
+        let dy = rand_vec(&mut g, b * out);
+        let (mut dw1, mut dw2) = (vec![0.0; out * inp], vec![0.0; out * inp]);
+        let mut db = vec![0.0; out];
+        dense_backward(&x, &dy, &w, inp, out, None, &mut dw1, &mut db);
+        narrow_backward(&x, &dy, inp, out, &mut dw2);
+        assert!(dw1.iter().zip(&dw2).all(|(a, b)| (a - b).abs() < 1e-4));
+
+        let (inp, out) = (24, 1);
+        let x = rand_vec(&mut g, b * inp);
+        let w = rand_vec(&mut g, inp);
+        let (mut z1, mut z2) = (vec![0.0; b], vec![0.0; b]);
+        dense_forward(&x, &w, &[0.3], inp, out, &mut z1);
+        dense_forward_1(&x, &w, 0.3, &mut z2);
+        assert!(z1.iter().zip(&z2).all(|(a, b)| (a - b).abs() < 1e-5));
+        let dz = rand_vec(&mut g, b);
+        let (mut dx1, mut dx2) = (vec![0.0; b * inp], vec![0.0; b * inp]);
+        let (mut dw1, mut dw2) = (vec![0.0; inp], vec![0.0; inp]);
+        let (mut db1, mut db2) = (vec![0.0; 1], 0.0f32);
+        dense_backward(&x, &dz, &w, inp, out, Some(&mut dx1), &mut dw1, &mut db1);
+        dense_backward_1(&x, &dz, &w, &mut dx2, &mut dw2, &mut db2);
+        assert!(dx1.iter().zip(&dx2).all(|(a, b)| (a - b).abs() < 1e-5));
+        assert!(dw1.iter().zip(&dw2).all(|(a, b)| (a - b).abs() < 1e-4));
+        assert!((db1[0] - db2).abs() < 1e-4);
     }
 
     #[test]

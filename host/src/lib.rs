@@ -7,6 +7,7 @@
 
 pub mod atomic;
 pub mod bench;
+pub mod cfn;
 pub mod env;
 pub mod eval;
 pub mod kernels;

@@ -49,6 +49,79 @@ enum Cmd {
         #[command(subcommand)]
         what: BenchCmd,
     },
+    /// Stage 1: train an agent on an env (default the healthy arm).
+    ///
+    /// Writes a run folder: config.json (every hyperparameter), evals.csv (greedy dense
+    /// return every --eval-every env steps), checkpoint.bin (atomic; --resume continues
+    /// bit-identically) and model.ffpb (the core's model blob).
+    Train {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        cfn: faultflow_host::cfn::cli::CfnArgs,
+    },
+    /// Stage 3: continue a Stage 1 run on a faulty arm.
+    Adapt {
+        /// The Stage 1 run folder.
+        #[arg(long, value_name = "RUN")]
+        from: PathBuf,
+        /// What to take over: network parameters, parameters and the replay contents, or
+        /// nothing (train from scratch, for reference).
+        #[arg(long, value_enum, default_value = "params+buffer")]
+        transfer: faultflow_host::cfn::train::Transfer,
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        cfn: faultflow_host::cfn::cli::CfnArgs,
+    },
+    /// Evaluate a model blob: greedy dense return with a 95% confidence interval.
+    Eval {
+        /// Model blob (model.ffpb of a run, or from `faultflow export`).
+        #[arg(long)]
+        model: PathBuf,
+        /// Env name (see below).
+        #[arg(long, default_value = "normal")]
+        env: String,
+        /// Episodes.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Seed of the evaluation episodes.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the model blob of a run's latest checkpoint.
+    Export {
+        /// Run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Pre-train a retrieval network G(s', a) -> s on random-action transitions.
+    PretrainRetrieval {
+        /// Env name.
+        #[arg(long, default_value = "normal")]
+        env: String,
+        /// Random env steps.
+        #[arg(long, default_value_t = 100_000)]
+        steps: u64,
+        /// Hidden width (16, 32, 64, 128, 256).
+        #[arg(long, default_value_t = 32)]
+        hidden: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = 3e-4)]
+        lr: f32,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Show the arm parameters an env name resolves to (JSON).
     Env {
         /// Env name, e.g. `rom`, `damping@0.5+actuator`, `structural~20000`.
@@ -57,6 +130,84 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         after: u64,
     },
+}
+
+/// Settings every training run shares.
+#[derive(clap::Args, Clone, Debug)]
+struct RunArgs {
+    /// Algorithm.
+    #[arg(long, default_value = "cfn", value_parser = ["cfn"])]
+    algo: String,
+    /// Env name: normal, rom, damping, actuator, structural, with severities, couplings and
+    /// ramps (see `faultflow --help`).
+    #[arg(long, default_value = "normal")]
+    env: String,
+    /// Seed of everything in the run.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Env steps to train (default: the preset's, 100,000).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Evaluate every this many env steps (default 5,000).
+    #[arg(long)]
+    eval_every: Option<u64>,
+    /// Episodes per evaluation (default 10).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Run folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out from its checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// No progress bar; print only the summary.
+    #[arg(long)]
+    quiet: bool,
+}
+
+impl RunArgs {
+    fn common(&self) -> faultflow_host::cfn::cli::Common {
+        faultflow_host::cfn::cli::Common {
+            env: self.env.clone(),
+            seed: self.seed,
+            steps: self.steps,
+            eval_every: self.eval_every,
+            eval_episodes: self.eval_episodes,
+        }
+    }
+}
+
+fn run_cfn(
+    run: &RunArgs,
+    cfn: &faultflow_host::cfn::cli::CfnArgs,
+    transfer: faultflow_host::cfn::train::Transfer,
+    from: Option<String>,
+) -> Result<ExitCode> {
+    use faultflow_host::cfn::{cli, train};
+    parse_env(&run.env)?;
+    let cfg = cli::config(&run.common(), cfn, transfer, from)?;
+    let summary = train::train(
+        &cfg,
+        &train::RunOptions {
+            out: run.out.clone(),
+            resume: run.resume,
+            quiet: run.quiet,
+            retrieval: cfn.retrieval.clone(),
+        },
+    )?;
+    if let Some(last) = summary.evals.last() {
+        println!(
+            "{}: {} env steps, {} updates, {:.1} s; last eval return {:.2} ± {:.2}, final distance {:.3} m",
+            summary.out.display(),
+            summary.env_steps,
+            summary.updates,
+            summary.wall_s,
+            last.return_mean,
+            last.return_std,
+            last.distance_mean
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(Subcommand)]
@@ -210,6 +361,87 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 Ok(ExitCode::SUCCESS)
             }
         },
+        Cmd::Train { run, cfn } => {
+            run_cfn(&run, &cfn, faultflow_host::cfn::train::Transfer::None, None)
+        }
+        Cmd::Adapt {
+            from,
+            transfer,
+            run,
+            cfn,
+        } => {
+            if !from.join("config.json").exists() {
+                bail!(
+                    "--from {}: not a run folder (no config.json)",
+                    from.display()
+                );
+            }
+            run_cfn(&run, &cfn, transfer, Some(from.display().to_string()))
+        }
+        Cmd::Eval {
+            model,
+            env,
+            episodes,
+            seed,
+            json,
+        } => {
+            parse_env(&env)?;
+            if episodes == 0 {
+                bail!("--episodes must be positive");
+            }
+            let ev = faultflow_host::cfn::train::eval_model(&model, &env, episodes, seed)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&ev)?);
+            } else {
+                println!(
+                    "{} on {env}: return {:.2} ± {:.2} (95% CI, {episodes} episodes), final distance {:.3} m",
+                    model.display(),
+                    ev.ret.mean,
+                    ev.ret.ci95,
+                    ev.distance.mean
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Export { run, out } => {
+            let n = faultflow_host::cfn::train::export(&run, &out)?;
+            println!("{}: {n} bytes", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::PretrainRetrieval {
+            env,
+            steps,
+            hidden,
+            lr,
+            seed,
+            out,
+        } => {
+            use faultflow_host::cfn::pretrain;
+            parse_env(&env)?;
+            macro_rules! go {
+                ($h:literal) => {{
+                    let p = pretrain::pretrain::<$h>(&env, steps, seed, lr)?;
+                    pretrain::save(&p, &out)?;
+                    println!(
+                        "{}: H {}, {} random steps, validation MSE {:.4e}, training MSE {:.4e}",
+                        out.display(),
+                        $h,
+                        steps,
+                        p.val_mse,
+                        p.train_mse
+                    );
+                }};
+            }
+            match hidden {
+                16 => go!(16),
+                32 => go!(32),
+                64 => go!(64),
+                128 => go!(128),
+                256 => go!(256),
+                h => bail!("--hidden must be one of 16, 32, 64, 128, 256 (got {h})"),
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Env { name, after } => {
             let spec = parse_env(&name)?;
             let p = spec.params_at(&faultflow_core::ReacherParams::HEALTHY, after);

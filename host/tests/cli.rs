@@ -131,12 +131,28 @@ fn help_explains_env_names() {
 
 #[test]
 fn bench_core_prints_the_documented_keys() {
-    let o = faultflow(&["bench", "core", "--json", "--repeats", "1", "--candidates", "32"]);
+    let o = faultflow(&[
+        "bench",
+        "core",
+        "--json",
+        "--repeats",
+        "1",
+        "--candidates",
+        "32",
+    ]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
-    for k in ["select_us", "finetune_step_ms", "select_flop", "finetune_flop"] {
-        assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k} missing in {out}");
+    for k in [
+        "select_us",
+        "finetune_step_ms",
+        "select_flop",
+        "finetune_flop",
+    ] {
+        assert!(
+            v[k].as_f64().is_some_and(|x| x > 0.0),
+            "{k} missing in {out}"
+        );
     }
     let o = faultflow(&["bench", "core", "--candidates", "0"]);
     let (_, err) = text(&o);

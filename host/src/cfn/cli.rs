@@ -1,0 +1,149 @@
+//! Command-line flags of the CFlowNet runs. Every hyperparameter is a flag; unset flags take
+//! the preset's value, and the resolved values are written to the run's `config.json`.
+
+use super::step::TerminalReward;
+use super::train::{CfnConfig, Transfer, parse_terminal};
+use anyhow::Result;
+
+/// CFlowNet hyperparameters (`faultflow train --algo cfn`, `faultflow adapt`).
+#[derive(Clone, Debug, Default, clap::Args)]
+#[command(next_help_heading = "CFlowNet options (defaults from --preset)")]
+pub struct CfnArgs {
+    /// Preset: `device` (H 32, K 15, M 256, 16 episodes per batch; trains in minutes) or
+    /// `paper` (the study's: H 256, K 99, M 10,000, 128 episodes per batch, 2,000-episode
+    /// buffer, lr 3e-4 / 3e-5, update every 7 steps, 150 warm-up episodes).
+    #[arg(long, default_value = "device")]
+    pub preset: String,
+    /// Hidden width of both networks (16, 32, 64, 128, 256).
+    #[arg(long)]
+    pub hidden: Option<usize>,
+    /// K: uniform actions per state in the flow-matching loss (λ = K + 1).
+    #[arg(long)]
+    pub flow_actions: Option<usize>,
+    /// M: candidate actions per selection while training (sampled ∝ F).
+    #[arg(long)]
+    pub explore_candidates: Option<u32>,
+    /// M: candidate actions per selection in evaluation (argmax).
+    #[arg(long)]
+    pub eval_candidates: Option<u32>,
+    /// Episodes per flow-matching minibatch.
+    #[arg(long)]
+    pub batch_episodes: Option<usize>,
+    /// Replay capacity in episodes.
+    #[arg(long)]
+    pub buffer_episodes: Option<usize>,
+    /// One update every this many env steps.
+    #[arg(long)]
+    pub update_every: Option<usize>,
+    /// Episodes before the first update.
+    #[arg(long)]
+    pub warmup_episodes: Option<usize>,
+    /// Fine-tune the retrieval network on every N-th episode's updates.
+    #[arg(long)]
+    pub retrieval_every: Option<usize>,
+    /// Adam learning rate of the flow network.
+    #[arg(long)]
+    pub flow_lr: Option<f32>,
+    /// Adam learning rate of the retrieval network.
+    #[arg(long)]
+    pub retrieval_lr: Option<f32>,
+    /// Clip the flow network's gradient to this global norm.
+    #[arg(long)]
+    pub clip_norm: Option<f32>,
+    /// Random env steps of retrieval pre-training before Stage 1 (0: none).
+    #[arg(long)]
+    pub pretrain_steps: Option<u64>,
+    /// A retrieval network from `faultflow pretrain-retrieval` (skips pre-training).
+    #[arg(long, value_name = "FILE")]
+    pub retrieval: Option<std::path::PathBuf>,
+    /// Terminal reward: `linear` (R = 1 + reward_dist, the reference) or `exp:BETA`
+    /// (R = exp(BETA·reward_dist)).
+    #[arg(long, value_name = "linear|exp:BETA")]
+    pub terminal_reward: Option<String>,
+    /// Extension: weight of the intermediate (dense) rewards in the flow (0 = the reference).
+    /// See `faultflow_host::cfn::step`.
+    #[arg(long)]
+    pub step_beta: Option<f32>,
+    /// Extension: scale Z of the terminal target ln(1 + λ·Z·R) (1 = the reference).
+    #[arg(long)]
+    pub flow_scale: Option<f32>,
+    /// Checkpoint every this many episodes.
+    #[arg(long)]
+    pub checkpoint_episodes: Option<u64>,
+}
+
+/// Run settings every algorithm shares.
+#[derive(Clone, Debug)]
+pub struct Common {
+    /// Env name (fault spec).
+    pub env: String,
+    /// Seed.
+    pub seed: u64,
+    /// Env steps (None: preset default).
+    pub steps: Option<u64>,
+    /// Evaluate every this many steps (None: preset default).
+    pub eval_every: Option<u64>,
+    /// Episodes per evaluation (None: preset default).
+    pub eval_episodes: Option<usize>,
+}
+
+/// Resolves flags over the preset.
+pub fn config(
+    common: &Common,
+    a: &CfnArgs,
+    transfer: Transfer,
+    from: Option<String>,
+) -> Result<CfnConfig> {
+    let mut c = CfnConfig::preset(&a.preset)?;
+    c.env = common.env.clone();
+    c.seed = common.seed;
+    macro_rules! set {
+        ($($field:ident).+ = $v:expr) => {
+            if let Some(v) = $v {
+                c.$($field).+ = v;
+            }
+        };
+    }
+    set!(steps = common.steps);
+    set!(eval_every = common.eval_every);
+    set!(eval_episodes = common.eval_episodes);
+    set!(hidden = a.hidden);
+    set!(step.flow_actions = a.flow_actions);
+    set!(explore_candidates = a.explore_candidates);
+    set!(eval_candidates = a.eval_candidates);
+    set!(batch_episodes = a.batch_episodes);
+    set!(buffer_episodes = a.buffer_episodes);
+    set!(update_every = a.update_every);
+    set!(warmup_episodes = a.warmup_episodes);
+    set!(retrieval_every = a.retrieval_every);
+    set!(step.flow_adam.lr = a.flow_lr);
+    set!(step.retrieval_adam.lr = a.retrieval_lr);
+    set!(pretrain_steps = a.pretrain_steps);
+    set!(step.step_beta = a.step_beta);
+    set!(step.flow_scale = a.flow_scale);
+    set!(checkpoint_episodes = a.checkpoint_episodes);
+    if a.clip_norm.is_some() {
+        c.step.flow_adam.clip_norm = a.clip_norm;
+    }
+    if let Some(t) = &a.terminal_reward {
+        c.step.terminal = parse_terminal(t)?;
+    }
+    if let TerminalReward::Exp { .. } = c.step.terminal {
+        // R = exp(β·r) needs no shift.
+        c.step.reward_shift = 0.0;
+    }
+    c.transfer = transfer;
+    c.from = from;
+    if c.from.is_some() && transfer != Transfer::None {
+        c.pretrain_steps = 0;
+        // Stage 3 starts updating as soon as a minibatch can be drawn.
+        if a.warmup_episodes.is_none() {
+            c.warmup_episodes = match transfer {
+                Transfer::ParamsBuffer => 0,
+                Transfer::Params => 1,
+                Transfer::None => c.warmup_episodes,
+            };
+        }
+    }
+    Ok(c)
+}

@@ -1,0 +1,9 @@
+//! CFlowNets on the host: the batched flow-matching step and sampler (fast paths beside the
+//! core's per-sample code), retrieval pre-training, the training loop with transfer,
+//! evaluation and export.
+
+pub mod cli;
+pub mod pretrain;
+pub mod select;
+pub mod step;
+pub mod train;

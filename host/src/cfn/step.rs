@@ -1,0 +1,696 @@
+//! The flow-matching step, batched for the host: the same loss, the same random draws and
+//! the same weights (`faultflow_core`'s network types) as the core's per-sample
+//! [`FineTuner`](faultflow_core::flow::FineTuner), with every layer run as one GEMM over all
+//! the state-action pairs of a chunk of episodes.
+//!
+//! Differences from the core path are in *how*, not *what*: activations are stored instead
+//! of recomputed (the host has memory), the minibatch is given as episodes instead of a
+//! ring, and two optional, documented extensions of the loss exist (both off by default,
+//! where the loss is exactly the reference's):
+//!
+//! - `terminal = exp(β)`: terminal reward `R = exp(β·r_last)` instead of `1 + r_last`, a
+//!   sharper target (peers.md tried β = 10, 30);
+//! - `step_beta = β_s > 0`: forward-looking intermediate rewards. Each inflow term of `s'` is
+//!   weighted by `exp(−β_s·r(p, a))`, `r` the dense reward of the transition `(p, a) → s'`
+//!   (`−‖fingertip − target‖(p) − ‖a‖²`, read from the Reacher observation layout). At a fixed
+//!   point `F(s, a) = e^{β_s r(s,a)} · mean F(s', ·)`, so `ln F` becomes a soft action value
+//!   of the dense reward (control effort included) and sampling ∝ F a soft-optimal policy —
+//!   still a flow network, with the reward entering multiplicatively along each edge as in
+//!   forward-looking GFlowNets (Pan et al., 2023).
+//! - `flow_scale = Z`: terminal target `ln(1 + λ·Z·R)`; lets flows that the step rewards
+//!   shrink stay above the `1 +` of the log.
+
+use crate::kernels::{
+    dense_backward, dense_backward_1, dense_forward, dense_forward_1, narrow_accumulate,
+    narrow_backward, relu, relu_backward,
+};
+use anyhow::{Result, bail};
+use faultflow_core::SplitMix64;
+use faultflow_core::math::Float;
+use faultflow_core::nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
+use faultflow_core::replay::Episode;
+use faultflow_core::sampler::ActionBox;
+use serde::{Deserialize, Serialize};
+
+/// How the terminal reward `R` is formed from the last stored reward `r` (`reward_dist`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TerminalReward {
+    /// `R = max(0, shift + r)` — the reference (shift 1).
+    Linear,
+    /// `R = exp(β·r)`.
+    Exp {
+        /// Sharpness.
+        beta: f32,
+    },
+}
+
+/// Hyperparameters of one step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepConfig {
+    /// `K`, uniform actions per state (λ = K + 1).
+    pub flow_actions: usize,
+    /// `shift` of [`TerminalReward::Linear`].
+    pub reward_shift: f32,
+    /// Terminal reward form.
+    pub terminal: TerminalReward,
+    /// Intermediate-reward weight `β_s` (0: the reference).
+    pub step_beta: f32,
+    /// Terminal target scale `Z` (1: the reference).
+    pub flow_scale: f32,
+    /// Adam of the flow network.
+    pub flow_adam: AdamConfig,
+    /// Adam of the retrieval network.
+    pub retrieval_adam: AdamConfig,
+    /// Update the flow network.
+    pub train_flow: bool,
+    /// Update the retrieval network.
+    pub train_retrieval: bool,
+}
+
+impl StepConfig {
+    /// The reference's loss with `K` actions and the given learning rates.
+    pub fn reference(k: usize, flow_lr: f32, retrieval_lr: f32) -> Self {
+        Self {
+            flow_actions: k,
+            reward_shift: 1.0,
+            terminal: TerminalReward::Linear,
+            step_beta: 0.0,
+            flow_scale: 1.0,
+            flow_adam: AdamConfig {
+                lr: flow_lr,
+                ..AdamConfig::DEFAULT
+            },
+            retrieval_adam: AdamConfig {
+                lr: retrieval_lr,
+                ..AdamConfig::DEFAULT
+            },
+            train_flow: true,
+            train_retrieval: true,
+        }
+    }
+
+    fn terminal_target(&self, r_last: f32) -> f32 {
+        let big_r = match self.terminal {
+            TerminalReward::Linear => (self.reward_shift + r_last).max(0.0),
+            TerminalReward::Exp { beta } => (beta * r_last).exp(),
+        };
+        ((self.flow_actions + 1) as f32 * self.flow_scale * big_r).ln_1p()
+    }
+}
+
+/// Dense reward of the transition `(p, a)` under the Reacher observation layout
+/// (fingertip − target at indices 8, 9), the v2 pre-step convention the study used.
+pub fn transition_reward(p: &[f32], a: &[f32]) -> f32 {
+    let d = if p.len() >= 10 {
+        (p[8] * p[8] + p[9] * p[9]).sqrt()
+    } else {
+        0.0
+    };
+    -d - a.iter().map(|x| x * x).sum::<f32>()
+}
+
+/// What a step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BatchStats {
+    /// Flow-matching loss before the update.
+    pub flow_loss: f64,
+    /// Of which the terminal terms.
+    pub terminal_loss: f64,
+    /// Retrieval MSE before the update.
+    pub retrieval_loss: f64,
+    /// Flow-network gradient norm.
+    pub flow_grad_norm: f32,
+    /// Retrieval-network gradient norm.
+    pub retrieval_grad_norm: f32,
+    /// Useful FLOPs (3× forward per trained pair, 1× per retrieval parent).
+    pub flop: u64,
+}
+
+/// Optimiser state and buffers of the batched step.
+pub struct BatchedTuner<const S: usize, const A: usize, const H: usize> {
+    /// Adam of the flow network.
+    pub flow_adam: Box<Adam<f32, FlowNet<f32, S, A, H>>>,
+    /// Adam of the retrieval network.
+    pub retrieval_adam: Box<Adam<f32, RetrievalNet<f32, S, A, H>>>,
+    flow_grad: Box<FlowNet<f32, S, A, H>>,
+    retrieval_grad: Box<RetrievalNet<f32, S, A, H>>,
+    w: Work,
+}
+
+/// Scratch, grown on demand and reused.
+#[derive(Default)]
+struct Work {
+    st: Vec<f32>,
+    sp: Vec<f32>,
+    ra: Vec<f32>,
+    rh1: Vec<f32>,
+    rh2: Vec<f32>,
+    rh3: Vec<f32>,
+    parents: Vec<f32>,
+    xs: Vec<f32>,
+    xa: Vec<f32>,
+    h1: Vec<f32>,
+    h2: Vec<f32>,
+    z: Vec<f32>,
+    wt: Vec<f32>,
+    dz: Vec<f32>,
+    dh1: Vec<f32>,
+    dh2: Vec<f32>,
+    dsum: Vec<f32>,
+    g1: Vec<f32>,
+    g2: Vec<f32>,
+    g3: Vec<f32>,
+    target: Vec<f32>,
+}
+
+/// `v` grown to `n` values, contents unspecified: every caller overwrites what it reads.
+fn sized(v: &mut Vec<f32>, n: usize) -> &mut [f32] {
+    if v.len() < n {
+        v.resize(n, 0.0);
+    }
+    &mut v[..n]
+}
+
+/// `v` as `n` zeros (for accumulators).
+fn zeroed(v: &mut Vec<f32>, n: usize) -> &mut [f32] {
+    let s = sized(v, n);
+    s.fill(0.0);
+    s
+}
+
+/// Pairs per chunk: bounds the activation memory (≈ 2·H·4 bytes per pair).
+const CHUNK_PAIRS: usize = 1 << 16;
+
+impl<const S: usize, const A: usize, const H: usize> Default for BatchedTuner<S, A, H> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
+    /// Fresh optimiser state.
+    pub fn new() -> Self {
+        Self {
+            flow_adam: Box::default(),
+            retrieval_adam: Box::default(),
+            flow_grad: Box::new(FlowNet::zeroed()),
+            retrieval_grad: Box::new(RetrievalNet::zeroed()),
+            w: Work::default(),
+        }
+    }
+
+    /// The flow-network gradient of the last step.
+    pub fn flow_grad(&self) -> &FlowNet<f32, S, A, H> {
+        &self.flow_grad
+    }
+
+    /// The retrieval-network gradient of the last step.
+    pub fn retrieval_grad(&self) -> &RetrievalNet<f32, S, A, H> {
+        &self.retrieval_grad
+    }
+
+    /// One step on `batch` with the per-state random streams forked from `seed` exactly as
+    /// the core's fine-tuner forks them (state `t` of batch entry `b`: `seed.fork(b·(LEN+1)+t)`,
+    /// K inflow actions first, then K outflow actions).
+    pub fn step<const LEN: usize>(
+        &mut self,
+        cfg: &StepConfig,
+        flow: &mut FlowNet<f32, S, A, H>,
+        retrieval: &mut RetrievalNet<f32, S, A, H>,
+        batch: &[&Episode<f32, S, A, LEN>],
+        seed: SplitMix64,
+    ) -> Result<BatchStats> {
+        if batch.is_empty() || LEN == 0 {
+            bail!("empty minibatch");
+        }
+        self.flow_grad.fill(0.0);
+        self.retrieval_grad.fill(0.0);
+        let mut stats = BatchStats::default();
+        let k = cfg.flow_actions;
+        let per_episode = LEN * 2 * (k + 1);
+        let chunk = (CHUNK_PAIRS / per_episode).max(1);
+        let inv_b = 1.0 / batch.len() as f32;
+        if cfg.train_flow {
+            for (c, eps) in batch.chunks(chunk).enumerate() {
+                self.flow_chunk(
+                    cfg,
+                    flow,
+                    retrieval,
+                    eps,
+                    c * chunk,
+                    &seed,
+                    inv_b,
+                    &mut stats,
+                );
+            }
+        }
+        if cfg.train_retrieval {
+            let n = (batch.len() * LEN * S) as f32;
+            for eps in batch.chunks(chunk) {
+                self.retrieval_chunk(retrieval, eps, n, &mut stats);
+            }
+        }
+        if !stats.flow_loss.is_finite() || !stats.retrieval_loss.is_finite() {
+            bail!("loss is not finite; step abandoned");
+        }
+        if cfg.train_flow {
+            let r = self
+                .flow_adam
+                .step(&cfg.flow_adam, flow, &self.flow_grad)
+                .map_err(|e| anyhow::anyhow!("flow update: {e}"))?;
+            stats.flow_grad_norm = r.grad_norm;
+        }
+        if cfg.train_retrieval {
+            let r = self
+                .retrieval_adam
+                .step(&cfg.retrieval_adam, retrieval, &self.retrieval_grad)
+                .map_err(|e| anyhow::anyhow!("retrieval update: {e}"))?;
+            stats.retrieval_grad_norm = r.grad_norm;
+        }
+        Ok(stats)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn flow_chunk<const LEN: usize>(
+        &mut self,
+        cfg: &StepConfig,
+        flow: &FlowNet<f32, S, A, H>,
+        retr: &RetrievalNet<f32, S, A, H>,
+        eps: &[&Episode<f32, S, A, LEN>],
+        first: usize,
+        seed: &SplitMix64,
+        inv_b: f32,
+        stats: &mut BatchStats,
+    ) {
+        let k = cfg.flow_actions;
+        let kk = k + 1;
+        let boxa = ActionBox::<f32, A>::uniform(-1.0, 1.0);
+        let n_states = eps.len() * LEN;
+        let n_nt = eps.len() * (LEN - 1);
+        let n_in = n_states * kk;
+        let n_out = n_nt * kk;
+        let rows = n_in + n_out;
+        let w = &mut self.w;
+
+        // Draws, in the core's order; inflow actions into `ra`, outflow actions straight
+        // into the action columns of the out-rows.
+        let ra = sized(&mut w.ra, n_states * k * A);
+        let xa = sized(&mut w.xa, rows * A);
+        let xs = sized(&mut w.xs, n_in * S);
+        let st = sized(&mut w.st, n_states * S);
+        let mut q = 0;
+        for (e, ep) in eps.iter().enumerate() {
+            for t in 1..=LEN {
+                let i = e * LEN + (t - 1);
+                let mut rng = seed.fork(((first + e) * (LEN + 1) + t) as u64);
+                let s = ep.state(t).copied().unwrap_or([0.0; S]);
+                st[i * S..(i + 1) * S].copy_from_slice(&s);
+                for j in 0..k {
+                    let mut a = [0.0; A];
+                    boxa.draw(&mut rng, &mut a);
+                    ra[(i * k + j) * A..(i * k + j + 1) * A].copy_from_slice(&a);
+                    xa[(i * kk + 1 + j) * A..(i * kk + 2 + j) * A].copy_from_slice(&a);
+                }
+                // True parent transition.
+                let sp = ep.state(t - 1).copied().unwrap_or([0.0; S]);
+                let ap = ep.action(t - 1).copied().unwrap_or([0.0; A]);
+                xs[i * kk * S..(i * kk + 1) * S].copy_from_slice(&sp);
+                xa[i * kk * A..(i * kk + 1) * A].copy_from_slice(&ap);
+                if t < LEN {
+                    let base = n_in + q * kk;
+                    let an = ep.action(t).copied().unwrap_or([0.0; A]);
+                    xa[base * A..(base + 1) * A].copy_from_slice(&an);
+                    for j in 0..k {
+                        let mut a = [0.0; A];
+                        boxa.draw(&mut rng, &mut a);
+                        xa[(base + 1 + j) * A..(base + 2 + j) * A].copy_from_slice(&a);
+                    }
+                    q += 1;
+                }
+            }
+        }
+
+        // Parents through the retrieval network (no gradient, as in the reference).
+        if k > 0 {
+            let sp = sized(&mut w.sp, n_states * H);
+            dense_forward(st, retr.l1.ws.as_flattened(), &retr.l1.b, S, H, sp);
+            let rh1 = sized(&mut w.rh1, n_states * k * H);
+            for (r, row) in rh1.chunks_exact_mut(H).enumerate() {
+                row.copy_from_slice(&sp[(r / k) * H..(r / k + 1) * H]);
+            }
+            narrow_accumulate(ra, retr.l1.wa.as_flattened(), A, H, rh1);
+            relu(rh1);
+            let rh2 = sized(&mut w.rh2, n_states * k * H);
+            dense_forward(rh1, retr.l2.w.as_flattened(), &retr.l2.b, H, H, rh2);
+            relu(rh2);
+            let rh3 = sized(&mut w.rh3, n_states * k * H);
+            dense_forward(rh2, retr.l3.w.as_flattened(), &retr.l3.b, H, H, rh3);
+            relu(rh3);
+            let parents = sized(&mut w.parents, n_states * k * S);
+            dense_forward(rh3, retr.l4.w.as_flattened(), &retr.l4.b, H, S, parents);
+            for i in 0..n_states {
+                for j in 0..k {
+                    let src = &parents[(i * k + j) * S..(i * k + j + 1) * S];
+                    xs[(i * kk + 1 + j) * S..(i * kk + 2 + j) * S].copy_from_slice(src);
+                }
+            }
+            stats.flop += (n_states * k) as u64 * RetrievalNet::<f32, S, A, H>::FORWARD_FLOP;
+        }
+
+        // Flow forward over in-rows (full first layer) and out-rows (shared state part).
+        let h1 = sized(&mut w.h1, rows * H);
+        let (h1_in, h1_out) = h1.split_at_mut(n_in * H);
+        dense_forward(xs, flow.l1.ws.as_flattened(), &flow.l1.b, S, H, h1_in);
+        let snt = sized(&mut w.sp, n_nt * S);
+        let mut q = 0;
+        for i in 0..n_states {
+            if i % LEN != LEN - 1 {
+                snt[q * S..(q + 1) * S].copy_from_slice(&st[i * S..(i + 1) * S]);
+                q += 1;
+            }
+        }
+        let spo = sized(&mut w.dsum, n_nt * H);
+        dense_forward(snt, flow.l1.ws.as_flattened(), &flow.l1.b, S, H, spo);
+        for (r, row) in h1_out.chunks_exact_mut(H).enumerate() {
+            row.copy_from_slice(&spo[(r / kk) * H..(r / kk + 1) * H]);
+        }
+        narrow_accumulate(xa, flow.l1.wa.as_flattened(), A, H, h1);
+        relu(h1);
+        let h2 = sized(&mut w.h2, rows * H);
+        dense_forward(h1, flow.l2.w.as_flattened(), &flow.l2.b, H, H, h2);
+        relu(h2);
+        let z = sized(&mut w.z, rows);
+        dense_forward_1(h2, &flow.l3.w[0], flow.l3.b[0], z);
+
+        // Per-state sums, loss and ∂L/∂z.
+        let wt = sized(&mut w.wt, n_in);
+        for (j, wj) in wt.iter_mut().enumerate() {
+            *wj = if cfg.step_beta != 0.0 {
+                let p = &xs[j * S..(j + 1) * S];
+                let a = &xa[j * A..(j + 1) * A];
+                (-cfg.step_beta * transition_reward(p, a)).exp()
+            } else {
+                1.0
+            };
+        }
+        let dz = sized(&mut w.dz, rows);
+        let mut q = 0;
+        for i in 0..n_states {
+            let terminal = i % LEN == LEN - 1;
+            let ins = i * kk..(i + 1) * kk;
+            let sum_in: f32 = ins.clone().map(|j| wt[j] * z[j].softplus()).sum();
+            let inflow = sum_in.ln_1p();
+            let (other, sum_out) = if terminal {
+                let ep = eps[i / LEN];
+                (cfg.terminal_target(ep.terminal_reward()), 0.0)
+            } else {
+                let outs = n_in + q * kk..n_in + (q + 1) * kk;
+                let s: f32 = outs.map(|j| z[j].softplus()).sum();
+                (s.ln_1p(), s)
+            };
+            let diff = inflow - other;
+            let l = (diff * diff * inv_b) as f64;
+            stats.flow_loss += l;
+            if terminal {
+                stats.terminal_loss += l;
+            }
+            let g = 2.0 * diff * inv_b;
+            let c_in = g / (1.0 + sum_in);
+            for j in ins {
+                dz[j] = c_in * wt[j] * z[j].sigmoid();
+            }
+            if !terminal {
+                let c_out = -g / (1.0 + sum_out);
+                for j in n_in + q * kk..n_in + (q + 1) * kk {
+                    dz[j] = c_out * z[j].sigmoid();
+                }
+                q += 1;
+            }
+        }
+
+        // Backward.
+        let fg = &mut *self.flow_grad;
+        let dh2 = sized(&mut w.dh2, rows * H);
+        dense_backward_1(h2, dz, &flow.l3.w[0], dh2, &mut fg.l3.w[0], &mut fg.l3.b[0]);
+        relu_backward(h2, dh2);
+        let dh1 = sized(&mut w.dh1, rows * H);
+        dense_backward(
+            h1,
+            dh2,
+            flow.l2.w.as_flattened(),
+            H,
+            H,
+            Some(dh1),
+            fg.l2.w.as_flattened_mut(),
+            &mut fg.l2.b,
+        );
+        relu_backward(h1, dh1);
+        narrow_backward(xa, dh1, A, H, fg.l1.wa.as_flattened_mut());
+        let (dh1_in, dh1_out) = dh1.split_at(n_in * H);
+        dense_backward(
+            xs,
+            dh1_in,
+            flow.l1.ws.as_flattened(),
+            S,
+            H,
+            None,
+            fg.l1.ws.as_flattened_mut(),
+            &mut fg.l1.b,
+        );
+        let dsum = zeroed(&mut w.dsum, n_nt * H);
+        for (r, row) in dh1_out.chunks_exact(H).enumerate() {
+            let acc = &mut dsum[(r / kk) * H..(r / kk + 1) * H];
+            for (a, d) in acc.iter_mut().zip(row) {
+                *a += d;
+            }
+        }
+        dense_backward(
+            snt,
+            dsum,
+            flow.l1.ws.as_flattened(),
+            S,
+            H,
+            None,
+            fg.l1.ws.as_flattened_mut(),
+            &mut fg.l1.b,
+        );
+        stats.flop += 3 * rows as u64 * FlowNet::<f32, S, A, H>::FORWARD_FLOP;
+    }
+
+    fn retrieval_chunk<const LEN: usize>(
+        &mut self,
+        retr: &RetrievalNet<f32, S, A, H>,
+        eps: &[&Episode<f32, S, A, LEN>],
+        n_elems: f32,
+        stats: &mut BatchStats,
+    ) {
+        let n = eps.len() * LEN;
+        let w = &mut self.w;
+        let xs = sized(&mut w.xs, n * S);
+        let xa = sized(&mut w.xa, n * A);
+        let target = sized(&mut w.target, n * S);
+        for (e, ep) in eps.iter().enumerate() {
+            for t in 0..LEN {
+                let r = e * LEN + t;
+                if let Some(tr) = ep.transition(t) {
+                    xs[r * S..(r + 1) * S].copy_from_slice(tr.s_next);
+                    xa[r * A..(r + 1) * A].copy_from_slice(tr.a);
+                    target[r * S..(r + 1) * S].copy_from_slice(tr.s);
+                }
+            }
+        }
+        let h1 = sized(&mut w.rh1, n * H);
+        dense_forward(xs, retr.l1.ws.as_flattened(), &retr.l1.b, S, H, h1);
+        narrow_accumulate(xa, retr.l1.wa.as_flattened(), A, H, h1);
+        relu(h1);
+        let h2 = sized(&mut w.rh2, n * H);
+        dense_forward(h1, retr.l2.w.as_flattened(), &retr.l2.b, H, H, h2);
+        relu(h2);
+        let h3 = sized(&mut w.rh3, n * H);
+        dense_forward(h2, retr.l3.w.as_flattened(), &retr.l3.b, H, H, h3);
+        relu(h3);
+        let out = sized(&mut w.parents, n * S);
+        dense_forward(h3, retr.l4.w.as_flattened(), &retr.l4.b, H, S, out);
+        for (o, t) in out.iter_mut().zip(target.iter()) {
+            let e = *o - *t;
+            stats.retrieval_loss += (e * e / n_elems) as f64;
+            *o = 2.0 * e / n_elems;
+        }
+        let g = &mut *self.retrieval_grad;
+        let g3 = sized(&mut w.g3, n * H);
+        dense_backward(
+            h3,
+            out,
+            retr.l4.w.as_flattened(),
+            H,
+            S,
+            Some(g3),
+            g.l4.w.as_flattened_mut(),
+            &mut g.l4.b,
+        );
+        relu_backward(h3, g3);
+        let g2 = sized(&mut w.g2, n * H);
+        dense_backward(
+            h2,
+            g3,
+            retr.l3.w.as_flattened(),
+            H,
+            H,
+            Some(g2),
+            g.l3.w.as_flattened_mut(),
+            &mut g.l3.b,
+        );
+        relu_backward(h2, g2);
+        let g1 = sized(&mut w.g1, n * H);
+        dense_backward(
+            h1,
+            g2,
+            retr.l2.w.as_flattened(),
+            H,
+            H,
+            Some(g1),
+            g.l2.w.as_flattened_mut(),
+            &mut g.l2.b,
+        );
+        relu_backward(h1, g1);
+        dense_backward(
+            xs,
+            g1,
+            retr.l1.ws.as_flattened(),
+            S,
+            H,
+            None,
+            g.l1.ws.as_flattened_mut(),
+            &mut g.l1.b,
+        );
+        narrow_backward(xa, g1, A, H, g.l1.wa.as_flattened_mut());
+        stats.flop += 3 * n as u64 * RetrievalNet::<f32, S, A, H>::FORWARD_FLOP;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faultflow_core::flow::{FineTuneConfig, FineTuner};
+    use faultflow_core::replay::{EpisodeHandle, Replay};
+    use rand_core::Rng;
+
+    const LEN: usize = 6;
+    type Ring = Replay<f32, 10, 2, LEN, 6>;
+
+    fn ring(rng: &mut SplitMix64) -> Box<Ring> {
+        let mut r = Box::new(Ring::new());
+        for _ in 0..6 {
+            let mut ep = Episode::<f32, 10, 2, LEN>::zeroed();
+            ep.first_obs = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
+            for t in 0..LEN {
+                ep.next_obs[t] = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
+                ep.actions[t] = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
+                ep.rewards[t] = -rng.uniform(0.0, 0.4) as f32;
+            }
+            r.push_episode(&ep).unwrap();
+        }
+        r
+    }
+
+    /// The batched step computes the core's per-sample step: same loss, same gradients,
+    /// same updated weights, within f32 rounding.
+    #[test]
+    fn matches_the_core_fine_tuner() {
+        let mut rng = SplitMix64::new(1);
+        let ring = ring(&mut rng);
+        let mut flow = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
+        let mut retr = Box::new(RetrievalNet::<f32, 10, 2, 16>::zeroed());
+        flow.init(&mut rng);
+        retr.init(&mut rng);
+
+        let mut core_cfg = FineTuneConfig::<f32, 2>::new();
+        core_cfg.flow_adam.lr = 1e-3;
+        core_cfg.retrieval_adam.lr = 1e-3;
+        let mut tuner = Box::new(FineTuner::<f32, 10, 2, 16, LEN, 3, 5>::new());
+        let (mut f1, mut r1) = (flow.clone(), retr.clone());
+        let s1 = tuner
+            .step(&core_cfg, &mut f1, &mut r1, &ring, &mut SplitMix64::new(9))
+            .unwrap();
+
+        // Same minibatch and seed as FineTuner::begin draws them.
+        let mut step_rng = SplitMix64::new(9);
+        let mut handles = [EpisodeHandle::NONE; 3];
+        ring.sample_batch(&mut step_rng, &mut handles).unwrap();
+        let seed = SplitMix64::new(step_rng.next_u64());
+        let batch: Vec<_> = handles.iter().map(|h| ring.episode(*h).unwrap()).collect();
+        let cfg = StepConfig::reference(5, 1e-3, 1e-3);
+        let mut bt = BatchedTuner::<10, 2, 16>::new();
+        let (mut f2, mut r2) = (flow.clone(), retr.clone());
+        let s2 = bt.step(&cfg, &mut f2, &mut r2, &batch, seed).unwrap();
+
+        let close =
+            |a: f64, b: f64, tol: f64| (a - b).abs() <= tol * a.abs().max(b.abs()).max(1e-30);
+        assert!(
+            close(s1.flow_loss as f64, s2.flow_loss, 1e-4),
+            "{} vs {}",
+            s1.flow_loss,
+            s2.flow_loss
+        );
+        assert!(close(s1.retrieval_loss as f64, s2.retrieval_loss, 1e-4));
+        let cmp = |a: &dyn Fn(usize) -> Option<f32>,
+                   b: &dyn Fn(usize) -> Option<f32>,
+                   n: usize,
+                   what: &str| {
+            let mut num = 0.0f64;
+            let mut den = 0.0f64;
+            for i in 0..n {
+                let (x, y) = (a(i).unwrap() as f64, b(i).unwrap() as f64);
+                num += (x - y).powi(2);
+                den += x * x;
+            }
+            let rel = (num / den).sqrt();
+            assert!(rel < 1e-4, "{what}: relative difference {rel:e}");
+        };
+        let n = tuner.flow_grad().param_count();
+        cmp(
+            &|i| tuner.flow_grad().get(i),
+            &|i| bt.flow_grad().get(i),
+            n,
+            "flow gradient",
+        );
+        let n = tuner.retrieval_grad().param_count();
+        cmp(
+            &|i| tuner.retrieval_grad().get(i),
+            &|i| bt.retrieval_grad().get(i),
+            n,
+            "retrieval gradient",
+        );
+        let n = f1.param_count();
+        cmp(&|i| f1.get(i), &|i| f2.get(i), n, "updated flow weights");
+        assert_ne!(f1, flow);
+    }
+
+    #[test]
+    fn step_reward_weights_change_the_loss_only_when_enabled() {
+        let mut rng = SplitMix64::new(2);
+        let ring = ring(&mut rng);
+        let mut flow = Box::new(FlowNet::<f32, 10, 2, 8>::zeroed());
+        let mut retr = Box::new(RetrievalNet::<f32, 10, 2, 8>::zeroed());
+        flow.init(&mut rng);
+        retr.init(&mut rng);
+        let batch: Vec<_> = (0..2).map(|i| ring.get(i).unwrap()).collect();
+        let mut cfg = StepConfig::reference(3, 0.0, 0.0);
+        let mut bt = BatchedTuner::<10, 2, 8>::new();
+        let (mut f, mut r) = (flow.clone(), retr.clone());
+        let a = bt
+            .step(&cfg, &mut f, &mut r, &batch, SplitMix64::new(3))
+            .unwrap();
+        cfg.step_beta = 1.0;
+        let b = bt
+            .step(&cfg, &mut f, &mut r, &batch, SplitMix64::new(3))
+            .unwrap();
+        assert_ne!(a.flow_loss, b.flow_loss);
+        assert!(transition_reward(&[0.0; 10], &[0.0, 0.0]) == 0.0);
+        let mut p = [0.0; 10];
+        p[8] = 0.3;
+        p[9] = 0.4;
+        assert!((transition_reward(&p, &[1.0, 0.0]) + 1.5).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,747 @@
+//! The CFlowNet training loop (Stage 1 on the healthy arm, Stage 3 after a fault), following
+//! the reference code: 50-step episodes with actions sampled ∝ F, whole episodes in a ring,
+//! after a warm-up one flow-matching update every `update_every` env steps (at episode steps
+//! 0, 7, …, 42 for 7), the retrieval network fine-tuned on every `retrieval_every`-th
+//! episode's updates, greedy (argmax) evaluation every `eval_every` env steps.
+//!
+//! All randomness is forked from the run's seed by episode and update index, and
+//! checkpoints are taken between episodes, so a resumed run is bit-identical to an
+//! uninterrupted one.
+
+use super::select::BatchedSampler;
+use super::step::{BatchStats, BatchedTuner, StepConfig, TerminalReward};
+use crate::eval::{Policy, evaluate};
+use crate::run::{EvalRow, RunDir};
+use anyhow::{Context, Result, anyhow, bail};
+use faultflow_core::SplitMix64;
+use faultflow_core::bundle::{ObsNorm, PolicyBundle, SamplerParams};
+use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
+use faultflow_core::nn::{FlowNet, RetrievalNet};
+use faultflow_core::replay::Episode;
+use faultflow_core::sampler::{ActionBox, SampleMode};
+use faultflow_core::{FaultSpec, ReacherParams};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand_core::Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Steps per episode.
+pub const LEN: usize = 50;
+/// A stored episode.
+pub type Ep = Episode<f32, 10, 2, LEN>;
+
+/// What a Stage 3 run takes over from Stage 1.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum Transfer {
+    /// Nothing: train from scratch on the faulty arm.
+    #[value(name = "none")]
+    #[serde(rename = "none")]
+    None,
+    /// Network parameters only (fresh optimisers, empty buffer).
+    #[value(name = "params")]
+    #[serde(rename = "params")]
+    Params,
+    /// Parameters and the Stage 1 replay contents.
+    #[value(name = "params+buffer")]
+    #[serde(rename = "params+buffer")]
+    ParamsBuffer,
+}
+
+/// Every hyperparameter of a CFlowNet run (written to `config.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CfnConfig {
+    /// Always "cfn".
+    pub algo: String,
+    /// Preset the defaults came from.
+    pub preset: String,
+    /// Env (fault spec).
+    pub env: String,
+    /// Seed of everything.
+    pub seed: u64,
+    /// Env steps to train.
+    pub steps: u64,
+    /// Hidden width of both networks.
+    pub hidden: usize,
+    /// Flow-matching step settings (K, rewards, optimisers).
+    pub step: StepConfig,
+    /// Candidates per action selection while training (∝ F).
+    pub explore_candidates: u32,
+    /// Candidates per action selection in evaluation (argmax).
+    pub eval_candidates: u32,
+    /// Episodes per minibatch.
+    pub batch_episodes: usize,
+    /// Ring capacity in episodes.
+    pub buffer_episodes: usize,
+    /// One update every this many env steps.
+    pub update_every: usize,
+    /// Episodes before the first update.
+    pub warmup_episodes: usize,
+    /// The retrieval network is fine-tuned on episodes whose index is a multiple of this.
+    pub retrieval_every: usize,
+    /// Random-action env steps of retrieval pre-training (0: none).
+    pub pretrain_steps: u64,
+    /// Evaluate every this many env steps.
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Seed of the evaluation episodes (the same at every evaluation).
+    pub eval_seed: u64,
+    /// Checkpoint every this many episodes.
+    pub checkpoint_episodes: u64,
+    /// Stage 3: what is taken over from `from`.
+    pub transfer: Transfer,
+    /// Stage 3: the Stage 1 run folder.
+    pub from: Option<String>,
+}
+
+impl CfnConfig {
+    /// The study's settings (H 256, K 99, M 10,000, 128 episodes per batch, ...).
+    pub fn paper() -> Self {
+        Self {
+            algo: "cfn".into(),
+            preset: "paper".into(),
+            env: "normal".into(),
+            seed: 0,
+            steps: 100_000,
+            hidden: 256,
+            step: StepConfig::reference(99, 3e-4, 3e-5),
+            explore_candidates: 10_000,
+            eval_candidates: 10_000,
+            batch_episodes: 128,
+            buffer_episodes: 2000,
+            update_every: 7,
+            warmup_episodes: 150,
+            retrieval_every: 5,
+            pretrain_steps: 100_000,
+            eval_every: 5000,
+            eval_episodes: 10,
+            eval_seed: 12345,
+            checkpoint_episodes: 100,
+            transfer: Transfer::None,
+            from: None,
+        }
+    }
+
+    /// The device preset: the core's default sizes (H 32, K 15, B 4, ring 8 on the device;
+    /// the host ring is larger so Stage 1 sees enough data), trains in minutes here.
+    pub fn device() -> Self {
+        Self {
+            preset: "device".into(),
+            hidden: 32,
+            step: StepConfig::reference(15, 1e-3, 3e-4),
+            explore_candidates: 256,
+            eval_candidates: 256,
+            batch_episodes: 16,
+            buffer_episodes: 500,
+            warmup_episodes: 20,
+            pretrain_steps: 20_000,
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "device" => Ok(Self::device()),
+            _ => bail!("unknown preset {name:?} (expected paper or device)"),
+        }
+    }
+
+    fn check(&self) -> Result<()> {
+        if !matches!(self.hidden, 16 | 32 | 64 | 128 | 256) {
+            bail!(
+                "--hidden must be one of 16, 32, 64, 128, 256 (got {})",
+                self.hidden
+            );
+        }
+        if self.batch_episodes == 0 || self.buffer_episodes == 0 || self.update_every == 0 {
+            bail!("--batch-episodes, --buffer-episodes and --update-every must be positive");
+        }
+        if self.explore_candidates == 0 || self.eval_candidates == 0 || self.retrieval_every == 0 {
+            bail!("--explore-candidates, --eval-candidates and --retrieval-every must be positive");
+        }
+        if self.eval_every == 0 || self.eval_episodes == 0 {
+            bail!("--eval-every and --eval-episodes must be positive");
+        }
+        if !(self.step.flow_adam.lr >= 0.0 && self.step.retrieval_adam.lr >= 0.0) {
+            bail!("learning rates must be non-negative");
+        }
+        FaultSpec::parse(&self.env).map_err(|e| anyhow!("invalid env {:?}: {e}", self.env))?;
+        Ok(())
+    }
+
+    fn env_config(&self, kind: RewardKind) -> Result<EnvConfig> {
+        Ok(EnvConfig {
+            base: ReacherParams::HEALTHY,
+            faults: FaultSpec::parse(&self.env)
+                .map_err(|e| anyhow!("invalid env {:?}: {e}", self.env))?,
+            kind,
+            ..EnvConfig::default()
+        })
+    }
+}
+
+/// The ring of whole episodes on the host (run-time capacity, on the heap); sampling as
+/// the core's [`Replay`](faultflow_core::replay::Replay): uniform with replacement.
+#[derive(Clone, Debug, Default)]
+pub struct EpisodeStore {
+    eps: Vec<Ep>,
+    head: usize,
+    cap: usize,
+}
+
+impl EpisodeStore {
+    /// An empty ring of `cap` episodes.
+    pub fn new(cap: usize) -> Self {
+        Self {
+            eps: Vec::new(),
+            head: 0,
+            cap: cap.max(1),
+        }
+    }
+
+    /// Episodes stored.
+    pub fn len(&self) -> usize {
+        self.eps.len()
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.eps.is_empty()
+    }
+
+    /// Stores an episode, overwriting the oldest when full.
+    pub fn push(&mut self, ep: Ep) {
+        if self.eps.len() < self.cap {
+            self.eps.push(ep);
+        } else {
+            self.eps[self.head] = ep;
+            self.head = (self.head + 1) % self.cap;
+        }
+    }
+
+    /// Episodes oldest first.
+    pub fn iter(&self) -> impl Iterator<Item = &Ep> {
+        let (a, b) = self.eps.split_at(self.head.min(self.eps.len()));
+        b.iter().chain(a.iter())
+    }
+
+    /// `n` episodes uniformly with replacement.
+    pub fn sample<'a>(&'a self, rng: &mut SplitMix64, n: usize) -> Vec<&'a Ep> {
+        (0..n)
+            .map(|_| &self.eps[rng.below(self.eps.len() as u64) as usize])
+            .collect()
+    }
+
+    fn to_flat(&self) -> Vec<Vec<f32>> {
+        self.iter()
+            .map(|e| {
+                let mut v = Vec::with_capacity(660);
+                v.extend_from_slice(&e.first_obs);
+                v.extend_from_slice(e.next_obs.as_flattened());
+                v.extend_from_slice(e.actions.as_flattened());
+                v.extend_from_slice(&e.rewards);
+                v
+            })
+            .collect()
+    }
+
+    fn from_flat(cap: usize, flat: &[Vec<f32>]) -> Result<Self> {
+        let mut s = Self::new(cap);
+        for v in flat {
+            if v.len() != 10 + 10 * LEN + 2 * LEN + LEN {
+                bail!("checkpoint episode has {} values", v.len());
+            }
+            let mut e = Ep::zeroed();
+            e.first_obs.copy_from_slice(&v[..10]);
+            e.next_obs
+                .as_flattened_mut()
+                .copy_from_slice(&v[10..10 + 10 * LEN]);
+            e.actions
+                .as_flattened_mut()
+                .copy_from_slice(&v[10 + 10 * LEN..10 + 12 * LEN]);
+            e.rewards.copy_from_slice(&v[10 + 12 * LEN..]);
+            s.push(e);
+        }
+        Ok(s)
+    }
+}
+
+/// Networks and optimiser state of one width.
+pub struct Agent<const H: usize> {
+    /// Edge-flow network.
+    pub flow: Box<FlowNet<f32, 10, 2, H>>,
+    /// Retrieval network.
+    pub retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
+    /// Optimisers and buffers of the batched step.
+    pub tuner: BatchedTuner<10, 2, H>,
+}
+
+impl<const H: usize> Agent<H> {
+    /// Fresh networks (PyTorch's default initialisation) from `seed`.
+    pub fn new(seed: u64) -> Self {
+        let mut rng = SplitMix64::new(seed);
+        let mut flow = Box::new(FlowNet::zeroed());
+        flow.init(&mut rng);
+        let mut retrieval = Box::new(RetrievalNet::zeroed());
+        retrieval.init(&mut rng);
+        Self {
+            flow,
+            retrieval,
+            tuner: BatchedTuner::new(),
+        }
+    }
+
+    /// The model blob of these networks.
+    pub fn bundle_bytes(&self, cfg: &CfnConfig) -> Result<Vec<u8>> {
+        let b = Box::new(PolicyBundle::<10, 2, H> {
+            sampler: SamplerParams {
+                explore_candidates: cfg.explore_candidates,
+                eval_candidates: cfg.eval_candidates,
+                flow_actions: cfg.step.flow_actions as u32,
+                reward_shift: cfg.step.reward_shift,
+                ..SamplerParams::DEFAULT
+            },
+            flow: (*self.flow).clone(),
+            retrieval: (*self.retrieval).clone(),
+            obs_norm: ObsNorm::IDENTITY,
+        });
+        let mut buf = vec![0u8; PolicyBundle::<10, 2, H>::MAX_ENCODED_LEN];
+        let n = b
+            .encode(&mut buf)
+            .map_err(|e| anyhow!("cannot encode model: {e}"))?;
+        buf.truncate(n);
+        Ok(buf)
+    }
+}
+
+/// The greedy CFlowNet policy (argmax over `m` candidates) for evaluation.
+pub struct FlowPolicy<'a, const H: usize> {
+    net: &'a FlowNet<f32, 10, 2, H>,
+    sampler: BatchedSampler,
+    m: u32,
+    rng: SplitMix64,
+    /// Selections that failed (non-finite flows); the action was zero.
+    pub failures: u64,
+}
+
+impl<'a, const H: usize> FlowPolicy<'a, H> {
+    /// Argmax over `m` candidates, candidates drawn from `seed`.
+    pub fn new(net: &'a FlowNet<f32, 10, 2, H>, m: u32, seed: u64) -> Self {
+        Self {
+            net,
+            sampler: BatchedSampler::default(),
+            m,
+            rng: SplitMix64::new(seed),
+            failures: 0,
+        }
+    }
+}
+
+impl<const H: usize> Policy for FlowPolicy<'_, H> {
+    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
+        let boxa = ActionBox::uniform(-1.0, 1.0);
+        match self.sampler.select(
+            self.net,
+            obs,
+            &boxa,
+            self.m,
+            SampleMode::Argmax,
+            &mut self.rng,
+        ) {
+            Ok(s) => s.action,
+            Err(_) => {
+                self.failures += 1;
+                [0.0, 0.0]
+            }
+        }
+    }
+}
+
+/// What a checkpoint holds (between episodes).
+#[derive(Serialize, Deserialize)]
+#[serde(bound = "")]
+pub struct State<const H: usize> {
+    flow: Box<FlowNet<f32, 10, 2, H>>,
+    retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
+    flow_m: Box<FlowNet<f32, 10, 2, H>>,
+    flow_v: Box<FlowNet<f32, 10, 2, H>>,
+    flow_t: u32,
+    retrieval_m: Box<RetrievalNet<f32, 10, 2, H>>,
+    retrieval_v: Box<RetrievalNet<f32, 10, 2, H>>,
+    retrieval_t: u32,
+    store: Vec<Vec<f32>>,
+    episode: u64,
+    env_steps: u64,
+    updates: u64,
+    since_onset: u64,
+    last: Option<LastStats>,
+}
+
+/// Training diagnostics of the latest update.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct LastStats {
+    /// Flow-matching loss.
+    pub flow_loss: f64,
+    /// Terminal part of it.
+    pub terminal_loss: f64,
+    /// Retrieval MSE (last retrieval update).
+    pub retrieval_loss: f64,
+}
+
+impl<const H: usize> State<H> {
+    fn capture(agent: &Agent<H>, store: &EpisodeStore, c: Counters) -> Self {
+        Self {
+            flow: agent.flow.clone(),
+            retrieval: agent.retrieval.clone(),
+            flow_m: Box::new(agent.tuner.flow_adam.m.clone()),
+            flow_v: Box::new(agent.tuner.flow_adam.v.clone()),
+            flow_t: agent.tuner.flow_adam.steps(),
+            retrieval_m: Box::new(agent.tuner.retrieval_adam.m.clone()),
+            retrieval_v: Box::new(agent.tuner.retrieval_adam.v.clone()),
+            retrieval_t: agent.tuner.retrieval_adam.steps(),
+            store: store.to_flat(),
+            episode: c.episode,
+            env_steps: c.env_steps,
+            updates: c.updates,
+            since_onset: c.since_onset,
+            last: c.last,
+        }
+    }
+
+    fn restore(self, agent: &mut Agent<H>, cap: usize) -> Result<(EpisodeStore, Counters)> {
+        agent.flow = self.flow;
+        agent.retrieval = self.retrieval;
+        agent.tuner.flow_adam.m = *self.flow_m;
+        agent.tuner.flow_adam.v = *self.flow_v;
+        agent.tuner.flow_adam.set_steps(self.flow_t);
+        agent.tuner.retrieval_adam.m = *self.retrieval_m;
+        agent.tuner.retrieval_adam.v = *self.retrieval_v;
+        agent.tuner.retrieval_adam.set_steps(self.retrieval_t);
+        let store = EpisodeStore::from_flat(cap, &self.store)?;
+        Ok((
+            store,
+            Counters {
+                episode: self.episode,
+                env_steps: self.env_steps,
+                updates: self.updates,
+                since_onset: self.since_onset,
+                last: self.last,
+            },
+        ))
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Counters {
+    episode: u64,
+    env_steps: u64,
+    updates: u64,
+    since_onset: u64,
+    last: Option<LastStats>,
+}
+
+/// How a run is driven (not part of its config).
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Run folder.
+    pub out: PathBuf,
+    /// Continue the run in `out`.
+    pub resume: bool,
+    /// No progress bar.
+    pub quiet: bool,
+    /// A pre-trained retrieval network (checkpoint of `pretrain-retrieval`).
+    pub retrieval: Option<PathBuf>,
+}
+
+/// The result of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    /// Run folder.
+    pub out: PathBuf,
+    /// Evaluations.
+    pub evals: Vec<EvalRow>,
+    /// Env steps trained.
+    pub env_steps: u64,
+    /// Updates done.
+    pub updates: u64,
+    /// Wall seconds.
+    pub wall_s: f64,
+    /// Path of the exported model.
+    pub model: PathBuf,
+}
+
+/// Trains (Stage 1, or Stage 3 when `cfg.from` is set) and returns the summary.
+pub fn train(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSummary> {
+    cfg.check()?;
+    match cfg.hidden {
+        16 => train_h::<16>(cfg, opts),
+        32 => train_h::<32>(cfg, opts),
+        64 => train_h::<64>(cfg, opts),
+        128 => train_h::<128>(cfg, opts),
+        256 => train_h::<256>(cfg, opts),
+        h => bail!("unsupported hidden width {h}"),
+    }
+}
+
+/// Loads a Stage 1 checkpoint for transfer.
+fn load_from<const H: usize>(from: &Path) -> Result<State<H>> {
+    let p = from.join("checkpoint.bin");
+    let ck = crate::run::read_checkpoint::<State<H>>(&p)
+        .with_context(|| format!("cannot transfer from {}", from.display()))?;
+    Ok(ck.state)
+}
+
+fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSummary> {
+    let config_json = serde_json::to_value(cfg)?;
+    let mut run = RunDir::create(&opts.out, &config_json, opts.resume)?;
+    let mut agent = Agent::<H>::new(SplitMix64::new(cfg.seed).fork(1).next_u64());
+    let mut store = EpisodeStore::new(cfg.buffer_episodes);
+    let mut c = Counters::default();
+    let resumed = match run.load_checkpoint::<State<H>>()? {
+        Some(st) => {
+            let (s, cc) = st.restore(&mut agent, cfg.buffer_episodes)?;
+            store = s;
+            c = cc;
+            true
+        }
+        None => false,
+    };
+    if !resumed {
+        let transfer_from = cfg.from.as_ref().filter(|_| cfg.transfer != Transfer::None);
+        if let Some(from) = transfer_from {
+            let st = load_from::<H>(Path::new(from))?;
+            agent.flow = st.flow;
+            agent.retrieval = st.retrieval;
+            if cfg.transfer == Transfer::ParamsBuffer {
+                store = EpisodeStore::from_flat(cfg.buffer_episodes, &st.store)?;
+            }
+        } else if let Some(p) = &opts.retrieval {
+            *agent.retrieval = super::pretrain::load::<H>(p)?;
+        } else if cfg.pretrain_steps > 0 {
+            let lr = cfg.step.retrieval_adam.lr.max(3e-4);
+            let r = super::pretrain::pretrain::<H>(&cfg.env, cfg.pretrain_steps, cfg.seed, lr)?;
+            *agent.retrieval = *r.net;
+        }
+    }
+
+    let base = SplitMix64::new(cfg.seed);
+    let mut env =
+        ReacherEnv::<f64>::new(cfg.env_config(RewardKind::Dense)?, base.fork(2).next_u64())
+            .map_err(|e| anyhow!("env: {e}"))?;
+    env.set_steps_since_onset(c.since_onset);
+    let eval_cfg = cfg.env_config(RewardKind::Dense)?;
+    let boxa = ActionBox::<f32, 2>::uniform(-1.0, 1.0);
+    let mut sampler = BatchedSampler::default();
+
+    let bar = if opts.quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(cfg.steps);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} env steps  {per_sec}  eta {eta}  {msg}",
+            )
+            .map_err(|e| anyhow!("{e}"))?,
+        );
+        b
+    };
+    bar.set_position(c.env_steps);
+
+    let eval_now =
+        |run: &mut RunDir, agent: &Agent<H>, steps: u64, bar: &ProgressBar| -> Result<()> {
+            let mut pol = FlowPolicy::new(&agent.flow, cfg.eval_candidates, cfg.eval_seed ^ 0x5eed);
+            let ev = evaluate(&mut pol, &eval_cfg, cfg.eval_episodes, cfg.eval_seed)?;
+            let row = EvalRow {
+                env_steps: steps,
+                wall_s: run.wall_s(),
+                return_mean: ev.ret.mean,
+                return_std: ev.ret.std,
+                distance_mean: ev.distance.mean,
+            };
+            bar.set_message(format!(
+                "return {:.2}  distance {:.3} m",
+                row.return_mean, row.distance_mean
+            ));
+            run.push_eval(row)
+        };
+
+    if c.env_steps == 0 && run.rows().is_empty() {
+        eval_now(&mut run, &agent, 0, &bar)?;
+    }
+
+    while c.env_steps < cfg.steps {
+        let ep_base = base.fork(1000 + c.episode);
+        let mut act_rng = ep_base.fork(0);
+        let mut obs64 = env.reset_with_seed(ep_base.fork(1).next_u64());
+        let mut ep = Ep::zeroed();
+        ep.first_obs = obs64.map(|x| x as f32);
+        let train_now = c.episode >= cfg.warmup_episodes as u64 && !store.is_empty();
+        let mut complete = false;
+        for t in 0..LEN {
+            let obs: [f32; 10] = obs64.map(|x| x as f32);
+            let sel = sampler.select(
+                &agent.flow,
+                &obs,
+                &boxa,
+                cfg.explore_candidates,
+                SampleMode::Proportional,
+                &mut act_rng,
+            )?;
+            let out = env
+                .step(sel.action.map(f64::from))
+                .map_err(|e| anyhow!("env: {e}"))?;
+            ep.actions[t] = sel.action;
+            ep.rewards[t] = out.reward_dist as f32;
+            ep.next_obs[t] = out.obs.map(|x| x as f32);
+            obs64 = out.obs;
+            c.env_steps += 1;
+            c.since_onset += 1;
+            if train_now && t % cfg.update_every == 0 {
+                let mut up = base.fork(1 << 40 | c.updates);
+                let batch = store.sample(&mut up, cfg.batch_episodes);
+                let mut step_cfg = cfg.step;
+                step_cfg.train_retrieval =
+                    cfg.step.train_retrieval && c.episode % cfg.retrieval_every as u64 == 0;
+                let seed = SplitMix64::new(up.next_u64());
+                let s: BatchStats = agent
+                    .tuner
+                    .step(
+                        &step_cfg,
+                        &mut agent.flow,
+                        &mut agent.retrieval,
+                        &batch,
+                        seed,
+                    )
+                    .with_context(|| format!("update {} failed", c.updates))?;
+                let mut last = c.last.unwrap_or_default();
+                last.flow_loss = s.flow_loss;
+                last.terminal_loss = s.terminal_loss;
+                if step_cfg.train_retrieval {
+                    last.retrieval_loss = s.retrieval_loss;
+                }
+                c.last = Some(last);
+                c.updates += 1;
+            }
+            complete = t + 1 == LEN;
+            if c.env_steps % cfg.eval_every == 0 {
+                eval_now(&mut run, &agent, c.env_steps, &bar)?;
+            }
+            if c.env_steps >= cfg.steps {
+                break;
+            }
+        }
+        // Only whole episodes are stored (an episode cut by the step budget is dropped).
+        if complete {
+            store.push(ep);
+        }
+        c.episode += 1;
+        bar.set_position(c.env_steps);
+        if c.episode % cfg.checkpoint_episodes == 0 || c.env_steps >= cfg.steps {
+            run.save_checkpoint(&State::capture(&agent, &store, c))?;
+        }
+    }
+    bar.finish_and_clear();
+    let model = run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?;
+    if let Some(l) = c.last {
+        crate::atomic::write_json(
+            &run.path().join("train_stats.json"),
+            &serde_json::json!({
+                "updates": c.updates, "episodes": c.episode, "env_steps": c.env_steps,
+                "last_flow_loss": l.flow_loss, "last_terminal_loss": l.terminal_loss,
+                "last_retrieval_loss": l.retrieval_loss,
+            }),
+        )?;
+    }
+    Ok(RunSummary {
+        out: opts.out.clone(),
+        evals: run.rows().to_vec(),
+        env_steps: c.env_steps,
+        updates: c.updates,
+        wall_s: run.wall_s(),
+        model,
+    })
+}
+
+/// Writes the model blob of a run's latest checkpoint to `out`.
+pub fn export(run_dir: &Path, out: &Path) -> Result<usize> {
+    let cfg: CfnConfig = serde_json::from_value(crate::run::read_config(run_dir)?)
+        .with_context(|| format!("{} is not a CFlowNet run", run_dir.display()))?;
+    let bytes = match cfg.hidden {
+        16 => export_h::<16>(run_dir, &cfg)?,
+        32 => export_h::<32>(run_dir, &cfg)?,
+        64 => export_h::<64>(run_dir, &cfg)?,
+        128 => export_h::<128>(run_dir, &cfg)?,
+        256 => export_h::<256>(run_dir, &cfg)?,
+        h => bail!("unsupported hidden width {h}"),
+    };
+    crate::atomic::write(out, &bytes)?;
+    Ok(bytes.len())
+}
+
+fn export_h<const H: usize>(run_dir: &Path, cfg: &CfnConfig) -> Result<Vec<u8>> {
+    let st = load_from::<H>(run_dir)?;
+    let agent = Agent::<H> {
+        flow: st.flow,
+        retrieval: st.retrieval,
+        tuner: BatchedTuner::new(),
+    };
+    agent.bundle_bytes(cfg)
+}
+
+/// Evaluates a model blob on `env`: the argmax policy over the blob's eval candidates.
+pub fn eval_model(
+    model: &Path,
+    env: &str,
+    episodes: usize,
+    seed: u64,
+) -> Result<crate::eval::Evaluation> {
+    let bytes =
+        std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
+    let (header, _) = PolicyBundle::<10, 2, 32>::peek_header(&bytes)
+        .map_err(|e| anyhow!("{}: {e}", model.display()))?;
+    let cfg = EnvConfig {
+        faults: FaultSpec::parse(env).map_err(|e| anyhow!("invalid env {env:?}: {e}"))?,
+        ..EnvConfig::default()
+    };
+    match header.dims.hidden {
+        16 => eval_h::<16>(&bytes, model, &cfg, episodes, seed),
+        32 => eval_h::<32>(&bytes, model, &cfg, episodes, seed),
+        64 => eval_h::<64>(&bytes, model, &cfg, episodes, seed),
+        128 => eval_h::<128>(&bytes, model, &cfg, episodes, seed),
+        256 => eval_h::<256>(&bytes, model, &cfg, episodes, seed),
+        h => bail!("{}: unsupported hidden width {h}", model.display()),
+    }
+}
+
+fn eval_h<const H: usize>(
+    bytes: &[u8],
+    path: &Path,
+    cfg: &EnvConfig,
+    episodes: usize,
+    seed: u64,
+) -> Result<crate::eval::Evaluation> {
+    let b = Box::new(
+        PolicyBundle::<10, 2, H>::decode(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?,
+    );
+    let mut pol = FlowPolicy::new(&b.flow, b.sampler.eval_candidates, seed ^ 0x5eed);
+    evaluate(&mut pol, cfg, episodes, seed)
+}
+
+/// Terminal-reward flag syntax: `linear` or `exp:BETA`.
+pub fn parse_terminal(s: &str) -> Result<TerminalReward> {
+    if s == "linear" {
+        return Ok(TerminalReward::Linear);
+    }
+    if let Some(b) = s.strip_prefix("exp:") {
+        let beta: f32 = b
+            .parse()
+            .map_err(|_| anyhow!("invalid --terminal-reward {s:?}: BETA is not a number"))?;
+        if !beta.is_finite() || beta <= 0.0 {
+            bail!("invalid --terminal-reward {s:?}: BETA must be positive");
+        }
+        return Ok(TerminalReward::Exp { beta });
+    }
+    bail!("invalid --terminal-reward {s:?} (expected linear or exp:BETA)")
+}
