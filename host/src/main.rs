@@ -91,6 +91,10 @@ enum Cmd {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Action read-out: argmax (the study's), mean (flow-weighted mean of the
+        /// candidates), sample (∝ F).
+        #[arg(long, value_enum, default_value = "argmax")]
+        readout: faultflow_host::cfn::train::Readout,
     },
     /// Write the model blob of a run's latest checkpoint.
     Export {
@@ -212,6 +216,27 @@ fn run_cfn(
 
 #[derive(Subcommand)]
 enum BenchCmd {
+    /// CFlowNet update and action selection at the paper preset, the device preset and the
+    /// reduced setting of peers.md, vs the reference PyTorch code's times measured there.
+    Cfn {
+        /// Print the JSON object (keys `update_ms_paper`, `select_ms_paper`,
+        /// `update_ms_device`, `select_us_device`, `train_env_steps_per_s_device`,
+        /// `peak_rss_mb`, ratios) instead of a summary.
+        #[arg(long)]
+        json: bool,
+        /// Repeats; the median and minimum are reported (paper update: at most 3).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Skip the paper-preset update (about 0.7 TFLOP each).
+        #[arg(long)]
+        skip_paper_update: bool,
+        /// Env steps of the device-preset training-loop measurement.
+        #[arg(long, default_value_t = 3000)]
+        train_steps: u64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// The no_std core at the device configuration: one action selection and one
     /// fine-tuning step (one thread), with FLOP counts and the rate they imply.
     Core {
@@ -304,6 +329,53 @@ fn run(cli: Cli) -> Result<ExitCode> {
             })
         }
         Cmd::Bench { what } => match what {
+            BenchCmd::Cfn {
+                json,
+                repeats,
+                skip_paper_update,
+                train_steps,
+                seed,
+            } => {
+                let r = faultflow_host::bench::cfn::run(&faultflow_host::bench::cfn::CfnBench {
+                    repeats,
+                    skip_paper_update,
+                    train_steps,
+                    seed,
+                })?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&r)?);
+                } else {
+                    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+                    println!(
+                        "paper update     {:>10.1} ms  ({:.2}x PyTorch, {:.0} GFLOP/s)",
+                        f("update_ms_paper"),
+                        f("update_speedup_vs_pytorch_paper"),
+                        f("update_gflop_per_s_paper")
+                    );
+                    println!(
+                        "paper select     {:>10.2} ms  ({:.2}x PyTorch)",
+                        f("select_ms_paper"),
+                        f("select_speedup_vs_pytorch_paper")
+                    );
+                    println!(
+                        "reduced update   {:>10.2} ms  ({:.2}x PyTorch)",
+                        f("update_ms_reduced"),
+                        f("update_speedup_vs_pytorch_reduced")
+                    );
+                    println!(
+                        "reduced select   {:>10.1} us  ({:.2}x PyTorch, sampled)",
+                        f("select_us_reduced_sampled"),
+                        f("select_speedup_vs_pytorch_reduced_sampled")
+                    );
+                    println!("device update    {:>10.2} ms", f("update_ms_device"));
+                    println!("device select    {:>10.1} us", f("select_us_device"));
+                    println!(
+                        "device training  {:>10.0} env steps/s",
+                        f("train_env_steps_per_s_device")
+                    );
+                }
+                Ok(ExitCode::SUCCESS)
+            }
             BenchCmd::Core {
                 json,
                 candidates,
@@ -384,12 +456,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
             episodes,
             seed,
             json,
+            readout,
         } => {
             parse_env(&env)?;
             if episodes == 0 {
                 bail!("--episodes must be positive");
             }
-            let ev = faultflow_host::cfn::train::eval_model(&model, &env, episodes, seed)?;
+            let ev = faultflow_host::cfn::train::eval_model(&model, &env, episodes, seed, readout)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&ev)?);
             } else {

@@ -1,6 +1,7 @@
 //! `faultflow bench`: throughput measurements reported as medians and minima over repeats,
 //! with how busy the machine was, so contended figures are recognisable.
 
+pub mod cfn;
 pub mod core;
 pub mod sim;
 

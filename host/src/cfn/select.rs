@@ -20,6 +20,8 @@ pub struct BatchedSampler {
     h1: Vec<f32>,
     h2: Vec<f32>,
     z: Vec<f32>,
+    mean: Vec<f64>,
+    total: f64,
 }
 
 impl BatchedSampler {
@@ -52,6 +54,9 @@ impl BatchedSampler {
             index: 0,
             total_flow: 0.0,
         };
+        self.mean.clear();
+        self.mean.resize(A, 0.0);
+        self.total = 0.0;
         let mut done = 0u32;
         while done < m {
             let n = (m - done).min(CHUNK as u32) as usize;
@@ -97,6 +102,10 @@ impl BatchedSampler {
                 }
                 let i = done + j as u32;
                 best.total_flow += f;
+                self.total += f as f64;
+                for (acc, a) in self.mean.iter_mut().zip(&self.xa[j * A..(j + 1) * A]) {
+                    *acc += f as f64 * *a as f64;
+                }
                 let keep = match mode {
                     SampleMode::Proportional => {
                         i == 0 || unit::<f32, _>(&mut choice) * best.total_flow < f
@@ -112,6 +121,20 @@ impl BatchedSampler {
             done += n as u32;
         }
         Ok(best)
+    }
+
+    /// The flow-weighted mean `Σ F(s, a_i)·a_i / Σ F` of the candidates of the last
+    /// [`select`](Self::select): the mean action of the policy ∝ F (a read-out that, unlike
+    /// the argmax, does not favour the corners of the action box when the flow is flat).
+    pub fn last_mean<const A: usize>(&self) -> [f32; A] {
+        core::array::from_fn(|i| {
+            let m = self.mean.get(i).copied().unwrap_or(0.0);
+            if self.total > 0.0 {
+                (m / self.total) as f32
+            } else {
+                0.0
+            }
+        })
     }
 }
 

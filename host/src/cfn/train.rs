@@ -316,9 +316,23 @@ impl<const H: usize> Agent<H> {
     }
 }
 
-/// The greedy CFlowNet policy (argmax over `m` candidates) for evaluation.
+/// How the evaluation policy reads an action out of the flow.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Readout {
+    /// The candidate with the largest flow (the study's evaluation).
+    Argmax,
+    /// The flow-weighted mean of the candidates (extension; see `BatchedSampler::last_mean`).
+    Mean,
+    /// A sample ∝ F (the training policy).
+    Sample,
+}
+
+/// The CFlowNet policy for evaluation (argmax over `m` candidates unless told otherwise).
 pub struct FlowPolicy<'a, const H: usize> {
     net: &'a FlowNet<f32, 10, 2, H>,
+    /// Read-out of the action.
+    pub readout: Readout,
     sampler: BatchedSampler,
     m: u32,
     rng: SplitMix64,
@@ -331,6 +345,7 @@ impl<'a, const H: usize> FlowPolicy<'a, H> {
     pub fn new(net: &'a FlowNet<f32, 10, 2, H>, m: u32, seed: u64) -> Self {
         Self {
             net,
+            readout: Readout::Argmax,
             sampler: BatchedSampler::default(),
             m,
             rng: SplitMix64::new(seed),
@@ -342,14 +357,15 @@ impl<'a, const H: usize> FlowPolicy<'a, H> {
 impl<const H: usize> Policy for FlowPolicy<'_, H> {
     fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
         let boxa = ActionBox::uniform(-1.0, 1.0);
-        match self.sampler.select(
-            self.net,
-            obs,
-            &boxa,
-            self.m,
-            SampleMode::Argmax,
-            &mut self.rng,
-        ) {
+        let mode = match self.readout {
+            Readout::Sample => SampleMode::Proportional,
+            _ => SampleMode::Argmax,
+        };
+        match self
+            .sampler
+            .select(self.net, obs, &boxa, self.m, mode, &mut self.rng)
+        {
+            Ok(_) if self.readout == Readout::Mean => self.sampler.last_mean(),
             Ok(s) => s.action,
             Err(_) => {
                 self.failures += 1;
@@ -696,6 +712,7 @@ pub fn eval_model(
     env: &str,
     episodes: usize,
     seed: u64,
+    readout: Readout,
 ) -> Result<crate::eval::Evaluation> {
     let bytes =
         std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
@@ -706,11 +723,11 @@ pub fn eval_model(
         ..EnvConfig::default()
     };
     match header.dims.hidden {
-        16 => eval_h::<16>(&bytes, model, &cfg, episodes, seed),
-        32 => eval_h::<32>(&bytes, model, &cfg, episodes, seed),
-        64 => eval_h::<64>(&bytes, model, &cfg, episodes, seed),
-        128 => eval_h::<128>(&bytes, model, &cfg, episodes, seed),
-        256 => eval_h::<256>(&bytes, model, &cfg, episodes, seed),
+        16 => eval_h::<16>(&bytes, model, &cfg, episodes, seed, readout),
+        32 => eval_h::<32>(&bytes, model, &cfg, episodes, seed, readout),
+        64 => eval_h::<64>(&bytes, model, &cfg, episodes, seed, readout),
+        128 => eval_h::<128>(&bytes, model, &cfg, episodes, seed, readout),
+        256 => eval_h::<256>(&bytes, model, &cfg, episodes, seed, readout),
         h => bail!("{}: unsupported hidden width {h}", model.display()),
     }
 }
@@ -721,11 +738,13 @@ fn eval_h<const H: usize>(
     cfg: &EnvConfig,
     episodes: usize,
     seed: u64,
+    readout: Readout,
 ) -> Result<crate::eval::Evaluation> {
     let b = Box::new(
         PolicyBundle::<10, 2, H>::decode(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?,
     );
     let mut pol = FlowPolicy::new(&b.flow, b.sampler.eval_candidates, seed ^ 0x5eed);
+    pol.readout = readout;
     evaluate(&mut pol, cfg, episodes, seed)
 }
 

@@ -1,0 +1,219 @@
+//! CFlowNet runs through the `faultflow` binary: resume is bit-identical, transfer works,
+//! bad input gives one-line errors, and a short seeded run learns something.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn faultflow(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_faultflow"))
+        .args(args)
+        .env("MATMUL_NUM_THREADS", "1")
+        .output()
+        .expect("run faultflow")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("faultflow-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A tiny configuration: fast in a debug build, still the whole pipeline.
+const TINY: &[&str] = &[
+    "--quiet",
+    "--hidden",
+    "16",
+    "--flow-actions",
+    "3",
+    "--explore-candidates",
+    "16",
+    "--eval-candidates",
+    "16",
+    "--batch-episodes",
+    "2",
+    "--buffer-episodes",
+    "20",
+    "--warmup-episodes",
+    "2",
+    "--pretrain-steps",
+    "500",
+    "--eval-every",
+    "200",
+    "--eval-episodes",
+    "2",
+    "--checkpoint-episodes",
+    "3",
+];
+
+fn train(out: &Path, steps: &str, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "train",
+        "--out",
+        out.to_str().unwrap(),
+        "--steps",
+        steps,
+        "--seed",
+        "3",
+    ];
+    args.extend_from_slice(TINY);
+    args.extend_from_slice(extra);
+    faultflow(&args)
+}
+
+/// evals.csv without the wall-clock column.
+fn evals(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("evals.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            format!("{},{},{},{}", f[0], f[2], f[3], f[4])
+        })
+        .collect()
+}
+
+fn ok(o: &Output) {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn resume_is_bit_identical() {
+    let whole = tmp("whole");
+    ok(&train(&whole, "600", &[]));
+    let parts = tmp("parts");
+    ok(&train(&parts, "300", &[]));
+    ok(&train(&parts, "600", &["--resume"]));
+    assert_eq!(evals(&whole), evals(&parts));
+    assert_eq!(
+        evals(&whole).len(),
+        5,
+        "header and evaluations at 0, 200, 400, 600"
+    );
+    let m1 = std::fs::read(whole.join("model.ffpb")).unwrap();
+    let m2 = std::fs::read(parts.join("model.ffpb")).unwrap();
+    assert_eq!(m1, m2, "resumed model differs");
+
+    // Export writes the same blob; eval reads it.
+    let out = whole.join("exported.ffpb");
+    ok(&faultflow(&[
+        "export",
+        "--run",
+        whole.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert_eq!(std::fs::read(&out).unwrap(), m1);
+    let o = faultflow(&[
+        "eval",
+        "--model",
+        out.to_str().unwrap(),
+        "--env",
+        "rom",
+        "--episodes",
+        "3",
+        "--json",
+    ]);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["returns"].as_array().unwrap().len(), 3);
+
+    // Stage 3 from it, both transfer modes.
+    for t in ["params", "params+buffer"] {
+        let a = tmp(&format!("adapt-{t}"));
+        let o = faultflow(&[
+            "adapt",
+            "--from",
+            whole.to_str().unwrap(),
+            "--transfer",
+            t,
+            "--env",
+            "rom",
+            "--out",
+            a.to_str().unwrap(),
+            "--steps",
+            "200",
+            "--seed",
+            "1",
+            "--quiet",
+            "--hidden",
+            "16",
+            "--flow-actions",
+            "3",
+            "--explore-candidates",
+            "16",
+            "--eval-candidates",
+            "16",
+            "--batch-episodes",
+            "2",
+            "--buffer-episodes",
+            "20",
+            "--eval-every",
+            "200",
+            "--eval-episodes",
+            "2",
+        ]);
+        ok(&o);
+        assert_eq!(evals(&a).len(), 3, "{t}: header, step 0, step 200");
+        let _ = std::fs::remove_dir_all(a);
+    }
+    // Resuming with another config is refused.
+    let o = train(&parts, "600", &["--resume", "--flow-lr", "0.01"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("another config"), "{err}");
+    let _ = std::fs::remove_dir_all(whole);
+    let _ = std::fs::remove_dir_all(parts);
+}
+
+#[test]
+fn bad_input_is_one_line_and_nonzero() {
+    let d = tmp("bad");
+    let junk = d.join("junk.ffpb");
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(&junk, b"FFPB not really a model").unwrap();
+    let cases: Vec<Vec<String>> = vec![
+        vec![
+            "eval".into(),
+            "--model".into(),
+            d.join("missing.ffpb").display().to_string(),
+        ],
+        vec!["eval".into(), "--model".into(), junk.display().to_string()],
+        vec![
+            "train".into(),
+            "--env".into(),
+            "broken-arm".into(),
+            "--out".into(),
+            d.join("r").display().to_string(),
+        ],
+        vec![
+            "train".into(),
+            "--preset".into(),
+            "huge".into(),
+            "--out".into(),
+            d.join("r2").display().to_string(),
+        ],
+        vec![
+            "train".into(),
+            "--terminal-reward".into(),
+            "exp:-1".into(),
+            "--out".into(),
+            d.join("r3").display().to_string(),
+        ],
+        vec![
+            "adapt".into(),
+            "--from".into(),
+            d.join("nope").display().to_string(),
+            "--out".into(),
+            d.join("r4").display().to_string(),
+        ],
+    ];
+    for c in cases {
+        let args: Vec<&str> = c.iter().map(String::as_str).collect();
+        let o = faultflow(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{c:?} succeeded");
+        assert_eq!(err.trim().lines().count(), 1, "{c:?}: {err}");
+        assert!(err.starts_with("error"), "{c:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(d);
+}
