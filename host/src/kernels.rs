@@ -213,10 +213,9 @@ pub fn relu(y: &mut [f32]) {
 
 /// Zeroes `dy` where the ReLU output `y` was not positive.
 pub fn relu_backward(y: &[f32], dy: &mut [f32]) {
+    // A select, not a branch, so it vectorises.
     for (g, v) in dy.iter_mut().zip(y) {
-        if *v <= 0.0 {
-            *g = 0.0;
-        }
+        *g = if *v > 0.0 { *g } else { 0.0 };
     }
 }
 

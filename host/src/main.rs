@@ -49,6 +49,38 @@ enum Cmd {
         #[command(subcommand)]
         what: BenchCmd,
     },
+    /// The main job on built-in defaults: Stage 1 on the healthy arm (device preset), then
+    /// each of the study's four faults adapted with params+buffer; prints a table and writes
+    /// demo.png, demo.csv and demo.json. Rerunning continues where it stopped.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "runs/demo")]
+        out: PathBuf,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Stage 1 env steps on the healthy arm.
+        #[arg(long, default_value_t = 20_000)]
+        stage1_steps: u64,
+        /// Stage 3 env steps per fault.
+        #[arg(long, default_value_t = 10_000)]
+        adapt_steps: u64,
+        /// Evaluate every this many env steps.
+        #[arg(long, default_value_t = 2_500)]
+        eval_every: u64,
+        /// Faults, comma-separated env names.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "rom,damping,actuator,structural"
+        )]
+        faults: Vec<String>,
+        /// No progress bars.
+        #[arg(long)]
+        quiet: bool,
+        #[command(flatten)]
+        cfn: faultflow_host::cfn::cli::CfnArgs,
+    },
     /// Stage 1: train an agent on an env (default the healthy arm).
     ///
     /// Writes a run folder: config.json (every hyperparameter), evals.csv (greedy dense
@@ -433,6 +465,34 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 Ok(ExitCode::SUCCESS)
             }
         },
+        Cmd::Demo {
+            out,
+            seed,
+            stage1_steps,
+            adapt_steps,
+            eval_every,
+            faults,
+            quiet,
+            cfn,
+        } => {
+            for f in &faults {
+                parse_env(f)?;
+            }
+            if stage1_steps == 0 || adapt_steps == 0 || eval_every == 0 {
+                bail!("--stage1-steps, --adapt-steps and --eval-every must be positive");
+            }
+            faultflow_host::cfn::demo::run(&faultflow_host::cfn::demo::Demo {
+                out,
+                seed,
+                stage1_steps,
+                adapt_steps,
+                eval_every,
+                faults,
+                cfn,
+                quiet,
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Train { run, cfn } => {
             run_cfn(&run, &cfn, faultflow_host::cfn::train::Transfer::None, None)
         }
