@@ -1,0 +1,108 @@
+//! Log records. Small `Copy` values so a sink can print or drop them inside a tick without
+//! allocating; `Display` gives one human-readable line each.
+
+use crate::board::Rejection;
+use crate::firmware::{EpisodeReport, RollbackCause, SafeReason};
+use core::fmt;
+use faultflow_core::FineTuneError;
+
+/// Something the firmware reports.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Event {
+    /// The blob was verified and the networks loaded.
+    Booted {
+        /// Parameters of the flow network.
+        flow_params: u32,
+        /// Parameters of the retrieval network.
+        retrieval_params: u32,
+        /// Candidates `M` per action selection.
+        candidates: u32,
+        /// Fine-tuning FLOPs per tick.
+        slice_flop: u64,
+    },
+    /// The firmware entered safe mode (zero torque from now on).
+    SafeMode(SafeReason),
+    /// A sensor reading was not used (zero torque this tick).
+    SensorRejected(Rejection),
+    /// The fault input went high.
+    FaultAnnounced {
+        /// Episode (0-based) during which it was seen.
+        episode: u32,
+        /// Episodes kept in the replay ring (0 when it was cleared).
+        replay_kept: u32,
+    },
+    /// An episode ended.
+    Episode(EpisodeReport),
+    /// A fine-tuning update completed.
+    Update {
+        /// Updates so far.
+        count: u32,
+        /// Flow-matching loss before the update.
+        flow_loss: f32,
+        /// Retrieval MSE before the update.
+        retrieval_loss: f32,
+    },
+    /// The divergence guard restored the last-good flow network.
+    RolledBack {
+        /// Why.
+        cause: RollbackCause,
+        /// Rollbacks so far.
+        count: u32,
+    },
+    /// The last-good copy was refreshed from the current flow network.
+    Snapshot {
+        /// Episode after which it was taken.
+        episode: u32,
+    },
+    /// A fine-tuning step failed for a reason that is not divergence (it is retried).
+    TuneError(FineTuneError),
+}
+
+impl fmt::Display for Event {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Booted {
+                flow_params,
+                retrieval_params,
+                candidates,
+                slice_flop,
+            } => write!(
+                f,
+                "boot: blob ok, flow {flow_params} + retrieval {retrieval_params} params, \
+                 M = {candidates}, {slice_flop} fine-tuning FLOP/tick"
+            ),
+            Self::SafeMode(r) => write!(f, "SAFE MODE (zero torque): {r}"),
+            Self::SensorRejected(r) => write!(f, "sensor reading rejected: {r}"),
+            Self::FaultAnnounced {
+                episode,
+                replay_kept,
+            } => write!(
+                f,
+                "fault announced in episode {episode}; adapting, {replay_kept} episodes kept"
+            ),
+            Self::Episode(e) => write!(
+                f,
+                "episode {} return {:.3} final distance {:.4} updates {} rollbacks {}",
+                e.index, e.dense_return, e.final_distance, e.updates, e.rollbacks
+            ),
+            Self::Update {
+                count,
+                flow_loss,
+                retrieval_loss,
+            } => write!(
+                f,
+                "update {count}: flow loss {flow_loss:.4e}, retrieval loss {retrieval_loss:.4e}"
+            ),
+            Self::RolledBack { cause, count } => {
+                write!(
+                    f,
+                    "divergence guard: {cause}; last-good weights restored ({count} so far)"
+                )
+            }
+            Self::Snapshot { episode } => {
+                write!(f, "last-good weights refreshed after episode {episode}")
+            }
+            Self::TuneError(e) => write!(f, "fine-tuning step abandoned: {e}"),
+        }
+    }
+}

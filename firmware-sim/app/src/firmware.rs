@@ -1,0 +1,805 @@
+//! The control loop, the fault state machine, on-device adaptation with its divergence
+//! guard, counters and safe mode.
+//!
+//! # One tick (20 ms of robot time)
+//!
+//! 1. Poll the fault input; on its rising edge latch it, keep or clear the replay ring
+//!    ([`FirmwareConfig::keep_replay_on_fault`]: the study's `params+buffer` or `params`),
+//!    snapshot the flow network as last-good and start adapting.
+//! 2. Read and check the sensors ([`SensorLimits`]). A rejected reading is counted and
+//!    logged, the motors get zero torque for this tick and the current episode is no
+//!    longer recorded (its transition chain is broken). Too many in a row: safe mode.
+//! 3. Complete the previous transition: dense reward `−d(s_t) − |a_t|²` for the episode
+//!    return (the study's metric), and into the ring the **sparse** reward the fine-tuner
+//!    trains on: 0, except `−d(s_{LEN−1})` on the last step (gym v2's pre-step distance,
+//!    what the env reports as `reward_dist`).
+//! 4. After the episode's last command: finish the episode (report, divergence guard),
+//!    [`Board::new_episode`], read the first state of the next one.
+//! 5. Select the action with the CFlowNet sampler (`M` candidates), write it.
+//! 6. Adaptation: one bounded slice of the sliced flow-matching step,
+//!    [`FirmwareConfig::slice_flop`] FLOPs, when the board clock says there is time left.
+//! 7. Wait for the next tick.
+//!
+//! # Why the ring is not written while a step reads it
+//!
+//! A step reads `B` sampled episodes over many ticks (≈ 80 MFLOP in slices). Starting an
+//! episode in a full ring evicts the oldest, which a running step may be reading; the core
+//! then abandons the step (`ReplayChanged`) and the work is lost. So an episode that would
+//! evict while a step runs is not recorded (counted in [`Counters::episodes_skipped`]), and a
+//! new step only starts on an episode's first tick, so the episode boundary after a step
+//! finishes always records.
+//!
+//! # Divergence guard
+//!
+//! The last-good copy is of the **flow network only** (6.0 KB). Both networks would be
+//! 17.5 KB; with the adapter's ≈ 93 KB, the plant and the stack that does not fit the
+//! STM32F405's 128 KiB with margin, and the flow network is the one that acts: a bad
+//! retrieval network only makes updates worse, which the guard then catches in the flow
+//! network. If the retrieval network ever holds a NaN or infinity, its factory weights are
+//! reloaded from the blob in flash (in place, no extra RAM).
+//!
+//! Rollback (restore last-good flow weights, reset the optimiser, abandon the step) when a
+//! step's loss or gradient is non-finite, when the flow network produces a non-finite flow or
+//! holds a non-finite weight, or when the mean dense return of the last
+//! [`FirmwareConfig::guard_window`] episodes falls below [`FirmwareConfig::return_floor`].
+//! The last-good copy is refreshed every [`FirmwareConfig::snapshot_every`] episodes while
+//! the recent mean return is at or above the floor.
+
+use crate::blob::{self, BlobError, Target};
+use crate::board::{Board, MotorCommand, Rejection, SensorLimits};
+use crate::event::Event;
+use core::fmt;
+use faultflow_core::bundle::ObsNorm;
+use faultflow_core::device::{
+    ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, REPLAY_EPISODES, STATE,
+};
+use faultflow_core::flow::FineTuneConfig;
+use faultflow_core::nn::AdamConfig;
+use faultflow_core::{
+    ActionBox, DeviceAdapter, DeviceBundle, FineTuneError, Params, Progress, SampleMode,
+    SplitMix64, select_action,
+};
+
+/// Largest [`FirmwareConfig::guard_window`].
+pub const GUARD_MAX: usize = 16;
+
+/// When the firmware fine-tunes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdaptWhen {
+    /// Never (the unadapted baseline).
+    Never,
+    /// From the fault announcement on (the study's on-device adaptation).
+    AfterFault,
+    /// Always (pre-training on the healthy arm with the very same loop).
+    Always,
+}
+
+/// Everything that defines the firmware's behaviour apart from the blob.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FirmwareConfig {
+    /// Seed of every random draw (candidates, minibatches).
+    pub seed: u64,
+    /// Control period (µs); the env's is 20 ms.
+    pub tick_us: u32,
+    /// Candidates `M` per action selection; 0 takes the blob's `explore_candidates`.
+    pub candidates: u32,
+    /// How the action is picked from the candidates while controlling.
+    pub mode: SampleMode,
+    /// When to fine-tune.
+    pub adapt: AdaptWhen,
+    /// Keep the ring's pre-fault episodes at the announcement (`params+buffer`) or clear it
+    /// (`params`).
+    pub keep_replay_on_fault: bool,
+    /// Fine-tuning hyperparameters (its action box is replaced by the blob's at boot).
+    pub fine_tune: FineTuneConfig<f32, ACTION>,
+    /// Fine-tuning FLOPs per tick (at least one work unit runs per slice).
+    pub slice_flop: u64,
+    /// Skip a slice when less than this many µs are left before the tick's deadline.
+    pub slice_reserve_us: u32,
+    /// Complete episodes in the ring before a step may start.
+    pub min_episodes: u32,
+    /// Roll back when the mean dense return of the last `guard_window` episodes is below.
+    pub return_floor: f32,
+    /// Episodes averaged by the return guard (1..=[`GUARD_MAX`]).
+    pub guard_window: u32,
+    /// Refresh the last-good copy every this many episodes (when the return is above floor).
+    pub snapshot_every: u32,
+    /// Plausibility bounds of sensor readings.
+    pub limits: SensorLimits,
+    /// Consecutive rejected readings before safe mode.
+    pub max_rejections: u32,
+}
+
+/// Firmware defaults for the STM32F405 (see the crate README for how they were measured).
+pub const SLICE_FLOP_DEFAULT: u64 = 600_000;
+/// Candidates per action selection on the device.
+pub const CANDIDATES_DEFAULT: u32 = 64;
+
+impl FirmwareConfig {
+    /// The default: `M = 64` proportional sampling, adapt after the fault keeping the ring,
+    /// PyTorch Adam (lr 1e-3, gradient clipped to norm 10),
+    /// [`SLICE_FLOP_DEFAULT`] FLOPs per tick, floor −150 over 10 episodes (below what
+    /// saturating both motors all episode scores, so it only fires on a real collapse).
+    pub const DEFAULT: Self = Self {
+        seed: 0,
+        tick_us: 20_000,
+        candidates: CANDIDATES_DEFAULT,
+        mode: SampleMode::Proportional,
+        adapt: AdaptWhen::AfterFault,
+        keep_replay_on_fault: true,
+        fine_tune: FineTuneConfig {
+            flow_adam: AdamConfig {
+                clip_norm: Some(10.0),
+                ..AdamConfig::DEFAULT
+            },
+            retrieval_adam: AdamConfig {
+                clip_norm: Some(10.0),
+                ..AdamConfig::DEFAULT
+            },
+            actions: ActionBox {
+                lo: [-1.0; ACTION],
+                hi: [1.0; ACTION],
+            },
+            reward_shift: 1.0,
+            train_flow: true,
+            train_retrieval: true,
+        },
+        slice_flop: SLICE_FLOP_DEFAULT,
+        slice_reserve_us: 1_000,
+        min_episodes: faultflow_core::device::BATCH as u32,
+        return_floor: -150.0,
+        guard_window: 10,
+        snapshot_every: 10,
+        limits: SensorLimits {
+            max_angle: 1.0e4,
+            max_velocity: 1.0e3,
+            max_position: 1.0,
+        },
+        max_rejections: 25,
+    };
+
+    fn check(&self) -> Result<(), &'static str> {
+        if self.tick_us == 0 {
+            return Err("tick_us is 0");
+        }
+        if self.slice_flop == 0 {
+            return Err("slice_flop is 0");
+        }
+        if self.guard_window == 0 || self.guard_window as usize > GUARD_MAX {
+            return Err("guard_window out of 1..=16");
+        }
+        if !self.return_floor.is_finite() && self.return_floor != f32::NEG_INFINITY {
+            return Err("return_floor is NaN or +inf");
+        }
+        if !self.fine_tune.reward_shift.is_finite() {
+            return Err("reward_shift is not finite");
+        }
+        Ok(())
+    }
+}
+
+impl Default for FirmwareConfig {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// Why the firmware is in safe mode (zero torque on every tick until reset).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SafeReason {
+    /// The model blob did not load.
+    Blob(BlobError),
+    /// The configuration is invalid.
+    Config(&'static str),
+    /// Too many consecutive sensor readings were rejected.
+    Sensors(Rejection),
+    /// The networks are broken and could not be restored.
+    Policy,
+}
+
+impl fmt::Display for SafeReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Blob(e) => write!(f, "model blob refused: {e}"),
+            Self::Config(e) => write!(f, "invalid configuration: {e}"),
+            Self::Sensors(r) => write!(f, "sensors keep failing: {r}"),
+            Self::Policy => f.write_str("networks are not finite and could not be restored"),
+        }
+    }
+}
+
+/// Why the divergence guard fired.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RollbackCause {
+    /// A step's loss became NaN or infinite.
+    NonFiniteLoss,
+    /// A step's gradient became NaN or infinite.
+    NonFiniteGradient,
+    /// The flow network holds or produces a NaN or infinity.
+    NonFiniteWeights,
+    /// The recent mean return fell below the floor.
+    ReturnCollapse,
+}
+
+impl fmt::Display for RollbackCause {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::NonFiniteLoss => "non-finite loss",
+            Self::NonFiniteGradient => "non-finite gradient",
+            Self::NonFiniteWeights => "non-finite flow network",
+            Self::ReturnCollapse => "recent return below floor",
+        })
+    }
+}
+
+/// What the firmware is doing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Not booted yet.
+    Off,
+    /// Controlling with the loaded networks.
+    Control,
+    /// Controlling and fine-tuning.
+    Adapting,
+    /// Zero torque.
+    Safe(SafeReason),
+}
+
+/// Event counters (everything the firmware counts, for logs and tests).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counters {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Sensor readings rejected.
+    pub rejected_readings: u32,
+    /// Of which NaN or infinite.
+    pub non_finite_readings: u32,
+    /// Ticks where no action could be selected (zero torque was sent).
+    pub failed_selections: u32,
+    /// Completed fine-tuning updates.
+    pub updates: u32,
+    /// Divergence-guard rollbacks.
+    pub rollbacks: u32,
+    /// Of which for a collapsed return.
+    pub collapse_rollbacks: u32,
+    /// Retrieval network reloaded from the blob.
+    pub retrieval_reloads: u32,
+    /// Steps abandoned for other reasons (e.g. a sampled episode overwritten).
+    pub tune_errors: u32,
+    /// Episodes recorded into the ring.
+    pub episodes_recorded: u32,
+    /// Episodes not recorded because a running step reads the slot they would evict.
+    pub episodes_skipped: u32,
+    /// Slices skipped because the tick had too little time left.
+    pub late_slices: u32,
+    /// Ticks that ended after their deadline.
+    pub overruns: u32,
+}
+
+/// The end of one episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeReport {
+    /// Episode number since boot (0-based).
+    pub index: u32,
+    /// Dense return `Σ (−d(s_t) − |a_t|²)` of the commands sent.
+    pub dense_return: f32,
+    /// Fingertip-target distance at the end.
+    pub final_distance: f32,
+    /// Fine-tuning updates so far.
+    pub updates: u32,
+    /// Rollbacks so far.
+    pub rollbacks: u32,
+    /// True when the fault had been announced before this episode ended.
+    pub after_fault: bool,
+}
+
+/// What one tick did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TickReport {
+    /// The command written.
+    pub command: MotorCommand,
+    /// Set on the tick an episode ended.
+    pub episode: Option<EpisodeReport>,
+}
+
+/// The firmware: the adaptation state, the last-good copy and the loop's bookkeeping.
+/// About 100 KB; [`Firmware::new`] is `const` so a device puts it in a `static`.
+pub struct Firmware {
+    cfg: FirmwareConfig,
+    adapter: DeviceAdapter,
+    last_good: DeviceFlowNet,
+    obs_norm: ObsNorm<STATE>,
+    actions: ActionBox<f32, ACTION>,
+    candidates: u32,
+    mode: Mode,
+    rng: SplitMix64,
+    counters: Counters,
+    fault_latched: bool,
+    /// Commands sent in the current episode.
+    t: usize,
+    episode: u32,
+    recording: bool,
+    prev_action: [f32; ACTION],
+    prev_distance: f32,
+    have_prev: bool,
+    ep_return: f32,
+    recent: [f32; GUARD_MAX],
+    recent_len: usize,
+    recent_head: usize,
+    rejections_in_row: u32,
+    deadline_us: u64,
+}
+
+impl Firmware {
+    /// Not booted; call [`boot`](Self::boot).
+    pub const fn new(cfg: FirmwareConfig) -> Self {
+        Self {
+            cfg,
+            adapter: DeviceAdapter::new(),
+            last_good: DeviceFlowNet::zeroed(),
+            obs_norm: ObsNorm::IDENTITY,
+            actions: ActionBox {
+                lo: [-1.0; ACTION],
+                hi: [1.0; ACTION],
+            },
+            candidates: 1,
+            mode: Mode::Off,
+            rng: SplitMix64::new(cfg.seed),
+            counters: Counters {
+                ticks: 0,
+                rejected_readings: 0,
+                non_finite_readings: 0,
+                failed_selections: 0,
+                updates: 0,
+                rollbacks: 0,
+                collapse_rollbacks: 0,
+                retrieval_reloads: 0,
+                tune_errors: 0,
+                episodes_recorded: 0,
+                episodes_skipped: 0,
+                late_slices: 0,
+                overruns: 0,
+            },
+            fault_latched: false,
+            t: 0,
+            episode: 0,
+            recording: false,
+            prev_action: [0.0; ACTION],
+            prev_distance: 0.0,
+            have_prev: false,
+            ep_return: 0.0,
+            recent: [0.0; GUARD_MAX],
+            recent_len: 0,
+            recent_head: 0,
+            rejections_in_row: 0,
+            deadline_us: 0,
+        }
+    }
+
+    /// Loads and verifies the blob. On any error the firmware enters safe mode, logs why and
+    /// returns the reason; it never panics.
+    pub fn boot<B: Board>(&mut self, board: &mut B) -> Result<(), SafeReason> {
+        self.rng = SplitMix64::new(self.cfg.seed);
+        if let Err(e) = self.cfg.check() {
+            return Err(self.enter_safe(board, SafeReason::Config(e)));
+        }
+        let a = &mut self.adapter;
+        let info = match blob::load_into(
+            board.model_blob(),
+            &mut a.flow,
+            &mut a.retrieval,
+            Target::Both,
+        ) {
+            Ok(info) => info,
+            Err(e) => return Err(self.enter_safe(board, SafeReason::Blob(e))),
+        };
+        a.tuner.reset();
+        a.replay.clear();
+        self.obs_norm = info.obs_norm;
+        self.actions = info.sampler.action_box();
+        self.cfg.fine_tune.actions = self.actions;
+        self.candidates = if self.cfg.candidates == 0 {
+            info.sampler.explore_candidates
+        } else {
+            self.cfg.candidates
+        };
+        self.last_good.copy_from(&self.adapter.flow);
+        self.mode = if self.cfg.adapt == AdaptWhen::Always {
+            Mode::Adapting
+        } else {
+            Mode::Control
+        };
+        self.deadline_us = board.now_us() + u64::from(self.cfg.tick_us);
+        board.log(&Event::Booted {
+            flow_params: DeviceFlowNet::PARAMS as u32,
+            retrieval_params: DeviceRetrievalNet::PARAMS as u32,
+            candidates: self.candidates,
+            slice_flop: self.cfg.slice_flop,
+        });
+        Ok(())
+    }
+
+    fn enter_safe<B: Board>(&mut self, board: &mut B, why: SafeReason) -> SafeReason {
+        self.mode = Mode::Safe(why);
+        board.write_motors(MotorCommand::ZERO);
+        board.log(&Event::SafeMode(why));
+        why
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &FirmwareConfig {
+        &self.cfg
+    }
+
+    /// The adaptation state (networks, ring, optimiser).
+    pub fn adapter(&self) -> &DeviceAdapter {
+        &self.adapter
+    }
+
+    /// Mutable adaptation state: for cost measurements on the device and for tests that
+    /// poison the weights. The firmware re-checks the weights every tick, so nothing written
+    /// here can make it panic.
+    pub fn adapter_mut(&mut self) -> &mut DeviceAdapter {
+        &mut self.adapter
+    }
+
+    /// The last-good copy of the flow network.
+    pub fn last_good(&self) -> &DeviceFlowNet {
+        &self.last_good
+    }
+
+    /// Candidates per selection in use.
+    pub fn candidates(&self) -> u32 {
+        self.candidates
+    }
+
+    /// The action box in use.
+    pub fn action_box(&self) -> &ActionBox<f32, ACTION> {
+        &self.actions
+    }
+
+    /// The current networks as a bundle (to export a blob trained with this loop).
+    pub fn export_bundle(&self, sampler: faultflow_core::bundle::SamplerParams) -> DeviceBundle {
+        DeviceBundle {
+            sampler,
+            flow: self.adapter.flow.clone(),
+            retrieval: self.adapter.retrieval.clone(),
+            obs_norm: self.obs_norm,
+        }
+    }
+
+    /// Runs one tick (see the module docs). In safe mode (or before boot) it writes zero
+    /// torque and waits.
+    pub fn tick<B: Board>(&mut self, board: &mut B) -> TickReport {
+        self.counters.ticks += 1;
+        let deadline = self.deadline_us;
+        self.deadline_us = deadline + u64::from(self.cfg.tick_us);
+        let mut report = TickReport {
+            command: MotorCommand::ZERO,
+            episode: None,
+        };
+        if !matches!(self.mode, Mode::Control | Mode::Adapting) {
+            board.write_motors(MotorCommand::ZERO);
+            board.wait_until(deadline);
+            return report;
+        }
+        self.poll_fault(board);
+        let mut obs = self.read(board);
+        if let Some((o, d)) = obs {
+            self.complete_transition(&o, d);
+        }
+        if self.t == EPISODE_LEN {
+            report.episode = Some(self.finish_episode(board));
+            board.new_episode();
+            self.poll_fault(board);
+            obs = self.read(board);
+        }
+        let Some((o, d)) = obs else {
+            // No usable state: zero torque, and the episode is no longer recorded.
+            self.recording = false;
+            self.have_prev = false;
+            self.t += 1;
+            self.finish_tick(board, MotorCommand::ZERO, deadline);
+            return report;
+        };
+        if self.t == 0 {
+            self.begin_episode(&o);
+        }
+        let cmd = match self.select(board, &o) {
+            Some(a) => {
+                self.prev_action = a;
+                self.prev_distance = d;
+                self.have_prev = true;
+                MotorCommand(a)
+            }
+            None => {
+                self.counters.failed_selections += 1;
+                self.recording = false;
+                self.have_prev = false;
+                MotorCommand::ZERO
+            }
+        };
+        self.t += 1;
+        report.command = cmd;
+        // The command goes out before the slice: adaptation only uses the time left.
+        board.write_motors(cmd);
+        if self.mode == Mode::Adapting {
+            if board.now_us() + u64::from(self.cfg.slice_reserve_us) <= deadline {
+                self.adapt_slice(board);
+            } else {
+                self.counters.late_slices += 1;
+            }
+        }
+        self.finish_tick_wait(board, deadline);
+        report
+    }
+
+    fn finish_tick<B: Board>(&mut self, board: &mut B, cmd: MotorCommand, deadline: u64) {
+        board.write_motors(cmd);
+        self.finish_tick_wait(board, deadline);
+    }
+
+    fn finish_tick_wait<B: Board>(&mut self, board: &mut B, deadline: u64) {
+        if board.now_us() > deadline {
+            self.counters.overruns += 1;
+        }
+        board.wait_until(deadline);
+    }
+
+    fn poll_fault<B: Board>(&mut self, board: &mut B) {
+        if self.fault_latched || !board.fault_announced() {
+            return;
+        }
+        self.fault_latched = true;
+        let a = &mut self.adapter;
+        // A fresh optimiser for the new dynamics; a step in progress is abandoned.
+        a.tuner.reset();
+        if !self.cfg.keep_replay_on_fault {
+            a.replay.clear();
+            self.recording = false;
+        }
+        if a.flow.all_finite() {
+            self.last_good.copy_from(&a.flow);
+        }
+        self.recent_len = 0;
+        if self.cfg.adapt != AdaptWhen::Never {
+            self.mode = Mode::Adapting;
+        }
+        board.log(&Event::FaultAnnounced {
+            episode: self.episode,
+            replay_kept: a.replay.len() as u32,
+        });
+    }
+
+    /// Reads and checks the sensors; the normalised observation and the distance.
+    fn read<B: Board>(&mut self, board: &mut B) -> Option<([f32; STATE], f32)> {
+        let frame = board
+            .read_sensors()
+            .and_then(|f| self.cfg.limits.check(&f).map(|()| f));
+        match frame {
+            Ok(f) => {
+                self.rejections_in_row = 0;
+                let mut o = [0.0; STATE];
+                self.obs_norm.apply(&f.observation(), &mut o);
+                let d = f.distance();
+                if o.iter().all(|x| x.is_finite()) && d.is_finite() {
+                    return Some((o, d));
+                }
+                self.reject(board, Rejection::Unavailable);
+                None
+            }
+            Err(r) => {
+                self.reject(board, r);
+                None
+            }
+        }
+    }
+
+    fn reject<B: Board>(&mut self, board: &mut B, r: Rejection) {
+        self.counters.rejected_readings += 1;
+        if matches!(r, Rejection::NonFinite(_)) {
+            self.counters.non_finite_readings += 1;
+        }
+        self.rejections_in_row += 1;
+        board.log(&Event::SensorRejected(r));
+        if self.rejections_in_row >= self.cfg.max_rejections {
+            self.enter_safe(board, SafeReason::Sensors(r));
+        }
+    }
+
+    /// Closes transition `t − 1` with its next state `o`.
+    fn complete_transition(&mut self, o: &[f32; STATE], d: f32) {
+        if self.t == 0 || !self.have_prev {
+            return;
+        }
+        let a = self.prev_action;
+        self.ep_return += -self.prev_distance - (a[0] * a[0] + a[1] * a[1]);
+        if self.recording {
+            let r = if self.t == EPISODE_LEN {
+                -self.prev_distance
+            } else {
+                0.0
+            };
+            match self.adapter.replay.record(&a, r, o) {
+                Ok(true) => self.counters.episodes_recorded += 1,
+                Ok(false) => {}
+                Err(_) => self.recording = false,
+            }
+        }
+        self.prev_distance = d;
+    }
+
+    fn begin_episode(&mut self, o: &[f32; STATE]) {
+        self.ep_return = 0.0;
+        let a = &mut self.adapter;
+        let evicts = a.replay.len() == REPLAY_EPISODES;
+        if evicts && a.tuner.in_progress() {
+            self.counters.episodes_skipped += 1;
+            self.recording = false;
+        } else {
+            self.recording = a.replay.begin_episode(o).is_ok();
+        }
+    }
+
+    fn finish_episode<B: Board>(&mut self, board: &mut B) -> EpisodeReport {
+        let report = EpisodeReport {
+            index: self.episode,
+            dense_return: self.ep_return,
+            final_distance: self.prev_distance,
+            updates: self.counters.updates,
+            rollbacks: self.counters.rollbacks,
+            after_fault: self.fault_latched,
+        };
+        board.log(&Event::Episode(report));
+        self.episode += 1;
+        self.t = 0;
+        self.have_prev = false;
+        self.recording = false;
+        if self.mode == Mode::Adapting {
+            self.guard_return(board, report.dense_return);
+        }
+        report
+    }
+
+    fn guard_return<B: Board>(&mut self, board: &mut B, ret: f32) {
+        let w = self.cfg.guard_window as usize;
+        if let Some(slot) = self.recent.get_mut(self.recent_head) {
+            *slot = ret;
+        }
+        self.recent_head = (self.recent_head + 1) % w;
+        self.recent_len = (self.recent_len + 1).min(w);
+        if self.recent_len < w {
+            return;
+        }
+        let mean = self.recent.iter().take(w).sum::<f32>() / w as f32;
+        // NaN mean (a NaN return) counts as a collapse too.
+        if mean.is_nan() || mean < self.cfg.return_floor {
+            self.counters.collapse_rollbacks += 1;
+            self.rollback(board, RollbackCause::ReturnCollapse);
+        } else if self.episode.is_multiple_of(self.cfg.snapshot_every.max(1))
+            && self.adapter.flow.all_finite()
+        {
+            self.last_good.copy_from(&self.adapter.flow);
+            board.log(&Event::Snapshot {
+                episode: self.episode,
+            });
+        }
+    }
+
+    fn rollback<B: Board>(&mut self, board: &mut B, cause: RollbackCause) {
+        let a = &mut self.adapter;
+        a.flow.copy_from(&self.last_good);
+        a.tuner.reset();
+        if !a.retrieval.all_finite() {
+            self.counters.retrieval_reloads += 1;
+            if blob::load_into(
+                board.model_blob(),
+                &mut a.flow,
+                &mut a.retrieval,
+                Target::RetrievalOnly,
+            )
+            .is_err()
+            {
+                self.enter_safe(board, SafeReason::Policy);
+            }
+        }
+        // Judge the restored weights on fresh episodes only.
+        self.recent_len = 0;
+        self.counters.rollbacks += 1;
+        board.log(&Event::RolledBack {
+            cause,
+            count: self.counters.rollbacks,
+        });
+    }
+
+    /// The action for `o`, retrying once after a rollback if the flow network is broken.
+    fn select<B: Board>(&mut self, board: &mut B, o: &[f32; STATE]) -> Option<[f32; ACTION]> {
+        for attempt in 0..2 {
+            let a = &mut self.adapter;
+            match select_action(
+                &a.flow,
+                &mut a.sampler,
+                o,
+                &self.actions,
+                self.candidates,
+                self.cfg.mode,
+                &mut self.rng,
+            ) {
+                Ok(sel) => {
+                    let [x, y] = sel.action;
+                    if x.is_finite() && y.is_finite() {
+                        return Some([x.clamp(-1.0, 1.0), y.clamp(-1.0, 1.0)]);
+                    }
+                    return None;
+                }
+                Err(faultflow_core::SamplerError::NonFiniteFlow) if attempt == 0 => {
+                    self.rollback(board, RollbackCause::NonFiniteWeights);
+                    if !self.last_good.all_finite() {
+                        self.enter_safe(board, SafeReason::Policy);
+                        return None;
+                    }
+                }
+                Err(_) => return None,
+            }
+        }
+        None
+    }
+
+    fn adapt_slice<B: Board>(&mut self, board: &mut B) {
+        let a = &mut self.adapter;
+        if !a.tuner.in_progress() {
+            // Steps start on an episode's first tick (see the module docs).
+            if self.t != 1 || a.replay.len() < self.cfg.min_episodes.max(1) as usize {
+                return;
+            }
+            if let Err(e) = a.tuner.begin(&self.cfg.fine_tune, &a.replay, &mut self.rng) {
+                self.counters.tune_errors += 1;
+                board.log(&Event::TuneError(e));
+                return;
+            }
+        }
+        let result = a.tuner.run_slice(
+            &self.cfg.fine_tune,
+            &mut a.flow,
+            &mut a.retrieval,
+            &a.replay,
+            self.cfg.slice_flop,
+        );
+        match result {
+            Ok(Progress::Running { .. }) => {}
+            Ok(Progress::Done(stats)) => {
+                self.counters.updates += 1;
+                board.log(&Event::Update {
+                    count: self.counters.updates,
+                    flow_loss: stats.flow_loss,
+                    retrieval_loss: stats.retrieval_loss,
+                });
+                if !self.adapter.flow.all_finite() {
+                    self.rollback(board, RollbackCause::NonFiniteWeights);
+                } else if !self.adapter.retrieval.all_finite() {
+                    // The acting network is fine; only the retrieval one needs its factory
+                    // weights back.
+                    self.rollback(board, RollbackCause::NonFiniteWeights);
+                }
+            }
+            Err(FineTuneError::NonFiniteLoss) => self.rollback(board, RollbackCause::NonFiniteLoss),
+            Err(FineTuneError::Optimiser(_)) => {
+                self.rollback(board, RollbackCause::NonFiniteGradient)
+            }
+            Err(e) => {
+                self.counters.tune_errors += 1;
+                board.log(&Event::TuneError(e));
+            }
+        }
+    }
+}

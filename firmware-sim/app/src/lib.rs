@@ -1,0 +1,41 @@
+//! # faultflow-firmware
+//!
+//! The controller that runs on the microcontroller: it loads and verifies the model blob
+//! (a `DeviceBundle`), runs the arm at the env's rate (one command per 20 ms tick, 50-tick
+//! episodes) with the CFlowNet policy of `faultflow-core`, rejects bad sensor readings,
+//! falls back to a zero-torque safe mode when it cannot control, and — after a fault is
+//! announced — records episodes and fine-tunes the networks on-device in bounded slices,
+//! guarded against divergence.
+//!
+//! Everything here is `no_std`, allocation-free and `unsafe`-free, and runs unchanged on the
+//! desktop (with [`sim::SimBoard`]) and on the Cortex-M4F (`firmware-sim/cortex-m`).
+//!
+//! - [`board`]: what the firmware needs from the hardware ([`Board`]), sensor checks.
+//! - [`blob`]: verifying the blob and loading it into the networks in place.
+//! - [`firmware`]: the control loop, fault state machine, adaptation, guard, safe mode.
+//! - [`event`]: log records.
+//! - [`sim`]: a board that plays the robot with the Reacher simulator.
+#![no_std]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+#[cfg(test)]
+extern crate std;
+
+pub mod blob;
+pub mod board;
+pub mod event;
+pub mod firmware;
+pub mod sim;
+
+#[cfg(test)]
+mod tests;
+
+pub use blob::BlobError;
+pub use board::{Board, Field, LogSink, MotorCommand, Rejection, SensorFrame, SensorLimits};
+pub use event::Event;
+pub use firmware::{
+    AdaptWhen, Counters, EpisodeReport, Firmware, FirmwareConfig, Mode, RollbackCause, SafeReason,
+    TickReport,
+};
+pub use sim::{SimBoard, SimEpisode, SimSetup};

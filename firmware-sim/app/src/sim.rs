@@ -1,0 +1,173 @@
+//! A board that plays the robot with the Reacher simulator (`f32` plant, as on the device).
+//! Used by the desktop runner, by the Cortex-M4F binary (the plant runs on the emulated chip)
+//! and by the tests.
+//!
+//! The fault is injected at the start of a chosen episode and announced from then on (the
+//! study assumes detection and diagnosis happen elsewhere). The clock is logical: it jumps to
+//! each deadline, so the firmware's time checks see the tick start; the compute realism of a
+//! tick comes from [`FirmwareConfig::slice_flop`](crate::FirmwareConfig::slice_flop), derived
+//! from instruction counts measured on the emulated chip (see the README).
+
+use crate::board::{Board, MotorCommand, Rejection, SensorFrame};
+use crate::event::Event;
+use faultflow_core::env::{EnvConfig, EnvError};
+use faultflow_core::{FaultSpec, ReacherEnv};
+
+/// What the simulated board does besides the plant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimSetup {
+    /// Seed of the env's reset draws (targets, start states).
+    pub seed: u64,
+    /// The fault to inject (healthy: no injection).
+    pub fault: FaultSpec,
+    /// Episode (0-based) at whose start the fault is injected and announced; `None`: never.
+    pub fault_at_episode: Option<u32>,
+    /// Replace every reading of this tick number (counted from 0) by a NaN angle, to test
+    /// the firmware's sensor checks.
+    pub nan_at_tick: Option<u64>,
+}
+
+/// Dense return of an episode as the env computed it (the ground truth the CSV reports).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SimEpisode {
+    /// Episode index.
+    pub index: u32,
+    /// `Σ reward_dist + reward_ctrl` from the env.
+    pub dense_return: f32,
+    /// Distance after the last step.
+    pub final_distance: f32,
+    /// True when the fault was active during this episode.
+    pub faulted: bool,
+}
+
+/// The simulated robot.
+pub struct SimBoard<'b, L: FnMut(&Event)> {
+    env: ReacherEnv<f32>,
+    setup: SimSetup,
+    blob: &'b [u8],
+    log: L,
+    now_us: u64,
+    ticks: u64,
+    episode: u32,
+    announced: bool,
+    ep_return: f32,
+    last_distance: f32,
+    finished: Option<SimEpisode>,
+    env_errors: u32,
+}
+
+impl<'b, L: FnMut(&Event)> SimBoard<'b, L> {
+    /// A board with the healthy arm, the blob in its "flash" and a log sink. Fails only if
+    /// the healthy arm's parameters were not simulable.
+    pub fn new(setup: SimSetup, blob: &'b [u8], log: L) -> Result<Self, EnvError> {
+        let env = ReacherEnv::new(EnvConfig::default(), setup.seed)?;
+        let mut b = Self {
+            env,
+            setup,
+            blob,
+            log,
+            now_us: 0,
+            ticks: 0,
+            episode: 0,
+            announced: false,
+            ep_return: 0.0,
+            last_distance: 0.0,
+            finished: None,
+            env_errors: 0,
+        };
+        b.maybe_inject();
+        Ok(b)
+    }
+
+    fn maybe_inject(&mut self) {
+        if self.setup.fault_at_episode == Some(self.episode) && !self.announced {
+            if self.env.inject(self.setup.fault).is_err() {
+                self.env_errors += 1;
+            }
+            self.announced = true;
+        }
+    }
+
+    /// The episode that ended at the last [`Board::new_episode`], once.
+    pub fn take_finished(&mut self) -> Option<SimEpisode> {
+        self.finished.take()
+    }
+
+    /// The env (plant state, faults).
+    pub fn env(&self) -> &ReacherEnv<f32> {
+        &self.env
+    }
+
+    /// Steps the env refused (a faulted model that is not simulable, a step past the end).
+    pub fn env_errors(&self) -> u32 {
+        self.env_errors
+    }
+
+    /// Replaces the blob (e.g. to boot a corrupted one).
+    pub fn set_blob(&mut self, blob: &'b [u8]) {
+        self.blob = blob;
+    }
+}
+
+impl<L: FnMut(&Event)> Board for SimBoard<'_, L> {
+    fn read_sensors(&mut self) -> Result<SensorFrame, Rejection> {
+        let p = self.env.plant();
+        let s = p.state();
+        let tip = p.fingertip();
+        let target = p.target();
+        let mut f = SensorFrame {
+            q: [s.qpos[0], s.qpos[1]],
+            qdot: [s.qvel[0], s.qvel[1]],
+            target,
+            tip_minus_target: [tip[0] - target[0], tip[1] - target[1]],
+        };
+        if self.setup.nan_at_tick == Some(self.ticks) {
+            f.q[0] = f32::NAN;
+        }
+        Ok(f)
+    }
+
+    fn write_motors(&mut self, cmd: MotorCommand) {
+        match self.env.step(cmd.0) {
+            Ok(o) => {
+                self.ep_return += o.reward_dist + o.reward_ctrl;
+                self.last_distance = o.distance;
+            }
+            Err(_) => self.env_errors += 1,
+        }
+        self.ticks += 1;
+    }
+
+    fn now_us(&self) -> u64 {
+        self.now_us
+    }
+
+    fn wait_until(&mut self, deadline_us: u64) {
+        self.now_us = self.now_us.max(deadline_us);
+    }
+
+    fn model_blob(&self) -> &[u8] {
+        self.blob
+    }
+
+    fn fault_announced(&self) -> bool {
+        self.announced
+    }
+
+    fn new_episode(&mut self) {
+        self.finished = Some(SimEpisode {
+            index: self.episode,
+            dense_return: self.ep_return,
+            final_distance: self.last_distance,
+            faulted: self.announced,
+        });
+        self.ep_return = 0.0;
+        self.episode += 1;
+        self.env.reset();
+        self.maybe_inject();
+    }
+
+    fn log(&mut self, event: &Event) {
+        (self.log)(event)
+    }
+}

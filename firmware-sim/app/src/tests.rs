@@ -1,0 +1,276 @@
+//! Whole-firmware tests on the simulated board: safe mode on a corrupt blob, sensor
+//! rejection, the divergence guard, and the adaptation loop doing real updates.
+
+use crate::blob::BlobError;
+use crate::board::{Board, MotorCommand, Rejection};
+use crate::event::Event;
+use crate::firmware::{AdaptWhen, Firmware, FirmwareConfig, Mode, SafeReason};
+use crate::sim::{SimBoard, SimSetup};
+use faultflow_core::bundle::{ObsNorm, SamplerParams};
+use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
+use faultflow_core::{BundleError, DeviceBundle, FaultSpec, Params, SplitMix64};
+use std::boxed::Box;
+use std::vec;
+use std::vec::Vec;
+
+fn blob(seed: u64) -> Vec<u8> {
+    let mut rng = SplitMix64::new(seed);
+    let mut b = DeviceBundle {
+        sampler: SamplerParams::DEFAULT,
+        flow: DeviceFlowNet::zeroed(),
+        retrieval: DeviceRetrievalNet::zeroed(),
+        obs_norm: ObsNorm::IDENTITY,
+    };
+    b.flow.init(&mut rng);
+    b.retrieval.init(&mut rng);
+    let mut buf = vec![0u8; DeviceBundle::MAX_ENCODED_LEN];
+    let n = b.encode(&mut buf).expect("encode");
+    buf.truncate(n);
+    buf
+}
+
+fn setup(fault_at: Option<u32>) -> SimSetup {
+    SimSetup {
+        seed: 3,
+        fault: FaultSpec::parse("actuator").expect("spec"),
+        fault_at_episode: fault_at,
+        nan_at_tick: None,
+    }
+}
+
+fn firmware(cfg: FirmwareConfig) -> Box<Firmware> {
+    Box::new(Firmware::new(cfg))
+}
+
+/// A config that finishes a whole fine-tuning step in one tick, so tests need few ticks.
+fn fast_cfg() -> FirmwareConfig {
+    FirmwareConfig {
+        slice_flop: u64::MAX,
+        candidates: 16,
+        ..FirmwareConfig::DEFAULT
+    }
+}
+
+#[test]
+fn corrupt_blob_boots_into_safe_mode_without_panic() {
+    let good = blob(1);
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 0x01;
+    type Check = fn(&SafeReason) -> bool;
+    let cases: [(&[u8], Check); 4] = [
+        (&[], |r| matches!(r, SafeReason::Blob(BlobError::Missing))),
+        (&flipped, |r| {
+            matches!(
+                r,
+                SafeReason::Blob(BlobError::Bundle(BundleError::CrcMismatch { .. }))
+            )
+        }),
+        (&good[..good.len() - 3], |r| {
+            matches!(
+                r,
+                SafeReason::Blob(BlobError::Bundle(BundleError::Truncated))
+            )
+        }),
+        (b"ELF\x7f not a bundle at all", |r| {
+            matches!(
+                r,
+                SafeReason::Blob(BlobError::Bundle(BundleError::BadMagic))
+            )
+        }),
+    ];
+    for (bytes, expected) in cases {
+        let mut logged_safe = false;
+        let mut board = SimBoard::new(setup(None), bytes, |e: &Event| {
+            if matches!(e, Event::SafeMode(_)) {
+                logged_safe = true;
+            }
+        })
+        .expect("board");
+        let mut fw = firmware(FirmwareConfig::DEFAULT);
+        let why = fw.boot(&mut board).expect_err("corrupt blob accepted");
+        assert!(expected(&why), "{why:?}");
+        assert_eq!(fw.mode(), Mode::Safe(why));
+        for _ in 0..3 * EPISODE_LEN {
+            assert_eq!(fw.tick(&mut board).command, MotorCommand::ZERO);
+        }
+        assert!(logged_safe);
+    }
+    // The good blob boots.
+    let mut board = SimBoard::new(setup(None), &good, |_: &Event| {}).expect("board");
+    let mut fw = firmware(FirmwareConfig::DEFAULT);
+    fw.boot(&mut board).expect("good blob refused");
+    assert_eq!(fw.mode(), Mode::Control);
+}
+
+#[test]
+fn nan_sensor_reading_is_rejected_and_counted() {
+    let b = blob(2);
+    let mut rejections = Vec::new();
+    let s = SimSetup {
+        nan_at_tick: Some(7),
+        ..setup(None)
+    };
+    let mut board = SimBoard::new(s, &b, |e: &Event| {
+        if let Event::SensorRejected(r) = e {
+            rejections.push(*r);
+        }
+    })
+    .expect("board");
+    let mut fw = firmware(fast_cfg());
+    fw.boot(&mut board).expect("boot");
+    let mut commands = Vec::new();
+    for _ in 0..=2 * EPISODE_LEN {
+        commands.push(fw.tick(&mut board).command);
+    }
+    let c = *fw.counters();
+    assert_eq!(c.rejected_readings, 1);
+    assert_eq!(c.non_finite_readings, 1);
+    // The bad tick got zero torque; control went on around it.
+    assert_eq!(commands[7], MotorCommand::ZERO);
+    assert!(commands[8] != MotorCommand::ZERO && commands[6] != MotorCommand::ZERO);
+    assert_eq!(fw.mode(), Mode::Control);
+    // The broken episode is not recorded; the second one is.
+    assert_eq!(c.episodes_recorded, 1);
+    assert_eq!(
+        rejections,
+        [Rejection::NonFinite(crate::board::Field::Angle)]
+    );
+}
+
+/// Runs until the firmware has adapted for `ticks` after a fault at episode 4.
+fn run_adapting(
+    cfg: FirmwareConfig,
+    b: &[u8],
+    mut poison: impl FnMut(&mut Firmware, u64),
+) -> Box<Firmware> {
+    let mut board = SimBoard::new(setup(Some(4)), b, |_: &Event| {}).expect("board");
+    let mut fw = firmware(cfg);
+    fw.boot(&mut board).expect("boot");
+    for tick in 0..(7 * EPISODE_LEN) as u64 {
+        poison(&mut fw, tick);
+        fw.tick(&mut board);
+    }
+    fw
+}
+
+#[test]
+fn adaptation_runs_real_updates() {
+    let b = blob(4);
+    let fw = run_adapting(fast_cfg(), &b, |_, _| {});
+    let c = *fw.counters();
+    assert_eq!(fw.mode(), Mode::Adapting);
+    // Episodes 4, 5, 6 start a step each (one tick per step with this budget).
+    assert_eq!(c.updates, 3, "{c:?}");
+    assert_eq!(c.rollbacks, 0);
+    let mut fresh = DeviceFlowNet::zeroed();
+    let mut retr = DeviceRetrievalNet::zeroed();
+    crate::blob::load_into(&b, &mut fresh, &mut retr, crate::blob::Target::Both).expect("load");
+    assert_ne!(&fresh, &fw.adapter().flow, "weights did not move");
+    assert!(fw.adapter().flow.all_finite());
+}
+
+#[test]
+fn no_adaptation_before_the_fault_or_when_disabled() {
+    let b = blob(4);
+    let cfg = FirmwareConfig {
+        adapt: AdaptWhen::Never,
+        ..fast_cfg()
+    };
+    let fw = run_adapting(cfg, &b, |_, _| {});
+    assert_eq!(fw.counters().updates, 0);
+    assert_eq!(fw.mode(), Mode::Control);
+}
+
+#[test]
+fn guard_restores_last_good_after_poisoned_weights() {
+    let b = blob(5);
+    // At the first tick after the fault (episode 4 starts at tick 200) the flow network is
+    // poisoned with a NaN; the guard must put the pre-fault weights back.
+    let poison_at = (5 * EPISODE_LEN) as u64 + 10;
+    let mut before = None;
+    let fw = run_adapting(fast_cfg(), &b, |fw, tick| {
+        if tick == poison_at {
+            before = Some(fw.last_good().clone());
+            fw.adapter_mut().flow.set(17, f32::NAN);
+        }
+    });
+    let c = *fw.counters();
+    assert!(c.rollbacks >= 1, "{c:?}");
+    assert!(fw.adapter().flow.all_finite());
+    assert_eq!(fw.mode(), Mode::Adapting);
+    // No update went through the poisoned weights: the flow net is the last-good copy plus
+    // whatever clean updates followed.
+    assert_eq!(before.as_ref(), Some(fw.last_good()));
+}
+
+#[test]
+fn guard_catches_a_huge_learning_rate() {
+    let b = blob(6);
+    let mut cfg = fast_cfg();
+    cfg.fine_tune.flow_adam.lr = 1.0e30;
+    cfg.fine_tune.flow_adam.clip_norm = None;
+    cfg.fine_tune.retrieval_adam.lr = 1.0e30;
+    cfg.fine_tune.retrieval_adam.clip_norm = None;
+    let fw = run_adapting(cfg, &b, |_, _| {});
+    let c = *fw.counters();
+    assert!(c.rollbacks >= 1, "{c:?}");
+    assert!(fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite());
+    assert_ne!(fw.mode(), Mode::Safe(SafeReason::Policy));
+}
+
+#[test]
+fn guard_rolls_back_when_the_return_collapses() {
+    let b = blob(7);
+    let cfg = FirmwareConfig {
+        // Unreachable floor: every full window counts as a collapse.
+        return_floor: 1.0,
+        guard_window: 2,
+        ..fast_cfg()
+    };
+    let fw = run_adapting(cfg, &b, |_, _| {});
+    let c = *fw.counters();
+    // Fault at episode 4; episodes 4..=6 end after it; windows of 2 → one rollback at 5.
+    assert_eq!(c.collapse_rollbacks, 1, "{c:?}");
+    // With the floor never met no snapshot was taken: last-good is still the blob's net.
+    let mut fresh = DeviceFlowNet::zeroed();
+    let mut retr = DeviceRetrievalNet::zeroed();
+    crate::blob::load_into(&b, &mut fresh, &mut retr, crate::blob::Target::Both).expect("load");
+    assert_eq!(&fresh, fw.last_good());
+}
+
+#[test]
+fn clearing_the_ring_on_fault_matches_params_mode() {
+    let b = blob(8);
+    for keep in [false, true] {
+        let mut kept = None;
+        let mut board = SimBoard::new(setup(Some(4)), &b, |e: &Event| {
+            if let Event::FaultAnnounced { replay_kept, .. } = e {
+                kept = Some(*replay_kept);
+            }
+        })
+        .expect("board");
+        let mut fw = firmware(FirmwareConfig {
+            keep_replay_on_fault: keep,
+            adapt: AdaptWhen::Never,
+            ..fast_cfg()
+        });
+        fw.boot(&mut board).expect("boot");
+        for _ in 0..5 * EPISODE_LEN {
+            fw.tick(&mut board);
+        }
+        let expect = if keep { 4 } else { 0 };
+        assert_eq!(kept, Some(expect));
+        assert_eq!(fw.adapter().replay.len(), expect as usize);
+    }
+}
+
+#[test]
+fn board_trait_is_object_safe_enough_for_a_log_closure() {
+    // The firmware only needs `Board` generically; this checks the sim board's clock jumps.
+    let b = blob(9);
+    let mut board = SimBoard::new(setup(None), &b, |_: &Event| {}).expect("board");
+    board.wait_until(40_000);
+    assert_eq!(board.now_us(), 40_000);
+    board.wait_until(10);
+    assert_eq!(board.now_us(), 40_000);
+}
