@@ -111,7 +111,7 @@ pub struct FirmwareConfig {
 }
 
 /// Firmware defaults for the STM32F405 (see the crate README for how they were measured).
-pub const SLICE_FLOP_DEFAULT: u64 = 600_000;
+pub const SLICE_FLOP_DEFAULT: u64 = 1_000_000;
 /// Candidates per action selection on the device.
 pub const CANDIDATES_DEFAULT: u32 = 64;
 

@@ -1,0 +1,408 @@
+//! The faultflow firmware on an STM32F405 (Cortex-M4F, QEMU `netduinoplus2`).
+//!
+//! The robot is simulated on the chip itself ([`SimBoard`], `f32` plant); its simulation
+//! time is *not* charged to the firmware's ticks (the board clock pauses while the plant
+//! steps). The run: boot from the blob in flash, [`HEALTHY`] healthy episodes, then the
+//! study's actuator fault is announced and the firmware adapts on-device for the remaining
+//! episodes. Afterwards it measures, with SysTick under `-icount shift=0` (one guest
+//! instruction = 1 ns of virtual time, so SysTick counts are instruction counts times its
+//! clock), one action selection, one fine-tuning slice and one whole fine-tuning step.
+//!
+//! Output is semihosting text; the last line starts with `RESULT ` and holds JSON fields
+//! that `tools/qemu-firmware.sh` merges with the section sizes. Exit status 0 when the run
+//! behaved as expected (normal build: booted, never in safe mode, finite weights; with the
+//! `corrupt-blob` feature: safe mode with a blob error and zero torque), 1 otherwise
+//! (panics exit 1 too, through `panic-semihosting`).
+#![no_std]
+#![no_main]
+#![forbid(unsafe_code)]
+
+use core::cell::Cell;
+use cortex_m::peripheral::SYST;
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use faultflow_core::device::{BATCH, EPISODE_LEN, FLOW_ACTIONS, HIDDEN};
+use faultflow_core::flow::FineTuner;
+use faultflow_core::sampler::select_flop;
+use faultflow_core::{FaultSpec, Params, Progress, SampleMode, SplitMix64, select_action};
+use faultflow_firmware::board::{Board, MotorCommand, Rejection, SensorFrame};
+use faultflow_firmware::{Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup};
+use panic_semihosting as _;
+
+/// The model blob, as written by the desktop runner (see `firmware-sim/blobs/README.md`).
+const BLOB_BYTES: &[u8; BLOB_LEN] = include_bytes!("../../blobs/reacher-h32.ffpb");
+/// Its length: the size of a `DeviceBundle` blob (postcard header + 4 bytes per weight +
+/// CRC) — a blob of any other size is a compile error here.
+const BLOB_LEN: usize = 17_563;
+static BLOB: &[u8] = BLOB_BYTES;
+
+/// The blob with one byte flipped in the middle of the weights (CRC must catch it).
+#[cfg(feature = "corrupt-blob")]
+static CORRUPT: [u8; BLOB_LEN] = corrupt();
+
+#[cfg(feature = "corrupt-blob")]
+const fn corrupt() -> [u8; BLOB_LEN] {
+    let mut out = [0u8; BLOB_LEN];
+    let mut i = 0;
+    while i < BLOB_LEN {
+        out[i] = BLOB_BYTES[i];
+        i += 1;
+    }
+    out[BLOB_LEN / 2] ^= 0x01;
+    out
+}
+
+fn flash_blob() -> &'static [u8] {
+    #[cfg(feature = "corrupt-blob")]
+    {
+        &CORRUPT
+    }
+    #[cfg(not(feature = "corrupt-blob"))]
+    {
+        BLOB
+    }
+}
+
+/// Healthy episodes before the fault.
+const HEALTHY: u32 = 10;
+/// Episodes in the whole run.
+const EPISODES: u32 = 50;
+/// The fault announced after the healthy episodes (the study's preset of this kind).
+const FAULT: &str = "actuator";
+/// Seed of the run.
+const SEED: u64 = 0;
+/// End of RAM, where the main stack starts (memory.x).
+const RAM_END: u32 = 0x2002_0000;
+/// Core clock assumed for time estimates (the STM32F405's maximum).
+const CPU_HZ: u64 = 168_000_000;
+
+/// SysTick as a 64-bit counter (24-bit down-counter polled often enough never to wrap
+/// twice between two polls: every tick polls it, and a tick is far below 2^24 counts).
+struct Clock {
+    last: Cell<u32>,
+    total: Cell<u64>,
+    /// SysTick counts per million guest instructions under `-icount shift=0`, measured at
+    /// start-up with `cortex_m::asm::delay` (2 instructions per loop iteration).
+    counts_per_minsn: Cell<u64>,
+}
+
+impl Clock {
+    fn new(syst: &mut SYST) -> Self {
+        syst.set_clock_source(SystClkSource::Core);
+        syst.set_reload(0x00FF_FFFF);
+        syst.clear_current();
+        syst.enable_counter();
+        // Right after enabling, the current value reads 0: wait for the first real count.
+        while SYST::get_current() == 0 {}
+        Self {
+            last: Cell::new(SYST::get_current()),
+            total: Cell::new(0),
+            counts_per_minsn: Cell::new(1),
+        }
+    }
+
+    fn counts(&self) -> u64 {
+        let now = SYST::get_current();
+        let elapsed = self.last.get().wrapping_sub(now) & 0x00FF_FFFF;
+        self.last.set(now);
+        self.total.set(self.total.get() + u64::from(elapsed));
+        self.total.get()
+    }
+
+    fn instructions(&self) -> u64 {
+        let k = self.counts_per_minsn.get().max(1);
+        self.counts() * 1_000_000 / k
+    }
+}
+
+/// The chip's board: the simulated robot plus a clock that models a 168 MHz core running
+/// one instruction per cycle, paused while the plant (which a real robot does not need)
+/// is simulated.
+struct ChipBoard<'c, L: FnMut(&Event)> {
+    sim: SimBoard<'static, L>,
+    clock: &'c Clock,
+    /// Instructions charged to the firmware since the last tick start.
+    base_insn: Cell<u64>,
+    excluded: Cell<u64>,
+    base_us: u64,
+    /// Lowest main stack pointer seen in any board call (a lower bound of the stack peak).
+    min_sp: Cell<u32>,
+}
+
+impl<L: FnMut(&Event)> ChipBoard<'_, L> {
+    fn note_sp(&self) {
+        self.min_sp
+            .set(self.min_sp.get().min(cortex_m::register::msp::read()));
+    }
+
+    fn charged_insn(&self) -> u64 {
+        self.clock
+            .instructions()
+            .saturating_sub(self.base_insn.get() + self.excluded.get())
+    }
+}
+
+impl<L: FnMut(&Event)> Board for ChipBoard<'_, L> {
+    fn read_sensors(&mut self) -> Result<SensorFrame, Rejection> {
+        self.note_sp();
+        let t0 = self.clock.instructions();
+        let r = self.sim.read_sensors();
+        let dt = self.clock.instructions().saturating_sub(t0);
+        self.excluded.set(self.excluded.get() + dt);
+        r
+    }
+
+    fn write_motors(&mut self, cmd: MotorCommand) {
+        self.note_sp();
+        let t0 = self.clock.instructions();
+        self.sim.write_motors(cmd);
+        let dt = self.clock.instructions().saturating_sub(t0);
+        self.excluded.set(self.excluded.get() + dt);
+    }
+
+    fn now_us(&self) -> u64 {
+        self.base_us + self.charged_insn() * 1_000_000 / CPU_HZ
+    }
+
+    fn wait_until(&mut self, deadline_us: u64) {
+        // Nothing to wait for in an emulator: jump the logical clock (like the desktop
+        // board) and start charging the next tick from here.
+        self.base_us = self.now_us().max(deadline_us);
+        self.base_insn.set(self.clock.instructions());
+        self.excluded.set(0);
+    }
+
+    fn model_blob(&self) -> &[u8] {
+        self.sim.model_blob()
+    }
+
+    fn fault_announced(&self) -> bool {
+        self.sim.fault_announced()
+    }
+
+    fn new_episode(&mut self) {
+        self.note_sp();
+        let t0 = self.clock.instructions();
+        self.sim.new_episode();
+        let dt = self.clock.instructions().saturating_sub(t0);
+        self.excluded.set(self.excluded.get() + dt);
+    }
+
+    fn log(&mut self, event: &Event) {
+        self.note_sp();
+        self.sim.log(event)
+    }
+}
+
+fn log_event(e: &Event) {
+    match e {
+        // Per-update lines would dominate the log; episodes carry the update count.
+        Event::Update { .. } | Event::Snapshot { .. } => {}
+        _ => hprintln!("{}", e),
+    }
+}
+
+/// Mean of `xs[lo..hi]` (0 for an empty range).
+fn mean(xs: &[f32], lo: usize, hi: usize) -> f32 {
+    let s = xs.get(lo..hi.min(xs.len())).unwrap_or(&[]);
+    if s.is_empty() {
+        0.0
+    } else {
+        s.iter().sum::<f32>() / s.len() as f32
+    }
+}
+
+fn finish(ok: bool) -> ! {
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    #[allow(clippy::empty_loop)]
+    loop {}
+}
+
+#[entry]
+fn main() -> ! {
+    // cortex-m-rt turns these into `&'static mut` (safe: `main` runs once), placed in .bss.
+    static mut FIRMWARE: Firmware = Firmware::new(FirmwareConfig {
+        seed: SEED,
+        ..FirmwareConfig::DEFAULT
+    });
+    static mut RETURNS: [f32; EPISODES as usize] = [0.0; EPISODES as usize];
+    let fw: &'static mut Firmware = FIRMWARE;
+    let returns: &'static mut [f32; EPISODES as usize] = RETURNS;
+
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        finish(false)
+    };
+    let clock = Clock::new(&mut cp.SYST);
+    // Calibrate: `delay(n)` runs n + 1 iterations of `subs; bne`.
+    let c0 = clock.counts();
+    cortex_m::asm::delay(1_000_000);
+    let dc = clock.counts() - c0;
+    clock
+        .counts_per_minsn
+        .set((dc * 1_000_000 / 2_000_002).max(1));
+    hprintln!(
+        "faultflow firmware on Cortex-M4F: SysTick {} counts per 1e6 instructions",
+        clock.counts_per_minsn.get()
+    );
+
+    let setup = SimSetup {
+        seed: SEED,
+        fault: match FaultSpec::parse(FAULT) {
+            Ok(f) => f,
+            Err(_) => finish(false),
+        },
+        fault_at_episode: Some(HEALTHY),
+        nan_at_tick: None,
+    };
+    let Ok(sim) = SimBoard::new(setup, flash_blob(), log_event) else {
+        finish(false)
+    };
+    let mut board = ChipBoard {
+        sim,
+        clock: &clock,
+        base_insn: Cell::new(clock.instructions()),
+        excluded: Cell::new(0),
+        base_us: 0,
+        min_sp: Cell::new(u32::MAX),
+    };
+
+    let booted = fw.boot(&mut board);
+    if cfg!(feature = "corrupt-blob") {
+        // Expected: safe mode, zero torque for a whole episode, no panic.
+        let mut all_zero = true;
+        for _ in 0..EPISODE_LEN {
+            all_zero &= fw.tick(&mut board).command == MotorCommand::ZERO;
+        }
+        let safe = matches!(fw.mode(), Mode::Safe(SafeReason::Blob(_)));
+        hprintln!(
+            "RESULT \"corrupt_blob\": true, \"safe_mode\": {}, \"zero_torque\": {}",
+            safe,
+            all_zero
+        );
+        finish(booted.is_err() && safe && all_zero);
+    }
+    if booted.is_err() {
+        hprintln!("RESULT \"safe_mode\": true");
+        finish(false);
+    }
+
+    // The run itself.
+    let mut done = 0usize;
+    let t_run = clock.instructions();
+    while done < EPISODES as usize {
+        if let Some(ep) = fw.tick(&mut board).episode {
+            if let Some(r) = returns.get_mut(ep.index as usize) {
+                *r = ep.dense_return;
+            }
+            done += 1;
+        }
+    }
+    let run_insn = clock.instructions() - t_run;
+
+    // Cost of one action selection at the firmware's M (mean of 20).
+    let m = fw.candidates();
+    let obs = [1.0, 1.0, 0.0, 0.0, 0.1, 0.05, 0.0, 0.0, 0.02, -0.03];
+    let abox = *fw.action_box();
+    let mut rng = SplitMix64::new(1);
+    let t0 = clock.instructions();
+    let mut sink = 0.0f32;
+    for _ in 0..20 {
+        let a = fw.adapter_mut();
+        if let Ok(s) = select_action(
+            &a.flow,
+            &mut a.sampler,
+            &obs,
+            &abox,
+            m,
+            SampleMode::Proportional,
+            &mut rng,
+        ) {
+            sink += s.action[0];
+        }
+    }
+    let select_insn = (clock.instructions() - t0) / 20;
+
+    // Cost of one fine-tuning slice and of one whole step, on the ring the run filled.
+    let cfg = *fw.config();
+    let a = fw.adapter_mut();
+    a.tuner.reset();
+    let mut slices = 0u64;
+    let (mut first_slice, mut max_slice) = (0u64, 0u64);
+    let (mut step_insn, mut ok_step) = (0u64, false);
+    if a.tuner.begin(&cfg.fine_tune, &a.replay, &mut rng).is_ok() {
+        let t0 = clock.instructions();
+        loop {
+            let s0 = clock.instructions();
+            let r = a.tuner.run_slice(
+                &cfg.fine_tune,
+                &mut a.flow,
+                &mut a.retrieval,
+                &a.replay,
+                cfg.slice_flop,
+            );
+            let dt = clock.instructions() - s0;
+            if slices == 0 {
+                first_slice = dt;
+            }
+            max_slice = max_slice.max(dt);
+            slices += 1;
+            match r {
+                Ok(Progress::Running { .. }) => {}
+                Ok(Progress::Done(_)) => {
+                    ok_step = true;
+                    break;
+                }
+                Err(_) => break,
+            }
+        }
+        step_insn = clock.instructions() - t0;
+    }
+    type Tuner = FineTuner<f32, 10, 2, HIDDEN, EPISODE_LEN, BATCH, FLOW_ACTIONS>;
+    let step_flop = Tuner::step_flop(true, true);
+    let sel_flop = select_flop::<10, 2, HIDDEN>(m);
+    let c = *fw.counters();
+    let finite = fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite();
+    let h = HEALTHY as usize;
+    let n = EPISODES as usize;
+    let ok = finite && ok_step && !matches!(fw.mode(), Mode::Safe(_)) && sink.is_finite();
+    hprintln!(
+        "RESULT \"episodes\": {}, \"fault\": \"{}\", \"fault_at_episode\": {}, \
+         \"return_before_fault\": {:.3}, \"return_after_fault\": {:.3}, \
+         \"return_after_adaptation\": {:.3}, \"updates\": {}, \"rollbacks\": {}, \
+         \"late_slices\": {}, \"overruns\": {}, \"episodes_recorded\": {}, \
+         \"episodes_skipped\": {}, \"candidates\": {}, \"select_flop\": {}, \
+         \"select_instructions\": {}, \"slice_flop\": {}, \"slice_instructions\": {}, \"max_slice_instructions\": {}, \
+         \"step_flop\": {}, \"step_instructions\": {}, \"step_slices\": {}, \
+         \"run_instructions\": {}, \"stack_seen_bytes\": {}, \"systick_counts_per_1e6_instructions\": {}",
+        n,
+        FAULT,
+        h,
+        mean(returns, h.saturating_sub(10), h),
+        mean(returns, h, h + 10),
+        mean(returns, n.saturating_sub(10), n),
+        c.updates,
+        c.rollbacks,
+        c.late_slices,
+        c.overruns,
+        c.episodes_recorded,
+        c.episodes_skipped,
+        m,
+        sel_flop,
+        select_insn,
+        cfg.slice_flop,
+        first_slice,
+        max_slice,
+        step_flop,
+        step_insn,
+        slices,
+        run_insn,
+        RAM_END.saturating_sub(board.min_sp.get()),
+        clock.counts_per_minsn.get()
+    );
+    finish(ok)
+}

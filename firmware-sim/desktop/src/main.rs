@@ -1,0 +1,397 @@
+//! Desktop board for the faultflow firmware: the firmware (unchanged, `no_std`) controls the
+//! simulated Reacher arm; a fault is injected and announced at a chosen episode; the firmware
+//! adapts on-device with the per-tick compute budget of the Cortex-M4F. The same pre-fault
+//! policy is also run without adaptation (the baseline) on the same seeds and episodes.
+//!
+//! Writes `returns.csv` (per-episode dense returns of both runs), `returns.png` and
+//! `summary.json` to `--out`.
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Parser, ValueEnum};
+use faultflow_core::bundle::{ObsNorm, SamplerParams};
+use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
+use faultflow_core::{DeviceBundle, FaultSpec, SampleMode, SplitMix64};
+use faultflow_firmware::firmware::{CANDIDATES_DEFAULT, SLICE_FLOP_DEFAULT};
+use faultflow_firmware::{AdaptWhen, Event, Firmware, FirmwareConfig, Mode, SimBoard, SimSetup};
+use std::fs;
+use std::path::{Path, PathBuf};
+
+mod plot;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum ReplayOnFault {
+    /// Keep the pre-fault episodes in the ring (the study's `params+buffer`).
+    Keep,
+    /// Clear the ring at the announcement (the study's `params`).
+    Clear,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Mode_ {
+    /// Sample a candidate with probability ∝ F (what the device does while adapting).
+    Proportional,
+    /// The candidate with the largest F.
+    Argmax,
+}
+
+/// Run the faultflow firmware on a simulated Reacher arm: healthy episodes, an announced
+/// fault, then on-device adaptation at the Cortex-M4F's compute budget; compare with the
+/// same policy unadapted.
+#[derive(Parser, Debug)]
+#[command(name = "faultflow-firmware-desktop", version)]
+struct Cli {
+    /// Model blob (a DeviceBundle, e.g. from `faultflow export`). Without it, one is
+    /// pre-trained on the healthy arm with the firmware's own loop (see --pretrain-episodes).
+    #[arg(long, value_name = "FILE")]
+    blob: Option<PathBuf>,
+    /// Fault to inject, in the FaultSpec syntax: `normal | KIND[@SEV][~RAMP](+...)`, kinds
+    /// rom, damping, actuator, structural (e.g. `rom`, `damping@0.5`, `actuator~5000`,
+    /// `rom+structural`).
+    #[arg(long, default_value = "rom", value_name = "SPEC")]
+    fault: String,
+    /// Episode (0-based) at whose start the fault is injected and announced.
+    #[arg(long, default_value_t = 20, value_name = "N")]
+    fault_at_episode: u32,
+    /// Episodes in the whole run (healthy + after the fault).
+    #[arg(long, default_value_t = 420, value_name = "N")]
+    episodes: u32,
+    /// Seed of the env draws and of the firmware (candidates, minibatches).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory (created).
+    #[arg(long, default_value = "runs/firmware-desktop", value_name = "DIR")]
+    out: PathBuf,
+    /// Replay ring at the fault: keep (params+buffer) or clear (params).
+    #[arg(long, value_enum, default_value_t = ReplayOnFault::Keep)]
+    replay: ReplayOnFault,
+    /// Candidate actions per selection (M).
+    #[arg(long, default_value_t = CANDIDATES_DEFAULT, value_name = "M")]
+    candidates: u32,
+    /// How the acting action is picked from the candidates.
+    #[arg(long, value_enum, default_value_t = Mode_::Proportional)]
+    mode: Mode_,
+    /// Fine-tuning FLOPs per 20 ms tick (default: what the Cortex-M4F does in the time a
+    /// tick leaves after action selection, measured under QEMU; see the README).
+    #[arg(long, default_value_t = SLICE_FLOP_DEFAULT, value_name = "FLOP")]
+    slice_flop: u64,
+    /// Adam learning rate of both networks during adaptation.
+    #[arg(long, default_value_t = 1e-3, value_name = "LR")]
+    lr: f32,
+    /// Divergence guard: roll back when the mean return of the last 10 episodes is below.
+    #[arg(long, default_value_t = FirmwareConfig::DEFAULT.return_floor, allow_negative_numbers = true)]
+    return_floor: f32,
+    /// Skip the unadapted baseline run.
+    #[arg(long)]
+    no_baseline: bool,
+    /// Episodes of pre-training on the healthy arm when no --blob is given.
+    #[arg(long, default_value_t = 300, value_name = "N")]
+    pretrain_episodes: u32,
+    /// Fine-tuning updates per pre-training episode (desktop compute, not the chip's).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pretrain_updates: u32,
+    /// Write the blob that was used (pre-trained or given) to this file.
+    #[arg(long, value_name = "FILE")]
+    save_blob: Option<PathBuf>,
+}
+
+/// One run's per-episode record.
+#[derive(Clone, Copy, Debug, Default)]
+struct Row {
+    ret: f32,
+    updates: u32,
+    rollbacks: u32,
+}
+
+struct RunOut {
+    rows: Vec<Row>,
+    final_mode: Mode,
+    counters: faultflow_firmware::Counters,
+}
+
+fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
+    let mut cfg = FirmwareConfig {
+        seed: cli.seed,
+        candidates: cli.candidates,
+        mode: match cli.mode {
+            Mode_::Proportional => SampleMode::Proportional,
+            Mode_::Argmax => SampleMode::Argmax,
+        },
+        adapt,
+        keep_replay_on_fault: cli.replay == ReplayOnFault::Keep,
+        slice_flop: cli.slice_flop,
+        return_floor: cli.return_floor,
+        ..FirmwareConfig::DEFAULT
+    };
+    cfg.fine_tune.flow_adam.lr = cli.lr;
+    cfg.fine_tune.retrieval_adam.lr = cli.lr;
+    cfg
+}
+
+/// Runs the firmware on a fresh simulated board for `episodes` episodes.
+fn run(
+    cfg: FirmwareConfig,
+    setup: SimSetup,
+    blob: &[u8],
+    episodes: u32,
+    fw_out: Option<&mut Option<Box<Firmware>>>,
+) -> Result<RunOut> {
+    let mut board = SimBoard::new(setup, blob, |e: &Event| {
+        if matches!(e, Event::SafeMode(_) | Event::RolledBack { .. }) {
+            eprintln!("firmware: {e}");
+        }
+    })
+    .map_err(|e| anyhow!("simulator: {e}"))?;
+    let mut fw = Box::new(Firmware::new(cfg));
+    if let Err(why) = fw.boot(&mut board) {
+        bail!("firmware refused to boot (safe mode): {why}");
+    }
+    let mut rows = Vec::with_capacity(episodes as usize);
+    let max_ticks = u64::from(episodes + 1) * (EPISODE_LEN as u64 + 1) * 2;
+    let mut ticks = 0u64;
+    while rows.len() < episodes as usize {
+        let r = fw.tick(&mut board);
+        if r.episode.is_some() {
+            let sim = board
+                .take_finished()
+                .ok_or_else(|| anyhow!("board lost an episode"))?;
+            rows.push(Row {
+                ret: sim.dense_return,
+                updates: fw.counters().updates,
+                rollbacks: fw.counters().rollbacks,
+            });
+        }
+        ticks += 1;
+        if ticks > max_ticks || matches!(fw.mode(), Mode::Safe(_)) {
+            bail!("firmware stopped controlling: {:?}", fw.mode());
+        }
+    }
+    let out = RunOut {
+        rows,
+        final_mode: fw.mode(),
+        counters: *fw.counters(),
+    };
+    if let Some(slot) = fw_out {
+        *slot = Some(fw);
+    }
+    Ok(out)
+}
+
+fn encode(b: &DeviceBundle) -> Result<Vec<u8>> {
+    let mut buf = vec![0u8; DeviceBundle::MAX_ENCODED_LEN];
+    let n = b
+        .encode(&mut buf)
+        .map_err(|e| anyhow!("encode blob: {e}"))?;
+    buf.truncate(n);
+    Ok(buf)
+}
+
+/// Pre-trains a blob on the healthy arm with the firmware's own loop.
+fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
+    let mut rng = SplitMix64::new(cli.seed ^ 0x5EED_0F_B10B);
+    let mut init = DeviceBundle {
+        sampler: SamplerParams {
+            explore_candidates: cli.candidates,
+            eval_candidates: cli.candidates,
+            mode: SampleMode::Proportional,
+            ..SamplerParams::DEFAULT
+        },
+        flow: DeviceFlowNet::zeroed(),
+        retrieval: DeviceRetrievalNet::zeroed(),
+        obs_norm: ObsNorm::IDENTITY,
+    };
+    init.flow.init(&mut rng);
+    init.retrieval.init(&mut rng);
+    let blob0 = encode(&init)?;
+    type Tuner = faultflow_core::flow::FineTuner<
+        f32,
+        10,
+        2,
+        { faultflow_core::device::HIDDEN },
+        EPISODE_LEN,
+        { faultflow_core::device::BATCH },
+        { faultflow_core::device::FLOW_ACTIONS },
+    >;
+    // Steps start on an episode's first tick, so this finishes N steps per episode... for
+    // N = 1; more updates per episode come from a budget that completes a step per tick.
+    let per_tick = if cli.pretrain_updates <= 1 {
+        Tuner::step_flop(true, true).div_ceil(EPISODE_LEN as u64 - 2)
+    } else {
+        u64::MAX
+    };
+    let cfg = FirmwareConfig {
+        slice_flop: per_tick,
+        adapt: AdaptWhen::Always,
+        ..config(cli, AdaptWhen::Always)
+    };
+    let setup = SimSetup {
+        seed: cli.seed.wrapping_add(1_000_003),
+        fault: FaultSpec::HEALTHY,
+        fault_at_episode: None,
+        nan_at_tick: None,
+    };
+    let mut fw = None;
+    let out = run(cfg, setup, &blob0, cli.pretrain_episodes, Some(&mut fw))?;
+    let fw = fw.ok_or_else(|| anyhow!("pre-training produced no firmware"))?;
+    let n = out.rows.len();
+    let last = mean(out.rows.iter().rev().take(10).map(|r| r.ret));
+    eprintln!(
+        "pre-trained on the healthy arm: {n} episodes, {} updates, {} rollbacks, last-10 return {last:.2}",
+        out.counters.updates, out.counters.rollbacks
+    );
+    encode(&fw.export_bundle(init.sampler))
+}
+
+fn mean(xs: impl Iterator<Item = f32>) -> f64 {
+    let (s, n) = xs.fold((0.0f64, 0usize), |(s, n), x| (s + f64::from(x), n + 1));
+    if n == 0 { f64::NAN } else { s / n as f64 }
+}
+
+fn write_csv(path: &Path, fault_at: u32, a: &[Row], b: Option<&[Row]>) -> Result<()> {
+    let mut s = String::from("episode,phase,return_adapted,return_unadapted,updates,rollbacks\n");
+    for (i, r) in a.iter().enumerate() {
+        let phase = if (i as u32) < fault_at {
+            "healthy"
+        } else {
+            "fault"
+        };
+        let u = b
+            .and_then(|b| b.get(i))
+            .map(|r| format!("{:.6}", r.ret))
+            .unwrap_or_default();
+        s.push_str(&format!(
+            "{i},{phase},{:.6},{u},{},{}\n",
+            r.ret, r.updates, r.rollbacks
+        ));
+    }
+    fs::write(path, s).with_context(|| format!("write {}", path.display()))
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    let cli = Cli::try_parse().unwrap_or_else(|e| {
+        use clap::error::ErrorKind;
+        match e.kind() {
+            ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => e.exit(),
+            _ => {
+                // One line: the first line of clap's message.
+                let msg = e.to_string();
+                let first = msg
+                    .lines()
+                    .next()
+                    .unwrap_or("invalid arguments")
+                    .to_string();
+                eprintln!("{first} (see --help)");
+                std::process::exit(2);
+            }
+        }
+    });
+    let fault =
+        FaultSpec::parse(&cli.fault).map_err(|e| anyhow!("--fault {:?}: {e}", cli.fault))?;
+    if cli.episodes == 0 || cli.fault_at_episode >= cli.episodes {
+        bail!(
+            "--fault-at-episode ({}) must be below --episodes ({})",
+            cli.fault_at_episode,
+            cli.episodes
+        );
+    }
+    if cli.candidates == 0 || cli.slice_flop == 0 {
+        bail!("--candidates and --slice-flop must be positive");
+    }
+    let blob = match &cli.blob {
+        Some(p) => fs::read(p).with_context(|| format!("read blob {}", p.display()))?,
+        None => pretrain(&cli)?,
+    };
+    // Check the blob up front so a bad file gives a clear one-line error.
+    DeviceBundle::decode(&blob).map_err(|e| anyhow!("blob: {e}"))?;
+    if let Some(p) = &cli.save_blob {
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            fs::create_dir_all(dir)?;
+        }
+        fs::write(p, &blob).with_context(|| format!("write {}", p.display()))?;
+    }
+    fs::create_dir_all(&cli.out).with_context(|| format!("create {}", cli.out.display()))?;
+    let setup = SimSetup {
+        seed: cli.seed,
+        fault,
+        fault_at_episode: Some(cli.fault_at_episode),
+        nan_at_tick: None,
+    };
+    let adapted = run(
+        config(&cli, AdaptWhen::AfterFault),
+        setup,
+        &blob,
+        cli.episodes,
+        None,
+    )?;
+    let baseline = if cli.no_baseline {
+        None
+    } else {
+        Some(run(
+            config(&cli, AdaptWhen::Never),
+            setup,
+            &blob,
+            cli.episodes,
+            None,
+        )?)
+    };
+    let f = cli.fault_at_episode as usize;
+    let last10 = |rows: &[Row]| mean(rows.iter().rev().take(10).map(|r| r.ret));
+    let pre = mean(adapted.rows[f.saturating_sub(10)..f].iter().map(|r| r.ret));
+    let first = mean(
+        adapted.rows[f..(f + 10).min(adapted.rows.len())]
+            .iter()
+            .map(|r| r.ret),
+    );
+    let a10 = last10(&adapted.rows);
+    let b10 = baseline.as_ref().map(|b| last10(&b.rows));
+    write_csv(
+        &cli.out.join("returns.csv"),
+        cli.fault_at_episode,
+        &adapted.rows,
+        baseline.as_ref().map(|b| b.rows.as_slice()),
+    )?;
+    plot::returns_png(
+        &cli.out.join("returns.png"),
+        &format!("{} (seed {}), fault at episode {}", cli.fault, cli.seed, f),
+        f,
+        &adapted.rows.iter().map(|r| r.ret).collect::<Vec<_>>(),
+        baseline
+            .as_ref()
+            .map(|b| b.rows.iter().map(|r| r.ret).collect::<Vec<_>>())
+            .as_deref(),
+    )?;
+    let c = adapted.counters;
+    let json = format!(
+        "{{\"fault\": \"{}\", \"seed\": {}, \"episodes\": {}, \"fault_at_episode\": {}, \
+         \"slice_flop\": {}, \"candidates\": {}, \"replay\": \"{:?}\", \
+         \"return_before_fault\": {:.4}, \"return_after_fault\": {:.4}, \
+         \"adapted_last10\": {:.4}, \"unadapted_last10\": {}, \"updates\": {}, \
+         \"rollbacks\": {}, \"episodes_recorded\": {}, \"episodes_skipped\": {}, \"mode\": \"{:?}\"}}",
+        cli.fault,
+        cli.seed,
+        cli.episodes,
+        f,
+        cli.slice_flop,
+        cli.candidates,
+        cli.replay,
+        pre,
+        first,
+        a10,
+        b10.map(|x| format!("{x:.4}"))
+            .unwrap_or_else(|| "null".into()),
+        c.updates,
+        c.rollbacks,
+        c.episodes_recorded,
+        c.episodes_skipped,
+        adapted.final_mode,
+    );
+    fs::write(cli.out.join("summary.json"), format!("{json}\n"))?;
+    println!("{json}");
+    Ok(())
+}
