@@ -74,6 +74,19 @@ pub enum AdaptWhen {
     Always,
 }
 
+/// The terminal reward written into the ring (the only non-zero one; the fine-tuner's target
+/// is `ln(1 + λ·max(0, reward_shift + r))`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StoredReward {
+    /// `reward_dist` of the last step, `−d(s_{LEN−1})` (gym v2 pre-step distance): what the
+    /// CFlowNets reference stores, and the study's sparse reward.
+    SparseDist,
+    /// The episode's mean dense reward `(1/LEN)·Σ (−d − |a|²)`: a recipe option that also
+    /// charges the control cost the dense return charges (the sparse reward does not, which
+    /// is one reason a CFlowNet learns saturating actions).
+    MeanDense,
+}
+
 /// Everything that defines the firmware's behaviour apart from the blob.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FirmwareConfig {
@@ -90,12 +103,18 @@ pub struct FirmwareConfig {
     /// Keep the ring's pre-fault episodes at the announcement (`params+buffer`) or clear it
     /// (`params`).
     pub keep_replay_on_fault: bool,
+    /// What the ring stores as the terminal reward.
+    pub stored_reward: StoredReward,
     /// Fine-tuning hyperparameters (its action box is replaced by the blob's at boot).
     pub fine_tune: FineTuneConfig<f32, ACTION>,
     /// Fine-tuning FLOPs per tick (at least one work unit runs per slice).
     pub slice_flop: u64,
     /// Skip a slice when less than this many µs are left before the tick's deadline.
     pub slice_reserve_us: u32,
+    /// When a step may start: 0 = only on an episode's first tick (the device: see the
+    /// module docs); `k > 0` = on every `k`-th tick of an episode (desktop pre-training with an
+    /// unbounded slice, e.g. `k = 7` for the reference's one update per 7 env steps).
+    pub step_interval_ticks: u32,
     /// Complete episodes in the ring before a step may start.
     pub min_episodes: u32,
     /// Roll back when the mean dense return of the last `guard_window` episodes is below.
@@ -127,6 +146,7 @@ impl FirmwareConfig {
         mode: SampleMode::Proportional,
         adapt: AdaptWhen::AfterFault,
         keep_replay_on_fault: true,
+        stored_reward: StoredReward::SparseDist,
         fine_tune: FineTuneConfig {
             flow_adam: AdamConfig {
                 clip_norm: Some(10.0),
@@ -146,6 +166,7 @@ impl FirmwareConfig {
         },
         slice_flop: SLICE_FLOP_DEFAULT,
         slice_reserve_us: 1_000,
+        step_interval_ticks: 0,
         min_episodes: faultflow_core::device::BATCH as u32,
         return_floor: -150.0,
         guard_window: 10,
@@ -625,10 +646,10 @@ impl Firmware {
         let a = self.prev_action;
         self.ep_return += -self.prev_distance - (a[0] * a[0] + a[1] * a[1]);
         if self.recording {
-            let r = if self.t == EPISODE_LEN {
-                -self.prev_distance
-            } else {
-                0.0
+            let r = match (self.t == EPISODE_LEN, self.cfg.stored_reward) {
+                (false, _) => 0.0,
+                (true, StoredReward::SparseDist) => -self.prev_distance,
+                (true, StoredReward::MeanDense) => self.ep_return / EPISODE_LEN as f32,
             };
             match self.adapter.replay.record(&a, r, o) {
                 Ok(true) => self.counters.episodes_recorded += 1,
@@ -758,8 +779,14 @@ impl Firmware {
     fn adapt_slice<B: Board>(&mut self, board: &mut B) {
         let a = &mut self.adapter;
         if !a.tuner.in_progress() {
-            // Steps start on an episode's first tick (see the module docs).
-            if self.t != 1 || a.replay.len() < self.cfg.min_episodes.max(1) as usize {
+            // Steps start on an episode's first tick (see the module docs), or every k ticks.
+            let k = self.cfg.step_interval_ticks as usize;
+            let start = if k == 0 {
+                self.t == 1
+            } else {
+                self.t.saturating_sub(1).is_multiple_of(k)
+            };
+            if !start || a.replay.len() < self.cfg.min_episodes.max(1) as usize {
                 return;
             }
             if let Err(e) = a.tuner.begin(&self.cfg.fine_tune, &a.replay, &mut self.rng) {

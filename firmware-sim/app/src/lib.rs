@@ -36,6 +36,6 @@ pub use board::{Board, Field, LogSink, MotorCommand, Rejection, SensorFrame, Sen
 pub use event::Event;
 pub use firmware::{
     AdaptWhen, Counters, EpisodeReport, Firmware, FirmwareConfig, Mode, RollbackCause, SafeReason,
-    TickReport,
+    StoredReward, TickReport,
 };
 pub use sim::{SimBoard, SimEpisode, SimSetup};

@@ -12,7 +12,9 @@ use faultflow_core::bundle::{ObsNorm, SamplerParams};
 use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
 use faultflow_core::{DeviceBundle, FaultSpec, SampleMode, SplitMix64};
 use faultflow_firmware::firmware::{CANDIDATES_DEFAULT, SLICE_FLOP_DEFAULT};
-use faultflow_firmware::{AdaptWhen, Event, Firmware, FirmwareConfig, Mode, SimBoard, SimSetup};
+use faultflow_firmware::{
+    AdaptWhen, Event, Firmware, FirmwareConfig, Mode, SimBoard, SimSetup, StoredReward,
+};
 use std::fs;
 use std::path::{Path, PathBuf};
 
@@ -24,6 +26,14 @@ enum ReplayOnFault {
     Keep,
     /// Clear the ring at the announcement (the study's `params`).
     Clear,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Reward {
+    /// `reward_dist` of the last step (the CFlowNets reference, the study).
+    SparseDist,
+    /// The episode's mean dense reward (charges the control cost too).
+    MeanDense,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -74,6 +84,9 @@ struct Cli {
     /// tick leaves after action selection, measured under QEMU; see the README).
     #[arg(long, default_value_t = SLICE_FLOP_DEFAULT, value_name = "FLOP")]
     slice_flop: u64,
+    /// Terminal reward stored in the replay ring (pre-training and adaptation).
+    #[arg(long, value_enum, default_value_t = Reward::SparseDist)]
+    reward: Reward,
     /// Adam learning rate of both networks during adaptation.
     #[arg(long, default_value_t = 1e-3, value_name = "LR")]
     lr: f32,
@@ -118,6 +131,10 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
         },
         adapt,
         keep_replay_on_fault: cli.replay == ReplayOnFault::Keep,
+        stored_reward: match cli.reward {
+            Reward::SparseDist => StoredReward::SparseDist,
+            Reward::MeanDense => StoredReward::MeanDense,
+        },
         slice_flop: cli.slice_flop,
         return_floor: cli.return_floor,
         ..FirmwareConfig::DEFAULT
@@ -187,7 +204,7 @@ fn encode(b: &DeviceBundle) -> Result<Vec<u8>> {
 
 /// Pre-trains a blob on the healthy arm with the firmware's own loop.
 fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
-    let mut rng = SplitMix64::new(cli.seed ^ 0x5EED_0F_B10B);
+    let mut rng = SplitMix64::new(cli.seed ^ 0x005E_ED0F_B10B);
     let mut init = DeviceBundle {
         sampler: SamplerParams {
             explore_candidates: cli.candidates,
@@ -211,15 +228,20 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
         { faultflow_core::device::BATCH },
         { faultflow_core::device::FLOW_ACTIONS },
     >;
-    // Steps start on an episode's first tick, so this finishes N steps per episode... for
-    // N = 1; more updates per episode come from a budget that completes a step per tick.
-    let per_tick = if cli.pretrain_updates <= 1 {
-        Tuner::step_flop(true, true).div_ceil(EPISODE_LEN as u64 - 2)
+    // One update per episode: a step sliced over the episode, as a device with 50× the
+    // chip's compute would run it. More: whole steps every EPISODE_LEN / N ticks.
+    let n = cli.pretrain_updates.max(1);
+    let (per_tick, interval) = if n == 1 {
+        (
+            Tuner::step_flop(true, true).div_ceil(EPISODE_LEN as u64 - 2),
+            0,
+        )
     } else {
-        u64::MAX
+        (u64::MAX, (EPISODE_LEN as u32).div_ceil(n))
     };
     let cfg = FirmwareConfig {
         slice_flop: per_tick,
+        step_interval_ticks: interval,
         adapt: AdaptWhen::Always,
         ..config(cli, AdaptWhen::Always)
     };
