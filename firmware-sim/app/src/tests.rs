@@ -211,11 +211,29 @@ fn guard_catches_a_huge_learning_rate() {
     cfg.fine_tune.flow_adam.clip_norm = None;
     cfg.fine_tune.retrieval_adam.lr = 1.0e30;
     cfg.fine_tune.retrieval_adam.clip_norm = None;
-    let fw = run_adapting(cfg, &b, |_, _| {});
+    let mut fw = run_adapting(cfg, &b, |_, _| {});
     let c = *fw.counters();
     assert!(c.rollbacks >= 1, "{c:?}");
     assert!(fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite());
     assert_ne!(fw.mode(), Mode::Safe(SafeReason::Policy));
+    // An lr of 1e30 leaves finite weights near ±1e30 whose flows overflow; the guard must
+    // have put sane weights back, so the acting network still scores actions finitely.
+    let flow = &fw.adapter().flow;
+    let max_abs = (0..7)
+        .flat_map(|i| flow.block(i).iter())
+        .fold(0.0f32, |m, x| m.max(x.abs()));
+    assert!(max_abs < 1.0e3, "flow weights blew up: max |w| = {max_abs}");
+    let a = fw.adapter_mut();
+    let sel = faultflow_core::select_action(
+        &a.flow,
+        &mut a.sampler,
+        &[1.0, 1.0, 0.0, 0.0, 0.1, 0.05, 0.0, 0.0, 0.02, -0.03],
+        &faultflow_core::ActionBox::uniform(-1.0, 1.0),
+        64,
+        faultflow_core::SampleMode::Argmax,
+        &mut SplitMix64::new(0),
+    );
+    assert!(sel.is_ok(), "{sel:?}");
 }
 
 #[test]
