@@ -18,8 +18,9 @@ seeds=(0 1 2)
 faults=(rom damping actuator structural)
 declare -A study=([rom]=-4.6 [damping]=-4.9 [actuator]=-6.8 [structural]=-3.9)
 for s in "${seeds[@]}"; do
-  "$bin" --seed "$s" --fault rom --episodes 21 --fault-at-episode 20 --no-baseline \
-    --save-blob "$out/blob-seed$s.ffpb" --out "$out/pretrain-seed$s" "$@" >/dev/null
+  # A blob already in OUT_DIR is reused (e.g. copied from a table with the same pre-training).
+  [ -f "$out/blob-seed$s.ffpb" ] || "$bin" --seed "$s" --fault rom --episodes 21 --fault-at-episode 20 \
+    --no-baseline --save-blob "$out/blob-seed$s.ffpb" --out "$out/pretrain-seed$s" "$@" >/dev/null
   for f in "${faults[@]}"; do
     "$bin" --blob "$out/blob-seed$s.ffpb" --seed "$s" --fault "$f" --out "$out/$f-seed$s" "$@" >/dev/null
   done

@@ -43,7 +43,10 @@
 //! holds a non-finite weight, or when the mean dense return of the last
 //! [`FirmwareConfig::guard_window`] episodes falls below [`FirmwareConfig::return_floor`].
 //! The last-good copy is refreshed every [`FirmwareConfig::snapshot_every`] episodes while
-//! the recent mean return is at or above the floor.
+//! the recent mean return is at or above the floor. Optionally
+//! ([`FirmwareConfig::return_drop`]) the guard is relative: it keeps the weights of the best
+//! recent mean since the fault and rolls back when the recent mean falls more than
+//! `return_drop` below it.
 
 use crate::blob::{self, BlobError, Target};
 use crate::board::{Board, MotorCommand, Rejection, SensorLimits};
@@ -119,6 +122,11 @@ pub struct FirmwareConfig {
     pub min_episodes: u32,
     /// Roll back when the mean dense return of the last `guard_window` episodes is below.
     pub return_floor: f32,
+    /// Relative guard: roll back when the recent mean return falls more than this below the
+    /// best recent mean since the fault, and refresh last-good only at a new best (keeps the
+    /// best weights seen). `f32::INFINITY` turns it off (then last-good is refreshed every
+    /// [`snapshot_every`](Self::snapshot_every) episodes above the floor).
+    pub return_drop: f32,
     /// Episodes averaged by the return guard (1..=[`GUARD_MAX`]).
     pub guard_window: u32,
     /// Refresh the last-good copy every this many episodes (when the return is above floor).
@@ -169,6 +177,7 @@ impl FirmwareConfig {
         step_interval_ticks: 0,
         min_episodes: faultflow_core::device::BATCH as u32,
         return_floor: -150.0,
+        return_drop: f32::INFINITY,
         guard_window: 10,
         snapshot_every: 10,
         limits: SensorLimits {
@@ -191,6 +200,9 @@ impl FirmwareConfig {
         }
         if !self.return_floor.is_finite() && self.return_floor != f32::NEG_INFINITY {
             return Err("return_floor is NaN or +inf");
+        }
+        if self.return_drop.is_nan() {
+            return Err("return_drop is NaN");
         }
         if !self.fine_tune.reward_shift.is_finite() {
             return Err("reward_shift is not finite");
@@ -347,6 +359,8 @@ pub struct Firmware {
     recent: [f32; GUARD_MAX],
     recent_len: usize,
     recent_head: usize,
+    /// Best recent mean return since the fault (the relative guard's reference).
+    best_recent: f32,
     rejections_in_row: u32,
     deadline_us: u64,
 }
@@ -392,6 +406,7 @@ impl Firmware {
             recent: [0.0; GUARD_MAX],
             recent_len: 0,
             recent_head: 0,
+            best_recent: f32::NEG_INFINITY,
             rejections_in_row: 0,
             deadline_us: 0,
         }
@@ -593,6 +608,7 @@ impl Firmware {
             self.last_good.copy_from(&a.flow);
         }
         self.recent_len = 0;
+        self.best_recent = f32::NEG_INFINITY;
         if self.cfg.adapt != AdaptWhen::Never {
             self.mode = Mode::Adapting;
         }
@@ -703,13 +719,23 @@ impl Firmware {
             return;
         }
         let mean = self.recent.iter().take(w).sum::<f32>() / w as f32;
+        let relative = self.cfg.return_drop.is_finite();
         // NaN mean (a NaN return) counts as a collapse too.
-        if mean.is_nan() || mean < self.cfg.return_floor {
+        if mean.is_nan()
+            || mean < self.cfg.return_floor
+            || (relative && mean < self.best_recent - self.cfg.return_drop)
+        {
             self.counters.collapse_rollbacks += 1;
             self.rollback(board, RollbackCause::ReturnCollapse);
-        } else if self.episode.is_multiple_of(self.cfg.snapshot_every.max(1))
-            && self.adapter.flow.all_finite()
-        {
+            return;
+        }
+        let snapshot = if relative {
+            mean > self.best_recent
+        } else {
+            self.episode.is_multiple_of(self.cfg.snapshot_every.max(1))
+        };
+        if snapshot && self.adapter.flow.all_finite() {
+            self.best_recent = self.best_recent.max(mean);
             self.last_good.copy_from(&self.adapter.flow);
             board.log(&Event::Snapshot {
                 episode: self.episode,

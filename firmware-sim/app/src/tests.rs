@@ -257,6 +257,33 @@ fn guard_rolls_back_when_the_return_collapses() {
 }
 
 #[test]
+fn relative_guard_keeps_the_best_window() {
+    let b = blob(7);
+    let cfg = FirmwareConfig {
+        // Any window below the best + 1e9 counts as a drop: the second full window after the
+        // first (which sets the best and snapshots) must roll back.
+        return_drop: -1.0e9,
+        guard_window: 2,
+        ..fast_cfg()
+    };
+    let mut board = SimBoard::new(setup(Some(4)), &b, |_: &Event| {}).expect("board");
+    let mut fw = firmware(cfg);
+    fw.boot(&mut board).expect("boot");
+    let mut at_first_window = None;
+    for tick in 0..(9 * EPISODE_LEN) as u64 {
+        fw.tick(&mut board);
+        if tick == (6 * EPISODE_LEN) as u64 {
+            // Episodes 4 and 5 ended: the first window set the best and took a snapshot.
+            at_first_window = Some(fw.last_good().clone());
+            assert_eq!(fw.counters().collapse_rollbacks, 0);
+        }
+    }
+    let c = *fw.counters();
+    assert_eq!(c.collapse_rollbacks, 1, "{c:?}");
+    assert_eq!(at_first_window.as_ref(), Some(fw.last_good()));
+}
+
+#[test]
 fn clearing_the_ring_on_fault_matches_params_mode() {
     let b = blob(8);
     for keep in [false, true] {

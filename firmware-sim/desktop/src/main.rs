@@ -93,6 +93,11 @@ struct Cli {
     /// Divergence guard: roll back when the mean return of the last 10 episodes is below.
     #[arg(long, default_value_t = FirmwareConfig::DEFAULT.return_floor, allow_negative_numbers = true)]
     return_floor: f32,
+    /// Relative divergence guard: roll back to the best weights since the fault when the
+    /// 10-episode mean return falls more than this below the best 10-episode mean (off when
+    /// not given).
+    #[arg(long, value_name = "RETURN")]
+    return_drop: Option<f32>,
     /// Skip the unadapted baseline run.
     #[arg(long)]
     no_baseline: bool,
@@ -137,6 +142,7 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
         },
         slice_flop: cli.slice_flop,
         return_floor: cli.return_floor,
+        return_drop: cli.return_drop.unwrap_or(f32::INFINITY),
         ..FirmwareConfig::DEFAULT
     };
     cfg.fine_tune.flow_adam.lr = cli.lr;
