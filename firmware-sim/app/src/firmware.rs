@@ -252,6 +252,8 @@ pub enum RollbackCause {
     NonFiniteWeights,
     /// The recent mean return fell below the floor.
     ReturnCollapse,
+    /// The recent mean return fell more than `return_drop` below the best since the fault.
+    ReturnDrop,
 }
 
 impl fmt::Display for RollbackCause {
@@ -261,6 +263,7 @@ impl fmt::Display for RollbackCause {
             Self::NonFiniteGradient => "non-finite gradient",
             Self::NonFiniteWeights => "non-finite flow network",
             Self::ReturnCollapse => "recent return below floor",
+            Self::ReturnDrop => "recent return dropped below the best",
         })
     }
 }
@@ -293,7 +296,7 @@ pub struct Counters {
     pub updates: u32,
     /// Divergence-guard rollbacks.
     pub rollbacks: u32,
-    /// Of which for a collapsed return.
+    /// Of which for a collapsed (or, with the relative guard, dropped) return.
     pub collapse_rollbacks: u32,
     /// Retrieval network reloaded from the blob.
     pub retrieval_reloads: u32,
@@ -721,12 +724,16 @@ impl Firmware {
         let mean = self.recent.iter().take(w).sum::<f32>() / w as f32;
         let relative = self.cfg.return_drop.is_finite();
         // NaN mean (a NaN return) counts as a collapse too.
-        if mean.is_nan()
-            || mean < self.cfg.return_floor
-            || (relative && mean < self.best_recent - self.cfg.return_drop)
-        {
+        let cause = if mean.is_nan() || mean < self.cfg.return_floor {
+            Some(RollbackCause::ReturnCollapse)
+        } else if relative && mean < self.best_recent - self.cfg.return_drop {
+            Some(RollbackCause::ReturnDrop)
+        } else {
+            None
+        };
+        if let Some(cause) = cause {
             self.counters.collapse_rollbacks += 1;
-            self.rollback(board, RollbackCause::ReturnCollapse);
+            self.rollback(board, cause);
             return;
         }
         let snapshot = if relative {

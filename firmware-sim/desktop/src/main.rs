@@ -13,7 +13,8 @@ use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
 use faultflow_core::{DeviceBundle, FaultSpec, SampleMode, SplitMix64};
 use faultflow_firmware::firmware::{CANDIDATES_DEFAULT, SLICE_FLOP_DEFAULT};
 use faultflow_firmware::{
-    AdaptWhen, Event, Firmware, FirmwareConfig, Mode, SimBoard, SimSetup, StoredReward,
+    AdaptWhen, Event, Firmware, FirmwareConfig, Mode, RollbackCause, SimBoard, SimSetup,
+    StoredReward,
 };
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -159,7 +160,16 @@ fn run(
     fw_out: Option<&mut Option<Box<Firmware>>>,
 ) -> Result<RunOut> {
     let mut board = SimBoard::new(setup, blob, |e: &Event| {
-        if matches!(e, Event::SafeMode(_) | Event::RolledBack { .. }) {
+        // Return-guard rollbacks are counted in the summary; only the unusual ones are shown.
+        let shown = match e {
+            Event::SafeMode(_) => true,
+            Event::RolledBack { cause, .. } => !matches!(
+                cause,
+                RollbackCause::ReturnDrop | RollbackCause::ReturnCollapse
+            ),
+            _ => false,
+        };
+        if shown {
             eprintln!("firmware: {e}");
         }
     })
