@@ -31,9 +31,9 @@
 //!
 //! # Divergence guard
 //!
-//! The last-good copy is of the **flow network only** (6.0 KB). Both networks would be
-//! 17.5 KB; with the adapter's ≈ 93 KB, the plant and the stack that does not fit the
-//! STM32F405's 128 KiB with margin, and the flow network is the one that acts: a bad
+//! The last-good copy is of the **flow network only** (6,020 B). Copying the retrieval
+//! network too (11,432 B more) would leave the STM32F405 2.4 KB of its 128 KiB after a
+//! 16 KiB stack reserve — no margin — and the flow network is the one that acts: a bad
 //! retrieval network only makes updates worse, which the guard then catches in the flow
 //! network. If the retrieval network ever holds a NaN or infinity, its factory weights are
 //! reloaded from the blob in flash (in place, no extra RAM).
