@@ -36,7 +36,7 @@ run_qemu() {
 }
 
 build() {
-  (cd "$crate" && cargo build --release --locked --target thumbv7em-none-eabihf \
+  (cd "$crate" && cargo build --release --target thumbv7em-none-eabihf \
     --target-dir "$target_dir" "$@")
 }
 
