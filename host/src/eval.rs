@@ -102,7 +102,11 @@ mod tests {
         let rand = evaluate(&mut RandomPolicy(SplitMix64::new(1)), &cfg, 100, 7).unwrap();
         assert!((zero.ret.mean + 11.4).abs() < 1.5, "{:?}", zero.ret);
         assert!((rand.ret.mean + 42.5).abs() < 2.0, "{:?}", rand.ret);
-        assert!((zero.distance.mean - 0.23).abs() < 0.04, "{:?}", zero.distance);
+        assert!(
+            (zero.distance.mean - 0.23).abs() < 0.04,
+            "{:?}",
+            zero.distance
+        );
         // Same seed, same episodes.
         let again = evaluate(&mut ZeroPolicy, &cfg, 100, 7).unwrap();
         assert_eq!(again.returns, zero.returns);

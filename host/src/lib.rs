@@ -12,5 +12,7 @@ pub mod eval;
 pub mod kernels;
 pub mod plot;
 pub mod reference;
+pub mod rl;
+pub mod run;
 pub mod sim_check;
 pub mod stats;

@@ -109,6 +109,11 @@ impl<T: Float, P: Params<T>> Adam<T, P> {
         self.t
     }
 
+    /// Sets the step count (restoring a saved optimiser state, together with `m` and `v`).
+    pub fn set_steps(&mut self, t: u32) {
+        self.t = t;
+    }
+
     /// FLOPs of one [`step`](Self::step) on `n` parameters (norm, clip, two moment updates,
     /// square root counted as 1, divide, update).
     pub const fn step_flop(n: usize) -> u64 {

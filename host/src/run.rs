@@ -1,0 +1,302 @@
+//! The run folder every trainer writes (CFlowNets and the RL baselines alike):
+//!
+//! - `config.json`: algorithm, env, seed, every hyperparameter and the faultflow version
+//!   (written atomically once; a resume must ask for the same config);
+//! - `evals.csv`: `env_steps,wall_s,return_mean,return_std,distance_mean`, one row per
+//!   evaluation, rewritten atomically from the rows held in memory;
+//! - `checkpoint.bin`: everything needed to continue bit-identically (postcard encoding of
+//!   [`Checkpoint`]: the trainer's state, the eval rows and the wall-clock offset), written to a
+//!   temp file and renamed;
+//! - `model.*`: the final export (see [`RunDir::write_model`]).
+
+use crate::atomic;
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize, de::DeserializeOwned};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Config keys that may differ between a run and its resume (they do not change the numbers).
+pub const RESUME_IGNORED: &[&str] = &["resume", "quiet", "out", "steps", "progress"];
+
+/// The header of `checkpoint.bin` (format name and version).
+pub const CHECKPOINT_MAGIC: &[u8; 16] = b"faultflow-ckpt/1";
+
+/// The `evals.csv` header.
+pub const EVALS_HEADER: &str = "env_steps,wall_s,return_mean,return_std,distance_mean";
+
+/// One evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalRow {
+    /// Env steps of training before the evaluation.
+    pub env_steps: u64,
+    /// Wall-clock seconds of training so far (across resumes).
+    pub wall_s: f64,
+    /// Mean dense return over the evaluation episodes.
+    pub return_mean: f64,
+    /// Sample standard deviation of the returns.
+    pub return_std: f64,
+    /// Mean final fingertip distance (m).
+    pub distance_mean: f64,
+}
+
+/// What `checkpoint.bin` holds around a trainer's own state.
+#[derive(Serialize, Deserialize)]
+pub struct Checkpoint<T> {
+    /// Wall-clock seconds of training when saved.
+    pub wall_s: f64,
+    /// Evaluations so far.
+    pub rows: Vec<EvalRow>,
+    /// The trainer's state.
+    pub state: T,
+}
+
+/// An open run folder.
+pub struct RunDir {
+    dir: PathBuf,
+    rows: Vec<EvalRow>,
+    offset_s: f64,
+    started: Instant,
+}
+
+fn strip_ignored(v: &serde_json::Value) -> serde_json::Value {
+    let mut v = v.clone();
+    if let Some(o) = v.as_object_mut() {
+        for k in RESUME_IGNORED {
+            o.remove(*k);
+        }
+    }
+    v
+}
+
+impl RunDir {
+    /// Opens `dir` for a run of `config` (a JSON object). A fresh run needs a folder without
+    /// a `config.json`; with `resume`, an existing `config.json` must equal `config` apart
+    /// from [`RESUME_IGNORED`] keys (a missing one starts the run afresh).
+    pub fn create(dir: &Path, config: &serde_json::Value, resume: bool) -> Result<RunDir> {
+        let cfg_path = dir.join("config.json");
+        if cfg_path.exists() {
+            if !resume {
+                bail!(
+                    "{} already holds a run; pass --resume to continue it or choose another --out",
+                    dir.display()
+                );
+            }
+            let text = std::fs::read_to_string(&cfg_path)
+                .with_context(|| format!("cannot read {}", cfg_path.display()))?;
+            let old: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{} is not JSON", cfg_path.display()))?;
+            if strip_ignored(&old) != strip_ignored(config) {
+                let diff = diff_keys(&strip_ignored(&old), &strip_ignored(config));
+                bail!(
+                    "checkpoint is from another config ({} differs from the requested run in: {})",
+                    cfg_path.display(),
+                    diff.join(", ")
+                );
+            }
+        } else {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+            atomic::write_json(&cfg_path, config)?;
+        }
+        Ok(RunDir {
+            dir: dir.to_path_buf(),
+            rows: Vec::new(),
+            offset_s: 0.0,
+            started: Instant::now(),
+        })
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Evaluations so far.
+    pub fn rows(&self) -> &[EvalRow] {
+        &self.rows
+    }
+
+    /// Wall-clock seconds of training, including time before a resume.
+    pub fn wall_s(&self) -> f64 {
+        self.offset_s + self.started.elapsed().as_secs_f64()
+    }
+
+    /// Records an evaluation and rewrites `evals.csv`.
+    pub fn push_eval(&mut self, row: EvalRow) -> Result<()> {
+        self.rows.push(row);
+        self.write_evals()
+    }
+
+    fn write_evals(&self) -> Result<()> {
+        let mut s = String::from(EVALS_HEADER);
+        s.push('\n');
+        for r in &self.rows {
+            s.push_str(&format!(
+                "{},{:.3},{},{},{}\n",
+                r.env_steps, r.wall_s, r.return_mean, r.return_std, r.distance_mean
+            ));
+        }
+        atomic::write(&self.dir.join("evals.csv"), s.as_bytes())
+    }
+
+    /// Saves `state` with the eval rows and the wall clock to `checkpoint.bin`.
+    pub fn save_checkpoint<T: Serialize>(&self, state: &T) -> Result<()> {
+        let ck = Checkpoint {
+            wall_s: self.wall_s(),
+            rows: self.rows.clone(),
+            state,
+        };
+        let mut bytes = CHECKPOINT_MAGIC.to_vec();
+        bytes.extend(postcard::to_stdvec(&ck).context("cannot encode checkpoint")?);
+        atomic::write(&self.dir.join("checkpoint.bin"), &bytes)
+    }
+
+    /// Loads `checkpoint.bin` if there is one, restoring the eval rows (and `evals.csv`) and
+    /// the wall-clock offset.
+    pub fn load_checkpoint<T: DeserializeOwned>(&mut self) -> Result<Option<T>> {
+        let p = self.dir.join("checkpoint.bin");
+        if !p.exists() {
+            return Ok(None);
+        }
+        let ck: Checkpoint<T> = read_checkpoint(&p)?;
+        self.rows = ck.rows;
+        self.offset_s = ck.wall_s;
+        self.started = Instant::now();
+        self.write_evals()?;
+        Ok(Some(ck.state))
+    }
+
+    /// Writes the final export `name` (e.g. `model.json`) atomically.
+    pub fn write_model(&self, name: &str, bytes: &[u8]) -> Result<PathBuf> {
+        let p = self.dir.join(name);
+        atomic::write(&p, bytes)?;
+        Ok(p)
+    }
+}
+
+/// Reads a checkpoint file written by [`RunDir::save_checkpoint`] (e.g. a Stage-1 run's, to
+/// adapt from it).
+pub fn read_checkpoint<T: DeserializeOwned>(path: &Path) -> Result<Checkpoint<T>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let body = bytes
+        .strip_prefix(CHECKPOINT_MAGIC.as_slice())
+        .with_context(|| format!("{} is not a faultflow checkpoint", path.display()))?;
+    postcard::from_bytes(body).with_context(|| {
+        format!(
+            "{} does not hold a checkpoint of this kind (another algorithm or version?)",
+            path.display()
+        )
+    })
+}
+
+/// Reads a run folder's `config.json`.
+pub fn read_config(dir: &Path) -> Result<serde_json::Value> {
+    let p = dir.join("config.json");
+    let text =
+        std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))
+}
+
+fn diff_keys(a: &serde_json::Value, b: &serde_json::Value) -> Vec<String> {
+    let empty = serde_json::Map::new();
+    let (ao, bo) = (
+        a.as_object().unwrap_or(&empty),
+        b.as_object().unwrap_or(&empty),
+    );
+    let mut keys: Vec<String> = ao
+        .keys()
+        .chain(bo.keys())
+        .filter(|k| ao.get(*k) != bo.get(*k))
+        .cloned()
+        .collect();
+    keys.sort();
+    keys.dedup();
+    if keys.is_empty() {
+        keys.push("(whole value)".into());
+    }
+    keys
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("ff-run-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn fresh_resume_and_config_check() {
+        let d = tmp("resume");
+        let cfg = json!({"algo": "td3", "seed": 1, "lr": 3e-4, "quiet": false, "steps": 10});
+        let mut run = RunDir::create(&d, &cfg, false).unwrap();
+        run.push_eval(EvalRow {
+            env_steps: 5000,
+            wall_s: 1.5,
+            return_mean: -10.0,
+            return_std: 2.0,
+            distance_mean: 0.1,
+        })
+        .unwrap();
+        run.save_checkpoint(&(7u32, vec![1.0f32, 2.0])).unwrap();
+        // Same folder again without --resume: refused.
+        let e = RunDir::create(&d, &cfg, false).err().unwrap().to_string();
+        assert!(e.contains("--resume"), "{e}");
+        // Another config: refused with the one-line message.
+        let other = json!({"algo": "td3", "seed": 2, "lr": 3e-4, "quiet": false, "steps": 10});
+        let e = RunDir::create(&d, &other, true).err().unwrap().to_string();
+        assert!(e.starts_with("checkpoint is from another config"), "{e}");
+        assert!(e.contains("seed") && !e.contains('\n'), "{e}");
+        // Ignored keys may differ.
+        let same = json!({"algo": "td3", "seed": 1, "lr": 3e-4, "quiet": true, "steps": 99, "resume": true});
+        let mut again = RunDir::create(&d, &same, true).unwrap();
+        let st: (u32, Vec<f32>) = again.load_checkpoint().unwrap().unwrap();
+        assert_eq!(st, (7, vec![1.0, 2.0]));
+        assert_eq!(again.rows().len(), 1);
+        let saved: Checkpoint<(u32, Vec<f32>)> =
+            read_checkpoint(&d.join("checkpoint.bin")).unwrap();
+        assert!(again.wall_s() >= saved.wall_s);
+        let csv = std::fs::read_to_string(d.join("evals.csv")).unwrap();
+        assert_eq!(csv.lines().next().unwrap(), EVALS_HEADER);
+        assert!(csv.lines().nth(1).unwrap().starts_with("5000,"));
+        // A checkpoint of another type is refused, not misread.
+        let bad: Result<Option<String>> = again.load_checkpoint();
+        assert!(bad.is_err());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn files_are_replaced_whole() {
+        let d = tmp("atomic");
+        let cfg = json!({"algo": "sac"});
+        let mut run = RunDir::create(&d, &cfg, false).unwrap();
+        assert!(run.load_checkpoint::<u8>().unwrap().is_none());
+        for i in 0..3u64 {
+            run.push_eval(EvalRow {
+                env_steps: i,
+                wall_s: 0.0,
+                return_mean: 0.0,
+                return_std: 0.0,
+                distance_mean: 0.0,
+            })
+            .unwrap();
+            run.save_checkpoint(&vec![i; 1000]).unwrap();
+        }
+        // No temp files left behind.
+        let mut names: Vec<String> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["checkpoint.bin", "config.json", "evals.csv"]);
+        let ck: Checkpoint<Vec<u64>> = read_checkpoint(&d.join("checkpoint.bin")).unwrap();
+        assert_eq!(ck.state, vec![2; 1000]);
+        assert_eq!(ck.rows.len(), 3);
+        std::fs::write(d.join("checkpoint.bin"), b"garbage").unwrap();
+        assert!(run.load_checkpoint::<Vec<u64>>().is_err());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+}
