@@ -6,7 +6,9 @@ use faultflow_core::env::{EnvConfig, ReacherEnv, RewardConvention, RewardKind};
 use faultflow_core::{FaultSpec, ReacherParams};
 
 /// `--reward` values.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, serde::Serialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 pub enum RewardArg {
     /// gym Reacher-v2, as in the study: distance before the step.
     #[default]

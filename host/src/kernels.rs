@@ -127,6 +127,27 @@ pub fn dense_backward(
     }
 }
 
+/// `dx = dy·w` only (no parameter gradients): the input gradient through a layer whose
+/// weights are held fixed (e.g. a critic when the actor is trained through it).
+pub fn dense_backward_input(dy: &[f32], w: &[f32], inp: usize, out: usize, dx: &mut [f32]) {
+    let batch = dy.len() / out;
+    assert_eq!(dy.len(), batch * out);
+    assert_eq!(w.len(), out * inp);
+    assert_eq!(dx.len(), batch * inp);
+    sgemm(
+        batch,
+        out,
+        inp,
+        dy,
+        (out, 1),
+        w,
+        (inp, 1),
+        0.0,
+        dx,
+        (inp, 1),
+    );
+}
+
 /// ReLU in place.
 pub fn relu(y: &mut [f32]) {
     for v in y {

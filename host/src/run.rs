@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Config keys that may differ between a run and its resume (they do not change the numbers).
-pub const RESUME_IGNORED: &[&str] = &["resume", "quiet", "out", "steps", "progress"];
+pub const RESUME_IGNORED: &[&str] = &["resume", "quiet", "out", "progress"];
 
 /// The header of `checkpoint.bin` (format name and version).
 pub const CHECKPOINT_MAGIC: &[u8; 16] = b"faultflow-ckpt/1";
@@ -251,7 +251,7 @@ mod tests {
         assert!(e.starts_with("checkpoint is from another config"), "{e}");
         assert!(e.contains("seed") && !e.contains('\n'), "{e}");
         // Ignored keys may differ.
-        let same = json!({"algo": "td3", "seed": 1, "lr": 3e-4, "quiet": true, "steps": 99, "resume": true});
+        let same = json!({"algo": "td3", "seed": 1, "lr": 3e-4, "quiet": true, "steps": 10, "resume": true});
         let mut again = RunDir::create(&d, &same, true).unwrap();
         let st: (u32, Vec<f32>) = again.load_checkpoint().unwrap().unwrap();
         assert_eq!(st, (7, vec![1.0, 2.0]));

@@ -1,6 +1,7 @@
 //! `faultflow bench`: throughput measurements reported as medians and minima over repeats,
 //! with how busy the machine was, so contended figures are recognisable.
 
+pub mod rl;
 pub mod sim;
 
 use std::time::Instant;
@@ -99,6 +100,14 @@ pub fn time_repeats(repeats: usize, threads: usize, mut f: impl FnMut()) -> Timi
     }
 }
 
+/// Peak resident memory of this process so far (MiB), from `/proc/self/status`.
+pub fn peak_rss_mb() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,12 +125,4 @@ mod tests {
             assert!((0.0..=1.0).contains(&b));
         }
     }
-}
-
-/// Peak resident memory of this process so far (MiB), from `/proc/self/status`.
-pub fn peak_rss_mb() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
 }
