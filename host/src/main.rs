@@ -26,6 +26,7 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once; boxing the flags buys nothing
 enum Cmd {
     /// Replay MuJoCo reference trajectories and check our simulator against them.
     ///

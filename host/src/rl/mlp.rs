@@ -343,10 +343,12 @@ mod tests {
         let mut g = SplitMix64::new(5);
         let net = Mlp::<I, H1, H2, O>::init(&mut g);
         let batch = 37;
-        let mut tr = Trace::default();
-        tr.x = (0..batch * I)
-            .map(|_| g.uniform(-1.5, 1.5) as f32)
-            .collect();
+        let mut tr = Trace {
+            x: (0..batch * I)
+                .map(|_| g.uniform(-1.5, 1.5) as f32)
+                .collect(),
+            ..Trace::default()
+        };
         let dy: Vec<f32> = (0..batch * O)
             .map(|_| g.uniform(-1.0, 1.0) as f32)
             .collect();

@@ -7,6 +7,9 @@
 //! - [`gaussian`]: squashed and plain Gaussian policies with their gradients;
 //! - [`td3`], [`ddpg`], [`sac`] with the loop in [`offpolicy`]; [`ppo`].
 
+// Per-dimension math over small fixed arrays reads clearest with index loops.
+#![allow(clippy::needless_range_loop)]
+
 pub mod buffer;
 pub mod ddpg;
 pub mod gaussian;
@@ -571,6 +574,7 @@ struct Start<'a> {
     from: Option<(&'a Path, Transfer)>,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn off_run<A: OffPolicyAgent + Exportable>(
     spec: &RunSpec,
     out: &Path,
@@ -594,14 +598,14 @@ fn off_run<A: OffPolicyAgent + Exportable>(
                 episodes: 0,
                 updates: 0,
             };
-            if let Some((src, transfer)) = start.from {
-                if transfer != Transfer::None {
-                    let ck = read_checkpoint::<OffState<A>>(&src.join("checkpoint.bin"))?;
-                    st.agent = ck.state.agent;
-                    st.agent.reset_optimisers();
-                    if transfer == Transfer::ParamsBuffer {
-                        st.buffer = ck.state.buffer;
-                    }
+            if let Some((src, transfer)) = start.from
+                && transfer != Transfer::None
+            {
+                let ck = read_checkpoint::<OffState<A>>(&src.join("checkpoint.bin"))?;
+                st.agent = ck.state.agent;
+                st.agent.reset_optimisers();
+                if transfer == Transfer::ParamsBuffer {
+                    st.buffer = ck.state.buffer;
                 }
             }
             st

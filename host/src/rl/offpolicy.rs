@@ -95,12 +95,12 @@ pub fn train<A: OffPolicyAgent>(
                 pending_checkpoint = false;
             }
         }
-        if st.env_steps % cfg.eval_every == 0 || st.env_steps == cfg.steps {
+        if st.env_steps.is_multiple_of(cfg.eval_every) || st.env_steps == cfg.steps {
             let row = evaluate_row(&mut Greedy(&st.agent), cfg, st.env_steps, run.wall_s())?;
             run.push_eval(row)?;
             progress.set(st.env_steps, Some(row.return_mean));
             pending_checkpoint = true;
-        } else if st.env_steps % 256 == 0 {
+        } else if st.env_steps.is_multiple_of(256) {
             progress.set(st.env_steps, None);
         }
     }

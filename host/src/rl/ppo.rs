@@ -17,8 +17,7 @@ use super::{
 use crate::eval::Policy;
 use crate::run::RunDir;
 use anyhow::{Result, anyhow};
-use faultflow_core::env::{EnvConfig, ReacherEnv};
-use faultflow_core::reacher::PlantState;
+use faultflow_core::env::ReacherEnv;
 use faultflow_core::{AdamConfig, Params, SplitMix64};
 use serde::{Deserialize, Serialize};
 
@@ -301,7 +300,7 @@ pub fn surrogate_loss(adv: f32, ratio: f32, clip: f32) -> f32 {
     -(adv * ratio).min(adv * ratio.clamp(1.0 - clip, 1.0 + clip))
 }
 
-/// What a checkpoint holds.
+/// What a checkpoint holds (taken at episode ends, with the rollout collected so far).
 #[derive(Serialize, Deserialize)]
 pub struct PpoState<const H1: usize, const H2: usize> {
     /// Learner.
@@ -312,10 +311,8 @@ pub struct PpoState<const H1: usize, const H2: usize> {
     pub episodes: u64,
     /// Rollouts trained on.
     pub rollouts: u64,
-    /// Step within the current episode.
-    pub ep_t: u32,
-    /// Plant state mid-episode (`qpos`, `qvel`), when not at an episode start.
-    pub plant: Option<([f64; 4], [f64; 4])>,
+    /// The rollout in progress.
+    pub rollout: Rollout,
 }
 
 impl<const H1: usize, const H2: usize> PpoState<H1, H2> {
@@ -326,8 +323,7 @@ impl<const H1: usize, const H2: usize> PpoState<H1, H2> {
             env_steps: 0,
             episodes: 0,
             rollouts: 0,
-            ep_t: 0,
-            plant: None,
+            rollout: Rollout::default(),
         }
     }
 }
@@ -340,8 +336,9 @@ impl<const H1: usize, const H2: usize> Policy for Greedy<'_, H1, H2> {
     }
 }
 
-#[derive(Default)]
-struct Rollout {
+/// Steps collected for one update.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Rollout {
     obs: Vec<f32>,
     act: Vec<f32>,
     logp: Vec<f32>,
@@ -350,139 +347,98 @@ struct Rollout {
     done: Vec<bool>,
 }
 
-/// Runs (or continues) PPO until `cfg.steps` env steps. The env's episodes are counted here
-/// (50 steps) so a checkpoint at a rollout's end can hold the env mid-episode.
+/// Runs (or continues) PPO until `cfg.steps` env steps: rollouts of `n_steps`, an update
+/// after each; a run that ends mid-rollout leaves the partial rollout untrained.
 pub fn train<const H1: usize, const H2: usize>(
     run: &mut RunDir,
     cfg: &LoopConfig,
     st: &mut PpoState<H1, H2>,
     progress: &mut Progress,
 ) -> Result<()> {
-    let ep_len = cfg.env.episode_len;
-    let train_cfg = EnvConfig {
-        episode_len: u32::MAX,
-        ..cfg.env
-    };
-    let mut env = ReacherEnv::<f64>::new(train_cfg, 0).map_err(|e| anyhow!("env: {e}"))?;
+    let mut env = ReacherEnv::<f64>::new(cfg.env, 0).map_err(|e| anyhow!("env: {e}"))?;
     fast_forward_env(&mut env, st.env_steps)?;
     let ep_seed = |k: u64| stream(cfg.seed, Stream::Episode, k).next();
-    let mut obs = match st.plant {
-        Some((qpos, qvel)) => env
-            .reset_to(PlantState { qpos, qvel })
-            .map_err(|e| anyhow!("restoring the env: {e}"))?,
-        None => env.reset_with_seed(ep_seed(st.episodes)),
-    };
+    let mut obs = env.reset_with_seed(ep_seed(st.episodes));
     let hp = st.agent.hp;
-    let mut ro = Rollout::default();
     let mut pending = false;
     progress.set(st.env_steps, run.rows().last().map(|r| r.return_mean));
     let mut work = Work::default();
     while st.env_steps < cfg.steps {
-        ro = Rollout {
-            ..std::mem::take(&mut ro)
-        };
-        for v in [
-            &mut ro.obs,
-            &mut ro.act,
-            &mut ro.logp,
-            &mut ro.val,
-            &mut ro.rew,
-        ] {
-            v.clear();
+        let a = &st.agent;
+        let o = a.obs(&obs);
+        let mean = a.p.pi.forward_one(Act::Tanh, &o);
+        let v = a.p.vf.forward_one(Act::Tanh, &o)[0];
+        let mut rng = stream(cfg.seed, Stream::Explore, st.env_steps);
+        let act: [f32; ACT] =
+            std::array::from_fn(|j| mean[j] + a.p.log_std[j].exp() * normal(&mut rng));
+        let logp: f32 = (0..ACT)
+            .map(|j| normal_log_prob(act[j], mean[j], a.p.log_std[j]))
+            .sum();
+        let ae = act.map(|x| x.clamp(-1.0, 1.0) as f64);
+        let out = env
+            .step(ae)
+            .map_err(|e| anyhow!("env step {}: {e}", st.env_steps))?;
+        st.env_steps += 1;
+        let mut next = out.obs;
+        if hp.obs_norm {
+            st.agent.norm.update(&next);
         }
-        ro.done.clear();
-        let mut complete = true;
-        for _ in 0..hp.n_steps {
+        let mut r = out.reward as f32;
+        if out.done {
+            // Time-limit truncation: bootstrap (SB3 adds γ·V(terminal obs) to the reward).
             let a = &st.agent;
-            let o = a.obs(&obs);
-            let mean = a.p.pi.forward_one(Act::Tanh, &o);
-            let v = a.p.vf.forward_one(Act::Tanh, &o)[0];
-            let mut rng = stream(cfg.seed, Stream::Explore, st.env_steps);
-            let act: [f32; ACT] =
-                std::array::from_fn(|j| mean[j] + a.p.log_std[j].exp() * normal(&mut rng));
-            let logp: f32 = (0..ACT)
-                .map(|j| normal_log_prob(act[j], mean[j], a.p.log_std[j]))
-                .sum();
-            let ae = act.map(|x| x.clamp(-1.0, 1.0) as f64);
-            let out = env
-                .step(ae)
-                .map_err(|e| anyhow!("env step {}: {e}", st.env_steps))?;
-            st.env_steps += 1;
-            st.ep_t += 1;
-            let mut next = out.obs;
+            r += hp.gamma * a.p.vf.forward_one(Act::Tanh, &a.obs(&next))[0];
+            st.episodes += 1;
+            next = env.reset_with_seed(ep_seed(st.episodes));
             if hp.obs_norm {
                 st.agent.norm.update(&next);
             }
-            let mut r = out.reward as f32;
-            let done = st.ep_t >= ep_len;
-            if done {
-                // Time-limit truncation: bootstrap (SB3 adds γ·V(terminal obs) to the reward).
+        }
+        let ro = &mut st.rollout;
+        ro.obs.extend_from_slice(&o);
+        ro.act.extend_from_slice(&act);
+        ro.logp.push(logp);
+        ro.val.push(v);
+        ro.rew.push(r);
+        ro.done.push(out.done);
+        obs = next;
+        if ro.rew.len() >= hp.n_steps {
+            let last_v = {
                 let a = &st.agent;
-                r += hp.gamma * a.p.vf.forward_one(Act::Tanh, &a.obs(&next))[0];
-                st.episodes += 1;
-                st.ep_t = 0;
-                next = env.reset_with_seed(ep_seed(st.episodes));
-                if hp.obs_norm {
-                    st.agent.norm.update(&next);
-                }
-            }
-            ro.obs.extend_from_slice(&o);
-            ro.act.extend_from_slice(&act);
-            ro.logp.push(logp);
-            ro.val.push(v);
-            ro.rew.push(r);
-            ro.done.push(done);
-            obs = next;
-            if st.env_steps % cfg.eval_every == 0 || st.env_steps == cfg.steps {
-                let row = evaluate_row(&mut Greedy(&st.agent), cfg, st.env_steps, run.wall_s())?;
-                run.push_eval(row)?;
-                progress.set(st.env_steps, Some(row.return_mean));
-                pending = true;
-            } else if st.env_steps % 512 == 0 {
-                progress.set(st.env_steps, None);
-            }
-            if st.env_steps >= cfg.steps {
-                complete = false;
-                break;
-            }
+                a.p.vf.forward_one(Act::Tanh, &a.obs(&obs))[0]
+            };
+            let ro = std::mem::take(&mut st.rollout);
+            let (adv, ret) = gae(&ro.rew, &ro.val, &ro.done, last_v, hp.gamma, hp.gae_lambda);
+            let lr = if hp.lr_decay {
+                hp.lr * (1.0 - st.env_steps as f32 / cfg.steps as f32).max(0.0)
+            } else {
+                hp.lr
+            };
+            update(
+                &mut st.agent,
+                &ro,
+                &adv,
+                &ret,
+                lr,
+                cfg.seed,
+                st.rollouts,
+                &mut work,
+            )?;
+            st.rollouts += 1;
         }
-        if !complete {
-            break;
+        if st.env_steps.is_multiple_of(cfg.eval_every) || st.env_steps == cfg.steps {
+            let row = evaluate_row(&mut Greedy(&st.agent), cfg, st.env_steps, run.wall_s())?;
+            run.push_eval(row)?;
+            progress.set(st.env_steps, Some(row.return_mean));
+            pending = true;
+        } else if st.env_steps.is_multiple_of(512) {
+            progress.set(st.env_steps, None);
         }
-        let last_v = {
-            let a = &st.agent;
-            a.p.vf.forward_one(Act::Tanh, &a.obs(&obs))[0]
-        };
-        let (adv, ret) = gae(&ro.rew, &ro.val, &ro.done, last_v, hp.gamma, hp.gae_lambda);
-        let lr = if hp.lr_decay {
-            hp.lr * (1.0 - st.env_steps as f32 / cfg.steps as f32).max(0.0)
-        } else {
-            hp.lr
-        };
-        update(
-            &mut st.agent,
-            &ro,
-            &adv,
-            &ret,
-            lr,
-            cfg.seed,
-            st.rollouts,
-            &mut work,
-        )?;
-        st.rollouts += 1;
-        st.plant = (st.ep_t > 0).then(|| {
-            let s = env.plant().state();
-            (s.qpos, s.qvel)
-        });
-        if pending {
+        if out.done && pending {
             run.save_checkpoint(st)?;
             pending = false;
         }
     }
-    st.plant = (st.ep_t > 0).then(|| {
-        let s = env.plant().state();
-        (s.qpos, s.qvel)
-    });
     if pending || run.rows().is_empty() {
         run.save_checkpoint(st)?;
     }

@@ -184,7 +184,7 @@ impl<const H1: usize, const H2: usize> OffPolicyAgent for Td3<H1, H2> {
             opt.step(c, grad_c)?;
         }
         self.updates += 1;
-        if self.updates % hp.policy_delay as u64 != 0 {
+        if !self.updates.is_multiple_of(hp.policy_delay as u64) {
             return Ok(());
         }
         // Actor: maximise Q_1(s, π(s)) through the (fixed) critic.
