@@ -62,7 +62,7 @@ fn time_off<A: OffPolicyAgent>(
     let mut obs = env.plant().observation().map(|x| x as f32);
     let mut t = 0u64;
     let mut err = None;
-    let mut body = |n: u64| {
+    let mut body = |n: u64, learn: bool| {
         for _ in 0..n {
             let mut rng = stream(0, Stream::Explore, t);
             let a = if buf.len() < 1000 {
@@ -84,7 +84,7 @@ fn time_off<A: OffPolicyAgent>(
             } else {
                 next
             };
-            if buf.len() >= batch {
+            if learn && buf.len() >= batch {
                 let mut r = stream(0, Stream::Update, t);
                 if let Err(e) = agent.update(&buf, &mut r) {
                     err = Some(e);
@@ -94,10 +94,10 @@ fn time_off<A: OffPolicyAgent>(
             t += 1;
         }
     };
-    // Warm the replay to 1000 transitions (random actions) before timing.
-    body(1000);
+    // Fill the replay with 1000 random transitions before timing (no updates).
+    body(1000, false);
     let threads = matmul_threads();
-    let timing = time_repeats(repeats, threads, || body(steps));
+    let timing = time_repeats(repeats, threads, || body(steps, true));
     match err {
         Some(e) => Err(e),
         None => Ok(timing),
