@@ -56,7 +56,7 @@ fn time_off<A: OffPolicyAgent>(
     batch: usize,
     steps: u64,
     repeats: usize,
-) -> Result<super::Timing> {
+) -> Result<(super::Timing, Option<f64>)> {
     let mut env = ReacherEnv::<f64>::new(EnvConfig::default(), 0).map_err(|e| anyhow!("{e}"))?;
     let mut buf = Buffer::new(1_000_000);
     let mut obs = env.plant().observation().map(|x| x as f32);
@@ -97,11 +97,34 @@ fn time_off<A: OffPolicyAgent>(
     // Fill the replay with 1000 random transitions before timing (no updates).
     body(1000, false);
     let threads = matmul_threads();
-    let timing = time_repeats(repeats, threads, || body(steps, true));
+    let timing = timed(repeats, threads, || body(steps, true));
     match err {
         Some(e) => Err(e),
         None => Ok(timing),
     }
+}
+
+/// CPU seconds this process has used (user + system), from `/proc/self/stat`.
+pub fn process_cpu_s() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = text.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // Fields 14 and 15 of stat(5) are the 12th and 13th after the command name.
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// `time_repeats` plus the CPU seconds per repeat this process used (warm-up included in
+/// the average): on a loaded machine, env steps per CPU second estimate the uncontended
+/// rate of the same threads.
+fn timed(repeats: usize, threads: usize, f: impl FnMut()) -> (super::Timing, Option<f64>) {
+    let c0 = process_cpu_s();
+    let t = time_repeats(repeats, threads, f);
+    let c1 = process_cpu_s();
+    let per = c0
+        .zip(c1)
+        .map(|(a, b)| (b - a) / (repeats.max(1) + 1) as f64);
+    (t, per)
 }
 
 fn matmul_threads() -> usize {
@@ -116,7 +139,7 @@ fn entry(
     algo: Algo,
     hidden: [usize; 2],
     steps: u64,
-    t: &super::Timing,
+    (t, cpu): &(super::Timing, Option<f64>),
     flop_per_step: f64,
 ) -> Value {
     let sps = steps as f64 / t.median_s;
@@ -130,6 +153,9 @@ fn entry(
         "train_env_steps_per_s_best": best,
         "gflop_per_s": sps * flop_per_step / 1e9,
         "flop_per_env_step": flop_per_step,
+        "train_env_steps_per_cpu_s": cpu.map(|c| steps as f64 / c),
+        "gflop_per_cpu_s": cpu.map(|c| steps as f64 * flop_per_step / c / 1e9),
+        "cpu_s_per_repeat": cpu,
         "sb3_env_steps_per_s": sb3,
         "ratio_vs_sb3": sps / sb3,
         "ratio_vs_sb3_best": best / sb3,
@@ -195,7 +221,7 @@ pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<
                 let dir = std::env::temp_dir().join(format!("ff-bench-ppo-{}", std::process::id()));
                 let n = (steps as usize).div_ceil(hp.n_steps).max(1) as u64 * hp.n_steps as u64;
                 let mut err = None;
-                let t = time_repeats(repeats, matmul_threads(), || {
+                let t = timed(repeats, matmul_threads(), || {
                     let _ = std::fs::remove_dir_all(&dir);
                     let r = (|| -> Result<()> {
                         let mut run = RunDir::create(&dir, &json!({"bench": "ppo"}), false)?;
