@@ -3,8 +3,12 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use faultflow_host::bench::sim::SimBench;
+use faultflow_host::cfn::cli::{CfnArgs, Common};
+use faultflow_host::cfn::train::Readout;
+use faultflow_host::env::RewardArg;
 use faultflow_host::env::{ENV_HELP, parse_env};
 use faultflow_host::reference::BUNDLED;
+use faultflow_host::rl::{self, Algo, HyperArgs, RunSpec, Transfer};
 use faultflow_host::sim_check::{self, Precision};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -24,6 +28,7 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once; boxing the flags buys nothing
 enum Cmd {
     /// Replay MuJoCo reference trajectories and check our simulator against them.
     ///
@@ -49,9 +54,112 @@ enum Cmd {
         #[command(subcommand)]
         what: BenchCmd,
     },
-    /// The main job on built-in defaults: Stage 1 on the healthy arm (device preset), then
-    /// each of the study's four faults adapted with params+buffer; prints a table and writes
-    /// demo.png, demo.csv and demo.json. Rerunning continues where it stopped.
+    /// Train a policy on an env (Stage 1) into a run folder.
+    ///
+    /// The folder gets config.json, evals.csv (a greedy evaluation every --eval-every env
+    /// steps), checkpoint.bin (resume with --resume) and the exported actor model.json.
+    /// Defaults and their sources: docs/baselines.md.
+    Train {
+        /// Algorithm (cfn: CFlowNets, the default).
+        #[arg(long, value_enum, default_value = "cfn")]
+        algo: Algo,
+        /// Env name (see below).
+        #[arg(long, default_value = "normal")]
+        env: String,
+        /// Seed (networks, exploration, episodes).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Env steps.
+        #[arg(long, default_value_t = 100_000)]
+        steps: u64,
+        /// Run folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run in --out from its checkpoint (same config required).
+        #[arg(long)]
+        resume: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        #[command(flatten)]
+        eval: EvalArgs,
+        #[command(flatten)]
+        hyper: HyperArgs,
+        #[command(flatten)]
+        cfn: CfnArgs,
+    },
+    /// Adapt a Stage-1 run to a (faulted) env (Stage 3), into a new run folder.
+    Adapt {
+        /// The Stage-1 run folder.
+        #[arg(long)]
+        from: PathBuf,
+        /// Env name of the faulted arm, e.g. rom.
+        #[arg(long)]
+        env: String,
+        /// What to carry over from the Stage-1 run.
+        #[arg(long, value_enum, default_value_t = Transfer::Params)]
+        transfer: Transfer,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Env steps.
+        #[arg(long, default_value_t = 100_000)]
+        steps: u64,
+        /// Random-action warm-up steps (default: 0 with a transfer, the algorithm's without).
+        #[arg(long)]
+        start_steps: Option<u64>,
+        /// Run folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run in --out.
+        #[arg(long)]
+        resume: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        /// Hidden width of a CFlowNet run (must match the Stage-1 run).
+        #[arg(long)]
+        hidden: Option<usize>,
+        #[command(flatten)]
+        cfn: CfnArgs,
+    },
+    /// Evaluate an exported actor (model.json): mean dense return with a 95% interval.
+    Eval {
+        /// Exported model.
+        #[arg(long)]
+        model: PathBuf,
+        /// Env name.
+        #[arg(long, default_value = "normal")]
+        env: String,
+        /// Episodes.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Seed of the episodes.
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Reward convention.
+        #[arg(long, value_enum, default_value_t = RewardArg::V2)]
+        reward: RewardArg,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// CFlowNet models: action read-out (argmax: the study's; mean: flow-weighted mean of
+        /// the candidates; sample: ∝ F).
+        #[arg(long, value_enum, default_value = "argmax")]
+        readout: Readout,
+    },
+    /// Export a run's actor from its latest checkpoint.
+    Export {
+        /// Run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Output file (default RUN/model.json).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// The main job on built-in defaults: CFlowNet Stage 1 on the healthy arm (device
+    /// preset), then each of the study's four faults adapted with params+buffer; prints a
+    /// table and writes demo.png, demo.csv and demo.json. Rerunning continues where it stopped.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "runs/demo")]
@@ -75,69 +183,16 @@ enum Cmd {
             default_value = "rom,damping,actuator,structural"
         )]
         faults: Vec<String>,
+        /// Hidden width of both networks (default: the preset's).
+        #[arg(long)]
+        hidden: Option<usize>,
         /// No progress bars.
         #[arg(long)]
         quiet: bool,
         #[command(flatten)]
-        cfn: faultflow_host::cfn::cli::CfnArgs,
+        cfn: CfnArgs,
     },
-    /// Stage 1: train an agent on an env (default the healthy arm).
-    ///
-    /// Writes a run folder: config.json (every hyperparameter), evals.csv (greedy dense
-    /// return every --eval-every env steps), checkpoint.bin (atomic; --resume continues
-    /// bit-identically) and model.ffpb (the core's model blob).
-    Train {
-        #[command(flatten)]
-        run: RunArgs,
-        #[command(flatten)]
-        cfn: faultflow_host::cfn::cli::CfnArgs,
-    },
-    /// Stage 3: continue a Stage 1 run on a faulty arm.
-    Adapt {
-        /// The Stage 1 run folder.
-        #[arg(long, value_name = "RUN")]
-        from: PathBuf,
-        /// What to take over: network parameters, parameters and the replay contents, or
-        /// nothing (train from scratch, for reference).
-        #[arg(long, value_enum, default_value = "params+buffer")]
-        transfer: faultflow_host::cfn::train::Transfer,
-        #[command(flatten)]
-        run: RunArgs,
-        #[command(flatten)]
-        cfn: faultflow_host::cfn::cli::CfnArgs,
-    },
-    /// Evaluate a model blob: greedy dense return with a 95% confidence interval.
-    Eval {
-        /// Model blob (model.ffpb of a run, or from `faultflow export`).
-        #[arg(long)]
-        model: PathBuf,
-        /// Env name (see below).
-        #[arg(long, default_value = "normal")]
-        env: String,
-        /// Episodes.
-        #[arg(long, default_value_t = 100)]
-        episodes: usize,
-        /// Seed of the evaluation episodes.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// Action read-out: argmax (the study's), mean (flow-weighted mean of the
-        /// candidates), sample (∝ F).
-        #[arg(long, value_enum, default_value = "argmax")]
-        readout: faultflow_host::cfn::train::Readout,
-    },
-    /// Write the model blob of a run's latest checkpoint.
-    Export {
-        /// Run folder.
-        #[arg(long)]
-        run: PathBuf,
-        /// Output file.
-        #[arg(long)]
-        out: PathBuf,
-    },
-    /// Pre-train a retrieval network G(s', a) -> s on random-action transitions.
+    /// Pre-train a CFlowNet retrieval network G(s', a) -> s on random-action transitions.
     PretrainRetrieval {
         /// Env name.
         #[arg(long, default_value = "normal")]
@@ -168,86 +223,41 @@ enum Cmd {
     },
 }
 
-/// Settings every training run shares.
-#[derive(clap::Args, Clone, Debug)]
-struct RunArgs {
-    /// Algorithm.
-    #[arg(long, default_value = "cfn", value_parser = ["cfn"])]
-    algo: String,
-    /// Env name: normal, rom, damping, actuator, structural, with severities, couplings and
-    /// ramps (see `faultflow --help`).
-    #[arg(long, default_value = "normal")]
-    env: String,
-    /// Seed of everything in the run.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Env steps to train (default: the preset's, 100,000).
-    #[arg(long)]
-    steps: Option<u64>,
-    /// Evaluate every this many env steps (default 5,000).
-    #[arg(long)]
-    eval_every: Option<u64>,
-    /// Episodes per evaluation (default 10).
-    #[arg(long)]
-    eval_episodes: Option<usize>,
-    /// Run folder.
-    #[arg(long)]
-    out: PathBuf,
-    /// Continue the run in --out from its checkpoint.
-    #[arg(long)]
-    resume: bool,
-    /// No progress bar; print only the summary.
-    #[arg(long)]
-    quiet: bool,
-}
-
-impl RunArgs {
-    fn common(&self) -> faultflow_host::cfn::cli::Common {
-        faultflow_host::cfn::cli::Common {
-            env: self.env.clone(),
-            seed: self.seed,
-            steps: self.steps,
-            eval_every: self.eval_every,
-            eval_episodes: self.eval_episodes,
-        }
-    }
-}
-
-fn run_cfn(
-    run: &RunArgs,
-    cfn: &faultflow_host::cfn::cli::CfnArgs,
-    transfer: faultflow_host::cfn::train::Transfer,
-    from: Option<String>,
-) -> Result<ExitCode> {
-    use faultflow_host::cfn::{cli, train};
-    parse_env(&run.env)?;
-    let cfg = cli::config(&run.common(), cfn, transfer, from)?;
-    let summary = train::train(
-        &cfg,
-        &train::RunOptions {
-            out: run.out.clone(),
-            resume: run.resume,
-            quiet: run.quiet,
-            retrieval: cfn.retrieval.clone(),
-        },
-    )?;
-    if let Some(last) = summary.evals.last() {
-        println!(
-            "{}: {} env steps, {} updates, {:.1} s; last eval return {:.2} ± {:.2}, final distance {:.3} m",
-            summary.out.display(),
-            summary.env_steps,
-            summary.updates,
-            summary.wall_s,
-            last.return_mean,
-            last.return_std,
-            last.distance_mean
-        );
-    }
-    Ok(ExitCode::SUCCESS)
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Evaluate every this many env steps.
+    #[arg(long, default_value_t = 5000)]
+    eval_every: u64,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: usize,
+    /// Seed of the evaluation episodes (the same episodes at every evaluation).
+    #[arg(long, default_value_t = 1000)]
+    eval_seed: u64,
+    /// Reward convention (v2: the study's).
+    #[arg(long, value_enum, default_value_t = RewardArg::V2)]
+    reward: RewardArg,
 }
 
 #[derive(Subcommand)]
 enum BenchCmd {
+    /// The no_std core at the device configuration: one action selection and one
+    /// fine-tuning step (one thread), with FLOP counts and the rate they imply.
+    Core {
+        /// Print the JSON object (keys `select_us`, `finetune_step_ms`, `select_flop`,
+        /// `finetune_flop`, ...) instead of a summary.
+        #[arg(long)]
+        json: bool,
+        /// Candidate actions per selection.
+        #[arg(long, default_value_t = faultflow_core::device::SELECT_CANDIDATES)]
+        candidates: u32,
+        /// Repeats; the median and minimum are reported.
+        #[arg(long, default_value_t = 15)]
+        repeats: usize,
+        /// Seed of the random weights and episodes.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// CFlowNet update and action selection at the paper preset, the device preset and the
     /// reduced setting of peers.md, vs the reference PyTorch code's times measured there.
     Cfn {
@@ -269,22 +279,23 @@ enum BenchCmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
-    /// The no_std core at the device configuration: one action selection and one
-    /// fine-tuning step (one thread), with FLOP counts and the rate they imply.
-    Core {
-        /// Print the JSON object (keys `select_us`, `finetune_step_ms`, `select_flop`,
-        /// `finetune_flop`, ...) instead of a summary.
+    /// Training env steps per second of the baselines (one update per env step).
+    Rl {
+        /// Print a JSON object.
         #[arg(long)]
         json: bool,
-        /// Candidate actions per selection.
-        #[arg(long, default_value_t = faultflow_core::device::SELECT_CANDIDATES)]
-        candidates: u32,
+        /// Algorithms to time.
+        #[arg(long, value_delimiter = ',', default_value = "td3,sac,ddpg,ppo")]
+        algos: Vec<Algo>,
+        /// Timed env steps per repeat (off-policy; PPO times whole rollouts of this many).
+        #[arg(long, default_value_t = 500)]
+        steps: u64,
         /// Repeats; the median and minimum are reported.
-        #[arg(long, default_value_t = 15)]
+        #[arg(long, default_value_t = 5)]
         repeats: usize,
-        /// Seed of the random weights and episodes.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        /// Also time TD3 with Stable-Baselines3's default 400-300 networks.
+        #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+        sb3_td3: bool,
     },
     /// Env steps per second of the simulator (one thread), vs gymnasium + MuJoCo.
     Sim {
@@ -361,6 +372,24 @@ fn run(cli: Cli) -> Result<ExitCode> {
             })
         }
         Cmd::Bench { what } => match what {
+            BenchCmd::Rl {
+                json,
+                algos,
+                steps,
+                repeats,
+                sb3_td3,
+            } => {
+                if steps == 0 {
+                    bail!("--steps must be positive");
+                }
+                let report = faultflow_host::bench::rl::run(&algos, steps, repeats, sb3_td3)?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&report)?);
+                } else {
+                    faultflow_host::bench::rl::print(&report);
+                }
+                Ok(ExitCode::SUCCESS)
+            }
             BenchCmd::Cfn {
                 json,
                 repeats,
@@ -465,6 +494,181 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 Ok(ExitCode::SUCCESS)
             }
         },
+        Cmd::Train {
+            algo,
+            env,
+            seed,
+            steps,
+            out,
+            resume,
+            quiet,
+            eval,
+            hyper,
+            cfn,
+        } => {
+            let spec = match algo {
+                Algo::Cfn => {
+                    let mut cfn = cfn;
+                    cfn.hidden = cfn_hidden(hyper.hidden.as_deref())?;
+                    let common = Common {
+                        env: parse_env(&env).map(|_| env.clone())?,
+                        seed,
+                        steps: Some(steps),
+                        eval_every: Some(eval.eval_every),
+                        eval_episodes: Some(eval.eval_episodes),
+                    };
+                    return run_cfn(
+                        &common,
+                        &cfn,
+                        faultflow_host::cfn::train::Transfer::None,
+                        None,
+                        &out,
+                        resume,
+                        quiet,
+                    );
+                }
+                Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => RunSpec {
+                    algo,
+                    env: parse_env(&env).map(|_| env.clone())?,
+                    reward: eval.reward,
+                    seed,
+                    steps,
+                    eval_every: eval.eval_every,
+                    eval_episodes: eval.eval_episodes,
+                    eval_seed: eval.eval_seed,
+                    hyper: hyper.resolve(algo)?,
+                    from: None,
+                    transfer: None,
+                    faultflow_version: env!("CARGO_PKG_VERSION").into(),
+                },
+            };
+            let s = rl::train(&spec, &out, resume, quiet)?;
+            print_run(&s);
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Adapt {
+            from,
+            env,
+            transfer,
+            seed,
+            steps,
+            start_steps,
+            out,
+            resume,
+            quiet,
+            hidden,
+            cfn,
+        } => {
+            parse_env(&env)?;
+            let from_cfg = faultflow_host::run::read_config(&from).map_err(|e| {
+                anyhow::anyhow!("--from {}: not a run folder ({e:#})", from.display())
+            })?;
+            if from_cfg["algo"] == "cfn" {
+                let mut cfn = cfn;
+                cfn.hidden = hidden.or(from_cfg["hidden"].as_u64().map(|h| h as usize));
+                if let Some(p) = from_cfg["preset"].as_str()
+                    && cfn.preset == "device"
+                    && p != "device"
+                {
+                    cfn.preset = p.to_string();
+                }
+                let t = match transfer {
+                    Transfer::None => faultflow_host::cfn::train::Transfer::None,
+                    Transfer::Params => faultflow_host::cfn::train::Transfer::Params,
+                    Transfer::ParamsBuffer => faultflow_host::cfn::train::Transfer::ParamsBuffer,
+                };
+                let common = Common {
+                    env: env.clone(),
+                    seed,
+                    steps: Some(steps),
+                    eval_every: from_cfg["eval_every"].as_u64(),
+                    eval_episodes: from_cfg["eval_episodes"].as_u64().map(|n| n as usize),
+                };
+                return run_cfn(
+                    &common,
+                    &cfn,
+                    t,
+                    Some(from.display().to_string()),
+                    &out,
+                    resume,
+                    quiet,
+                );
+            }
+            let s = rl::adapt(
+                &from,
+                &env,
+                seed,
+                steps,
+                transfer,
+                start_steps,
+                &out,
+                resume,
+                quiet,
+            )?;
+            print_run(&s);
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Eval {
+            model,
+            env,
+            episodes,
+            seed,
+            reward,
+            json,
+            readout,
+        } => {
+            if episodes == 0 {
+                bail!("--episodes must be positive");
+            }
+            parse_env(&env)?;
+            let head = std::fs::read(&model)
+                .with_context(|| format!("cannot read model {}", model.display()))?;
+            if head.starts_with(&faultflow_core::bundle::MAGIC) {
+                let ev =
+                    faultflow_host::cfn::train::eval_model(&model, &env, episodes, seed, readout)?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&ev)?);
+                } else {
+                    println!(
+                        "{} on {env}: return {:.2} ± {:.2} (95% CI, {episodes} episodes), final distance {:.3} m",
+                        model.display(),
+                        ev.ret.mean,
+                        ev.ret.ci95,
+                        ev.distance.mean
+                    );
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
+            let mut policy = rl::load_model(&model)?;
+            let cfg = faultflow_core::env::EnvConfig {
+                faults: parse_env(&env)?,
+                convention: reward.into(),
+                ..Default::default()
+            };
+            let e = faultflow_host::eval::evaluate(policy.as_mut(), &cfg, episodes, seed)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&e)?);
+            } else {
+                println!(
+                    "{}: return {:.3} ± {:.3} (95% CI, {} episodes), final distance {:.4} m",
+                    env, e.ret.mean, e.ret.ci95, episodes, e.distance.mean
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Export { run, out } => {
+            let cfg = faultflow_host::run::read_config(&run)?;
+            if cfg["algo"] == "cfn" {
+                let out = out.unwrap_or_else(|| run.join("model.ffpb"));
+                let n = faultflow_host::cfn::train::export(&run, &out)?;
+                println!("wrote {} ({n} bytes)", out.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            let out = out.unwrap_or_else(|| run.join("model.json"));
+            rl::export(&run, &out)?;
+            println!("wrote {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Demo {
             out,
             seed,
@@ -472,9 +676,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             adapt_steps,
             eval_every,
             faults,
+            hidden,
             quiet,
             cfn,
         } => {
+            let mut cfn = cfn;
+            cfn.hidden = hidden;
             for f in &faults {
                 parse_env(f)?;
             }
@@ -491,54 +698,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 cfn,
                 quiet,
             })?;
-            Ok(ExitCode::SUCCESS)
-        }
-        Cmd::Train { run, cfn } => {
-            run_cfn(&run, &cfn, faultflow_host::cfn::train::Transfer::None, None)
-        }
-        Cmd::Adapt {
-            from,
-            transfer,
-            run,
-            cfn,
-        } => {
-            if !from.join("config.json").exists() {
-                bail!(
-                    "--from {}: not a run folder (no config.json)",
-                    from.display()
-                );
-            }
-            run_cfn(&run, &cfn, transfer, Some(from.display().to_string()))
-        }
-        Cmd::Eval {
-            model,
-            env,
-            episodes,
-            seed,
-            json,
-            readout,
-        } => {
-            parse_env(&env)?;
-            if episodes == 0 {
-                bail!("--episodes must be positive");
-            }
-            let ev = faultflow_host::cfn::train::eval_model(&model, &env, episodes, seed, readout)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&ev)?);
-            } else {
-                println!(
-                    "{} on {env}: return {:.2} ± {:.2} (95% CI, {episodes} episodes), final distance {:.3} m",
-                    model.display(),
-                    ev.ret.mean,
-                    ev.ret.ci95,
-                    ev.distance.mean
-                );
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Cmd::Export { run, out } => {
-            let n = faultflow_host::cfn::train::export(&run, &out)?;
-            println!("{}: {n} bytes", out.display());
             Ok(ExitCode::SUCCESS)
         }
         Cmd::PretrainRetrieval {
@@ -595,6 +754,62 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `--hidden` for a CFlowNet run: one width for both networks.
+fn cfn_hidden(h: Option<&str>) -> Result<Option<usize>> {
+    h.map(|h| {
+        h.trim()
+            .parse::<usize>()
+            .map_err(|_| anyhow::anyhow!("--hidden for cfn is one width, e.g. 32 (got {h:?})"))
+    })
+    .transpose()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_cfn(
+    common: &Common,
+    cfn: &CfnArgs,
+    transfer: faultflow_host::cfn::train::Transfer,
+    from: Option<String>,
+    out: &std::path::Path,
+    resume: bool,
+    quiet: bool,
+) -> Result<ExitCode> {
+    use faultflow_host::cfn::{cli, train};
+    let cfg = cli::config(common, cfn, transfer, from)?;
+    let summary = train::train(
+        &cfg,
+        &train::RunOptions {
+            out: out.to_path_buf(),
+            resume,
+            quiet,
+            retrieval: cfn.retrieval.clone(),
+        },
+    )?;
+    if let Some(last) = summary.evals.last() {
+        println!(
+            "{}: {} env steps, {} updates, {:.1} s; last eval return {:.2} ± {:.2}, final distance {:.3} m",
+            summary.out.display(),
+            summary.env_steps,
+            summary.updates,
+            summary.wall_s,
+            last.return_mean,
+            last.return_std,
+            last.distance_mean
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_run(s: &rl::RunSummary) {
+    for r in &s.evals {
+        println!(
+            "{:>9} env steps  return {:>8.3} ± {:.3}  distance {:.4} m  ({:.0} s)",
+            r.env_steps, r.return_mean, r.return_std, r.distance_mean, r.wall_s
+        );
+    }
+    println!("run {} done; model {}", s.dir.display(), s.model.display());
 }
 
 fn print_sim_bench(r: &serde_json::Value) {

@@ -147,10 +147,6 @@ fn resume_is_bit_identical() {
             "2",
             "--buffer-episodes",
             "20",
-            "--eval-every",
-            "200",
-            "--eval-episodes",
-            "2",
         ]);
         ok(&o);
         assert_eq!(evals(&a).len(), 3, "{t}: header, step 0, step 200");

@@ -3,6 +3,7 @@
 
 pub mod cfn;
 pub mod core;
+pub mod rl;
 pub mod sim;
 
 use std::time::Instant;

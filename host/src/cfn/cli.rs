@@ -14,8 +14,9 @@ pub struct CfnArgs {
     /// buffer, lr 3e-4 / 3e-5, update every 7 steps, 150 warm-up episodes).
     #[arg(long, default_value = "device")]
     pub preset: String,
-    /// Hidden width of both networks (16, 32, 64, 128, 256).
-    #[arg(long)]
+    /// Hidden width of both networks (16, 32, 64, 128, 256); set from the command's
+    /// `--hidden`, which the baselines share.
+    #[arg(skip)]
     pub hidden: Option<usize>,
     /// K: uniform actions per state in the flow-matching loss (λ = K + 1).
     #[arg(long)]
