@@ -49,8 +49,10 @@ fn tiny_off() -> HyperArgs {
 fn bad_input_is_a_one_line_error() {
     let o = faultflow(&["train", "--algo", "a2c", "--out", "x"]);
     assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("a2c"), "{err}");
+    assert!(err.starts_with("error: ") && err.contains("a2c"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
     let o = faultflow(&["train", "--algo", "cfn", "--out", "x"]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
