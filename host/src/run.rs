@@ -58,10 +58,10 @@ pub struct RunDir {
     started: Instant,
 }
 
-fn strip_ignored(v: &serde_json::Value) -> serde_json::Value {
+fn strip_ignored(v: &serde_json::Value, extra: &[&str]) -> serde_json::Value {
     let mut v = v.clone();
     if let Some(o) = v.as_object_mut() {
-        for k in RESUME_IGNORED {
+        for k in RESUME_IGNORED.iter().chain(extra) {
             o.remove(*k);
         }
     }
@@ -73,6 +73,17 @@ impl RunDir {
     /// a `config.json`; with `resume`, an existing `config.json` must equal `config` apart
     /// from [`RESUME_IGNORED`] keys (a missing one starts the run afresh).
     pub fn create(dir: &Path, config: &serde_json::Value, resume: bool) -> Result<RunDir> {
+        Self::create_ignoring(dir, config, resume, &[])
+    }
+
+    /// [`create`](Self::create), also ignoring the config keys `extra` on resume (e.g.
+    /// `steps` for a run whose numbers do not depend on its length, so it can be extended).
+    pub fn create_ignoring(
+        dir: &Path,
+        config: &serde_json::Value,
+        resume: bool,
+        extra: &[&str],
+    ) -> Result<RunDir> {
         let cfg_path = dir.join("config.json");
         if cfg_path.exists() {
             if !resume {
@@ -85,8 +96,8 @@ impl RunDir {
                 .with_context(|| format!("cannot read {}", cfg_path.display()))?;
             let old: serde_json::Value = serde_json::from_str(&text)
                 .with_context(|| format!("{} is not JSON", cfg_path.display()))?;
-            if strip_ignored(&old) != strip_ignored(config) {
-                let diff = diff_keys(&strip_ignored(&old), &strip_ignored(config));
+            if strip_ignored(&old, extra) != strip_ignored(config, extra) {
+                let diff = diff_keys(&strip_ignored(&old, extra), &strip_ignored(config, extra));
                 bail!(
                     "checkpoint is from another config ({} differs from the requested run in: {})",
                     cfg_path.display(),

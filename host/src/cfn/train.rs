@@ -511,7 +511,9 @@ fn load_from<const H: usize>(from: &Path) -> Result<State<H>> {
 
 fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSummary> {
     let config_json = serde_json::to_value(cfg)?;
-    let mut run = RunDir::create(&opts.out, &config_json, opts.resume)?;
+    // The CFlowNet loop has no schedule over the run's length, so a finished run can be
+    // extended with a larger --steps.
+    let mut run = RunDir::create_ignoring(&opts.out, &config_json, opts.resume, &["steps"])?;
     let mut agent = Agent::<H>::new(SplitMix64::new(cfg.seed).fork(1).next_u64());
     let mut store = EpisodeStore::new(cfg.buffer_episodes);
     let mut c = Counters::default();
