@@ -213,6 +213,21 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Plot the evals.csv of run folders as learning curves (PNG).
+    Plot {
+        /// Run folders.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// What to plot.
+        #[arg(long, value_parser = ["return", "distance"], default_value = "return")]
+        metric: String,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Title.
+        #[arg(long, default_value = "learning curves")]
+        title: String,
+    },
     /// Show the arm parameters an env name resolves to (JSON).
     Env {
         /// Env name, e.g. `rom`, `damping@0.5+actuator`, `structural~20000`.
@@ -747,6 +762,65 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 256 => go!(256),
                 h => bail!("--hidden must be one of 16, 32, 64, 128, 256 (got {h})"),
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Plot {
+            runs,
+            metric,
+            out,
+            title,
+        } => {
+            use faultflow_host::plot::{Chart, Curve, write_png};
+            let mut curves = Vec::new();
+            for r in &runs {
+                let p = r.join("evals.csv");
+                let text = std::fs::read_to_string(&p)
+                    .with_context(|| format!("cannot read {}", p.display()))?;
+                let mut c = Curve {
+                    label: r.file_name().map_or_else(
+                        || r.display().to_string(),
+                        |n| n.to_string_lossy().into_owned(),
+                    ),
+                    ..Curve::default()
+                };
+                for (i, line) in text.lines().enumerate().skip(1) {
+                    let f: Vec<f64> = line
+                        .split(',')
+                        .map(|x| x.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .with_context(|| {
+                            format!("{}: line {} is not numbers", p.display(), i + 1)
+                        })?;
+                    if f.len() < 5 {
+                        bail!(
+                            "{}: line {} has {} columns, expected 5",
+                            p.display(),
+                            i + 1,
+                            f.len()
+                        );
+                    }
+                    if metric == "return" {
+                        c.points.push((f[0], f[2]));
+                        c.band.push((f[0], f[2] - f[3], f[2] + f[3]));
+                    } else {
+                        c.points.push((f[0], f[4]));
+                    }
+                }
+                curves.push(c);
+            }
+            let chart = Chart {
+                title,
+                x_label: "env steps".into(),
+                y_label: if metric == "return" {
+                    "greedy dense return (mean ± sd over eval episodes)".into()
+                } else {
+                    "mean final fingertip distance (m)".into()
+                },
+                curves,
+                markers: Vec::new(),
+            };
+            write_png(&chart, &out, (1000, 600))?;
+            println!("wrote {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Env { name, after } => {

@@ -53,10 +53,15 @@ fn bad_input_is_a_one_line_error() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.starts_with("error: ") && err.contains("a2c"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
-    let o = faultflow(&["train", "--algo", "cfn", "--out", "x"]);
+    // cfn takes one width for both networks.
+    let o = faultflow(&["train", "--algo", "cfn", "--hidden", "64,64", "--out", "x"]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(err.trim(), "error: cfn training lives in the cfn module");
+    assert!(
+        err.starts_with("error: ") && err.contains("one width"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
     let d = tmp("badenv");
     let out = d.display().to_string();
     let o = faultflow(&["train", "--algo", "td3", "--env", "broken", "--out", &out]);
