@@ -5,10 +5,9 @@
 use super::{Timing, peak_rss_mb, time_repeats};
 use crate::cfn::select::BatchedSampler;
 use crate::cfn::step::{BatchedTuner, StepConfig};
-use crate::cfn::train::{CfnConfig, Ep, EpisodeStore, LEN, RunOptions, train};
-use anyhow::{Result, anyhow};
+use crate::cfn::train::{CfnConfig, EpisodeStore, RunOptions, train};
+use anyhow::Result;
 use faultflow_core::SplitMix64;
-use faultflow_core::env::{EnvConfig, ReacherEnv};
 use faultflow_core::nn::{FlowNet, RetrievalNet};
 use faultflow_core::sampler::{ActionBox, SampleMode};
 use serde_json::{Value, json};
@@ -42,20 +41,8 @@ pub struct CfnBench {
 }
 
 fn random_store(n: usize, seed: u64) -> Result<EpisodeStore> {
-    let mut env =
-        ReacherEnv::<f64>::new(EnvConfig::default(), seed).map_err(|e| anyhow!("env: {e}"))?;
-    let mut rng = SplitMix64::new(seed);
     let mut s = EpisodeStore::new(n);
-    for _ in 0..n {
-        let mut ep = Ep::zeroed();
-        ep.first_obs = env.reset().map(|x| x as f32);
-        for t in 0..LEN {
-            let a = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
-            let o = env.step(a).map_err(|e| anyhow!("env: {e}"))?;
-            ep.actions[t] = a.map(|x| x as f32);
-            ep.rewards[t] = o.reward_dist as f32;
-            ep.next_obs[t] = o.obs.map(|x| x as f32);
-        }
+    for ep in crate::cfn::pretrain::random_episodes("normal", n, seed)? {
         s.push(ep);
     }
     Ok(s)

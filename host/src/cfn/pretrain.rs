@@ -29,7 +29,8 @@ pub struct Pretrained<const H: usize> {
     pub steps: u64,
 }
 
-fn random_episodes(env: &str, n: usize, seed: u64) -> Result<Vec<Ep>> {
+/// `n` whole episodes of uniform random actions on `env` (sparse reward stored), seeded.
+pub fn random_episodes(env: &str, n: usize, seed: u64) -> Result<Vec<Ep>> {
     let cfg = EnvConfig {
         faults: FaultSpec::parse(env).map_err(|e| anyhow!("invalid env {env:?}: {e}"))?,
         kind: RewardKind::Sparse,
