@@ -65,10 +65,28 @@ fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
 
 /// Draws `chart` into a PNG of `size` pixels at `path`.
 pub fn write_png(chart: &Chart, path: &Path, size: (u32, u32)) -> Result<()> {
+    write_grid_png(std::slice::from_ref(chart), 1, path, size)
+}
+
+/// Draws `charts` in a grid of `cols` columns into one PNG of `size` pixels.
+pub fn write_grid_png(charts: &[Chart], cols: usize, path: &Path, size: (u32, u32)) -> Result<()> {
     fonts();
     let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
+    let cols = cols.max(1);
+    let rows = charts.len().div_ceil(cols).max(1);
     let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
+    for (chart, area) in charts.iter().zip(root.split_evenly((rows, cols))) {
+        draw_chart(chart, &area).map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+fn draw_chart(chart: &Chart, root: &Area) -> std::result::Result<(), String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
     let xs = chart
         .curves
         .iter()
@@ -81,7 +99,7 @@ pub fn write_png(chart: &Chart, path: &Path, size: (u32, u32)) -> Result<()> {
             .chain(c.band.iter().flat_map(|b| [b.1, b.2]))
     });
     let (y0, y1) = range(ys);
-    let mut ctx = ChartBuilder::on(&root)
+    let mut ctx = ChartBuilder::on(root)
         .caption(&chart.title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
@@ -96,14 +114,19 @@ pub fn write_png(chart: &Chart, path: &Path, size: (u32, u32)) -> Result<()> {
         .map_err(|e| err(&e))?;
     for (i, c) in chart.curves.iter().enumerate() {
         let color = PALETTE[i % PALETTE.len()];
-        if !c.band.is_empty() {
-            let mut poly: Vec<(f64, f64)> = c.band.iter().map(|b| (b.0, b.2)).collect();
-            poly.extend(c.band.iter().rev().map(|b| (b.0, b.1)));
+        let band: Vec<_> = c
+            .band
+            .iter()
+            .filter(|b| b.1.is_finite() && b.2.is_finite())
+            .collect();
+        if !band.is_empty() {
+            let mut poly: Vec<(f64, f64)> = band.iter().map(|b| (b.0, b.2)).collect();
+            poly.extend(band.iter().rev().map(|b| (b.0, b.1)));
             ctx.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.18))))
                 .map_err(|e| err(&e))?;
         }
         ctx.draw_series(LineSeries::new(
-            c.points.iter().copied(),
+            c.points.iter().copied().filter(|p| p.1.is_finite()),
             color.stroke_width(2),
         ))
         .map_err(|e| err(&e))?
@@ -129,6 +152,98 @@ pub fn write_png(chart: &Chart, path: &Path, size: (u32, u32)) -> Result<()> {
             .draw()
             .map_err(|e| err(&e))?;
     }
+    Ok(())
+}
+
+/// A grouped bar chart: one group per x label, one bar per series; each bar may carry a
+/// text label above it (e.g. the wall time).
+#[derive(Clone, Debug, Default)]
+pub struct Bars {
+    /// Title.
+    pub title: String,
+    /// Y axis label.
+    pub y_label: String,
+    /// Group labels along x.
+    pub groups: Vec<String>,
+    /// `(series label, value per group, text above each bar)`; `None` draws no bar.
+    pub series: Vec<(String, Vec<Option<f64>>, Vec<String>)>,
+}
+
+/// Draws `bars` into a PNG of `size` pixels at `path`.
+pub fn write_bars_png(bars: &Bars, path: &Path, size: (u32, u32)) -> Result<()> {
+    fonts();
+    let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let g = bars.groups.len().max(1);
+    let k = bars.series.len().max(1);
+    let top = bars
+        .series
+        .iter()
+        .flat_map(|s| s.1.iter().flatten().copied())
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max);
+    let top = if top > 0.0 { top * 1.18 } else { 1.0 };
+    let groups = bars.groups.clone();
+    let mut ctx = ChartBuilder::on(&root)
+        .caption(&bars.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..g as f64, 0.0..top)
+        .map_err(|e| err(&e))?;
+    ctx.configure_mesh()
+        .disable_x_mesh()
+        .x_labels(g * 2 + 1)
+        .x_label_formatter(&|x| {
+            let i = x.floor() as usize;
+            if (x - i as f64 - 0.5).abs() < 1e-6 && i < groups.len() {
+                groups[i].clone()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(&bars.y_label)
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(|e| err(&e))?;
+    let w = 0.8 / k as f64;
+    for (j, (label, vals, texts)) in bars.series.iter().enumerate() {
+        let color = PALETTE[j % PALETTE.len()];
+        let rects = vals.iter().enumerate().filter_map(|(i, v)| {
+            let v = (*v)?;
+            let x = i as f64 + 0.1 + j as f64 * w;
+            Some(Rectangle::new(
+                [(x, 0.0), (x + w * 0.92, v)],
+                color.filled(),
+            ))
+        });
+        ctx.draw_series(rects)
+            .map_err(|e| err(&e))?
+            .label(label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], color.filled()));
+        let labels = vals
+            .iter()
+            .zip(texts)
+            .enumerate()
+            .filter_map(|(i, (v, t))| {
+                let v = (*v)?;
+                let x = i as f64 + 0.1 + j as f64 * w;
+                Some(Text::new(
+                    t.clone(),
+                    (x, v + top * 0.01),
+                    ("sans-serif", 11).into_font(),
+                ))
+            });
+        ctx.draw_series(labels).map_err(|e| err(&e))?;
+    }
+    ctx.configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
@@ -154,6 +269,27 @@ mod tests {
             markers: vec![(4.0, "fault".into())],
         };
         write_png(&chart, &path, (400, 300)).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        write_grid_png(&[chart.clone(), chart], 2, &path, (800, 300)).unwrap();
+        let bars = Bars {
+            title: "b".into(),
+            y_label: "steps".into(),
+            groups: vec!["rom".into(), "damping".into()],
+            series: vec![
+                (
+                    "cfn".into(),
+                    vec![Some(1.0), None],
+                    vec!["1 s".into(), String::new()],
+                ),
+                (
+                    "td3".into(),
+                    vec![Some(2.0), Some(3.0)],
+                    vec!["2 s".into(), "3 s".into()],
+                ),
+            ],
+        };
+        write_bars_png(&bars, &path, (500, 300)).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
         std::fs::remove_file(path).unwrap();

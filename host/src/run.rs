@@ -7,7 +7,10 @@
 //! - `checkpoint.bin`: everything needed to continue bit-identically (postcard encoding of
 //!   [`Checkpoint`]: the trainer's state, the eval rows and the wall-clock offset), written to a
 //!   temp file and renamed;
-//! - `model.*`: the final export (see [`RunDir::write_model`]).
+//! - `run.lock`: locked while a process trains in the folder (a second one is refused);
+//! - `model.*`: the final export (see [`RunDir::write_model`]);
+//! - `done.json`: written last, when the run has reached its final env step ([`Done`]); a
+//!   sweep treats a folder with it as finished.
 
 use crate::atomic;
 use anyhow::{Context, Result, bail};
@@ -50,9 +53,35 @@ pub struct Checkpoint<T> {
     pub state: T,
 }
 
+/// What `done.json` holds: the run reached its last env step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Done {
+    /// Env steps trained.
+    pub env_steps: u64,
+    /// Wall-clock seconds of training (across resumes).
+    pub wall_s: f64,
+    /// Peak resident memory of the process that finished the run (MiB; Linux only).
+    pub peak_rss_mb: Option<f64>,
+}
+
+/// Reads a run folder's `done.json` (`None`: the run has not finished).
+pub fn read_done(dir: &Path) -> Result<Option<Done>> {
+    let p = dir.join("done.json");
+    if !p.exists() {
+        return Ok(None);
+    }
+    let text =
+        std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .with_context(|| format!("{} is not a done record", p.display()))
+}
+
 /// An open run folder.
 pub struct RunDir {
     dir: PathBuf,
+    // Held for the run's lifetime: a second process on the same folder is refused.
+    _lock: std::fs::File,
     rows: Vec<EvalRow>,
     offset_s: f64,
     started: Instant,
@@ -84,6 +113,16 @@ impl RunDir {
         resume: bool,
         extra: &[&str],
     ) -> Result<RunDir> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let lock_path = dir.join("run.lock");
+        let lock = std::fs::File::create(&lock_path)
+            .with_context(|| format!("cannot create {}", lock_path.display()))?;
+        if lock.try_lock().is_err() {
+            bail!(
+                "{} is in use by another faultflow process (it holds run.lock)",
+                dir.display()
+            );
+        }
         let cfg_path = dir.join("config.json");
         if cfg_path.exists() {
             if !resume {
@@ -105,12 +144,11 @@ impl RunDir {
                 );
             }
         } else {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create {}", dir.display()))?;
             atomic::write_json(&cfg_path, config)?;
         }
         Ok(RunDir {
             dir: dir.to_path_buf(),
+            _lock: lock,
             rows: Vec::new(),
             offset_s: 0.0,
             started: Instant::now(),
@@ -175,6 +213,17 @@ impl RunDir {
         self.started = Instant::now();
         self.write_evals()?;
         Ok(Some(ck.state))
+    }
+
+    /// Marks the run finished at `env_steps` (writes `done.json`; call after the model).
+    pub fn finish(&self, env_steps: u64) -> Result<Done> {
+        let done = Done {
+            env_steps,
+            wall_s: self.wall_s(),
+            peak_rss_mb: crate::bench::peak_rss_mb(),
+        };
+        atomic::write_json(&self.dir.join("done.json"), &serde_json::to_value(done)?)?;
+        Ok(done)
     }
 
     /// Writes the final export `name` (e.g. `model.json`) atomically.
@@ -253,6 +302,7 @@ mod tests {
         })
         .unwrap();
         run.save_checkpoint(&(7u32, vec![1.0f32, 2.0])).unwrap();
+        drop(run);
         // Same folder again without --resume: refused.
         let e = RunDir::create(&d, &cfg, false).err().unwrap().to_string();
         assert!(e.contains("--resume"), "{e}");
@@ -302,7 +352,15 @@ mod tests {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         names.sort();
-        assert_eq!(names, ["checkpoint.bin", "config.json", "evals.csv"]);
+        assert_eq!(
+            names,
+            ["checkpoint.bin", "config.json", "evals.csv", "run.lock"]
+        );
+        // A second writer on the same folder is refused while the first holds it.
+        let e = RunDir::create(&d, &cfg, true).err().unwrap().to_string();
+        assert!(e.contains("in use by another faultflow process"), "{e}");
+        drop(run);
+        let mut run = RunDir::create(&d, &cfg, true).unwrap();
         let ck: Checkpoint<Vec<u64>> = read_checkpoint(&d.join("checkpoint.bin")).unwrap();
         assert_eq!(ck.state, vec![2; 1000]);
         assert_eq!(ck.rows.len(), 3);

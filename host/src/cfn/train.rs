@@ -662,6 +662,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     }
     bar.finish_and_clear();
     let model = run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?;
+    run.finish(c.env_steps)?;
     if let Some(l) = c.last {
         crate::atomic::write_json(
             &run.path().join("train_stats.json"),

@@ -625,6 +625,7 @@ fn off_run<A: OffPolicyAgent + Exportable>(
         "model.json",
         serde_json::to_string(&st.agent.export(spec.algo))?.as_bytes(),
     )?;
+    run.finish(st.env_steps)?;
     Ok(RunSummary {
         dir: out.to_path_buf(),
         evals: run.rows().to_vec(),
@@ -739,6 +740,7 @@ fn ppo_run<const H1: usize, const H2: usize>(
         "model.json",
         serde_json::to_string(&st.agent.export())?.as_bytes(),
     )?;
+    run.finish(st.env_steps)?;
     Ok(RunSummary {
         dir: out.to_path_buf(),
         evals: run.rows().to_vec(),

@@ -1,0 +1,238 @@
+//! A sweep file expanded into cells: Stage 1 once per algorithm and seed on the healthy arm,
+//! then Stage 3 per fault and transfer from that Stage-1 run. Each cell is one `faultflow`
+//! command line; the local runner and the Slurm script run exactly these.
+
+use super::spec::{SweepFile, env_label, transfer_label};
+use crate::metrics::MetricConfig;
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One run of the sweep.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// Unique id, also the folder below the sweep's output: `td3/seed0/rom-params_buffer`.
+    pub id: String,
+    /// 1 (healthy arm) or 3 (adaptation to a fault).
+    pub stage: u8,
+    /// Algorithm name.
+    pub algo: String,
+    /// Seed.
+    pub seed: u64,
+    /// Env name.
+    pub env: String,
+    /// Stage-3 transfer (`None` for Stage 1).
+    pub transfer: Option<String>,
+    /// Env steps.
+    pub steps: u64,
+    /// Index of the cell this one starts from (its Stage-1 run).
+    pub after: Option<usize>,
+    /// The command's arguments after the program name.
+    pub args: Vec<String>,
+}
+
+impl Cell {
+    /// The run folder, given the sweep's output folder.
+    pub fn dir(&self, out: &Path) -> PathBuf {
+        out.join(&self.id)
+    }
+
+    /// A file-name form of the id (for logs).
+    pub fn slug(&self) -> String {
+        self.id.replace('/', "-")
+    }
+
+    /// Whether the run in `out` has finished all its env steps.
+    pub fn is_done(&self, out: &Path) -> bool {
+        matches!(crate::run::read_done(&self.dir(out)), Ok(Some(d)) if d.env_steps >= self.steps)
+    }
+}
+
+/// The expanded sweep, as `sweep.json` records it for the report.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Plan {
+    /// Sweep name.
+    pub name: String,
+    /// Output folder the commands write to.
+    pub out: PathBuf,
+    /// Algorithms in file order.
+    pub algos: Vec<String>,
+    /// Seeds.
+    pub seeds: Vec<u64>,
+    /// Stage-1 env.
+    pub normal: String,
+    /// Stage-3 envs.
+    pub faults: Vec<String>,
+    /// Metric settings.
+    pub metrics: MetricConfig,
+    /// Stage-1 cells first, then Stage 3 (the Slurm script relies on this order).
+    pub cells: Vec<Cell>,
+    /// The faultflow version that expanded it.
+    pub faultflow_version: String,
+}
+
+/// Expands `f`; `out` overrides the file's output folder.
+pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
+    let out = out.map_or_else(|| f.out_dir(), Path::to_path_buf);
+    let out_s = out.to_string_lossy().into_owned();
+    let mut cells = Vec::new();
+    let mut stage1 = Vec::new();
+    for a in &f.algos {
+        let s = f.spec_of(a);
+        for &seed in &f.seeds {
+            let id = format!("{a}/seed{seed}/{}", env_label(&f.normal));
+            let steps = s.stage1_steps.unwrap_or(f.stage1.steps);
+            let mut args: Vec<String> = vec![
+                "train".into(),
+                "--algo".into(),
+                a.clone(),
+                "--env".into(),
+                f.normal.clone(),
+                "--seed".into(),
+                seed.to_string(),
+                "--steps".into(),
+                steps.to_string(),
+                "--eval-every".into(),
+                f.eval.every.to_string(),
+                "--eval-episodes".into(),
+                f.eval.episodes.to_string(),
+                "--out".into(),
+                format!("{out_s}/{id}"),
+                "--resume".into(),
+                "--quiet".into(),
+            ];
+            args.extend(s.train_args.iter().cloned());
+            stage1.push((a.clone(), seed, cells.len()));
+            cells.push(Cell {
+                id,
+                stage: 1,
+                algo: a.clone(),
+                seed,
+                env: f.normal.clone(),
+                transfer: None,
+                steps,
+                after: None,
+                args,
+            });
+        }
+    }
+    for (a, seed, from) in stage1 {
+        let s = f.spec_of(&a);
+        let steps = s.stage3_steps.unwrap_or(f.stage3.steps);
+        for fault in &f.faults {
+            for t in f.transfers_of(&a) {
+                let id = format!("{a}/seed{seed}/{}-{}", env_label(fault), transfer_label(&t));
+                let mut args: Vec<String> = vec![
+                    "adapt".into(),
+                    "--from".into(),
+                    format!("{out_s}/{}", cells[from].id),
+                    "--env".into(),
+                    fault.clone(),
+                    "--transfer".into(),
+                    t.clone(),
+                    "--seed".into(),
+                    seed.to_string(),
+                    "--steps".into(),
+                    steps.to_string(),
+                    "--out".into(),
+                    format!("{out_s}/{id}"),
+                    "--resume".into(),
+                    "--quiet".into(),
+                ];
+                args.extend(s.adapt_args.iter().cloned());
+                cells.push(Cell {
+                    id,
+                    stage: 3,
+                    algo: a.clone(),
+                    seed,
+                    env: fault.clone(),
+                    transfer: Some(t),
+                    steps,
+                    after: Some(from),
+                    args,
+                });
+            }
+        }
+    }
+    Ok(Plan {
+        name: f.name.clone(),
+        out,
+        algos: f.algos.clone(),
+        seeds: f.seeds.clone(),
+        normal: f.normal.clone(),
+        faults: f.faults.clone(),
+        metrics: f.metrics,
+        cells,
+        faultflow_version: env!("CARGO_PKG_VERSION").into(),
+    })
+}
+
+/// Quotes `s` for a POSIX shell (only when it needs it).
+pub fn shell_quote(s: &str) -> String {
+    let plain = !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=+,:@%^".contains(c));
+    if plain {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}
+
+/// A cell's command line, with `program` first, shell-quoted.
+pub fn command_line(program: &str, cell: &Cell) -> String {
+    std::iter::once(program.to_string())
+        .chain(cell.args.iter().map(|a| shell_quote(a)))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stage1_once_per_algo_and_seed_then_stage3() {
+        let f = SweepFile::parse(
+            r#"
+name = "t"
+algos = ["td3", "ppo"]
+seeds = [3, 4]
+faults = ["rom", "actuator"]
+transfers = ["params", "params+buffer"]
+[stage1]
+steps = 100
+[stage3]
+steps = 50
+[algo.ppo]
+transfers = ["params"]
+adapt_args = ["--start-steps", "10"]
+"#,
+        )
+        .unwrap();
+        let p = expand(&f, Some(Path::new("o u t"))).unwrap();
+        // 2 algos × 2 seeds Stage 1; td3 2 × 2 × 2 and ppo 2 × 2 × 1 Stage 3.
+        assert_eq!(p.cells.len(), 4 + 8 + 4);
+        assert!(p.cells[..4].iter().all(|c| c.stage == 1));
+        assert!(p.cells[4..].iter().all(|c| c.stage == 3));
+        let c = p
+            .cells
+            .iter()
+            .find(|c| c.id == "ppo/seed4/actuator-params")
+            .unwrap();
+        assert_eq!(p.cells[c.after.unwrap()].id, "ppo/seed4/normal");
+        assert_eq!(c.args.last().unwrap(), "10");
+        assert_eq!(
+            command_line("faultflow", c),
+            "faultflow adapt --from 'o u t/ppo/seed4/normal' --env actuator --transfer params \
+             --seed 4 --steps 50 --out 'o u t/ppo/seed4/actuator-params' --resume --quiet \
+             --start-steps 10"
+        );
+        let mut ids: Vec<&str> = p.cells.iter().map(|c| c.id.as_str()).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        assert_eq!(ids.len(), p.cells.len());
+        assert_eq!(shell_quote("it's"), r"'it'\''s'");
+        assert_eq!(shell_quote(""), "''");
+    }
+}

@@ -1,0 +1,326 @@
+//! `faultflow sweep` and `faultflow report` end to end: a killed sweep resumes without redoing
+//! finished cells; `--emit slurm` writes valid scripts whose tasks run the local commands.
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_faultflow")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ff-sweep-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// TD3 and PPO (tiny networks), two seeds, two faults: 4 Stage-1 cells, 8 Stage-3 cells.
+fn sweep_file(dir: &Path, td3_steps: u64) -> PathBuf {
+    let text = format!(
+        r#"
+name = "t"
+out = "{out}"
+algos = ["td3", "ppo"]
+seeds = [0, 1]
+faults = ["rom", "damping@0.5"]
+[stage1]
+steps = {td3_steps}
+[stage3]
+steps = 400
+[eval]
+every = 200
+episodes = 2
+[metrics]
+asymptote_evals = 2
+window = 2
+variance_threshold = 100.0
+[algo.td3]
+train_args = ["--hidden", "16,16", "--start-steps", "100", "--batch", "32"]
+[algo.ppo]
+transfers = ["params"]
+train_args = ["--hidden", "16,16", "--n-steps", "200", "--batch", "50"]
+"#,
+        out = dir.join("runs").display()
+    );
+    let p = dir.join("t.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn plan_cells(out: &Path) -> Vec<serde_json::Value> {
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    plan["cells"].as_array().unwrap().clone()
+}
+
+fn done_record(out: &Path, id: &str) -> Option<(String, std::time::SystemTime)> {
+    let p = out.join(id).join("done.json");
+    let text = std::fs::read_to_string(&p).ok()?;
+    Some((text, std::fs::metadata(&p).unwrap().modified().unwrap()))
+}
+
+#[test]
+fn killed_sweep_resumes_without_redoing_finished_cells() {
+    let dir = tmp("resume");
+    let file = sweep_file(&dir, 8000);
+    let out = dir.join("runs");
+    // Its own process group, so the kill takes the running cell with it (as Ctrl-C does).
+    let mut child = Command::new(bin())
+        .args(["sweep", file.to_str().unwrap(), "--jobs", "1", "--quiet"])
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    // Kill once the first cell has finished and the second has written an evaluation.
+    loop {
+        let first = done_record(&out, "td3/seed0/normal").is_some();
+        let second_started = out.join("td3/seed1/normal/evals.csv").exists();
+        if first && second_started {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the sweep ended before it could be killed mid-cell"
+        );
+        assert!(t0.elapsed() < Duration::from_secs(300), "sweep too slow");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let killed = Command::new("kill")
+        .args(["-KILL", "--", &format!("-{}", child.id())])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let _ = child.wait();
+    let cells = plan_cells(&out);
+    assert_eq!(cells.len(), 12);
+    let before: Vec<Option<(String, std::time::SystemTime)>> = cells
+        .iter()
+        .map(|c| done_record(&out, c["id"].as_str().unwrap()))
+        .collect();
+    assert!(before[0].is_some(), "first cell finished before the kill");
+    assert!(
+        before[1].is_none(),
+        "second cell was cut off: {:?} {:?}",
+        cells[1]["id"],
+        std::fs::read_to_string(out.join("td3/seed1/normal/evals.csv"))
+    );
+
+    let o = Command::new(bin())
+        .args(["sweep", file.to_str().unwrap(), "--jobs", "2", "--quiet"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let finished_before = before.iter().filter(|b| b.is_some()).count();
+    assert!(
+        stdout.contains(&format!(
+            "{} cells run, {finished_before} already finished, 0 failed",
+            12 - finished_before
+        )),
+        "{stdout}"
+    );
+    for (c, b) in cells.iter().zip(&before) {
+        let id = c["id"].as_str().unwrap();
+        let after = done_record(&out, id).unwrap_or_else(|| panic!("{id} not finished"));
+        let log = std::fs::read_to_string(
+            out.join("logs")
+                .join(format!("{}.log", id.replace('/', "-"))),
+        )
+        .unwrap();
+        let starts = log
+            .lines()
+            .filter(|l| l.starts_with("$ faultflow "))
+            .count();
+        match b {
+            // Finished before the kill: not run again, record untouched.
+            Some(rec) => {
+                assert_eq!(&after, rec, "{id} was redone");
+                assert_eq!(starts, 1, "{id}: {log}");
+            }
+            None if id == "td3/seed1/normal" => assert_eq!(starts, 2, "{id} resumed: {log}"),
+            None => {}
+        }
+    }
+    // A third run has nothing to do.
+    let o = Command::new(bin())
+        .args(["sweep", file.to_str().unwrap(), "--quiet"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 cells run, 12 already finished"));
+
+    // The report of the finished sweep: tables beside the study's figures, CSVs, plots.
+    let o = Command::new(bin())
+        .args(["report", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = out.join("report");
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("12 of 12 cells finished"), "{md}");
+    assert!(md.contains("| TD3 | params+buffer |"), "{md}");
+    assert!(
+        md.contains("| -7.0 |"),
+        "study's TD3 rom asymptote beside ours: {md}"
+    );
+    for f in [
+        "asymptote.csv",
+        "convergence.csv",
+        "time.csv",
+        "memory.csv",
+        "retention.csv",
+        "runs.csv",
+        "curves-normal.png",
+        "curves-rom.png",
+        "curves-damping_0.5.png",
+        "convergence.png",
+    ] {
+        assert!(report.join(f).exists(), "{f} missing");
+    }
+    let runs = std::fs::read_to_string(report.join("runs.csv")).unwrap();
+    assert_eq!(runs.lines().count(), 13);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn slurm_scripts_are_valid_and_run_the_local_commands() {
+    let dir = tmp("slurm");
+    let file = sweep_file(&dir, 1000);
+    let out = dir.join("runs");
+    let o = Command::new(bin())
+        .args(["sweep", file.to_str().unwrap(), "--emit", "slurm"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let slurm = out.join("slurm");
+    for f in ["cells.sbatch", "report.sbatch", "submit.sh"] {
+        let s = Command::new("bash")
+            .arg("-n")
+            .arg(slurm.join(f))
+            .status()
+            .unwrap();
+        assert!(s.success(), "bash -n {f}");
+    }
+    let cells = plan_cells(&out);
+    let n = cells.len();
+    let script = std::fs::read_to_string(slurm.join("cells.sbatch")).unwrap();
+    assert!(script.starts_with("#!/bin/bash\n"));
+    assert!(script.contains(&format!("#SBATCH --array=0-{}\n", n - 1)));
+    // Each array task execs exactly the cell's arguments (as the local runner passes them).
+    let echo = dir.join("echo-args");
+    std::fs::write(&echo, "#!/bin/bash\nprintf '%s\\n' \"$@\"\n").unwrap();
+    Command::new("chmod").arg("+x").arg(&echo).status().unwrap();
+    for (i, c) in cells.iter().enumerate() {
+        let o = Command::new("bash")
+            .arg(slurm.join("cells.sbatch"))
+            .env("SLURM_ARRAY_TASK_ID", i.to_string())
+            .env("FAULTFLOW", &echo)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "task {i}");
+        let got: Vec<String> = String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(String::from)
+            .collect();
+        let want: Vec<String> = c["args"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a.as_str().unwrap().to_string())
+            .collect();
+        assert_eq!(got, want, "task {i}");
+    }
+    let o = Command::new("bash")
+        .arg(slurm.join("cells.sbatch"))
+        .env("SLURM_ARRAY_TASK_ID", n.to_string())
+        .env("FAULTFLOW", &echo)
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "a task beyond the cells must fail");
+    // The same commands as `--dry-run` lists (the local runner's).
+    let o = Command::new(bin())
+        .args(["sweep", file.to_str().unwrap(), "--dry-run"])
+        .output()
+        .unwrap();
+    let listed = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(listed.lines().count(), n);
+    for (i, line) in listed.lines().enumerate() {
+        let cmd = line.strip_prefix("todo faultflow ").unwrap();
+        assert!(
+            script.contains(&format!("  {i}) exec \"$FAULTFLOW\" {cmd} ;;\n")),
+            "{cmd}"
+        );
+    }
+    // submit.sh: Stage 1 array, Stage 3 array after it, the report after both.
+    let fake = dir.join("fakebin");
+    std::fs::create_dir_all(&fake).unwrap();
+    let log = dir.join("sbatch.log");
+    std::fs::write(
+        fake.join("sbatch"),
+        format!(
+            "#!/bin/bash\necho \"$*\" >> {}\necho $((RANDOM + 100))\n",
+            log.display()
+        ),
+    )
+    .unwrap();
+    Command::new("chmod")
+        .arg("+x")
+        .arg(fake.join("sbatch"))
+        .status()
+        .unwrap();
+    let path = format!(
+        "{}:{}",
+        fake.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let s = Command::new("bash")
+        .arg(slurm.join("submit.sh"))
+        .env("PATH", path)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(s.success());
+    let calls = std::fs::read_to_string(&log).unwrap();
+    let calls: Vec<&str> = calls.lines().collect();
+    let n1 = cells.iter().filter(|c| c["stage"] == 1).count();
+    assert_eq!(calls.len(), 3, "{calls:?}");
+    assert!(
+        calls[0].contains(&format!("--array=0-{}", n1 - 1)),
+        "{calls:?}"
+    );
+    assert!(
+        calls[1].contains(&format!("--array={n1}-{}", n - 1)) && calls[1].contains("afterok:"),
+        "{calls:?}"
+    );
+    assert!(
+        calls[2].contains("afterany:") && calls[2].ends_with("report.sbatch"),
+        "{calls:?}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_sweep_files_get_one_line_errors() {
+    let dir = tmp("bad");
+    let p = dir.join("bad.toml");
+    std::fs::write(&p, "name = \"x\"\nalgos = [\"td4\"]\n").unwrap();
+    for args in [
+        vec!["sweep", p.to_str().unwrap()],
+        vec!["sweep", "/nonexistent/sweep.toml"],
+        vec!["report", dir.to_str().unwrap()],
+    ] {
+        let o = Command::new(bin()).args(&args).output().unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(e.trim().lines().count(), 1, "{args:?}: {e}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
