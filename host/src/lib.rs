@@ -1,9 +1,14 @@
 //! faultflow on the desktop: the pieces behind the `faultflow` CLI.
 //!
-//! - [`reference`]: MuJoCo reference files and the replay that checks the simulator;
-//! - [`sim_check`]: `faultflow sim-check`;
+//! - [`reference`], [`sim_check`]: MuJoCo reference files and `faultflow sim-check`;
 //! - [`env`]: envs by name (faults, severities, coupled and progressive);
-//! - [`bench`]: `faultflow bench ...`.
+//! - [`kernels`]: batched GEMM forward/backward of the core's layers;
+//! - [`cfn`]: CFlowNet pre-training, training, adaptation, export and the demo;
+//! - [`rl`]: the TD3, DDPG, SAC and PPO baselines;
+//! - [`run`], [`atomic`]: the run folder every trainer writes, atomically;
+//! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals;
+//! - [`sweep`], [`metrics`], [`report`]: experiment files, the study's metrics and tables;
+//! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`.
 
 pub mod atomic;
 pub mod bench;

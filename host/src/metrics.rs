@@ -2,9 +2,12 @@
 //!
 //! - **asymptotic performance**: the mean return over the final `n` evaluations (the study:
 //!   20), then averaged over seeds;
-//! - **convergence step**: the env steps of the first evaluation *i* such that the window of
-//!   evaluations *i .. i + w* (the study: w = 20) has a population variance of the mean eval
-//!   returns below a stated threshold; `None` when no full window qualifies;
+//! - **convergence step**: the env steps of the first evaluation that *closes* a window of
+//!   `w` evaluations (the study: 20) whose population variance of the eval returns is below a
+//!   stated threshold — the first point at which a plateau can be known; `None` when no full
+//!   window qualifies. Read this way, the earliest possible convergence at the study's
+//!   spacing is 20 × 5,000 = 0.10 M steps, which is what the study reports for CFlowNets on
+//!   two faults;
 //! - **execution time per 1 M env steps**: wall seconds of training × 10⁶ / env steps;
 //! - **peak memory**: the run's peak resident set (`done.json`, see [`crate::run::Done`]);
 //! - **retention**: fault asymptotic ÷ normal asymptotic × 100 %, the study's ratio. Returns
@@ -56,17 +59,19 @@ fn variance(xs: impl Iterator<Item = f64> + Clone) -> f64 {
     xs.map(|x| (x - m) * (x - m)).sum::<f64>() / n as f64
 }
 
-/// The first evaluation whose window of `window` evaluations has variance below
+/// The first evaluation that closes a window of `window` evaluations with variance below
 /// `threshold`: its index in `rows`.
 pub fn convergence_index(rows: &[EvalRow], window: usize, threshold: f64) -> Option<usize> {
     let w = window.max(1);
     if rows.len() < w {
         return None;
     }
-    (0..=rows.len() - w).find(|&i| {
-        let v = variance(rows[i..i + w].iter().map(|r| r.return_mean));
-        v.is_finite() && v < threshold
-    })
+    (0..=rows.len() - w)
+        .find(|&i| {
+            let v = variance(rows[i..i + w].iter().map(|r| r.return_mean));
+            v.is_finite() && v < threshold
+        })
+        .map(|i| i + w - 1)
 }
 
 /// What one run's curve gives.
@@ -139,9 +144,10 @@ mod tests {
         let rows = curve(&plateau(), 5000);
         // A window of 20 on the plateau has variance 0.25; the one that also holds −15
         // (index 7) has 1.44, the one holding −20 and −15 has 5.9.
+        // The first flat window is evaluations 8..=27 (0-based): converged at the 28th.
         let m = curve_metrics(&rows, &MetricConfig::default());
-        assert_eq!(m.converged_step, Some(9 * 5000));
-        assert_eq!(m.converged_wall_s, Some(18.0));
+        assert_eq!(m.converged_step, Some(28 * 5000));
+        assert_eq!(m.converged_wall_s, Some(56.0));
         assert!((m.asymptote - -10.0).abs() < 1e-12);
         assert_eq!(m.asymptote_evals, 20);
         // A looser threshold admits the window that still holds the last rising point.
@@ -149,7 +155,14 @@ mod tests {
             variance_threshold: 2.0,
             ..MetricConfig::default()
         };
-        assert_eq!(curve_metrics(&rows, &loose).converged_step, Some(8 * 5000));
+        assert_eq!(curve_metrics(&rows, &loose).converged_step, Some(27 * 5000));
+        // A curve flat from its first evaluation converges when its first window closes:
+        // 20 evaluations every 5,000 steps is the study's 0.10 M.
+        let flat = curve(&[-5.0; 30], 5000);
+        assert_eq!(
+            curve_metrics(&flat, &MetricConfig::default()).converged_step,
+            Some(100_000)
+        );
     }
 
     #[test]
@@ -159,7 +172,7 @@ mod tests {
         assert_eq!(convergence_index(&rows, 20, 1.0), None);
         let rows = curve(&[-5.0; 10], 1000);
         assert_eq!(convergence_index(&rows, 20, 1.0), None);
-        assert_eq!(convergence_index(&rows, 10, 1.0), Some(0));
+        assert_eq!(convergence_index(&rows, 10, 1.0), Some(9));
         // NaN returns never count as flat.
         let rows = curve(&[f64::NAN; 25], 1000);
         assert_eq!(convergence_index(&rows, 20, 1.0), None);

@@ -203,6 +203,8 @@ fn fmt_duration(s: f64) -> String {
         )
     } else if s >= 60.0 {
         format!("{:.1} min", s / 60.0)
+    } else if s < 10.0 {
+        format!("{s:.1} s")
     } else {
         format!("{s:.0} s")
     }
@@ -346,10 +348,10 @@ fn tables(d: &Data) -> Vec<Table> {
         name: "convergence".into(),
         title: "Env steps and wall time to converge after the fault".into(),
         note: format!(
-            "Convergence: the first evaluation from which a window of {} evaluations has a \
-             population variance of the eval return below {} (return²). Mean over the seeds that \
-             converged (converged / seeds in brackets); wall = training wall-clock time to that \
-             evaluation on this machine.",
+            "Convergence: the first evaluation that closes a window of {} evaluations whose \
+             population variance of the eval return is below {} (return²), in env steps after \
+             the fault. Mean over the seeds that converged (converged / seeds in brackets); \
+             wall = training wall-clock time to that evaluation on this machine.",
             m.window, m.variance_threshold
         ),
         header,
@@ -424,7 +426,9 @@ fn tables(d: &Data) -> Vec<Table> {
                 } else {
                     format!("{max:.0}")
                 },
-                opt(study::memory_mb(a), |x| format!("{x:.0} (GPU)")),
+                opt(study::memory_mb(a), |x| {
+                    format!("{:.1} GB (GPU)", x * 1024.0 * 1024.0 / 1e9)
+                }),
             ]
         })
         .collect();

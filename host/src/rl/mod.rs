@@ -19,6 +19,7 @@ pub mod offpolicy;
 pub mod ppo;
 pub mod sac;
 pub mod td3;
+pub mod twin;
 
 use crate::eval::{Policy, evaluate};
 use crate::run::{EvalRow, RunDir, read_checkpoint, read_config};

@@ -9,6 +9,7 @@ use super::gaussian::{Squashed, squashed, squashed_grad};
 use super::mlp::{Act, Mlp, Opt, Scalar, Trace};
 use super::noise::normal;
 use super::offpolicy::OffPolicyAgent;
+use super::twin::{self, Critic, Lane};
 use anyhow::Result;
 use faultflow_core::{AdamConfig, Params, SplitMix64};
 use serde::{Deserialize, Serialize};
@@ -43,15 +44,11 @@ struct Work {
     sq: Vec<Squashed>,
     eps: Vec<f32>,
     y: Vec<f32>,
-    q1: Vec<f32>,
-    dq: Vec<f32>,
-    dsa: Vec<f32>,
     ga: Vec<f32>,
     dy: Vec<f32>,
 }
 
 type Actor<const H1: usize, const H2: usize> = Mlp<OBS, H1, H2, { 2 * ACT }>;
-type Critic<const H1: usize, const H2: usize> = Mlp<{ OBS + ACT }, H1, H2, 1>;
 
 /// SAC learner.
 #[derive(Serialize, Deserialize)]
@@ -74,7 +71,7 @@ pub struct Sac<const H1: usize, const H2: usize> {
     #[serde(skip)]
     grad_a: Option<Actor<H1, H2>>,
     #[serde(skip)]
-    grad_c: Option<Critic<H1, H2>>,
+    lanes: Vec<Lane<H1, H2>>,
 }
 
 fn adam(lr: f32) -> AdamConfig {
@@ -118,7 +115,7 @@ impl<const H1: usize, const H2: usize> Sac<H1, H2> {
             alpha_opt: Opt::new(adam(hp.lr)),
             work: Work::default(),
             grad_a: None,
-            grad_c: None,
+            lanes: Vec::new(),
         }
     }
 
@@ -144,14 +141,7 @@ impl<const H1: usize, const H2: usize> Sac<H1, H2> {
             w.qt.x
                 .extend(sq[i * ACT..(i + 1) * ACT].iter().map(|s| s.a));
         }
-        w.y.clear();
-        w.y.resize(b, f32::INFINITY);
-        for c in &self.critics_t {
-            c.forward(Act::Relu, &mut w.qt);
-            for (y, q) in w.y.iter_mut().zip(&w.qt.y) {
-                *y = y.min(*q);
-            }
-        }
+        twin::min_q(&self.critics_t, &w.qt.x, &mut self.lanes, &mut w.y);
         for i in 0..b {
             w.y[i] = w.batch.r[i] + self.hp.gamma * w.batch.nd[i] * (w.y[i] - alpha * lp[i]);
         }
@@ -169,33 +159,14 @@ impl<const H1: usize, const H2: usize> Sac<H1, H2> {
             w.q.x
                 .extend(w.sq[i * ACT..(i + 1) * ACT].iter().map(|s| s.a));
         }
-        self.critics[0].forward(Act::Relu, &mut w.q);
-        w.q1.clone_from(&w.q.y);
-        w.ga.clear();
-        w.ga.resize(b * ACT, 0.0);
-        // Both critics' input gradients, each masked to the rows where it is the minimum.
-        let mut q2 = Trace::default();
-        q2.x.clone_from(&w.q.x);
-        self.critics[1].forward(Act::Relu, &mut q2);
-        w.dsa.resize(b * (OBS + ACT), 0.0);
-        let q2y = q2.y.clone();
-        for (k, tr) in [&mut w.q, &mut q2].into_iter().enumerate() {
-            w.dq.clear();
-            for i in 0..b {
-                let is_min = if k == 0 {
-                    w.q1[i] <= q2y[i]
-                } else {
-                    q2y[i] < w.q1[i]
-                };
-                w.dq.push(if is_min { -1.0 / b as f32 } else { 0.0 });
-            }
-            self.critics[k].backward(Act::Relu, tr, &w.dq, None, Some(&mut w.dsa));
-            for i in 0..b {
-                for j in 0..ACT {
-                    w.ga[i * ACT + j] += w.dsa[i * (OBS + ACT) + OBS + j];
-                }
-            }
-        }
+        // Both critics' input gradients, each row through the critic that is its minimum.
+        twin::min_q_action_grad(
+            &self.critics,
+            &w.q.x,
+            -1.0 / b as f32,
+            &mut self.lanes,
+            &mut w.ga,
+        );
         w.dy.clear();
         w.dy.resize(b * 2 * ACT, 0.0);
         let c = alpha / b as f32;
@@ -261,18 +232,15 @@ impl<const H1: usize, const H2: usize> OffPolicyAgent for Sac<H1, H2> {
         self.alpha_opt.step(&mut self.log_alpha, &Scalar([g]))?;
         // Critics: ½ Σ_k mean (Q_k − y)².
         self.targets(alpha, &eps2);
-        let grad_c = self.grad_c.get_or_insert_with(Critic::<H1, H2>::zeroed);
         let w = &mut self.work;
-        w.q.x.clear();
-        w.q.x.extend_from_slice(&w.batch.sa);
-        for (c, opt) in self.critics.iter_mut().zip(&mut self.critic_opts) {
-            c.forward(Act::Relu, &mut w.q);
-            w.dq.clear();
-            w.dq.extend(w.q.y.iter().zip(&w.y).map(|(q, y)| (q - y) / b as f32));
-            grad_c.fill(0.0);
-            c.backward(Act::Relu, &mut w.q, &w.dq, Some(grad_c), None);
-            opt.step(c, grad_c)?;
-        }
+        twin::regress(
+            &mut self.critics,
+            &mut self.critic_opts,
+            &w.batch.sa,
+            &w.y,
+            1.0 / b as f32,
+            &mut self.lanes,
+        )?;
         // Actor, through the updated critics.
         self.actor_grad(alpha);
         let grad_a = self.grad_a.as_ref().expect("set by actor_grad");

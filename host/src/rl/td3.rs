@@ -8,6 +8,7 @@ use super::buffer::{ACT, Batch, Buffer, OBS};
 use super::mlp::{Act, Mlp, Opt, Trace};
 use super::noise::normal;
 use super::offpolicy::OffPolicyAgent;
+use super::twin::{self, Critic, Lane};
 use anyhow::Result;
 use faultflow_core::{AdamConfig, Params, SplitMix64};
 use serde::{Deserialize, Serialize};
@@ -52,7 +53,6 @@ struct Work {
 }
 
 type Actor<const H1: usize, const H2: usize> = Mlp<OBS, H1, H2, ACT>;
-type Critic<const H1: usize, const H2: usize> = Mlp<{ OBS + ACT }, H1, H2, 1>;
 
 /// TD3/DDPG learner with `H1`-`H2` hidden layers.
 #[derive(Serialize, Deserialize)]
@@ -76,7 +76,7 @@ pub struct Td3<const H1: usize, const H2: usize> {
     #[serde(skip)]
     grad_a: Option<Actor<H1, H2>>,
     #[serde(skip)]
-    grad_c: Option<Critic<H1, H2>>,
+    lanes: Vec<Lane<H1, H2>>,
 }
 
 fn adam(lr: f32) -> AdamConfig {
@@ -103,7 +103,7 @@ impl<const H1: usize, const H2: usize> Td3<H1, H2> {
             updates: 0,
             work: Work::default(),
             grad_a: None,
-            grad_c: None,
+            lanes: Vec::new(),
         }
     }
 
@@ -128,14 +128,7 @@ impl<const H1: usize, const H2: usize> Td3<H1, H2> {
                 w.qt.x.push(a.clamp(-1.0, 1.0));
             }
         }
-        w.y.clear();
-        w.y.resize(b, f32::INFINITY);
-        for c in &self.critics_t {
-            c.forward(Act::Relu, &mut w.qt);
-            for (y, q) in w.y.iter_mut().zip(&w.qt.y) {
-                *y = y.min(*q);
-            }
-        }
+        twin::min_q(&self.critics_t, &w.qt.x, &mut self.lanes, &mut w.y);
         for i in 0..b {
             w.y[i] = w.batch.r[i] + hp.gamma * w.batch.nd[i] * w.y[i];
         }
@@ -164,25 +157,17 @@ impl<const H1: usize, const H2: usize> OffPolicyAgent for Td3<H1, H2> {
         let hp = self.hp;
         buf.sample(hp.batch, rng, &mut self.work.batch);
         self.targets(&mut || normal(rng));
-        let grad_c = self.grad_c.get_or_insert_with(Critic::<H1, H2>::zeroed);
         let w = &mut self.work;
         let b = hp.batch;
         // Critics: Σ_k mean (Q_k(s, a) − y)².
-        w.q.x.clear();
-        w.q.x.extend_from_slice(&w.batch.sa);
-        for (c, opt) in self.critics.iter_mut().zip(&mut self.critic_opts) {
-            c.forward(Act::Relu, &mut w.q);
-            w.dq.clear();
-            w.dq.extend(
-                w.q.y
-                    .iter()
-                    .zip(&w.y)
-                    .map(|(q, y)| 2.0 * (q - y) / b as f32),
-            );
-            grad_c.fill(0.0);
-            c.backward(Act::Relu, &mut w.q, &w.dq, Some(grad_c), None);
-            opt.step(c, grad_c)?;
-        }
+        twin::regress(
+            &mut self.critics,
+            &mut self.critic_opts,
+            &w.batch.sa,
+            &w.y,
+            2.0 / b as f32,
+            &mut self.lanes,
+        )?;
         self.updates += 1;
         if !self.updates.is_multiple_of(hp.policy_delay as u64) {
             return Ok(());
