@@ -242,6 +242,56 @@ fn mean_curve(label: String, cells: &[&CellResult]) -> Option<Curve> {
     Some(c)
 }
 
+/// The convergence of `cells`: the seeds that converged (steps, wall seconds).
+struct Converged {
+    steps: Vec<f64>,
+    wall: Vec<f64>,
+    of: usize,
+}
+
+impl Converged {
+    fn of(cells: &[&CellResult]) -> Converged {
+        let (steps, wall) = cells
+            .iter()
+            .filter_map(|c| {
+                let m = &c.metrics;
+                Some((m.converged_step? as f64, m.converged_wall_s?))
+            })
+            .unzip();
+        Converged {
+            steps,
+            wall,
+            of: cells.len(),
+        }
+    }
+
+    /// `45.0 k (2/3)` or `not converged (0/3)`.
+    fn steps_text(&self) -> String {
+        if self.steps.is_empty() {
+            format!("not converged (0/{})", self.of)
+        } else {
+            format!(
+                "{} ({}/{})",
+                fmt_steps(mean(&self.steps)),
+                self.steps.len(),
+                self.of
+            )
+        }
+    }
+
+    fn mean_steps(&self) -> Option<f64> {
+        (!self.steps.is_empty()).then(|| mean(&self.steps))
+    }
+
+    fn wall_text(&self) -> String {
+        if self.wall.is_empty() {
+            "–".into()
+        } else {
+            fmt_duration(mean(&self.wall))
+        }
+    }
+}
+
 fn gather(runs: &Path) -> Result<Data> {
     let plan = read_plan(runs)?;
     let mut cells = Vec::new();
@@ -316,30 +366,9 @@ fn tables(d: &Data) -> Vec<Table> {
     for a in &arms {
         let mut r = vec![arm_name(a), a.transfer.clone()];
         for f in faults {
-            let cells = d.stage3(a, f);
-            let steps: Vec<f64> = cells
-                .iter()
-                .filter_map(|c| c.metrics.converged_step.map(|s| s as f64))
-                .collect();
-            let wall: Vec<f64> = cells
-                .iter()
-                .filter_map(|c| c.metrics.converged_wall_s)
-                .collect();
-            r.push(if steps.is_empty() {
-                format!("not converged (0/{})", cells.len())
-            } else {
-                format!(
-                    "{} ({}/{})",
-                    fmt_steps(mean(&steps)),
-                    steps.len(),
-                    cells.len()
-                )
-            });
-            r.push(if wall.is_empty() {
-                "–".into()
-            } else {
-                fmt_duration(mean(&wall))
-            });
+            let c = Converged::of(&d.stage3(a, f));
+            r.push(c.steps_text());
+            r.push(c.wall_text());
             r.push(opt(study::converge_steps(&a.algo, f), fmt_steps));
         }
         conv_rows.push(r);
@@ -487,24 +516,11 @@ fn tables(d: &Data) -> Vec<Table> {
         for f in faults {
             for a in &cfn_arms {
                 let cells = d.stage3(a, f);
-                let steps: Vec<f64> = cells
-                    .iter()
-                    .filter_map(|c| c.metrics.converged_step.map(|s| s as f64))
-                    .collect();
                 rows.push(vec![
                     f.clone(),
                     a.transfer.clone(),
                     fmt_summary(&asymptotes(&cells), 2),
-                    if steps.is_empty() {
-                        format!("not converged (0/{})", cells.len())
-                    } else {
-                        format!(
-                            "{} ({}/{})",
-                            fmt_steps(mean(&steps)),
-                            steps.len(),
-                            cells.len()
-                        )
-                    },
+                    Converged::of(&cells).steps_text(),
                     opt(study::asymptote("cfn", f), |x| format!("{x:.1}")),
                 ]);
             }
@@ -639,19 +655,10 @@ fn figures(d: &Data, out: &Path) -> Result<Vec<(PathBuf, String)>> {
                 .faults
                 .iter()
                 .map(|f| {
-                    let cells = d.stage3(a, f);
-                    let s: Vec<f64> = cells
-                        .iter()
-                        .filter_map(|c| c.metrics.converged_step.map(|x| x as f64))
-                        .collect();
-                    let w: Vec<f64> = cells
-                        .iter()
-                        .filter_map(|c| c.metrics.converged_wall_s)
-                        .collect();
-                    if s.is_empty() {
-                        (None, String::new())
-                    } else {
-                        (Some(mean(&s)), fmt_duration(mean(&w)))
+                    let c = Converged::of(&d.stage3(a, f));
+                    match c.mean_steps() {
+                        Some(m) => (Some(m), c.wall_text()),
+                        None => (None, String::new()),
                     }
                 })
                 .unzip();

@@ -38,14 +38,12 @@ fn ensure<const H1: usize, const H2: usize>(lanes: &mut Vec<Lane<H1, H2>>, n: us
     }
 }
 
-/// `out[i] = min_k Q_k(x_i)` over `critics` for the rows of `x` (`batch × (OBS + ACT)`).
-pub fn min_q<const H1: usize, const H2: usize>(
+/// Every critic's forward pass of `x`, into its lane's trace.
+fn forward_all<const H1: usize, const H2: usize>(
     critics: &[Critic<H1, H2>],
     x: &[f32],
-    lanes: &mut Vec<Lane<H1, H2>>,
-    out: &mut Vec<f32>,
+    lanes: &mut [Lane<H1, H2>],
 ) {
-    ensure(lanes, critics.len());
     critics
         .par_iter()
         .zip(lanes.par_iter_mut())
@@ -54,6 +52,17 @@ pub fn min_q<const H1: usize, const H2: usize>(
             l.tr.x.extend_from_slice(x);
             c.forward(Act::Relu, &mut l.tr);
         });
+}
+
+/// `out[i] = min_k Q_k(x_i)` over `critics` for the rows of `x` (`batch × (OBS + ACT)`).
+pub fn min_q<const H1: usize, const H2: usize>(
+    critics: &[Critic<H1, H2>],
+    x: &[f32],
+    lanes: &mut Vec<Lane<H1, H2>>,
+    out: &mut Vec<f32>,
+) {
+    ensure(lanes, critics.len());
+    forward_all(critics, x, lanes);
     out.clear();
     out.resize(x.len() / (OBS + ACT), f32::INFINITY);
     for l in &lanes[..critics.len()] {
@@ -104,14 +113,7 @@ pub fn min_q_action_grad<const H1: usize, const H2: usize>(
     let n = critics.len();
     ensure(lanes, n);
     let b = x.len() / (OBS + ACT);
-    critics
-        .par_iter()
-        .zip(lanes.par_iter_mut())
-        .for_each(|(c, l)| {
-            l.tr.x.clear();
-            l.tr.x.extend_from_slice(x);
-            c.forward(Act::Relu, &mut l.tr);
-        });
+    forward_all(critics, x, lanes);
     // Which critic is each row's minimum.
     let arg: Vec<usize> = (0..b)
         .map(|i| {
