@@ -96,8 +96,14 @@ pub fn run(plan: &Plan, opts: &LocalOptions) -> Result<Outcome> {
         b
     };
     bar.set_position(skipped as u64);
+    // Per-cell lines: above the bar on a terminal, plain lines on stderr in a log.
+    let say = |line: String| match (opts.quiet, bar.is_hidden()) {
+        (true, _) => {}
+        (false, true) => eprintln!("{line}"),
+        (false, false) => bar.println(line),
+    };
     if skipped > 0 {
-        bar.println(format!(
+        say(format!(
             "{skipped} of {} cells already finished; skipping them",
             plan.cells.len()
         ));
@@ -166,8 +172,13 @@ pub fn run(plan: &Plan, opts: &LocalOptions) -> Result<Outcome> {
                         Err(e) => Status::Failed(format!("{e:#}")),
                     };
                     match &new {
-                        Status::Done => bar.println(format!("done   {} ({secs:.0} s)", cell.id)),
-                        Status::Failed(e) => bar.println(format!("FAILED {}: {e}", cell.id)),
+                        Status::Done => say(format!(
+                            "done   {} ({secs:.0} s, {}/{})",
+                            cell.id,
+                            bar.position() + 1,
+                            plan.cells.len()
+                        )),
+                        Status::Failed(e) => say(format!("FAILED {}: {e}", cell.id)),
                         _ => {}
                     }
                     bar.inc(1);
