@@ -821,8 +821,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let mut curves = Vec::new();
             for r in &runs {
                 let p = r.join("evals.csv");
-                let text = std::fs::read_to_string(&p)
-                    .with_context(|| format!("cannot read {}", p.display()))?;
+                if !p.exists() {
+                    bail!("cannot read {}", p.display());
+                }
+                let rows = faultflow_host::run::read_evals(r)?;
                 let mut c = Curve {
                     label: r.file_name().map_or_else(
                         || r.display().to_string(),
@@ -830,27 +832,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     ),
                     ..Curve::default()
                 };
-                for (i, line) in text.lines().enumerate().skip(1) {
-                    let f: Vec<f64> = line
-                        .split(',')
-                        .map(|x| x.trim().parse::<f64>())
-                        .collect::<Result<_, _>>()
-                        .with_context(|| {
-                            format!("{}: line {} is not numbers", p.display(), i + 1)
-                        })?;
-                    if f.len() < 5 {
-                        bail!(
-                            "{}: line {} has {} columns, expected 5",
-                            p.display(),
-                            i + 1,
-                            f.len()
-                        );
-                    }
+                for e in &rows {
+                    let x = e.env_steps as f64;
                     if metric == "return" {
-                        c.points.push((f[0], f[2]));
-                        c.band.push((f[0], f[2] - f[3], f[2] + f[3]));
+                        c.points.push((x, e.return_mean));
+                        c.band.push((
+                            x,
+                            e.return_mean - e.return_std,
+                            e.return_mean + e.return_std,
+                        ));
                     } else {
-                        c.points.push((f[0], f[4]));
+                        c.points.push((x, e.distance_mean));
                     }
                 }
                 curves.push(c);

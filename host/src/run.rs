@@ -64,6 +64,47 @@ pub struct Done {
     pub peak_rss_mb: Option<f64>,
 }
 
+/// Creates `path` and takes an exclusive lock on it, held until the returned file is dropped
+/// (the OS releases it when the process dies); `None` when another process holds it.
+pub fn try_lock(path: &Path) -> Result<Option<std::fs::File>> {
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    Ok(f.try_lock().is_ok().then_some(f))
+}
+
+/// Reads a run folder's `evals.csv` (empty when there is none yet).
+pub fn read_evals(dir: &Path) -> Result<Vec<EvalRow>> {
+    let p = dir.join("evals.csv");
+    if !p.exists() {
+        return Ok(Vec::new());
+    }
+    let text =
+        std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    let mut lines = text.lines();
+    if lines.next().map(str::trim) != Some(EVALS_HEADER) {
+        bail!("{}: header is not `{EVALS_HEADER}`", p.display());
+    }
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let f: Vec<&str> = l.split(',').map(str::trim).collect();
+            let bad = || anyhow::anyhow!("{}: line {} is not 5 numbers", p.display(), i + 2);
+            if f.len() != 5 {
+                return Err(bad());
+            }
+            let n = |k: usize| f[k].parse::<f64>().map_err(|_| bad());
+            Ok(EvalRow {
+                env_steps: f[0].parse().map_err(|_| bad())?,
+                wall_s: n(1)?,
+                return_mean: n(2)?,
+                return_std: n(3)?,
+                distance_mean: n(4)?,
+            })
+        })
+        .collect()
+}
+
 /// Reads a run folder's `done.json` (`None`: the run has not finished).
 pub fn read_done(dir: &Path) -> Result<Option<Done>> {
     let p = dir.join("done.json");
@@ -114,15 +155,12 @@ impl RunDir {
         extra: &[&str],
     ) -> Result<RunDir> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let lock_path = dir.join("run.lock");
-        let lock = std::fs::File::create(&lock_path)
-            .with_context(|| format!("cannot create {}", lock_path.display()))?;
-        if lock.try_lock().is_err() {
+        let Some(lock) = try_lock(&dir.join("run.lock"))? else {
             bail!(
                 "{} is in use by another faultflow process (it holds run.lock)",
                 dir.display()
             );
-        }
+        };
         let cfg_path = dir.join("config.json");
         if cfg_path.exists() {
             if !resume {
@@ -366,6 +404,30 @@ mod tests {
         assert_eq!(ck.rows.len(), 3);
         std::fs::write(d.join("checkpoint.bin"), b"garbage").unwrap();
         assert!(run.load_checkpoint::<Vec<u64>>().is_err());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn evals_csv_is_read_strictly() {
+        let d = std::env::temp_dir().join(format!("ff-run-evals-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        assert!(read_evals(&d).unwrap().is_empty());
+        std::fs::write(
+            d.join("evals.csv"),
+            format!("{EVALS_HEADER}\n5000,1.5,-10,2,0.1\n10000,3,-8,1,0.05\n"),
+        )
+        .unwrap();
+        let r = read_evals(&d).unwrap();
+        assert_eq!(r.len(), 2);
+        assert_eq!(r[1].env_steps, 10000);
+        assert_eq!(r[1].return_mean, -8.0);
+        std::fs::write(
+            d.join("evals.csv"),
+            format!("{EVALS_HEADER}\n5000,x,1,2,3\n"),
+        )
+        .unwrap();
+        let e = read_evals(&d).unwrap_err().to_string();
+        assert!(e.contains("line 2"), "{e}");
         std::fs::remove_dir_all(&d).unwrap();
     }
 }

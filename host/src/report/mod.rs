@@ -8,10 +8,10 @@ pub mod study;
 
 use crate::metrics::{self, CurveMetrics};
 use crate::plot::{self, Bars, Chart, Curve};
-use crate::run::{Done, EVALS_HEADER, EvalRow};
+use crate::run::{Done, EvalRow, read_evals};
 use crate::stats::summarize;
 use crate::sweep::{Cell, Plan, read_plan};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -26,39 +26,6 @@ pub struct CellResult {
     pub done: Option<Done>,
     /// The curve metrics of `rows`.
     pub metrics: CurveMetrics,
-}
-
-/// Reads a run folder's `evals.csv` (empty when there is none yet).
-pub fn read_evals(dir: &Path) -> Result<Vec<EvalRow>> {
-    let p = dir.join("evals.csv");
-    if !p.exists() {
-        return Ok(Vec::new());
-    }
-    let text =
-        std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    let mut lines = text.lines();
-    if lines.next().map(str::trim) != Some(EVALS_HEADER) {
-        bail!("{}: header is not `{EVALS_HEADER}`", p.display());
-    }
-    lines
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            let f: Vec<&str> = l.split(',').map(str::trim).collect();
-            let bad = || anyhow::anyhow!("{}: line {} is not 5 numbers", p.display(), i + 2);
-            if f.len() != 5 {
-                return Err(bad());
-            }
-            let n = |k: usize| f[k].parse::<f64>().map_err(|_| bad());
-            Ok(EvalRow {
-                env_steps: f[0].parse().map_err(|_| bad())?,
-                wall_s: n(1)?,
-                return_mean: n(2)?,
-                return_std: n(3)?,
-                distance_mean: n(4)?,
-            })
-        })
-        .collect()
 }
 
 /// A table for `report.md` and its CSV.
@@ -298,7 +265,7 @@ fn gather(runs: &Path) -> Result<Data> {
     for cell in &plan.cells {
         let dir = runs.join(&cell.id);
         let rows = read_evals(&dir)?;
-        let done = crate::run::read_done(&dir)?.filter(|d| d.env_steps >= cell.steps);
+        let done = cell.done(runs)?;
         let m = metrics::curve_metrics(&rows, &plan.metrics);
         cells.push(CellResult {
             cell: cell.clone(),
@@ -791,30 +758,6 @@ pub fn latest_sweep(root: &Path) -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn evals_csv_is_read_strictly() {
-        let d = std::env::temp_dir().join(format!("ff-report-{}", std::process::id()));
-        std::fs::create_dir_all(&d).unwrap();
-        assert!(read_evals(&d).unwrap().is_empty());
-        std::fs::write(
-            d.join("evals.csv"),
-            format!("{EVALS_HEADER}\n5000,1.5,-10,2,0.1\n10000,3,-8,1,0.05\n"),
-        )
-        .unwrap();
-        let r = read_evals(&d).unwrap();
-        assert_eq!(r.len(), 2);
-        assert_eq!(r[1].env_steps, 10000);
-        assert_eq!(r[1].return_mean, -8.0);
-        std::fs::write(
-            d.join("evals.csv"),
-            format!("{EVALS_HEADER}\n5000,x,1,2,3\n"),
-        )
-        .unwrap();
-        let e = read_evals(&d).unwrap_err().to_string();
-        assert!(e.contains("line 2"), "{e}");
-        std::fs::remove_dir_all(&d).unwrap();
-    }
 
     #[test]
     fn formats() {

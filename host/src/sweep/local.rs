@@ -61,15 +61,13 @@ pub fn run(plan: &Plan, opts: &LocalOptions) -> Result<Outcome> {
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     let lock_path = out.join("sweep.lock");
-    let lock = std::fs::File::create(&lock_path)
-        .with_context(|| format!("cannot create {}", lock_path.display()))?;
-    if lock.try_lock().is_err() {
+    let Some(lock) = crate::run::try_lock(&lock_path)? else {
         bail!(
             "another sweep is running on {} (it holds {})",
             out.display(),
             lock_path.display()
         );
-    }
+    };
     crate::atomic::write_json(&out.join("sweep.json"), plan)?;
 
     let status: Vec<Status> = plan

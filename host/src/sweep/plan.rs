@@ -42,9 +42,14 @@ impl Cell {
         self.id.replace('/', "-")
     }
 
-    /// Whether the run in `out` has finished all its env steps.
+    /// The done record of the run in `out` if it has finished all its env steps.
+    pub fn done(&self, out: &Path) -> Result<Option<crate::run::Done>> {
+        Ok(crate::run::read_done(&self.dir(out))?.filter(|d| d.env_steps >= self.steps))
+    }
+
+    /// Whether the run in `out` has finished all its env steps (an unreadable record: no).
     pub fn is_done(&self, out: &Path) -> bool {
-        matches!(crate::run::read_done(&self.dir(out)), Ok(Some(d)) if d.env_steps >= self.steps)
+        matches!(self.done(out), Ok(Some(_)))
     }
 }
 
