@@ -1002,6 +1002,12 @@ fn run_cfn(
             last.distance_mean
         );
     }
+    if summary.model.is_none() {
+        println!(
+            "no model.ffpb: the run's flow form is a host-only extension the model format \
+             cannot describe (see `faultflow train --help`, --log-flow)"
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -213,3 +213,134 @@ fn bad_input_is_one_line_and_nonzero() {
     }
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// The log-flow extensions train end to end, leave no device blob (the model format cannot
+/// describe them), and a transfer that would read the network in another form is refused.
+#[test]
+fn host_only_flow_form_has_no_blob_and_keeps_its_form_on_transfer() {
+    let d = tmp("logflow");
+    let src = d.join("s1");
+    let form = [
+        "--log-flow",
+        "--residual",
+        "--observed-parent",
+        "--time-feature",
+        "--step-beta",
+        "2",
+        "--terminal-reward",
+        "exp:2",
+    ];
+    ok(&train(&src, "600", &form));
+    assert!(!src.join("model.ffpb").exists());
+    let rows = evals(&src);
+    assert!(rows.len() >= 3, "{rows:?}");
+    for r in &rows[1..] {
+        let ret: f64 = r.split(',').nth(1).unwrap().parse().unwrap();
+        assert!(ret.is_finite() && ret < 0.0, "{r}");
+    }
+
+    let one_line_error = |o: &Output, needle: &str| {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success());
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(err.contains(needle), "{err}");
+    };
+    let src_s = src.to_str().unwrap();
+    one_line_error(
+        &faultflow(&[
+            "export",
+            "--run",
+            src_s,
+            "--out",
+            d.join("m.ffpb").to_str().unwrap(),
+        ]),
+        "host-only",
+    );
+    assert!(!d.join("m.ffpb").exists());
+
+    let adapt = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "adapt",
+            "--from",
+            src_s,
+            "--env",
+            "rom",
+            "--transfer",
+            "params+buffer",
+            "--out",
+            out.to_str().unwrap(),
+            "--steps",
+            "200",
+        ];
+        // TINY without the evaluation flags, which adapt takes from its source.
+        let mut skip = false;
+        for a in TINY {
+            if skip {
+                skip = false;
+            } else if a.starts_with("--eval-every") || a.starts_with("--eval-episodes") {
+                skip = true;
+            } else {
+                args.push(a);
+            }
+        }
+        args.extend_from_slice(extra);
+        faultflow(&args)
+    };
+    one_line_error(&adapt(&d.join("a0"), &[]), "flow-form");
+    ok(&adapt(&d.join("a1"), &form));
+    assert!(evals(&d.join("a1")).len() >= 2);
+    let _ = std::fs::remove_dir_all(d);
+}
+
+/// A learning regression for the log-flow form at a small size (H 32, 12k env steps, about
+/// 30 s in a debug build): the greedy return must improve on the untrained flow's by 2 and
+/// beat the zero-action policy's −11.4 (peers.md). Seeded, so a pass or fail is repeatable.
+#[test]
+fn log_flow_form_learns_on_a_small_network() {
+    let d = tmp("logflow-learn");
+    let o = faultflow(&[
+        "train",
+        "--out",
+        d.to_str().unwrap(),
+        "--seed",
+        "1",
+        "--steps",
+        "12000",
+        "--quiet",
+        "--hidden",
+        "32",
+        "--batch-episodes",
+        "8",
+        "--explore-candidates",
+        "64",
+        "--eval-candidates",
+        "64",
+        "--pretrain-steps",
+        "1000",
+        "--eval-every",
+        "2000",
+        "--update-every",
+        "1",
+        "--log-flow",
+        "--residual",
+        "--observed-parent",
+        "--time-feature",
+        "--step-beta",
+        "10",
+        "--terminal-reward",
+        "exp:10",
+    ]);
+    ok(&o);
+    let ret: Vec<f64> = evals(&d)
+        .iter()
+        .skip(1)
+        .map(|r| r.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(ret.len(), 7, "{ret:?}");
+    let end = (ret[5] + ret[6]) / 2.0;
+    assert!(
+        end >= ret[0] + 2.0 && end >= -11.4,
+        "returns {ret:?}: the last two evaluations average {end:.2}"
+    );
+    let _ = std::fs::remove_dir_all(d);
+}

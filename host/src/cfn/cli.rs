@@ -68,6 +68,23 @@ pub struct CfnArgs {
     /// Extension: scale Z of the terminal target ln(1 + λ·Z·R) (1 = the reference).
     #[arg(long)]
     pub flow_scale: Option<f32>,
+    /// Extension: the flow network's output is ln F and flow matching compares
+    /// log-sum-exps, so sharp rewards (`--step-beta`, `exp:BETA`) stay representable.
+    /// See `faultflow_host::cfn::step`.
+    #[arg(long)]
+    pub log_flow: bool,
+    /// Extension (needs --log-flow): the network learns only the forward-looking residual
+    /// ln F − β_s·r; the dense reward of each edge is added analytically.
+    #[arg(long, requires = "log_flow")]
+    pub residual: bool,
+    /// Extension (needs --log-flow): a state's inflow is its observed parent edge alone
+    /// (no retrieved parents).
+    #[arg(long, requires = "log_flow")]
+    pub observed_parent: bool,
+    /// Extension: the flow network sees the time step in place of the target coordinates
+    /// (which the fingertip − target vector repeats), so states form a DAG.
+    #[arg(long)]
+    pub time_feature: bool,
     /// Checkpoint every this many episodes.
     #[arg(long)]
     pub checkpoint_episodes: Option<u64>,
@@ -123,6 +140,18 @@ pub fn config(
     set!(step.step_beta = a.step_beta);
     set!(step.flow_scale = a.flow_scale);
     set!(checkpoint_episodes = a.checkpoint_episodes);
+    if a.log_flow {
+        c.step.log_flow = true;
+    }
+    if a.residual {
+        c.step.residual = true;
+    }
+    if a.observed_parent {
+        c.step.observed_parent = true;
+    }
+    if a.time_feature {
+        c.step.time_feature = true;
+    }
     if a.clip_norm.is_some() {
         c.step.flow_adam.clip_norm = a.clip_norm;
     }

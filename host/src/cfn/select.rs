@@ -22,6 +22,16 @@ pub struct BatchedSampler {
     z: Vec<f32>,
     mean: Vec<f64>,
     total: f64,
+    z0: f32,
+    best_z: f32,
+    /// The network's output is `ln F` (the `--log-flow` extension): candidates are weighted
+    /// by `e^z` (in the log domain) instead of `softplus(z)`, and the argmax compares `z`.
+    pub log_flow: bool,
+    /// With `log_flow`: the residual form's `β_s`; each candidate's log-flow is
+    /// `z − β_s·‖a‖²` (the state's distance term is common to all candidates).
+    pub residual_beta: f32,
+    /// With `log_flow`: `ln F = log_scale·z` (see `StepConfig::log_scale`); 0 reads as 1.
+    pub log_scale: f32,
 }
 
 impl BatchedSampler {
@@ -95,26 +105,69 @@ impl BatchedSampler {
                 net.l3.b[0],
                 &mut self.z[..n],
             );
-            for (j, z) in self.z[..n].iter().enumerate() {
-                let f = z.softplus();
-                if !f.is_finite() {
-                    bail!("flow network produced a non-finite flow");
-                }
+            for (j, &z) in self.z[..n].iter().enumerate() {
                 let i = done + j as u32;
-                best.total_flow += f;
+                let z = if self.log_flow {
+                    let sc = if self.log_scale > 0.0 {
+                        self.log_scale
+                    } else {
+                        1.0
+                    };
+                    let a = &self.xa[j * A..(j + 1) * A];
+                    sc * z - self.residual_beta * a.iter().map(|x| x * x).sum::<f32>()
+                } else {
+                    z
+                };
+                let (f, keep) = if self.log_flow {
+                    if !z.is_finite() {
+                        bail!("flow network produced a non-finite log-flow");
+                    }
+                    // best.total_flow holds ln Σ e^z; the mean uses e^{z − z_0}.
+                    let keep = match mode {
+                        SampleMode::Proportional => {
+                            let u = if i == 0 {
+                                0.0
+                            } else {
+                                unit::<f32, _>(&mut choice)
+                            };
+                            let (lt, keep) = log_reservoir(i == 0, best.total_flow, z, u);
+                            best.total_flow = lt;
+                            keep
+                        }
+                        SampleMode::Argmax => {
+                            let (lt, _) = log_reservoir(i == 0, best.total_flow, z, 0.0);
+                            best.total_flow = lt;
+                            i == 0 || z > best.flow
+                        }
+                    };
+                    if i == 0 {
+                        self.z0 = z;
+                    }
+                    ((z - self.z0).exp(), keep)
+                } else {
+                    let f = z.softplus();
+                    if !f.is_finite() {
+                        bail!("flow network produced a non-finite flow");
+                    }
+                    best.total_flow += f;
+                    let keep = match mode {
+                        SampleMode::Proportional => {
+                            i == 0 || unit::<f32, _>(&mut choice) * best.total_flow < f
+                        }
+                        // Softplus is monotone, so this is the core's `f > best.flow`, minus
+                        // the ties of flows that underflow to 0.
+                        SampleMode::Argmax => i == 0 || z > self.best_z,
+                    };
+                    (f, keep)
+                };
                 self.total += f as f64;
                 for (acc, a) in self.mean.iter_mut().zip(&self.xa[j * A..(j + 1) * A]) {
                     *acc += f as f64 * *a as f64;
                 }
-                let keep = match mode {
-                    SampleMode::Proportional => {
-                        i == 0 || unit::<f32, _>(&mut choice) * best.total_flow < f
-                    }
-                    SampleMode::Argmax => i == 0 || f > best.flow,
-                };
                 if keep {
+                    self.best_z = z;
                     best.action.copy_from_slice(&self.xa[j * A..(j + 1) * A]);
-                    best.flow = f;
+                    best.flow = if self.log_flow { z } else { f };
                     best.index = i;
                 }
             }
@@ -136,6 +189,23 @@ impl BatchedSampler {
             }
         })
     }
+}
+
+/// One step of weighted reservoir sampling with log-weights: after candidates with
+/// log-weights `z_0..z_i`, `ln Σ e^z` is `lt` and candidate `i` replaces the kept one with
+/// probability `e^{z_i} / Σ e^z` (`u` uniform in [0, 1)), which keeps each candidate with
+/// probability ∝ `e^z` without forming `e^z` (it over- or underflows for sharp flows).
+fn log_reservoir(first: bool, lt_prev: f32, z: f32, u: f32) -> (f32, bool) {
+    if first {
+        return (z, true);
+    }
+    let (hi, lo) = if z > lt_prev {
+        (z, lt_prev)
+    } else {
+        (lt_prev, z)
+    };
+    let lt = hi + (lo - hi).exp().ln_1p();
+    (lt, u < (z - lt).exp())
 }
 
 #[cfg(test)]
@@ -179,5 +249,80 @@ mod tests {
             }
         }
         assert!(same >= 76, "{same} of 80 selections identical");
+    }
+
+    /// The log-domain reservoir keeps candidate `j` with probability `e^{z_j} / Σ e^z`, also
+    /// for log-weights whose exponentials overflow f32.
+    #[test]
+    fn log_reservoir_samples_in_proportion() {
+        for offset in [0.0f32, 500.0, -500.0] {
+            let z = [0.0f32, 2f32.ln(), 3f32.ln(), 0.0].map(|x| x + offset);
+            let mut rng = SplitMix64::new(7);
+            let mut counts = [0u32; 4];
+            let n = 60_000;
+            for _ in 0..n {
+                let (mut lt, mut kept) = (0.0, 0);
+                for (i, &zi) in z.iter().enumerate() {
+                    let u = unit::<f32, _>(&mut rng);
+                    let (l, keep) = log_reservoir(i == 0, lt, zi, u);
+                    lt = l;
+                    if keep {
+                        kept = i;
+                    }
+                }
+                assert!((lt - (offset + 7f32.ln())).abs() < 1e-3 * offset.abs().max(1.0));
+                counts[kept] += 1;
+            }
+            for (c, w) in counts.iter().zip([1.0, 2.0, 3.0, 1.0]) {
+                let p = *c as f64 / n as f64;
+                assert!((p - w / 7.0).abs() < 0.01, "offset {offset}: {counts:?}");
+            }
+        }
+    }
+
+    /// In the residual log-flow form the argmax is over `scale·z − β_s‖a‖²`: checked against
+    /// the core network's own forward pass on the same candidates.
+    #[test]
+    fn log_flow_argmax_reads_the_residual_form() {
+        use faultflow_core::nn::FlowTrace;
+        let mut net = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
+        net.init(&mut SplitMix64::new(3));
+        let boxa = ActionBox::uniform(-1.0, 1.0);
+        let mut bs = BatchedSampler {
+            log_flow: true,
+            log_scale: 10.0,
+            residual_beta: 10.0,
+            ..BatchedSampler::default()
+        };
+        for trial in 0..20u64 {
+            let s: [f32; 10] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.3).cos());
+            let m = 50;
+            let sel = bs
+                .select(
+                    &net,
+                    &s,
+                    &boxa,
+                    m,
+                    SampleMode::Argmax,
+                    &mut SplitMix64::new(trial),
+                )
+                .unwrap();
+            // The candidates select draws: stream 0 of a generator seeded from `rng`.
+            let base = SplitMix64::new(SplitMix64::new(trial).next_u64());
+            let mut cand = base.fork(0);
+            let mut tr = FlowTrace::new();
+            let (mut best, mut best_i) = (f32::MIN, 0);
+            for i in 0..m {
+                let mut a = [0.0; 2];
+                boxa.draw(&mut cand, &mut a);
+                net.forward(&s, &a, &mut tr);
+                let v = 10.0 * tr.z - 10.0 * (a[0] * a[0] + a[1] * a[1]);
+                if v > best {
+                    (best, best_i) = (v, i);
+                }
+            }
+            assert_eq!(sel.index, best_i, "trial {trial}");
+            assert!((sel.flow - best).abs() < 1e-3 * best.abs().max(1.0));
+        }
     }
 }

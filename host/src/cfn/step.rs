@@ -19,6 +19,26 @@
 //!   forward-looking GFlowNets (Pan et al., 2023).
 //! - `flow_scale = Z`: terminal target `ln(1 + λ·Z·R)`; lets flows that the step rewards
 //!   shrink stay above the `1 +` of the log.
+//!
+//! The *log-flow form* (`log_flow`, host only: the model format cannot describe it yet) and
+//! its options, which together make the flow learn Reacher (README, "Does the CFlowNet learn"):
+//!
+//! - `log_flow`: the output is `ln F = β_s·z` (`log_scale`; `β_s` when step rewards are on)
+//!   and both sides of flow matching are log-sum-exps, `(ln Σ_in e^{ln F} − ln Σ_out
+//!   e^{ln F})²`. With step rewards, `ln F` spans `β_s` times the return (hundreds), which
+//!   softplus flows and `ln(1 + ·)` cannot follow; in reward units the network's output
+//!   stays of the size of a return.
+//! - `residual`: forward-looking parametrisation. The network gives the residual
+//!   `z = (ln F(s, a) − β_s·r(s, a)) / β_s`, the edge's known dense reward is added
+//!   analytically (as forward-looking GFlowNets add the known energy), so the network need not
+//!   learn `−β_s‖a‖²`, a term that otherwise swamps the direction to the target.
+//! - `observed_parent`: a state's inflow is its observed parent edge alone. The retrieval
+//!   network's parents are too far off (validation MSE ≈ 0.06) to carry the flow of a sharp
+//!   reward; with the observed edge alone, the fixed point is `ln F(s, a) = β_s·r(s, a) +
+//!   ln Σ_a' F(s', a')`, a soft value of the dense return at temperature `1/β_s`.
+//! - `time_feature` ([`observe`]): the flow sees the time step. Without it the same arm state
+//!   recurs at different times with different remaining flow, so the state graph is not the
+//!   DAG flow matching assumes.
 
 use crate::kernels::{
     dense_backward, dense_backward_1, dense_forward, dense_forward_1, narrow_accumulate,
@@ -58,6 +78,22 @@ pub struct StepConfig {
     pub step_beta: f32,
     /// Terminal target scale `Z` (1: the reference).
     pub flow_scale: f32,
+    /// Extension: the output is `ln F` and the loss compares log-sum-exps (off: the
+    /// reference's `softplus` flows and `ln(1 + Σ F)`).
+    #[serde(default)]
+    pub log_flow: bool,
+    /// Extension (with `log_flow`): the network outputs only the forward-looking residual
+    /// `ln F(s, a) − β_s·r(s, a)`; the known dense reward of the edge is added analytically.
+    #[serde(default)]
+    pub residual: bool,
+    /// Extension (with `log_flow`): the inflow of a state is the observed parent edge
+    /// alone, not the observed edge plus `K` retrieved parents.
+    #[serde(default)]
+    pub observed_parent: bool,
+    /// Extension: the flow sees the time step (`observe`), which makes the state graph
+    /// acyclic as flow matching assumes.
+    #[serde(default)]
+    pub time_feature: bool,
     /// Adam of the flow network.
     pub flow_adam: AdamConfig,
     /// Adam of the retrieval network.
@@ -77,6 +113,10 @@ impl StepConfig {
             terminal: TerminalReward::Linear,
             step_beta: 0.0,
             flow_scale: 1.0,
+            log_flow: false,
+            residual: false,
+            observed_parent: false,
+            time_feature: false,
             flow_adam: AdamConfig {
                 lr: flow_lr,
                 ..AdamConfig::DEFAULT
@@ -97,6 +137,56 @@ impl StepConfig {
         };
         ((self.flow_actions + 1) as f32 * self.flow_scale * big_r).ln_1p()
     }
+
+    /// The log-flow form's output unit: `ln F = scale·z`, so the network works in units
+    /// of the dense reward (`β_s`) rather than of `ln F`, whose range grows with `β_s`.
+    pub fn log_scale(&self) -> f32 {
+        if self.log_flow && self.step_beta > 0.0 {
+            self.step_beta
+        } else {
+            1.0
+        }
+    }
+
+    /// How the network's output is read (what a policy or a transfer must agree on): `None`
+    /// for the reference's softplus flows, else a description of the host-only form.
+    pub fn host_only_form(&self) -> Option<String> {
+        if !self.log_flow && !self.time_feature {
+            return None;
+        }
+        let mut f = Vec::new();
+        if self.log_flow {
+            f.push(format!("--log-flow (scale {})", self.log_scale()));
+        }
+        if self.residual {
+            f.push(format!("--residual (β_s {})", self.step_beta));
+        }
+        if self.time_feature {
+            f.push("--time-feature".to_string());
+        }
+        Some(f.join(" "))
+    }
+
+    /// [`terminal_target`](Self::terminal_target) of the log-flow loss: `ln(λ·Z·R)`, formed
+    /// in the log domain so a sharp `R` neither overflows nor underflows.
+    fn log_terminal_target(&self, r_last: f32) -> f32 {
+        let ln_r = match self.terminal {
+            TerminalReward::Linear => (self.reward_shift + r_last).max(1e-30).ln(),
+            TerminalReward::Exp { beta } => beta * r_last,
+        };
+        ((self.flow_actions + 1) as f32 * self.flow_scale).ln() + ln_r
+    }
+}
+
+/// What the flow network sees at step `t` of a `len`-step episode: the observation, or with
+/// `time_feature` the observation with the target coordinates (indices 4, 5; the target is
+/// also in the fingertip − target vector) replaced by `2t/len − 1` and 0.
+pub fn observe(cfg: &StepConfig, mut obs: [f32; 10], t: usize, len: usize) -> [f32; 10] {
+    if cfg.time_feature {
+        obs[4] = 2.0 * t as f32 / len as f32 - 1.0;
+        obs[5] = 0.0;
+    }
+    obs
 }
 
 /// Dense reward of the transition `(p, a)` under the Reacher observation layout
@@ -285,17 +375,20 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
     ) {
         let k = cfg.flow_actions;
         let kk = k + 1;
+        // In-rows per state: the observed parent edge, then `kr` retrieved ones.
+        let kin = if cfg.observed_parent { 1 } else { kk };
+        let kr = kin - 1;
         let boxa = ActionBox::<f32, A>::uniform(-1.0, 1.0);
         let n_states = eps.len() * LEN;
         let n_nt = eps.len() * (LEN - 1);
-        let n_in = n_states * kk;
+        let n_in = n_states * kin;
         let n_out = n_nt * kk;
         let rows = n_in + n_out;
         let w = &mut self.w;
 
         // Draws, in the core's order; inflow actions into `ra`, outflow actions straight
         // into the action columns of the out-rows.
-        let ra = sized(&mut w.ra, n_states * k * A);
+        let ra = sized(&mut w.ra, n_states * kr * A);
         let xa = sized(&mut w.xa, rows * A);
         let xs = sized(&mut w.xs, n_in * S);
         let st = sized(&mut w.st, n_states * S);
@@ -306,17 +399,20 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
                 let mut rng = seed.fork(((first + e) * (LEN + 1) + t) as u64);
                 let s = ep.state(t).copied().unwrap_or([0.0; S]);
                 st[i * S..(i + 1) * S].copy_from_slice(&s);
+                // Drawn even when unused, so the outflow draws stay the same.
                 for j in 0..k {
                     let mut a = [0.0; A];
                     boxa.draw(&mut rng, &mut a);
-                    ra[(i * k + j) * A..(i * k + j + 1) * A].copy_from_slice(&a);
-                    xa[(i * kk + 1 + j) * A..(i * kk + 2 + j) * A].copy_from_slice(&a);
+                    if j < kr {
+                        ra[(i * kr + j) * A..(i * kr + j + 1) * A].copy_from_slice(&a);
+                        xa[(i * kin + 1 + j) * A..(i * kin + 2 + j) * A].copy_from_slice(&a);
+                    }
                 }
                 // True parent transition.
                 let sp = ep.state(t - 1).copied().unwrap_or([0.0; S]);
                 let ap = ep.action(t - 1).copied().unwrap_or([0.0; A]);
-                xs[i * kk * S..(i * kk + 1) * S].copy_from_slice(&sp);
-                xa[i * kk * A..(i * kk + 1) * A].copy_from_slice(&ap);
+                xs[i * kin * S..(i * kin + 1) * S].copy_from_slice(&sp);
+                xa[i * kin * A..(i * kin + 1) * A].copy_from_slice(&ap);
                 if t < LEN {
                     let base = n_in + q * kk;
                     let an = ep.action(t).copied().unwrap_or([0.0; A]);
@@ -332,30 +428,30 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
         }
 
         // Parents through the retrieval network (no gradient, as in the reference).
-        if k > 0 {
+        if kr > 0 {
             let sp = sized(&mut w.sp, n_states * H);
             dense_forward(st, retr.l1.ws.as_flattened(), &retr.l1.b, S, H, sp);
-            let rh1 = sized(&mut w.rh1, n_states * k * H);
+            let rh1 = sized(&mut w.rh1, n_states * kr * H);
             for (r, row) in rh1.chunks_exact_mut(H).enumerate() {
-                row.copy_from_slice(&sp[(r / k) * H..(r / k + 1) * H]);
+                row.copy_from_slice(&sp[(r / kr) * H..(r / kr + 1) * H]);
             }
             narrow_accumulate(ra, retr.l1.wa.as_flattened(), A, H, rh1);
             relu(rh1);
-            let rh2 = sized(&mut w.rh2, n_states * k * H);
+            let rh2 = sized(&mut w.rh2, n_states * kr * H);
             dense_forward(rh1, retr.l2.w.as_flattened(), &retr.l2.b, H, H, rh2);
             relu(rh2);
-            let rh3 = sized(&mut w.rh3, n_states * k * H);
+            let rh3 = sized(&mut w.rh3, n_states * kr * H);
             dense_forward(rh2, retr.l3.w.as_flattened(), &retr.l3.b, H, H, rh3);
             relu(rh3);
-            let parents = sized(&mut w.parents, n_states * k * S);
+            let parents = sized(&mut w.parents, n_states * kr * S);
             dense_forward(rh3, retr.l4.w.as_flattened(), &retr.l4.b, H, S, parents);
             for i in 0..n_states {
-                for j in 0..k {
-                    let src = &parents[(i * k + j) * S..(i * k + j + 1) * S];
-                    xs[(i * kk + 1 + j) * S..(i * kk + 2 + j) * S].copy_from_slice(src);
+                for j in 0..kr {
+                    let src = &parents[(i * kr + j) * S..(i * kr + j + 1) * S];
+                    xs[(i * kin + 1 + j) * S..(i * kin + 2 + j) * S].copy_from_slice(src);
                 }
             }
-            stats.flop += (n_states * k) as u64 * RetrievalNet::<f32, S, A, H>::FORWARD_FLOP;
+            stats.flop += (n_states * kr) as u64 * RetrievalNet::<f32, S, A, H>::FORWARD_FLOP;
         }
 
         // Flow forward over in-rows (full first layer) and out-rows (shared state part).
@@ -386,46 +482,94 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
         // Per-state sums, loss and ∂L/∂z.
         let wt = sized(&mut w.wt, n_in);
         for (j, wj) in wt.iter_mut().enumerate() {
-            *wj = if cfg.step_beta != 0.0 {
+            // The edge's log-weight `−β_s·r` (log-flow) or weight `e^{−β_s·r}`.
+            let lw = if cfg.step_beta != 0.0 {
                 let p = &xs[j * S..(j + 1) * S];
                 let a = &xa[j * A..(j + 1) * A];
-                (-cfg.step_beta * transition_reward(p, a)).exp()
+                -cfg.step_beta * transition_reward(p, a)
             } else {
-                1.0
+                0.0
             };
+            *wj = if cfg.log_flow { lw } else { lw.exp() };
         }
         let dz = sized(&mut w.dz, rows);
         let mut q = 0;
         for i in 0..n_states {
             let terminal = i % LEN == LEN - 1;
-            let ins = i * kk..(i + 1) * kk;
-            let sum_in: f32 = ins.clone().map(|j| wt[j] * z[j].softplus()).sum();
-            let inflow = sum_in.ln_1p();
-            let (other, sum_out) = if terminal {
-                let ep = eps[i / LEN];
-                (cfg.terminal_target(ep.terminal_reward()), 0.0)
+            let ins = i * kin..(i + 1) * kin;
+            let outs = n_in + q * kk..n_in + (q + 1) * kk;
+            let ep = eps[i / LEN];
+            let diff = if cfg.log_flow {
+                // ln Σ e^{z_j + lw_j}: the softmax weights are the gradient.
+                // Residual form: ln F = z + β_s·r, so an in-edge's weighted flow is z itself
+                // and an out-edge's flow is z + β_s·r(s', a').
+                let sc = cfg.log_scale();
+                let u = |j: usize| {
+                    if cfg.residual {
+                        sc * z[j]
+                    } else {
+                        sc * z[j] + wt[j]
+                    }
+                };
+                let sn = &st[i * S..(i + 1) * S];
+                let v = |j: usize| {
+                    if cfg.residual {
+                        sc * z[j] + cfg.step_beta * transition_reward(sn, &xa[j * A..(j + 1) * A])
+                    } else {
+                        sc * z[j]
+                    }
+                };
+                let m_in = ins.clone().map(u).fold(f32::MIN, f32::max);
+                let sum_in: f32 = ins.clone().map(|j| (u(j) - m_in).exp()).sum();
+                let inflow = m_in + sum_in.ln();
+                let other = if terminal {
+                    cfg.log_terminal_target(ep.terminal_reward())
+                } else {
+                    let m_out = outs.clone().map(v).fold(f32::MIN, f32::max);
+                    let s: f32 = outs.clone().map(|j| (v(j) - m_out).exp()).sum();
+                    m_out + s.ln()
+                };
+                let diff = inflow - other;
+                let g = 2.0 * diff * inv_b;
+                for j in ins {
+                    dz[j] = sc * g * (u(j) - inflow).exp();
+                }
+                if !terminal {
+                    for j in outs {
+                        dz[j] = -sc * g * (v(j) - other).exp();
+                    }
+                }
+                diff
             } else {
-                let outs = n_in + q * kk..n_in + (q + 1) * kk;
-                let s: f32 = outs.map(|j| z[j].softplus()).sum();
-                (s.ln_1p(), s)
+                let sum_in: f32 = ins.clone().map(|j| wt[j] * z[j].softplus()).sum();
+                let inflow = sum_in.ln_1p();
+                let (other, sum_out) = if terminal {
+                    (cfg.terminal_target(ep.terminal_reward()), 0.0)
+                } else {
+                    let s: f32 = outs.clone().map(|j| z[j].softplus()).sum();
+                    (s.ln_1p(), s)
+                };
+                let diff = inflow - other;
+                let g = 2.0 * diff * inv_b;
+                let c_in = g / (1.0 + sum_in);
+                for j in ins {
+                    dz[j] = c_in * wt[j] * z[j].sigmoid();
+                }
+                if !terminal {
+                    let c_out = -g / (1.0 + sum_out);
+                    for j in outs {
+                        dz[j] = c_out * z[j].sigmoid();
+                    }
+                }
+                diff
             };
-            let diff = inflow - other;
+            if !terminal {
+                q += 1;
+            }
             let l = (diff * diff * inv_b) as f64;
             stats.flow_loss += l;
             if terminal {
                 stats.terminal_loss += l;
-            }
-            let g = 2.0 * diff * inv_b;
-            let c_in = g / (1.0 + sum_in);
-            for j in ins {
-                dz[j] = c_in * wt[j] * z[j].sigmoid();
-            }
-            if !terminal {
-                let c_out = -g / (1.0 + sum_out);
-                for j in n_in + q * kk..n_in + (q + 1) * kk {
-                    dz[j] = c_out * z[j].sigmoid();
-                }
-                q += 1;
             }
         }
 
@@ -692,5 +836,87 @@ mod tests {
         p[8] = 0.3;
         p[9] = 0.4;
         assert!((transition_reward(&p, &[1.0, 0.0]) + 1.5).abs() < 1e-6);
+    }
+
+    /// Loss and flow gradient of one step, weights unchanged (learning rates 0).
+    fn loss_and_grad(
+        cfg: &StepConfig,
+        flow: &FlowNet<f32, 10, 2, 8>,
+        retr: &RetrievalNet<f32, 10, 2, 8>,
+        batch: &[&Episode<f32, 10, 2, LEN>],
+    ) -> (f64, FlowNet<f32, 10, 2, 8>) {
+        let mut bt = BatchedTuner::<10, 2, 8>::new();
+        let (mut f, mut r) = (flow.clone(), retr.clone());
+        let s = bt
+            .step(cfg, &mut f, &mut r, batch, SplitMix64::new(5))
+            .unwrap();
+        (s.flow_loss, bt.flow_grad().clone())
+    }
+
+    /// The extensions' gradients (step rewards, log flows, residual form, observed parent)
+    /// against central finite differences of their loss, in every combination.
+    #[test]
+    fn log_flow_gradients_match_finite_differences() {
+        let mut rng = SplitMix64::new(4);
+        let ring = ring(&mut rng);
+        let mut flow = Box::new(FlowNet::<f32, 10, 2, 8>::zeroed());
+        let mut retr = Box::new(RetrievalNet::<f32, 10, 2, 8>::zeroed());
+        flow.init(&mut rng);
+        retr.init(&mut rng);
+        // Nonzero biases: with zero ones, a row whose ReLUs are all off puts the next layer
+        // exactly on its kink, where a central difference sees half the derivative.
+        for i in 0..flow.param_count() {
+            let w = flow.get(i).unwrap();
+            flow.set(i, w + 0.1 * rng.uniform(-1.0, 1.0) as f32);
+        }
+        let batch: Vec<_> = (0..2).map(|i| ring.get(i).unwrap()).collect();
+        for (log, residual, observed, beta) in [
+            (false, false, false, 2.0),
+            (true, false, false, 0.0),
+            (true, false, false, 2.0),
+            (true, true, false, 2.0),
+            (true, true, true, 2.0),
+            (true, false, true, 0.0),
+        ] {
+            let mut cfg = StepConfig::reference(3, 0.0, 0.0);
+            cfg.log_flow = log;
+            cfg.residual = residual;
+            cfg.observed_parent = observed;
+            cfg.step_beta = beta;
+            cfg.terminal = TerminalReward::Exp { beta: 2.0 };
+            cfg.train_retrieval = false;
+            let (loss, grad) = loss_and_grad(&cfg, &flow, &retr, &batch);
+            assert!(loss > 0.0);
+            // Directional derivatives (along the gradient and three random unit directions):
+            // a whole-vector step moves the loss far above its f32 rounding, which
+            // per-coordinate differences of small entries do not.
+            let n = grad.param_count();
+            let gv: Vec<f64> = (0..n).map(|i| grad.get(i).unwrap() as f64).collect();
+            let gnorm = gv.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!(gnorm > 0.0);
+            let mut dirs = vec![gv.iter().map(|x| x / gnorm).collect::<Vec<_>>()];
+            for _ in 0..3 {
+                let d: Vec<f64> = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+                let dn = d.iter().map(|x| x * x).sum::<f64>().sqrt();
+                dirs.push(d.iter().map(|x| x / dn).collect());
+            }
+            for (k, d) in dirs.iter().enumerate() {
+                let h = 1e-2;
+                let shifted = |sign: f64| {
+                    let mut f = flow.clone();
+                    for (i, di) in d.iter().enumerate() {
+                        f.set(i, (flow.get(i).unwrap() as f64 + sign * h * di) as f32);
+                    }
+                    loss_and_grad(&cfg, &f, &retr, &batch).0
+                };
+                let fd = (shifted(1.0) - shifted(-1.0)) / (2.0 * h);
+                let g: f64 = gv.iter().zip(d).map(|(a, b)| a * b).sum();
+                assert!(
+                    (fd - g).abs() <= 1e-2 * gnorm,
+                    "log {log} residual {residual} observed {observed} β {beta}, direction {k}: \
+                     analytic {g}, finite difference {fd} (|∇| {gnorm})"
+                );
+            }
+        }
     }
 }

@@ -9,7 +9,7 @@
 //! uninterrupted one.
 
 use super::select::BatchedSampler;
-use super::step::{BatchStats, BatchedTuner, StepConfig, TerminalReward};
+use super::step::{BatchStats, BatchedTuner, StepConfig, TerminalReward, observe};
 use crate::eval::{Policy, evaluate};
 use crate::run::{EvalRow, RunDir};
 use anyhow::{Context, Result, anyhow, bail};
@@ -168,6 +168,9 @@ impl CfnConfig {
             bail!("learning rates must be non-negative");
         }
         FaultSpec::parse(&self.env).map_err(|e| anyhow!("invalid env {:?}: {e}", self.env))?;
+        if (self.step.residual || self.step.observed_parent) && !self.step.log_flow {
+            bail!("--residual and --observed-parent need --log-flow");
+        }
         Ok(())
     }
 
@@ -338,6 +341,10 @@ pub struct FlowPolicy<'a, const H: usize> {
     rng: SplitMix64,
     /// Selections that failed (non-finite flows); the action was zero.
     pub failures: u64,
+    /// The loss's form, for `observe` (None: the reference's).
+    step: Option<super::step::StepConfig>,
+    /// Step within the episode (episodes have a fixed length).
+    t: usize,
 }
 
 impl<'a, const H: usize> FlowPolicy<'a, H> {
@@ -350,13 +357,33 @@ impl<'a, const H: usize> FlowPolicy<'a, H> {
             m,
             rng: SplitMix64::new(seed),
             failures: 0,
+            step: None,
+            t: 0,
         }
+    }
+}
+
+impl<const H: usize> FlowPolicy<'_, H> {
+    /// Reads the network as the loss of `step` trained it (log-flow and residual forms).
+    pub fn flow_form(mut self, step: &super::step::StepConfig) -> Self {
+        self.sampler.log_flow = step.log_flow;
+        self.step = Some(*step);
+        self.sampler.log_scale = step.log_scale();
+        if step.residual {
+            self.sampler.residual_beta = step.step_beta;
+        }
+        self
     }
 }
 
 impl<const H: usize> Policy for FlowPolicy<'_, H> {
     fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
         let boxa = ActionBox::uniform(-1.0, 1.0);
+        let obs = &match &self.step {
+            Some(st) => observe(st, *obs, self.t, LEN),
+            None => *obs,
+        };
+        self.t = (self.t + 1) % LEN;
         let mode = match self.readout {
             Readout::Sample => SampleMode::Proportional,
             _ => SampleMode::Argmax,
@@ -484,8 +511,8 @@ pub struct RunSummary {
     pub updates: u64,
     /// Wall seconds.
     pub wall_s: f64,
-    /// Path of the exported model.
-    pub model: PathBuf,
+    /// Path of the exported model (None: a host-only form, see `StepConfig::host_only_form`).
+    pub model: Option<PathBuf>,
 }
 
 /// Trains (Stage 1, or Stage 3 when `cfg.from` is set) and returns the summary.
@@ -529,6 +556,17 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     if !resumed {
         let transfer_from = cfg.from.as_ref().filter(|_| cfg.transfer != Transfer::None);
         if let Some(from) = transfer_from {
+            let src = run_config(Path::new(from))?.step;
+            let (a, b) = (src.host_only_form(), cfg.step.host_only_form());
+            if a != b {
+                let show = |f: Option<String>| f.unwrap_or_else(|| "the reference form".into());
+                bail!(
+                    "{from} was trained with {}, this run would read it as {}: pass the same \
+                     flow-form flags to adapt",
+                    show(a),
+                    show(b)
+                );
+            }
             let st = load_from::<H>(Path::new(from))?;
             agent.flow = st.flow;
             agent.retrieval = st.retrieval;
@@ -552,6 +590,11 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     let eval_cfg = cfg.env_config(RewardKind::Dense)?;
     let boxa = ActionBox::<f32, 2>::uniform(-1.0, 1.0);
     let mut sampler = BatchedSampler::default();
+    sampler.log_flow = cfg.step.log_flow;
+    sampler.log_scale = cfg.step.log_scale();
+    if cfg.step.residual {
+        sampler.residual_beta = cfg.step.step_beta;
+    }
 
     let bar = if opts.quiet {
         ProgressBar::hidden()
@@ -569,7 +612,8 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
 
     let eval_now =
         |run: &mut RunDir, agent: &Agent<H>, steps: u64, bar: &ProgressBar| -> Result<()> {
-            let mut pol = FlowPolicy::new(&agent.flow, cfg.eval_candidates, cfg.eval_seed ^ 0x5eed);
+            let mut pol = FlowPolicy::new(&agent.flow, cfg.eval_candidates, cfg.eval_seed ^ 0x5eed)
+                .flow_form(&cfg.step);
             let ev = evaluate(&mut pol, &eval_cfg, cfg.eval_episodes, cfg.eval_seed)?;
             let row = EvalRow {
                 env_steps: steps,
@@ -594,11 +638,11 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         let mut act_rng = ep_base.fork(0);
         let mut obs64 = env.reset_with_seed(ep_base.fork(1).next_u64());
         let mut ep = Ep::zeroed();
-        ep.first_obs = obs64.map(|x| x as f32);
+        ep.first_obs = observe(&cfg.step, obs64.map(|x| x as f32), 0, LEN);
         let train_now = c.episode >= cfg.warmup_episodes as u64 && !store.is_empty();
         let mut complete = false;
         for t in 0..LEN {
-            let obs: [f32; 10] = obs64.map(|x| x as f32);
+            let obs = observe(&cfg.step, obs64.map(|x| x as f32), t, LEN);
             let sel = sampler.select(
                 &agent.flow,
                 &obs,
@@ -612,7 +656,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
                 .map_err(|e| anyhow!("env: {e}"))?;
             ep.actions[t] = sel.action;
             ep.rewards[t] = out.reward_dist as f32;
-            ep.next_obs[t] = out.obs.map(|x| x as f32);
+            ep.next_obs[t] = observe(&cfg.step, out.obs.map(|x| x as f32), t + 1, LEN);
             obs64 = out.obs;
             c.env_steps += 1;
             c.since_onset += 1;
@@ -661,7 +705,11 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         }
     }
     bar.finish_and_clear();
-    let model = run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?;
+    // A host-only form has no model blob: the v1 format cannot tell the device how to read it.
+    let model = match cfg.step.host_only_form() {
+        None => Some(run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?),
+        Some(_) => None,
+    };
     run.finish(c.env_steps)?;
     if let Some(l) = c.last {
         crate::atomic::write_json(
@@ -683,10 +731,22 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     })
 }
 
+/// The config of a CFlowNet run folder.
+fn run_config(run_dir: &Path) -> Result<CfnConfig> {
+    serde_json::from_value(crate::run::read_config(run_dir)?)
+        .with_context(|| format!("{} is not a CFlowNet run", run_dir.display()))
+}
+
 /// Writes the model blob of a run's latest checkpoint to `out`.
 pub fn export(run_dir: &Path, out: &Path) -> Result<usize> {
-    let cfg: CfnConfig = serde_json::from_value(crate::run::read_config(run_dir)?)
-        .with_context(|| format!("{} is not a CFlowNet run", run_dir.display()))?;
+    let cfg = run_config(run_dir)?;
+    if let Some(form) = cfg.step.host_only_form() {
+        bail!(
+            "{} was trained with {form}, a host-only extension: the model format (v1) \
+             cannot describe it, so it has no device blob",
+            run_dir.display()
+        );
+    }
     let bytes = match cfg.hidden {
         16 => export_h::<16>(run_dir, &cfg)?,
         32 => export_h::<32>(run_dir, &cfg)?,
