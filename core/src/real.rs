@@ -76,7 +76,14 @@ impl Real for f64 {
     }
     #[inline]
     fn sqrt(self) -> Self {
-        libm::sqrt(self)
+        #[cfg(feature = "std")]
+        {
+            std::primitive::f64::sqrt(self)
+        }
+        #[cfg(not(feature = "std"))]
+        {
+            libm::sqrt(self)
+        }
     }
     #[inline]
     fn hypot(self, other: Self) -> Self {
@@ -113,7 +120,14 @@ impl Real for f32 {
     }
     #[inline]
     fn sqrt(self) -> Self {
-        libm::sqrtf(self)
+        #[cfg(feature = "std")]
+        {
+            std::primitive::f32::sqrt(self)
+        }
+        #[cfg(not(feature = "std"))]
+        {
+            libm::sqrtf(self)
+        }
     }
     #[inline]
     fn hypot(self, other: Self) -> Self {
@@ -154,5 +168,24 @@ mod tests {
     fn libm_matches_std_reference() {
         check::<f64>(1e-15);
         check::<f32>(2e-6);
+    }
+
+    /// The `std` feature's square roots are libm's bit for bit (both correctly rounded), so
+    /// a host build computes exactly what the device does.
+    #[test]
+    fn std_and_libm_square_roots_are_bit_identical() {
+        let mut x = 1e-30f32;
+        while x < 1e30 {
+            for y in [x, x * 1.000_001, f32::from_bits(x.to_bits() + 1)] {
+                assert_eq!(Real::sqrt(y).to_bits(), libm::sqrtf(y).to_bits(), "{y}");
+                let z = y as f64 * 1.000_000_000_1;
+                assert_eq!(Real::sqrt(z).to_bits(), libm::sqrt(z).to_bits(), "{z}");
+            }
+            x *= 1.37;
+        }
+        for y in [0.0f32, -0.0, f32::MIN_POSITIVE, 1e-45, f32::MAX, f32::INFINITY] {
+            assert_eq!(Real::sqrt(y).to_bits(), libm::sqrtf(y).to_bits(), "{y}");
+        }
+        assert!(Real::sqrt(-1.0f32).is_nan() && libm::sqrtf(-1.0).is_nan());
     }
 }
