@@ -183,7 +183,14 @@ mod tests {
             }
             x *= 1.37;
         }
-        for y in [0.0f32, -0.0, f32::MIN_POSITIVE, 1e-45, f32::MAX, f32::INFINITY] {
+        for y in [
+            0.0f32,
+            -0.0,
+            f32::MIN_POSITIVE,
+            1e-45,
+            f32::MAX,
+            f32::INFINITY,
+        ] {
             assert_eq!(Real::sqrt(y).to_bits(), libm::sqrtf(y).to_bits(), "{y}");
         }
         assert!(Real::sqrt(-1.0f32).is_nan() && libm::sqrtf(-1.0).is_nan());

@@ -1,6 +1,6 @@
 //! Batched dense-layer kernels for the host: the same row-major weights as the core's layers
-//! (`w[o][i]`, `OUT × IN`), many samples at once through `matrixmultiply`'s SGEMM
-//! (vectorised, multi-threaded). The core's per-sample code stays the reference; tests check
+//! (`w[o][i]`, `OUT × IN`), many samples at once through the `gemm` crate's SGEMM
+//! (AVX-512 kernels where the CPU has them, multi-threaded). The core's per-sample code stays the reference; tests check
 //! these against it.
 //!
 //! The only `unsafe` in the project is the SGEMM call below: raw pointers with strides, whose
@@ -42,22 +42,44 @@ fn sgemm(
     // SAFETY: the extents above keep every access inside the slices; C is uniquely borrowed
     // and its strides do not alias.
     unsafe {
-        matrixmultiply::sgemm(
+        gemm::gemm(
             m,
-            k,
             n,
-            1.0,
-            a.as_ptr(),
-            rsa as isize,
-            csa as isize,
-            b.as_ptr(),
-            rsb as isize,
-            csb as isize,
-            beta,
+            k,
             c.as_mut_ptr(),
-            rsc as isize,
             csc as isize,
+            rsc as isize,
+            beta != 0.0,
+            a.as_ptr(),
+            csa as isize,
+            rsa as isize,
+            b.as_ptr(),
+            csb as isize,
+            rsb as isize,
+            beta,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism(),
         );
+    }
+}
+
+/// Threads per GEMM: `MATMUL_NUM_THREADS` (read once), else every core. The product is
+/// split over rows and columns of C, never over `k`, so results do not depend on it.
+fn parallelism() -> gemm::Parallelism {
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    let n = *THREADS.get_or_init(|| {
+        std::env::var("MATMUL_NUM_THREADS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    });
+    if n > 1 {
+        gemm::Parallelism::Rayon(n)
+    } else {
+        gemm::Parallelism::None
     }
 }
 
