@@ -140,18 +140,10 @@ pub fn config(
     set!(step.step_beta = a.step_beta);
     set!(step.flow_scale = a.flow_scale);
     set!(checkpoint_episodes = a.checkpoint_episodes);
-    if a.log_flow {
-        c.step.log_flow = true;
-    }
-    if a.residual {
-        c.step.residual = true;
-    }
-    if a.observed_parent {
-        c.step.observed_parent = true;
-    }
-    if a.time_feature {
-        c.step.time_feature = true;
-    }
+    c.step.log_flow |= a.log_flow;
+    c.step.residual |= a.residual;
+    c.step.observed_parent |= a.observed_parent;
+    c.step.time_feature |= a.time_feature;
     if a.clip_norm.is_some() {
         c.step.flow_adam.clip_norm = a.clip_norm;
     }

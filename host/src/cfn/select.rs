@@ -22,19 +22,31 @@ pub struct BatchedSampler {
     z: Vec<f32>,
     mean: Vec<f64>,
     total: f64,
-    z0: f32,
-    best_z: f32,
-    /// The network's output is `ln F` (the `--log-flow` extension): candidates are weighted
-    /// by `e^z` (in the log domain) instead of `softplus(z)`, and the argmax compares `z`.
-    pub log_flow: bool,
-    /// With `log_flow`: the residual form's `β_s`; each candidate's log-flow is
-    /// `z − β_s·‖a‖²` (the state's distance term is common to all candidates).
-    pub residual_beta: f32,
-    /// With `log_flow`: `ln F = log_scale·z` (see `StepConfig::log_scale`); 0 reads as 1.
-    pub log_scale: f32,
+    log_form: Option<LogForm>,
+}
+
+/// How a network trained in the log-flow form (`--log-flow`) is read: each candidate's
+/// log-flow is `scale·z − residual_beta·‖a‖²` (the residual form adds the edge's dense
+/// reward; its distance term is common to all candidates, so it is left out).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct LogForm {
+    scale: f32,
+    residual_beta: f32,
 }
 
 impl BatchedSampler {
+    /// A sampler reading the network as `step` trains it: softplus flows (the reference), or
+    /// log-flows weighted in the log domain, whose argmax compares log-flows.
+    pub fn for_form(step: &super::step::StepConfig) -> Self {
+        Self {
+            log_form: step.log_flow.then(|| LogForm {
+                scale: step.log_scale(),
+                residual_beta: if step.residual { step.step_beta } else { 0.0 },
+            }),
+            ..Self::default()
+        }
+    }
+
     /// Chooses an action at `state` from `m` uniform candidates, drawing exactly what
     /// [`faultflow_core::sampler::select_action`] draws from `rng`.
     pub fn select<const S: usize, const A: usize, const H: usize>(
@@ -67,6 +79,9 @@ impl BatchedSampler {
         self.mean.clear();
         self.mean.resize(A, 0.0);
         self.total = 0.0;
+        // The kept candidate's (log-)flow before softplus, and the first log-flow (the mean's
+        // reference point in the log-flow form).
+        let (mut best_z, mut z0) = (f32::MIN, 0.0f32);
         let mut done = 0u32;
         while done < m {
             let n = (m - done).min(CHUNK as u32) as usize;
@@ -107,43 +122,28 @@ impl BatchedSampler {
             );
             for (j, &z) in self.z[..n].iter().enumerate() {
                 let i = done + j as u32;
-                let z = if self.log_flow {
-                    let sc = if self.log_scale > 0.0 {
-                        self.log_scale
-                    } else {
-                        1.0
-                    };
-                    let a = &self.xa[j * A..(j + 1) * A];
-                    sc * z - self.residual_beta * a.iter().map(|x| x * x).sum::<f32>()
-                } else {
-                    z
-                };
-                let (f, keep) = if self.log_flow {
+                let cand = &self.xa[j * A..(j + 1) * A];
+                let (z, f, keep) = if let Some(form) = self.log_form {
+                    let z = form.scale * z
+                        - form.residual_beta * cand.iter().map(|x| x * x).sum::<f32>();
                     if !z.is_finite() {
                         bail!("flow network produced a non-finite log-flow");
                     }
                     // best.total_flow holds ln Σ e^z; the mean uses e^{z − z_0}.
+                    let u = match mode {
+                        SampleMode::Proportional if i > 0 => unit::<f32, _>(&mut choice),
+                        _ => 0.0,
+                    };
+                    let (lt, sampled) = log_reservoir(i == 0, best.total_flow, z, u);
+                    best.total_flow = lt;
                     let keep = match mode {
-                        SampleMode::Proportional => {
-                            let u = if i == 0 {
-                                0.0
-                            } else {
-                                unit::<f32, _>(&mut choice)
-                            };
-                            let (lt, keep) = log_reservoir(i == 0, best.total_flow, z, u);
-                            best.total_flow = lt;
-                            keep
-                        }
-                        SampleMode::Argmax => {
-                            let (lt, _) = log_reservoir(i == 0, best.total_flow, z, 0.0);
-                            best.total_flow = lt;
-                            i == 0 || z > best.flow
-                        }
+                        SampleMode::Proportional => sampled,
+                        SampleMode::Argmax => i == 0 || z > best_z,
                     };
                     if i == 0 {
-                        self.z0 = z;
+                        z0 = z;
                     }
-                    ((z - self.z0).exp(), keep)
+                    (z, (z - z0).exp(), keep)
                 } else {
                     let f = z.softplus();
                     if !f.is_finite() {
@@ -156,18 +156,18 @@ impl BatchedSampler {
                         }
                         // Softplus is monotone, so this is the core's `f > best.flow`, minus
                         // the ties of flows that underflow to 0.
-                        SampleMode::Argmax => i == 0 || z > self.best_z,
+                        SampleMode::Argmax => i == 0 || z > best_z,
                     };
-                    (f, keep)
+                    (z, f, keep)
                 };
                 self.total += f as f64;
-                for (acc, a) in self.mean.iter_mut().zip(&self.xa[j * A..(j + 1) * A]) {
+                for (acc, a) in self.mean.iter_mut().zip(cand) {
                     *acc += f as f64 * *a as f64;
                 }
                 if keep {
-                    self.best_z = z;
-                    best.action.copy_from_slice(&self.xa[j * A..(j + 1) * A]);
-                    best.flow = if self.log_flow { z } else { f };
+                    best_z = z;
+                    best.action.copy_from_slice(cand);
+                    best.flow = if self.log_form.is_some() { z } else { f };
                     best.index = i;
                 }
             }
@@ -288,12 +288,12 @@ mod tests {
         let mut net = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
         net.init(&mut SplitMix64::new(3));
         let boxa = ActionBox::uniform(-1.0, 1.0);
-        let mut bs = BatchedSampler {
-            log_flow: true,
-            log_scale: 10.0,
-            residual_beta: 10.0,
-            ..BatchedSampler::default()
-        };
+        let mut step = crate::cfn::step::StepConfig::reference(15, 1e-3, 1e-3);
+        step.log_flow = true;
+        step.residual = true;
+        step.step_beta = 10.0;
+        let mut bs = BatchedSampler::for_form(&step);
+        assert_eq!(step.log_scale(), 10.0);
         for trial in 0..20u64 {
             let s: [f32; 10] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.3).cos());
             let m = 50;

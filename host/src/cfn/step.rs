@@ -479,11 +479,15 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
         let z = sized(&mut w.z, rows);
         dense_forward_1(h2, &flow.l3.w[0], flow.l3.b[0], z);
 
-        // Per-state sums, loss and ∂L/∂z.
-        let wt = sized(&mut w.wt, n_in);
-        for (j, wj) in wt.iter_mut().enumerate() {
-            // The edge's log-weight `−β_s·r` (log-flow) or weight `e^{−β_s·r}`.
-            let lw = if cfg.step_beta != 0.0 {
+        // Per-state sums, loss and ∂L/∂z. `wt[j]` is what edge `j`'s dense reward adds,
+        // computed once per edge: in the softplus form the factor `e^{−β_s·r}` of an in-edge;
+        // in the log-flow form the term added to `scale·z` — `−β_s·r` on an in-edge, or with
+        // `residual` `+β_s·r(s', a')` on an out-edge (an in-edge's residual is its weighted
+        // log-flow already).
+        let wt = sized(&mut w.wt, rows);
+        let log_residual = cfg.log_flow && cfg.residual;
+        for (j, wj) in wt[..n_in].iter_mut().enumerate() {
+            let lw = if cfg.step_beta != 0.0 && !log_residual {
                 let p = &xs[j * S..(j + 1) * S];
                 let a = &xa[j * A..(j + 1) * A];
                 -cfg.step_beta * transition_reward(p, a)
@@ -491,6 +495,16 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
                 0.0
             };
             *wj = if cfg.log_flow { lw } else { lw.exp() };
+        }
+        wt[n_in..].fill(0.0);
+        if log_residual {
+            let non_terminal = (0..n_states).filter(|i| i % LEN != LEN - 1);
+            for (q, i) in non_terminal.enumerate() {
+                let sn = &st[i * S..(i + 1) * S];
+                for j in n_in + q * kk..n_in + (q + 1) * kk {
+                    wt[j] = cfg.step_beta * transition_reward(sn, &xa[j * A..(j + 1) * A]);
+                }
+            }
         }
         let dz = sized(&mut w.dz, rows);
         let mut q = 0;
@@ -500,34 +514,18 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
             let outs = n_in + q * kk..n_in + (q + 1) * kk;
             let ep = eps[i / LEN];
             let diff = if cfg.log_flow {
-                // ln Σ e^{z_j + lw_j}: the softmax weights are the gradient.
-                // Residual form: ln F = z + β_s·r, so an in-edge's weighted flow is z itself
-                // and an out-edge's flow is z + β_s·r(s', a').
+                // ln Σ e^{scale·z_j + wt_j}: the softmax weights are the gradient.
                 let sc = cfg.log_scale();
-                let u = |j: usize| {
-                    if cfg.residual {
-                        sc * z[j]
-                    } else {
-                        sc * z[j] + wt[j]
-                    }
+                let u = |j: usize| sc * z[j] + wt[j];
+                let lse = |r: core::ops::Range<usize>| {
+                    let m = r.clone().map(u).fold(f32::MIN, f32::max);
+                    m + r.map(|j| (u(j) - m).exp()).sum::<f32>().ln()
                 };
-                let sn = &st[i * S..(i + 1) * S];
-                let v = |j: usize| {
-                    if cfg.residual {
-                        sc * z[j] + cfg.step_beta * transition_reward(sn, &xa[j * A..(j + 1) * A])
-                    } else {
-                        sc * z[j]
-                    }
-                };
-                let m_in = ins.clone().map(u).fold(f32::MIN, f32::max);
-                let sum_in: f32 = ins.clone().map(|j| (u(j) - m_in).exp()).sum();
-                let inflow = m_in + sum_in.ln();
+                let inflow = lse(ins.clone());
                 let other = if terminal {
                     cfg.log_terminal_target(ep.terminal_reward())
                 } else {
-                    let m_out = outs.clone().map(v).fold(f32::MIN, f32::max);
-                    let s: f32 = outs.clone().map(|j| (v(j) - m_out).exp()).sum();
-                    m_out + s.ln()
+                    lse(outs.clone())
                 };
                 let diff = inflow - other;
                 let g = 2.0 * diff * inv_b;
@@ -536,7 +534,7 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
                 }
                 if !terminal {
                     for j in outs {
-                        dz[j] = -sc * g * (v(j) - other).exp();
+                        dz[j] = -sc * g * (u(j) - other).exp();
                     }
                 }
                 diff

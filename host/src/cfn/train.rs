@@ -366,12 +366,8 @@ impl<'a, const H: usize> FlowPolicy<'a, H> {
 impl<const H: usize> FlowPolicy<'_, H> {
     /// Reads the network as the loss of `step` trained it (log-flow and residual forms).
     pub fn flow_form(mut self, step: &super::step::StepConfig) -> Self {
-        self.sampler.log_flow = step.log_flow;
+        self.sampler = BatchedSampler::for_form(step);
         self.step = Some(*step);
-        self.sampler.log_scale = step.log_scale();
-        if step.residual {
-            self.sampler.residual_beta = step.step_beta;
-        }
         self
     }
 }
@@ -589,12 +585,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     env.set_steps_since_onset(c.since_onset);
     let eval_cfg = cfg.env_config(RewardKind::Dense)?;
     let boxa = ActionBox::<f32, 2>::uniform(-1.0, 1.0);
-    let mut sampler = BatchedSampler::default();
-    sampler.log_flow = cfg.step.log_flow;
-    sampler.log_scale = cfg.step.log_scale();
-    if cfg.step.residual {
-        sampler.residual_beta = cfg.step.step_beta;
-    }
+    let mut sampler = BatchedSampler::for_form(&cfg.step);
 
     let bar = if opts.quiet {
         ProgressBar::hidden()
