@@ -59,6 +59,7 @@ fn adaptation_state_fits_96_kib() {
 fn model_blob_fits_64_kib() {
     let mut b = Box::new(DeviceBundle {
         sampler: SamplerParams::DEFAULT,
+        form: faultflow_core::FlowForm::REFERENCE,
         flow: FlowNet::zeroed(),
         retrieval: RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,

@@ -8,8 +8,10 @@
 //! ```
 //!
 //! The header starts with the 4 raw magic bytes and records the format version, the network
-//! dimensions and the body length, so a loader can reject a blob for the wrong firmware
-//! *before* decoding any weights. The CRC covers header and body. postcard writes `f32` as 4
+//! dimensions, the body length, the sampler's hyperparameters and (from version 2) the
+//! [`FlowForm`] the networks were trained in, so a loader can reject a blob for the wrong
+//! firmware *before* decoding any weights. Version 1 blobs (no form) still load, as the
+//! reference form. The CRC covers header and body. postcard writes `f32` as 4
 //! little-endian bytes and fixed arrays without length prefixes, so the body is exactly
 //! `4 × (flow params + retrieval params + 2·S)` bytes.
 //!
@@ -17,6 +19,7 @@
 //! [`BundleError`], checked in this order: truncated/bad magic, header decoding, version,
 //! length (truncated/trailing bytes), CRC, dimensions, body decoding, finiteness.
 
+use crate::form::FlowForm;
 use crate::nn::{FlowNet, Params, RetrievalNet};
 use crate::sampler::{ActionBox, SampleMode};
 use core::fmt;
@@ -25,10 +28,12 @@ use serde_with::serde_as;
 
 /// First four bytes of every bundle.
 pub const MAGIC: [u8; 4] = *b"FFPB";
-/// The format version this build writes and reads.
-pub const FORMAT_VERSION: u16 = 1;
+/// The format version this build writes (it reads this one and version 1).
+pub const FORMAT_VERSION: u16 = 2;
+/// The oldest version this build reads (no flow form: the reference form).
+pub const FORMAT_VERSION_MIN: u16 = 1;
 /// Upper bound of an encoded header (postcard varints of its fields).
-pub const HEADER_MAX: usize = 64;
+pub const HEADER_MAX: usize = 96;
 
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
 
@@ -97,6 +102,18 @@ pub struct BundleHeader {
     pub body_len: u32,
     /// Sampler hyperparameters.
     pub sampler: SamplerParams,
+    /// How the networks are read and were trained (version 1: the reference).
+    pub form: FlowForm,
+}
+
+/// The header of version 1 (no form).
+#[derive(Deserialize)]
+struct HeaderV1 {
+    magic: [u8; 4],
+    version: u16,
+    dims: Dims,
+    body_len: u32,
+    sampler: SamplerParams,
 }
 
 /// Network dimensions recorded in a blob.
@@ -192,7 +209,7 @@ impl fmt::Display for BundleError {
             Self::UnsupportedVersion { found } => {
                 write!(
                     f,
-                    "bundle format version {found} is not supported (this build reads {FORMAT_VERSION})"
+                    "bundle format version {found} is not supported (this build reads {FORMAT_VERSION_MIN} to {FORMAT_VERSION})"
                 )
             }
             Self::DimensionMismatch { expected, found } => write!(
@@ -227,6 +244,8 @@ impl core::error::Error for BundleError {}
 pub struct PolicyBundle<const S: usize, const A: usize, const H: usize> {
     /// Sampler hyperparameters.
     pub sampler: SamplerParams,
+    /// The flow form of the networks.
+    pub form: FlowForm,
     /// Edge-flow network.
     pub flow: FlowNet<f32, S, A, H>,
     /// Retrieval network.
@@ -285,6 +304,7 @@ impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
             dims: Self::DIMS,
             body_len: u32::try_from(body_len).map_err(|_| BundleError::BufferTooSmall)?,
             sampler: self.sampler,
+            form: self.form,
         };
         let mut head_buf = [0u8; HEADER_MAX];
         let head_len = postcard::to_slice(&header, &mut head_buf)
@@ -307,16 +327,30 @@ impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
         if magic != MAGIC {
             return Err(BundleError::BadMagic);
         }
-        let (header, rest) =
-            postcard::take_from_bytes::<BundleHeader>(bytes).map_err(|e| match e {
-                postcard::Error::DeserializeUnexpectedEnd => BundleError::Truncated,
-                _ => BundleError::Malformed,
-            })?;
-        if header.version != FORMAT_VERSION {
-            return Err(BundleError::UnsupportedVersion {
-                found: header.version,
-            });
-        }
+        let malformed = |e| match e {
+            postcard::Error::DeserializeUnexpectedEnd => BundleError::Truncated,
+            _ => BundleError::Malformed,
+        };
+        let ((_, version), _) =
+            postcard::take_from_bytes::<([u8; 4], u16)>(bytes).map_err(malformed)?;
+        let (header, rest) = match version {
+            FORMAT_VERSION => {
+                postcard::take_from_bytes::<BundleHeader>(bytes).map_err(malformed)?
+            }
+            1 => {
+                let (h, rest) = postcard::take_from_bytes::<HeaderV1>(bytes).map_err(malformed)?;
+                let header = BundleHeader {
+                    magic: h.magic,
+                    version: h.version,
+                    dims: h.dims,
+                    body_len: h.body_len,
+                    sampler: h.sampler,
+                    form: FlowForm::REFERENCE,
+                };
+                (header, rest)
+            }
+            found => return Err(BundleError::UnsupportedVersion { found }),
+        };
         Ok((header, bytes.len() - rest.len()))
     }
 
@@ -348,7 +382,8 @@ impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
                 found: header.dims,
             });
         }
-        if body_len != Self::BODY_LEN || !header.sampler.is_valid() {
+        if body_len != Self::BODY_LEN || !header.sampler.is_valid() || header.form.check().is_err()
+        {
             return Err(BundleError::Malformed);
         }
         let (body, rest) = postcard::take_from_bytes::<Body<S, A, H>>(&bytes[head_len..content])
@@ -367,6 +402,7 @@ impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
         }
         Ok(Self {
             sampler: header.sampler,
+            form: header.form,
             flow: body.flow,
             retrieval: body.retrieval,
             obs_norm: body.obs_norm,

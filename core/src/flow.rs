@@ -16,6 +16,13 @@
 //! L_flow = (1/B) Σ_episodes [ Σ_{t<LEN} (inflow − outflow)² + (inflow(s_LEN) − target)² ]
 //! ```
 //!
+//! That is the reference form. [`FineTuneConfig::form`] selects the documented extensions
+//! of [`crate::form`]: step rewards weight each in-edge by `e^{−β_s·r}`; the terminal reward
+//! may be `exp(β·r_last)` and scaled by `Z`; in the log form the network's output is
+//! `ln F = scale·z` (plus `β_s·r(s, a)` in the residual form), both sides are
+//! `ln Σ e^{ln F}`, the terminal target is `ln(λ·Z) + ln R`, and with `observed_parent` the
+//! inflow is the true parent edge alone (no retrieval passes).
+//!
 //! The parent transition `(s_{t−1}, a_{t−1})` is the true one the episode took into `s_t`;
 //! the true next action `a_t` is the one it took out of `s_t`. Like the reference, the
 //! parents `G(s_t, u_k)` are constants for this loss (no gradient reaches `G` through it);
@@ -37,6 +44,7 @@
 //! randomness of each state is forked from the step's seed by the state's position, so the
 //! result does not depend on how the step was sliced.
 
+use crate::form::{FlowForm, dense_reward};
 use crate::math::Float;
 use crate::nn::{
     Adam, AdamConfig, AdamError, FlowNet, FlowTrace, Params, RetrievalNet, RetrievalTrace,
@@ -62,12 +70,16 @@ pub struct FineTuneConfig<T, const A: usize> {
     pub train_flow: bool,
     /// Update the retrieval network.
     pub train_retrieval: bool,
+    /// The loss's flow form (the reference, or a log-flow extension; see [`crate::form`]).
+    pub form: FlowForm,
 }
 
 impl<T: Float, const A: usize> FineTuneConfig<T, A> {
-    /// Adam defaults for both networks, actions in `[−1, 1]`, reward shift 1, both trained.
+    /// Adam defaults for both networks, actions in `[−1, 1]`, reward shift 1, both trained,
+    /// the reference form.
     pub fn new() -> Self {
         Self {
+            form: FlowForm::REFERENCE,
             flow_adam: AdamConfig::DEFAULT,
             retrieval_adam: AdamConfig::DEFAULT,
             actions: ActionBox::uniform(-T::ONE, T::ONE),
@@ -232,9 +244,9 @@ impl<
     /// part, `K + 1` full flow passes for the inflow, `K + 1` passes from a shared state part
     /// for the outflow, two logs and the loss, then for every term a recomputed forward pass
     /// and a backward pass.
-    pub const FLOW_STATE_FLOP: u64 = Self::inflow_flop() + Self::outflow_flop() + 6;
+    pub const FLOW_STATE_FLOP: u64 = Self::inflow_flop(K as u64) + Self::outflow_flop() + 6;
     /// FLOPs of matching the terminal state (no outflow).
-    pub const FLOW_TERMINAL_FLOP: u64 = Self::inflow_flop() + 6;
+    pub const FLOW_TERMINAL_FLOP: u64 = Self::inflow_flop(K as u64) + 6;
     /// FLOPs of one retrieval sample (forward, MSE, backward).
     pub const RETRIEVAL_SAMPLE_FLOP: u64 =
         Retr::<T, S, A, H>::FORWARD_FLOP + 3 * S as u64 + Retr::<T, S, A, H>::BACKWARD_FLOP;
@@ -242,8 +254,9 @@ impl<
     /// are trained.
     pub const UNITS: u32 = (2 * B * LEN + 2) as u32;
 
-    const fn inflow_flop() -> u64 {
-        let k = K as u64;
+    /// FLOPs of the inflow side with `k` retrieved parents (`K`, or 0 with the observed
+    /// parent alone).
+    const fn inflow_flop(k: u64) -> u64 {
         let terms = k + 1;
         Retr::<T, S, A, H>::STATE_FLOP
             + k * Retr::<T, S, A, H>::CANDIDATE_FLOP
@@ -267,12 +280,24 @@ impl<
             + Flow::<T, S, A, H>::BACKWARD_STATE_FLOP
     }
 
-    /// FLOPs of one complete step training the networks `cfg` selects.
+    /// FLOPs of one complete step of the reference form training the networks selected.
     pub const fn step_flop(train_flow: bool, train_retrieval: bool) -> u64 {
+        Self::step_flop_in(false, train_flow, train_retrieval)
+    }
+
+    /// [`step_flop`](Self::step_flop) of a form with the observed parent alone
+    /// ([`FlowForm::observed_parent`]: no retrieval passes, one inflow term) or not.
+    pub const fn step_flop_in(
+        observed_parent: bool,
+        train_flow: bool,
+        train_retrieval: bool,
+    ) -> u64 {
         let (b, len) = (B as u64, LEN as u64);
+        let kr = if observed_parent { 0 } else { K as u64 };
         let mut f = 0;
         if train_flow && LEN > 0 {
-            f += b * ((len - 1) * Self::FLOW_STATE_FLOP + Self::FLOW_TERMINAL_FLOP);
+            let terminal = Self::inflow_flop(kr) + 6;
+            f += b * ((len - 1) * (terminal + Self::outflow_flop()) + terminal);
             f += Adam::<T, Flow<T, S, A, H>>::step_flop(Flow::<T, S, A, H>::PARAMS);
         }
         if train_retrieval {
@@ -350,7 +375,7 @@ impl<
         if B == 0 || LEN == 0 {
             return Err(FineTuneError::EmptyBatch);
         }
-        if !cfg.actions.is_valid() || !cfg.reward_shift.is_finite() {
+        if !cfg.actions.is_valid() || !cfg.reward_shift.is_finite() || cfg.form.check().is_err() {
             return Err(FineTuneError::InvalidConfig);
         }
         replay.sample_batch(rng, &mut self.batch)?;
@@ -522,7 +547,7 @@ impl<
         })
     }
 
-    /// Loss and gradient of state `s_t`, `t ∈ 1..=LEN`, of one episode.
+    /// Loss and gradient of state `s_t`, `t ∈ 1..=LEN`, of one episode, in `cfg.form`.
     fn match_state(
         &mut self,
         cfg: &FineTuneConfig<T, A>,
@@ -538,40 +563,66 @@ impl<
             return Err(FineTuneError::EmptyBatch);
         };
         let terminal = t == LEN;
+        let form = &cfg.form;
+        let log = form.log_flow;
+        let retrieved = !form.observed_parent;
+        let beta = T::from_f32(form.step_beta);
+        let scale = T::from_f32(form.log_scale());
         let tr = &mut self.flow_trace;
 
-        // Inflow: parents of s_t through G, plus the true parent transition.
+        // The K inflow actions are drawn even when unused, so the outflow draws stay the same.
         for a in self.in_actions.iter_mut() {
             cfg.actions.draw(rng, a);
         }
-        retrieval.state_part(s, &mut self.state_part);
-        for (p, a) in self.parents.iter_mut().zip(&self.in_actions) {
-            retrieval.forward_from_state_part(&self.state_part, a, &mut self.retrieval_trace);
-            *p = self.retrieval_trace.out;
-        }
-        let mut sum_in = flow.forward(s_prev, a_prev, tr);
-        for (p, a) in self.parents.iter().zip(&self.in_actions) {
-            sum_in += flow.forward(p, a, tr);
-        }
-        let inflow = sum_in.ln_1p();
-
-        // Outflow: uniform actions at s_t plus the true next action; or the terminal target.
-        let mut sum_out = T::ZERO;
-        let other = if terminal {
-            let r = (cfg.reward_shift + ep.terminal_reward()).max(T::ZERO);
-            (T::from_f64(Self::LAMBDA as f64) * r).ln_1p()
-        } else {
+        if !terminal {
             for a in self.out_actions.iter_mut() {
                 cfg.actions.draw(rng, a);
             }
+        }
+        // Inflow: the true parent transition, plus the parents of s_t through G.
+        if retrieved {
+            retrieval.state_part(s, &mut self.state_part);
+            for (p, a) in self.parents.iter_mut().zip(&self.in_actions) {
+                retrieval.forward_from_state_part(&self.state_part, a, &mut self.retrieval_trace);
+                *p = self.retrieval_trace.out;
+            }
+        }
+        let kr = if retrieved { K } else { 0 };
+        let in_edges = core::iter::once((s_prev, a_prev))
+            .chain(self.parents.iter().zip(&self.in_actions).take(kr));
+        // Each in-edge's term: `ln F + w` (log form) or `e^w·F`, `w` its reward weight.
+        let (mut lse_in, mut sum_in) = (Lse::new(), T::ZERO);
+        for (p, a) in in_edges.clone() {
+            let f = flow.forward(p, a, tr);
+            let w = in_weight(form, beta, p, a);
+            if log {
+                lse_in.push(scale * tr.z + w);
+            } else {
+                sum_in += w.exp() * f;
+            }
+        }
+        let inflow = if log { lse_in.value() } else { sum_in.ln_1p() };
+
+        // Outflow: the true next action and K uniform ones at s_t; or the terminal target.
+        let (mut lse_out, mut sum_out) = (Lse::new(), T::ZERO);
+        let other = if terminal {
+            Self::terminal_target(cfg, ep.terminal_reward())
+        } else {
             flow.state_part(s, &mut self.state_part);
-            if let Some(a_next) = ep.action(t) {
-                sum_out += flow.forward_from_state_part(&self.state_part, a_next, tr);
+            let a_next = ep.action(t).ok_or(FineTuneError::EmptyBatch)?;
+            for a in core::iter::once(a_next).chain(self.out_actions.iter()) {
+                let f = flow.forward_from_state_part(&self.state_part, a, tr);
+                if log {
+                    lse_out.push(scale * tr.z + out_weight(form, beta, s, a));
+                } else {
+                    sum_out += f;
+                }
             }
-            for a in self.out_actions.iter() {
-                sum_out += flow.forward_from_state_part(&self.state_part, a, tr);
+            if log {
+                lse_out.value()
+            } else {
+                sum_out.ln_1p()
             }
-            sum_out.ln_1p()
         };
         let diff = inflow - other;
         let inv_b = T::ONE / T::from_f64(B as f64);
@@ -580,37 +631,69 @@ impl<
             return Err(FineTuneError::NonFiniteLoss);
         }
 
-        // Backward: every term of a sum shares ∂L/∂F = ±2·diff/(B·(1 + Σ)).
+        // Backward, recomputing each term's forward pass. Softplus form: every term of a sum
+        // shares ∂L/∂F = ±2·diff/(B·(1 + Σ)) (times its weight); log form: ∂L/∂z is
+        // ±2·diff/B·scale times the term's softmax weight.
         let g = T::from_f64(2.0) * diff * inv_b;
         let c_in = g / (T::ONE + sum_in);
-        flow.forward(s_prev, a_prev, tr);
-        flow.backward(s_prev, a_prev, tr, c_in, &mut self.flow_grad);
-        for (p, a) in self.parents.iter().zip(&self.in_actions) {
+        for (p, a) in in_edges {
             flow.forward(p, a, tr);
-            flow.backward(p, a, tr, c_in, &mut self.flow_grad);
+            let w = in_weight(form, beta, p, a);
+            if log {
+                let dz = scale * g * (scale * tr.z + w - inflow).exp();
+                flow.backward_logit(p, a, tr, dz, &mut self.flow_grad);
+            } else {
+                flow.backward(p, a, tr, c_in * w.exp(), &mut self.flow_grad);
+            }
         }
-        self.flop += Self::FLOW_TERMINAL_FLOP;
+        self.flop += Self::inflow_flop(kr as u64) + 6;
         if !terminal {
             let c_out = -g / (T::ONE + sum_out);
             self.state_grad = [T::ZERO; H];
-            if let Some(a_next) = ep.action(t) {
-                flow.forward_from_state_part(&self.state_part, a_next, tr);
-                flow.backward_shared_state(
-                    a_next,
+            let a_next = ep.action(t).ok_or(FineTuneError::EmptyBatch)?;
+            for a in core::iter::once(a_next).chain(self.out_actions.iter()) {
+                flow.forward_from_state_part(&self.state_part, a, tr);
+                let dz = if log {
+                    -scale * g * (scale * tr.z + out_weight(form, beta, s, a) - other).exp()
+                } else {
+                    c_out * tr.z.sigmoid()
+                };
+                flow.backward_logit_shared_state(
+                    a,
                     tr,
-                    c_out,
+                    dz,
                     &mut self.flow_grad,
                     &mut self.state_grad,
                 );
             }
-            for a in self.out_actions.iter() {
-                flow.forward_from_state_part(&self.state_part, a, tr);
-                flow.backward_shared_state(a, tr, c_out, &mut self.flow_grad, &mut self.state_grad);
-            }
             flow.finish_shared_state(s, &self.state_grad, &mut self.flow_grad);
-            self.flop += Self::FLOW_STATE_FLOP - Self::FLOW_TERMINAL_FLOP;
+            self.flop += Self::outflow_flop();
         }
         Ok(())
+    }
+
+    /// The terminal target: `ln(1 + λ·Z·R)`, or `ln(λ·Z) + ln R` in the log form (formed in
+    /// the log domain, so a sharp `R` neither overflows nor underflows).
+    fn terminal_target(cfg: &FineTuneConfig<T, A>, r_last: T) -> T {
+        let form = &cfg.form;
+        let lz = T::from_f64(Self::LAMBDA as f64) * T::from_f32(form.flow_scale);
+        let tb = T::from_f32(form.terminal_beta);
+        let exp_r = tb > T::ZERO;
+        if form.log_flow {
+            let ln_r = if exp_r {
+                tb * r_last
+            } else {
+                (cfg.reward_shift + r_last).max(T::from_f64(1e-30)).ln()
+            };
+            lz.ln() + ln_r
+        } else {
+            let big_r = if exp_r {
+                (tb * r_last).exp()
+            } else {
+                (cfg.reward_shift + r_last).max(T::ZERO)
+            };
+            (lz * big_r).ln_1p()
+        }
     }
 
     /// MSE term and gradient of transition `t` for the retrieval network.
@@ -632,6 +715,68 @@ impl<
         }
         retrieval.backward(tr.s_next, tr.a, tt, &d, &mut self.retrieval_grad);
         self.flop += Self::RETRIEVAL_SAMPLE_FLOP;
+    }
+}
+
+/// The log-weight an in-edge's reward puts on its flow: `−β_s·r(p, a)`, except in the
+/// residual form, whose flows carry their edge's reward already (see [`crate::form`]).
+#[inline]
+fn in_weight<T: Float, const S: usize, const A: usize>(
+    form: &FlowForm,
+    beta: T,
+    p: &[T; S],
+    a: &[T; A],
+) -> T {
+    if beta == T::ZERO || form.residual {
+        T::ZERO
+    } else {
+        -beta * dense_reward(p, a)
+    }
+}
+
+/// What an out-edge adds to `scale·z` in the log form: `β_s·r(s, a)` in the residual form.
+#[inline]
+fn out_weight<T: Float, const S: usize, const A: usize>(
+    form: &FlowForm,
+    beta: T,
+    s: &[T; S],
+    a: &[T; A],
+) -> T {
+    if form.residual && beta != T::ZERO {
+        beta * dense_reward(s, a)
+    } else {
+        T::ZERO
+    }
+}
+
+/// A streamed log-sum-exp: `ln Σ e^{u_i}` without forming `e^{u_i}`.
+struct Lse<T> {
+    max: T,
+    sum: T,
+}
+
+impl<T: Float> Lse<T> {
+    fn new() -> Self {
+        Self {
+            max: T::ZERO,
+            sum: T::ZERO,
+        }
+    }
+
+    #[inline]
+    fn push(&mut self, u: T) {
+        if self.sum == T::ZERO {
+            (self.max, self.sum) = (u, T::ONE);
+        } else if u > self.max {
+            self.sum = self.sum * (self.max - u).exp() + T::ONE;
+            self.max = u;
+        } else {
+            self.sum += (u - self.max).exp();
+        }
+    }
+
+    fn value(&self) -> T {
+        self.max + self.sum.ln()
     }
 }
 

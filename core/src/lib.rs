@@ -15,6 +15,7 @@
 //! | [`reacher`], [`fault`], [`env`] | plant, faults, episodes                         |
 //! | [`math`]    | scalar of the networks; libm or `micromath`                         |
 //! | [`nn`]      | dense layers, ReLU/softplus, Adam, the flow and retrieval networks  |
+//! | [`form`]    | how a flow network is read and trained (reference, log-flow forms)  |
 //! | [`sampler`] | streamed CFlowNet action selection                                  |
 //! | [`replay`]  | ring of whole episodes                                              |
 //! | [`flow`]    | flow-matching fine-tuning step, sliced                              |
@@ -32,6 +33,7 @@ pub mod device;
 pub mod env;
 pub mod fault;
 pub mod flow;
+pub mod form;
 pub mod math;
 pub mod nn;
 pub mod reacher;
@@ -45,10 +47,11 @@ pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};
 pub use fault::{Fault, FaultKind, FaultSpec};
 pub use flow::{FineTuneConfig, FineTuneError, FineTuner, Progress, StepStats};
+pub use form::{FlowForm, FormError, dense_reward};
 pub use math::Float;
 pub use nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
 pub use reacher::{Plant, PlantError, ReacherModel, ReacherParams};
 pub use real::Real;
 pub use replay::{Episode, Replay, ReplayError};
 pub use rng::SplitMix64;
-pub use sampler::{ActionBox, SampleMode, SamplerError, select_action};
+pub use sampler::{ActionBox, SampleMode, SamplerError, select_action, select_action_in};

@@ -8,10 +8,15 @@
 //! running total `W_i`, candidate `i` replaces the kept one with probability `F_i / W_i`,
 //! which leaves candidate `j` kept with probability exactly `F_j / W_M`.
 //!
+//! A network trained in the log-flow form ([`FlowForm`]) is read in the log domain: each
+//! candidate's score is `ln F(s, a)`, the running total is `ln Σ F` ([`log_reservoir`]), and
+//! the weights are never exponentiated (they over- or underflow for sharp flows).
+//!
 //! Candidate actions and the keep/drop decisions come from two separate streams
 //! ([`select_action_split`]), so a test can hold the candidate set fixed and check the
 //! choice frequencies exactly; [`select_action`] forks both from one generator.
 
+use crate::form::{FlowForm, dense_reward};
 use crate::math::Float;
 use crate::nn::{FlowNet, FlowTrace, unit};
 use crate::rng::SplitMix64;
@@ -70,11 +75,11 @@ impl<T: Float, const A: usize> ActionBox<T, A> {
 pub struct Selection<T, const A: usize> {
     /// The action.
     pub action: [T; A],
-    /// Its flow `F(s, a)`.
+    /// Its flow `F(s, a)` (log form: `ln F(s, a)`).
     pub flow: T,
     /// Position of the chosen candidate in the draw (0-based).
     pub index: u32,
-    /// `Σ F` over all candidates (the sampler's normaliser).
+    /// `Σ F` over all candidates, the sampler's normaliser (log form: `ln Σ F`).
     pub total_flow: T,
 }
 
@@ -90,6 +95,8 @@ pub enum SamplerError {
     InvalidActionBox,
     /// The network produced a NaN or infinite flow (its weights are broken).
     NonFiniteFlow,
+    /// The flow form is inconsistent ([`FlowForm::check`]).
+    InvalidForm,
 }
 
 impl fmt::Display for SamplerError {
@@ -99,6 +106,7 @@ impl fmt::Display for SamplerError {
             Self::NonFiniteState => "state is not finite",
             Self::InvalidActionBox => "action box is invalid",
             Self::NonFiniteFlow => "flow network produced a non-finite flow",
+            Self::InvalidForm => "flow form is inconsistent",
         })
     }
 }
@@ -137,9 +145,40 @@ pub const fn select_flop<const S: usize, const A: usize, const H: usize>(m: u32)
     FlowNet::<f32, S, A, H>::STATE_FLOP + m as u64 * (FlowNet::<f32, S, A, H>::CANDIDATE_FLOP + 2)
 }
 
-/// Chooses an action at `state` from `m` uniform candidates (see the module docs).
-/// Deterministic in `rng`.
+/// Chooses an action at `state` from `m` uniform candidates (see the module docs), reading
+/// the network in the reference form. Deterministic in `rng`.
 pub fn select_action<T: Float, R: Rng + ?Sized, const S: usize, const A: usize, const H: usize>(
+    net: &FlowNet<T, S, A, H>,
+    scratch: &mut SamplerScratch<T, A, H>,
+    state: &[T; S],
+    actions: &ActionBox<T, A>,
+    m: u32,
+    mode: SampleMode,
+    rng: &mut R,
+) -> Result<Selection<T, A>, SamplerError> {
+    select_action_in(
+        &FlowForm::REFERENCE,
+        net,
+        scratch,
+        state,
+        actions,
+        m,
+        mode,
+        rng,
+    )
+}
+
+/// [`select_action`] for a network trained in `form` (`state` as [`FlowForm::observe`]
+/// gives it).
+#[allow(clippy::too_many_arguments)]
+pub fn select_action_in<
+    T: Float,
+    R: Rng + ?Sized,
+    const S: usize,
+    const A: usize,
+    const H: usize,
+>(
+    form: &FlowForm,
     net: &FlowNet<T, S, A, H>,
     scratch: &mut SamplerScratch<T, A, H>,
     state: &[T; S],
@@ -150,6 +189,7 @@ pub fn select_action<T: Float, R: Rng + ?Sized, const S: usize, const A: usize, 
 ) -> Result<Selection<T, A>, SamplerError> {
     let base = SplitMix64::new(rng.next_u64());
     select_action_split(
+        form,
         net,
         scratch,
         state,
@@ -161,7 +201,7 @@ pub fn select_action<T: Float, R: Rng + ?Sized, const S: usize, const A: usize, 
     )
 }
 
-/// [`select_action`] with the candidate stream and the choice stream given separately.
+/// [`select_action_in`] with the candidate stream and the choice stream given separately.
 #[allow(clippy::too_many_arguments)]
 pub fn select_action_split<
     T: Float,
@@ -171,6 +211,7 @@ pub fn select_action_split<
     const A: usize,
     const H: usize,
 >(
+    form: &FlowForm,
     net: &FlowNet<T, S, A, H>,
     scratch: &mut SamplerScratch<T, A, H>,
     state: &[T; S],
@@ -189,6 +230,9 @@ pub fn select_action_split<
     if !actions.is_valid() {
         return Err(SamplerError::InvalidActionBox);
     }
+    if form.check().is_err() {
+        return Err(SamplerError::InvalidForm);
+    }
     net.state_part(state, &mut scratch.state_part);
     let mut best = Selection {
         action: [T::ZERO; A],
@@ -196,6 +240,9 @@ pub fn select_action_split<
         index: 0,
         total_flow: T::ZERO,
     };
+    let log = form.log_flow;
+    let scale = T::from_f32(form.log_scale());
+    let beta = T::from_f32(form.residual_beta());
     for i in 0..m {
         actions.draw(candidates, &mut scratch.candidate);
         let f = net.forward_from_state_part(
@@ -203,20 +250,66 @@ pub fn select_action_split<
             &scratch.candidate,
             &mut scratch.trace,
         );
-        if !f.is_finite() {
-            return Err(SamplerError::NonFiniteFlow);
-        }
-        best.total_flow += f;
-        let keep = match mode {
-            // The first candidate is always kept, so an all-zero flow still returns one.
-            SampleMode::Proportional => i == 0 || unit::<T, R2>(choice) * best.total_flow < f,
-            SampleMode::Argmax => i == 0 || f > best.flow,
+        let keep = if log {
+            let mut u = scale * scratch.trace.z;
+            if beta != T::ZERO {
+                u += beta * dense_reward(state, &scratch.candidate);
+            }
+            if !u.is_finite() {
+                return Err(SamplerError::NonFiniteFlow);
+            }
+            let (lt, sampled) = match mode {
+                SampleMode::Proportional if i > 0 => {
+                    log_reservoir(false, best.total_flow, u, unit::<T, R2>(choice))
+                }
+                _ => log_reservoir(i == 0, best.total_flow, u, T::ZERO),
+            };
+            best.total_flow = lt;
+            let keep = match mode {
+                SampleMode::Proportional => sampled,
+                SampleMode::Argmax => i == 0 || u > best.flow,
+            };
+            if keep {
+                best.flow = u;
+            }
+            keep
+        } else {
+            if !f.is_finite() {
+                return Err(SamplerError::NonFiniteFlow);
+            }
+            best.total_flow += f;
+            let keep = match mode {
+                // The first candidate is always kept, so an all-zero flow still returns one.
+                SampleMode::Proportional => i == 0 || unit::<T, R2>(choice) * best.total_flow < f,
+                SampleMode::Argmax => i == 0 || f > best.flow,
+            };
+            if keep {
+                best.flow = f;
+            }
+            keep
         };
         if keep {
             best.action = scratch.candidate;
-            best.flow = f;
             best.index = i;
         }
     }
     Ok(best)
+}
+
+/// One step of weighted reservoir sampling with log-weights: after candidates with
+/// log-weights `z_0 … z_i`, `ln Σ e^z` is the returned total and candidate `i` replaces the
+/// kept one with probability `e^{z_i} / Σ e^z` (`u` uniform in `[0, 1)`), which keeps each
+/// candidate with probability ∝ `e^z` without forming `e^z`. `first` starts the sum.
+#[inline]
+pub fn log_reservoir<T: Float>(first: bool, total_prev: T, z: T, u: T) -> (T, bool) {
+    if first {
+        return (z, true);
+    }
+    let (hi, lo) = if z > total_prev {
+        (z, total_prev)
+    } else {
+        (total_prev, z)
+    };
+    let total = hi + (lo - hi).exp().ln_1p();
+    (total, u < (z - total).exp())
 }

@@ -9,6 +9,7 @@ fn bundle(seed: u64) -> Box<DeviceBundle> {
     let mut rng = SplitMix64::new(seed);
     let mut b = Box::new(DeviceBundle {
         sampler: SamplerParams::DEFAULT,
+        form: faultflow_core::FlowForm::REFERENCE,
         flow: faultflow_core::nn::FlowNet::zeroed(),
         retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
@@ -18,6 +19,7 @@ fn bundle(seed: u64) -> Box<DeviceBundle> {
     b.obs_norm.mean[3] = 0.25;
     b.obs_norm.scale[9] = 4.0;
     b.sampler.explore_candidates = 128;
+    b.form = faultflow_core::FlowForm::LOG_RESIDUAL;
     b
 }
 
@@ -54,11 +56,11 @@ fn each_error_is_typed() {
     let mut bad = blob.clone();
     bad[0] = b'X';
     assert_eq!(DeviceBundle::decode(&bad), Err(BundleError::BadMagic));
-    let mut v2 = blob.clone();
-    v2[4] = 2; // version varint right after the magic
+    let mut v3 = blob.clone();
+    v3[4] = 3; // version varint right after the magic
     assert_eq!(
-        DeviceBundle::decode(&v2),
-        Err(BundleError::UnsupportedVersion { found: 2 })
+        DeviceBundle::decode(&v3),
+        Err(BundleError::UnsupportedVersion { found: 3 })
     );
     assert_eq!(
         DeviceBundle::decode(&blob[..blob.len() - 1]),
@@ -80,6 +82,7 @@ fn each_error_is_typed() {
     // A valid blob of other dimensions.
     let mut other = PolicyBundle::<10, 2, 16> {
         sampler: SamplerParams::DEFAULT,
+        form: faultflow_core::FlowForm::REFERENCE,
         flow: faultflow_core::nn::FlowNet::zeroed(),
         retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
@@ -161,4 +164,61 @@ fn fuzzed_blobs_never_panic() {
     println!("outcomes: {seen:?}");
     assert!(seen.get("crc").copied().unwrap_or(0) > 100);
     assert!(seen.get("truncated").copied().unwrap_or(0) > 100);
+}
+
+/// A version-1 blob (no flow form in the header) still loads, as the reference form.
+#[test]
+fn version_1_blobs_load_as_the_reference_form() {
+    use faultflow_core::FlowForm;
+    use faultflow_core::bundle::{BundleHeader, Dims};
+    #[derive(serde::Serialize)]
+    struct HeaderV1 {
+        magic: [u8; 4],
+        version: u16,
+        dims: Dims,
+        body_len: u32,
+        sampler: SamplerParams,
+    }
+    let mut b = bundle(8);
+    b.form = FlowForm::REFERENCE;
+    let v2 = encode(&b);
+    let (h, head_len) = DeviceBundle::peek_header(&v2).unwrap();
+    let BundleHeader {
+        magic,
+        dims,
+        body_len,
+        sampler,
+        ..
+    } = h;
+    let mut head = [0u8; 96];
+    let v1_head = postcard::to_slice(
+        &HeaderV1 {
+            magic,
+            version: 1,
+            dims,
+            body_len,
+            sampler,
+        },
+        &mut head,
+    )
+    .unwrap()
+    .to_vec();
+    let mut v1 = v1_head;
+    v1.extend_from_slice(&v2[head_len..v2.len() - 4]);
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI).checksum(&v1);
+    v1.extend_from_slice(&crc.to_le_bytes());
+    let back = DeviceBundle::decode(&v1).unwrap();
+    assert_eq!(back, *b);
+    assert_eq!(back.form, FlowForm::REFERENCE);
+}
+
+/// A header whose flow form is inconsistent (residual without log flows) is refused.
+#[test]
+fn an_inconsistent_form_is_refused() {
+    let mut b = bundle(9);
+    b.form.log_flow = false;
+    assert_eq!(
+        DeviceBundle::decode(&encode(&b)),
+        Err(BundleError::Malformed)
+    );
 }

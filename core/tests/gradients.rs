@@ -6,6 +6,7 @@
 //! once the component is not negligible (`> 1e-7·‖d‖∞`). ReLU kinks are the only source of
 //! disagreement; with random inputs and this step they are essentially never crossed.
 
+use faultflow_core::FlowForm;
 use faultflow_core::flow::{FineTuneConfig, FineTuner};
 use faultflow_core::nn::{
     Dense, FlowNet, FlowTrace, Params, RetrievalNet, RetrievalTrace, SplitDense,
@@ -239,7 +240,18 @@ fn step_at(
     retr: &RetrievalNet<f64, 3, 2, 8>,
     ring: &Ring,
 ) -> Box<Tuner> {
+    step_in(FlowForm::REFERENCE, flow, retr, ring)
+}
+
+/// [`step_at`] in a flow form.
+fn step_in(
+    form: FlowForm,
+    flow: &FlowNet<f64, 3, 2, 8>,
+    retr: &RetrievalNet<f64, 3, 2, 8>,
+    ring: &Ring,
+) -> Box<Tuner> {
     let mut cfg = FineTuneConfig::<f64, 2>::new();
+    cfg.form = form;
     cfg.flow_adam = AdamConfig {
         lr: 0.0,
         ..AdamConfig::DEFAULT
@@ -273,6 +285,55 @@ fn flow_matching_loss() {
     check("retrieval MSE", &mut retr, &rgrad, |r| {
         step_at(&flow, r, &ring).losses().1
     });
+}
+
+/// The gradient of every flow form's loss (step rewards, exponential terminal reward, flow
+/// scale, log flows, residual, observed parent) against finite differences.
+#[test]
+fn flow_matching_loss_in_every_form() {
+    let mut softplus_ext = FlowForm::REFERENCE;
+    softplus_ext.step_beta = 2.0;
+    softplus_ext.terminal_beta = 3.0;
+    softplus_ext.flow_scale = 2.0;
+    let mut log = FlowForm::REFERENCE;
+    log.log_flow = true;
+    let mut log_steps = log;
+    log_steps.step_beta = 4.0;
+    log_steps.terminal_beta = 5.0;
+    let mut residual_retrieved = FlowForm::LOG_RESIDUAL;
+    residual_retrieved.observed_parent = false;
+    for form in [
+        softplus_ext,
+        log,
+        log_steps,
+        FlowForm::LOG_RESIDUAL,
+        residual_retrieved,
+    ] {
+        let mut rng = SplitMix64::new(15);
+        let ring = small_ring(&mut rng);
+        let mut flow = FlowNet::<f64, 3, 2, 8>::zeroed();
+        flow.init(&mut rng);
+        let mut retr = RetrievalNet::<f64, 3, 2, 8>::zeroed();
+        retr.init(&mut rng);
+        let tuner = step_in(form, &flow, &retr, &ring);
+        assert!(tuner.losses().0 > 0.0, "{form}");
+        let grad = tuner.flow_grad().clone();
+        let what = std::format!("flow-matching loss, {form}");
+        check(&what, &mut flow, &grad, |f| {
+            step_in(form, f, &retr, &ring).losses().0
+        });
+    }
+    // The forms differ in their loss.
+    let mut rng = SplitMix64::new(15);
+    let ring = small_ring(&mut rng);
+    let mut flow = FlowNet::<f64, 3, 2, 8>::zeroed();
+    flow.init(&mut rng);
+    let mut retr = RetrievalNet::<f64, 3, 2, 8>::zeroed();
+    retr.init(&mut rng);
+    let l = |f| step_in(f, &flow, &retr, &ring).losses().0;
+    assert_ne!(l(FlowForm::REFERENCE), l(softplus_ext));
+    assert_ne!(l(log), l(log_steps));
+    assert_ne!(l(FlowForm::LOG_RESIDUAL), l(residual_retrieved));
 }
 
 /// The loss written out directly from its definition (module docs of `flow`), with the same

@@ -56,6 +56,7 @@ fn proportional_frequencies_match_the_flows() {
     let boxa = ActionBox::uniform(-1.0, 1.0);
     for _ in 0..draws {
         let sel = select_action_split(
+            &faultflow_core::form::FlowForm::REFERENCE,
             &*n,
             &mut scratch,
             &s,
@@ -99,6 +100,7 @@ fn argmax_returns_the_best_candidate() {
             |b, (i, f)| if *f > b.1 { (i, *f) } else { b },
         );
         let sel = select_action_split(
+            &faultflow_core::form::FlowForm::REFERENCE,
             &*n,
             &mut scratch,
             &s,
@@ -195,4 +197,33 @@ fn bad_inputs_are_refused() {
         &mut rng,
     );
     assert_eq!(r.map(|_| ()), Err(SamplerError::NonFiniteFlow));
+}
+
+/// The log-domain reservoir keeps candidate `j` with probability `e^{z_j} / Σ e^z`, also
+/// for log-weights whose exponentials overflow f32.
+#[test]
+fn log_reservoir_samples_in_proportion() {
+    for offset in [0.0f32, 500.0, -500.0] {
+        let z = [0.0f32, 2f32.ln(), 3f32.ln(), 0.0].map(|x| x + offset);
+        let mut rng = SplitMix64::new(7);
+        let mut counts = [0u32; 4];
+        let n = 60_000;
+        for _ in 0..n {
+            let (mut lt, mut kept) = (0.0, 0);
+            for (i, &zi) in z.iter().enumerate() {
+                let u = faultflow_core::nn::unit::<f32, _>(&mut rng);
+                let (l, keep) = faultflow_core::sampler::log_reservoir(i == 0, lt, zi, u);
+                lt = l;
+                if keep {
+                    kept = i;
+                }
+            }
+            assert!((lt - (offset + 7f32.ln())).abs() < 1e-3 * offset.abs().max(1.0));
+            counts[kept] += 1;
+        }
+        for (c, w) in counts.iter().zip([1.0, 2.0, 3.0, 1.0]) {
+            let p = *c as f64 / n as f64;
+            assert!((p - w / 7.0).abs() < 0.01, "offset {offset}: {counts:?}");
+        }
+    }
 }

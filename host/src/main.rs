@@ -293,9 +293,10 @@ struct EvalArgs {
     /// Episodes per evaluation.
     #[arg(long, default_value_t = 10)]
     eval_episodes: usize,
-    /// Seed of the evaluation episodes (the same episodes at every evaluation).
-    #[arg(long, default_value_t = 1000)]
-    eval_seed: u64,
+    /// Seed of the evaluation episodes, the same episodes at every evaluation (default 1000;
+    /// cfn: 12345)
+    #[arg(long)]
+    eval_seed: Option<u64>,
     /// Reward convention (v2: the study's).
     #[arg(long, value_enum, default_value_t = RewardArg::V2)]
     reward: RewardArg,
@@ -593,7 +594,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
                         steps: Some(steps),
                         eval_every: Some(eval.eval_every),
                         eval_episodes: Some(eval.eval_episodes),
+                        eval_seed: eval.eval_seed,
                     };
+                    if !matches!(eval.reward, RewardArg::V2) {
+                        bail!(
+                            "--reward v5 is not available for cfn: its flow-form extensions read \
+                             the v2 pre-step reward from the observation"
+                        );
+                    }
                     return run_cfn(
                         &common,
                         &cfn,
@@ -612,7 +620,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     steps,
                     eval_every: eval.eval_every,
                     eval_episodes: eval.eval_episodes,
-                    eval_seed: eval.eval_seed,
+                    eval_seed: eval.eval_seed.unwrap_or(1000),
                     hyper: hyper.resolve(algo)?,
                     from: None,
                     transfer: None,
@@ -660,6 +668,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     steps: Some(steps),
                     eval_every: from_cfg["eval_every"].as_u64(),
                     eval_episodes: from_cfg["eval_episodes"].as_u64().map(|n| n as usize),
+                    eval_seed: from_cfg["eval_seed"].as_u64(),
                 };
                 return run_cfn(
                     &common,
@@ -701,8 +710,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let head = std::fs::read(&model)
                 .with_context(|| format!("cannot read model {}", model.display()))?;
             if head.starts_with(&faultflow_core::bundle::MAGIC) {
-                let ev =
-                    faultflow_host::cfn::train::eval_model(&model, &env, episodes, seed, readout)?;
+                let ev = faultflow_host::cfn::train::eval_model(
+                    &model,
+                    &env,
+                    reward.into(),
+                    episodes,
+                    seed,
+                    readout,
+                )?;
                 if json {
                     println!("{}", serde_json::to_string_pretty(&ev)?);
                 } else {
@@ -1000,12 +1015,6 @@ fn run_cfn(
             last.return_mean,
             last.return_std,
             last.distance_mean
-        );
-    }
-    if summary.model.is_none() {
-        println!(
-            "no model.ffpb: the run's flow form is a host-only extension the model format \
-             cannot describe (see `faultflow train --help`, --log-flow)"
         );
     }
     Ok(ExitCode::SUCCESS)

@@ -190,6 +190,13 @@ fn bad_input_is_one_line_and_nonzero() {
         ],
         vec![
             "train".into(),
+            "--reward".into(),
+            "v5".into(),
+            "--out".into(),
+            d.join("r5").display().to_string(),
+        ],
+        vec![
+            "train".into(),
             "--terminal-reward".into(),
             "exp:-1".into(),
             "--out".into(),
@@ -214,10 +221,12 @@ fn bad_input_is_one_line_and_nonzero() {
     let _ = std::fs::remove_dir_all(d);
 }
 
-/// The log-flow extensions train end to end, leave no device blob (the model format cannot
-/// describe them), and a transfer that would read the network in another form is refused.
+/// The log-flow extensions train end to end and their model blob records the form: `eval`
+/// of the blob reproduces the run's last evaluation exactly (the same policy, reading the
+/// network and the time step as training did), `export` writes the same blob, and a
+/// transfer that would read the network in another form is refused.
 #[test]
-fn host_only_flow_form_has_no_blob_and_keeps_its_form_on_transfer() {
+fn log_flow_form_travels_in_the_blob_and_keeps_its_form_on_transfer() {
     let d = tmp("logflow");
     let src = d.join("s1");
     let form = [
@@ -231,13 +240,41 @@ fn host_only_flow_form_has_no_blob_and_keeps_its_form_on_transfer() {
         "exp:2",
     ];
     ok(&train(&src, "600", &form));
-    assert!(!src.join("model.ffpb").exists());
     let rows = evals(&src);
     assert!(rows.len() >= 3, "{rows:?}");
     for r in &rows[1..] {
         let ret: f64 = r.split(',').nth(1).unwrap().parse().unwrap();
         assert!(ret.is_finite() && ret < 0.0, "{r}");
     }
+    let last: f64 = rows
+        .last()
+        .unwrap()
+        .split(',')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    let model = src.join("model.ffpb");
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(src.join("config.json")).unwrap()).unwrap();
+    let eval_seed = cfg["eval_seed"].as_u64().unwrap().to_string();
+    let o = faultflow(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--seed",
+        &eval_seed,
+        "--json",
+    ]);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let got = v["ret"]["mean"].as_f64().unwrap();
+    assert!(
+        (got - last).abs() < 1e-9,
+        "blob eval {got}, run's last eval {last}"
+    );
 
     let one_line_error = |o: &Output, needle: &str| {
         let err = String::from_utf8_lossy(&o.stderr);
@@ -246,17 +283,18 @@ fn host_only_flow_form_has_no_blob_and_keeps_its_form_on_transfer() {
         assert!(err.contains(needle), "{err}");
     };
     let src_s = src.to_str().unwrap();
-    one_line_error(
-        &faultflow(&[
-            "export",
-            "--run",
-            src_s,
-            "--out",
-            d.join("m.ffpb").to_str().unwrap(),
-        ]),
-        "host-only",
+    let exported = d.join("m.ffpb");
+    ok(&faultflow(&[
+        "export",
+        "--run",
+        src_s,
+        "--out",
+        exported.to_str().unwrap(),
+    ]));
+    assert_eq!(
+        std::fs::read(&exported).unwrap(),
+        std::fs::read(&model).unwrap()
     );
-    assert!(!d.join("m.ffpb").exists());
 
     let adapt = |out: &Path, extra: &[&str]| {
         let mut args = vec![

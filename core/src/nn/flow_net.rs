@@ -146,7 +146,21 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
         grad: &mut Self,
         state_grad: &mut [T; H],
     ) {
-        let dz = [d * tr.z.sigmoid()];
+        self.backward_logit_shared_state(a, tr, d * tr.z.sigmoid(), grad, state_grad);
+    }
+
+    /// [`backward_shared_state`](Self::backward_shared_state) from `dz = ∂L/∂z`, the
+    /// gradient at the output before softplus (the log-flow form reads `z` itself).
+    #[inline]
+    pub fn backward_logit_shared_state(
+        &self,
+        a: &[T; A],
+        tr: &mut FlowTrace<T, H>,
+        dz: T,
+        grad: &mut Self,
+        state_grad: &mut [T; H],
+    ) {
+        let dz = [dz];
         self.l3.backward(&tr.h2, &dz, &mut grad.l3);
         tr.g2 = [T::ZERO; H];
         axpy(dz[0], &self.l3.w[0], &mut tr.g2);
@@ -174,8 +188,21 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
         d: T,
         grad: &mut Self,
     ) {
+        self.backward_logit(s, a, tr, d * tr.z.sigmoid(), grad);
+    }
+
+    /// [`backward`](Self::backward) from `dz = ∂L/∂z`, the gradient before softplus.
+    #[inline]
+    pub fn backward_logit(
+        &self,
+        s: &[T; S],
+        a: &[T; A],
+        tr: &mut FlowTrace<T, H>,
+        dz: T,
+        grad: &mut Self,
+    ) {
         let mut sg = [T::ZERO; H];
-        self.backward_shared_state(a, tr, d, grad, &mut sg);
+        self.backward_logit_shared_state(a, tr, dz, grad, &mut sg);
         self.finish_shared_state(s, &sg, grad);
     }
 }

@@ -13,7 +13,7 @@
 use core::fmt;
 use faultflow_core::bundle::{ObsNorm, SamplerParams};
 use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, STATE};
-use faultflow_core::{BundleError, DeviceBundle, Params};
+use faultflow_core::{BundleError, DeviceBundle, FlowForm, Params};
 
 /// Largest blob the firmware accepts (the flash region reserved for it).
 pub const BLOB_MAX: usize = faultflow_core::device::BLOB_BUDGET;
@@ -55,6 +55,8 @@ impl From<BundleError> for BlobError {
 pub struct BlobInfo {
     /// Sampler hyperparameters.
     pub sampler: SamplerParams,
+    /// The flow form the networks are read and fine-tuned in.
+    pub form: FlowForm,
     /// Observation normalisation.
     pub obs_norm: ObsNorm<STATE>,
 }
@@ -69,7 +71,7 @@ pub enum Target {
 }
 
 /// Verifies the blob without writing anything; returns the byte range of the body.
-fn verify(bytes: &[u8]) -> Result<(SamplerParams, usize), BlobError> {
+fn verify(bytes: &[u8]) -> Result<(SamplerParams, FlowForm, usize), BlobError> {
     if bytes.is_empty() {
         return Err(BlobError::Missing);
     }
@@ -110,10 +112,10 @@ fn verify(bytes: &[u8]) -> Result<(SamplerParams, usize), BlobError> {
         && s.explore_candidates > 0
         && s.eval_candidates > 0
         && s.reward_shift.is_finite();
-    if body_len != DeviceBundle::BODY_LEN || !sampler_ok {
+    if body_len != DeviceBundle::BODY_LEN || !sampler_ok || header.form.check().is_err() {
         return Err(BundleError::Malformed.into());
     }
-    Ok((header.sampler, head_len))
+    Ok((header.sampler, header.form, head_len))
 }
 
 /// Reads consecutive little-endian `f32`s, refusing non-finite ones.
@@ -161,7 +163,7 @@ pub fn load_into(
     retrieval: &mut DeviceRetrievalNet,
     which: Target,
 ) -> Result<BlobInfo, BlobError> {
-    let (sampler, head_len) = verify(bytes)?;
+    let (sampler, form, head_len) = verify(bytes)?;
     let body = bytes.get(head_len..).ok_or(BundleError::Truncated)?;
     let mut r = F32Reader { bytes: body };
     match which {
@@ -172,7 +174,11 @@ pub fn load_into(
     let mut obs_norm = ObsNorm::IDENTITY;
     r.fill(&mut obs_norm.mean)?;
     r.fill(&mut obs_norm.scale)?;
-    Ok(BlobInfo { sampler, obs_norm })
+    Ok(BlobInfo {
+        sampler,
+        form,
+        obs_norm,
+    })
 }
 
 #[cfg(test)]
@@ -186,6 +192,7 @@ mod tests {
         let mut rng = SplitMix64::new(seed);
         let mut b = PolicyBundle {
             sampler: SamplerParams::DEFAULT,
+            form: faultflow_core::FlowForm::REFERENCE,
             flow: DeviceFlowNet::zeroed(),
             retrieval: DeviceRetrievalNet::zeroed(),
             obs_norm: ObsNorm::IDENTITY,

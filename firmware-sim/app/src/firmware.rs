@@ -59,8 +59,8 @@ use faultflow_core::device::{
 use faultflow_core::flow::FineTuneConfig;
 use faultflow_core::nn::AdamConfig;
 use faultflow_core::{
-    ActionBox, DeviceAdapter, DeviceBundle, FineTuneError, Params, Progress, SampleMode,
-    SplitMix64, select_action,
+    ActionBox, DeviceAdapter, DeviceBundle, FineTuneError, FlowForm, Params, Progress, SampleMode,
+    SplitMix64, select_action_in,
 };
 
 /// Largest [`FirmwareConfig::guard_window`].
@@ -171,6 +171,7 @@ impl FirmwareConfig {
             reward_shift: 1.0,
             train_flow: true,
             train_retrieval: true,
+            form: FlowForm::REFERENCE,
         },
         slice_flop: SLICE_FLOP_DEFAULT,
         slice_reserve_us: 1_000,
@@ -345,6 +346,8 @@ pub struct Firmware {
     adapter: DeviceAdapter,
     last_good: DeviceFlowNet,
     obs_norm: ObsNorm<STATE>,
+    /// The blob's flow form (how the sampler reads the network and the fine-tuner trains it).
+    form: FlowForm,
     actions: ActionBox<f32, ACTION>,
     candidates: u32,
     mode: Mode,
@@ -376,6 +379,7 @@ impl Firmware {
             adapter: DeviceAdapter::new(),
             last_good: DeviceFlowNet::zeroed(),
             obs_norm: ObsNorm::IDENTITY,
+            form: FlowForm::REFERENCE,
             actions: ActionBox {
                 lo: [-1.0; ACTION],
                 hi: [1.0; ACTION],
@@ -435,8 +439,11 @@ impl Firmware {
         a.tuner.reset();
         a.replay.clear();
         self.obs_norm = info.obs_norm;
+        self.form = info.form;
         self.actions = info.sampler.action_box();
+        // The loss must train the network in the form it is read in.
         self.cfg.fine_tune.actions = self.actions;
+        self.cfg.fine_tune.form = info.form;
         self.candidates = if self.cfg.candidates == 0 {
             info.sampler.explore_candidates
         } else {
@@ -511,6 +518,7 @@ impl Firmware {
     pub fn export_bundle(&self, sampler: faultflow_core::bundle::SamplerParams) -> DeviceBundle {
         DeviceBundle {
             sampler,
+            form: self.form,
             flow: self.adapter.flow.clone(),
             retrieval: self.adapter.retrieval.clone(),
             obs_norm: self.obs_norm,
@@ -631,6 +639,8 @@ impl Firmware {
                 self.rejections_in_row = 0;
                 let mut o = [0.0; STATE];
                 self.obs_norm.apply(&f.observation(), &mut o);
+                // `t` is this state's index in the episode: 0 after a boundary, `LEN` for the last.
+                self.form.observe(&mut o, self.t, EPISODE_LEN);
                 let d = f.distance();
                 if o.iter().all(|x| x.is_finite()) && d.is_finite() {
                     return Some((o, d));
@@ -780,7 +790,8 @@ impl Firmware {
     fn select<B: Board>(&mut self, board: &mut B, o: &[f32; STATE]) -> Option<[f32; ACTION]> {
         for attempt in 0..2 {
             let a = &mut self.adapter;
-            match select_action(
+            match select_action_in(
+                &self.form,
                 &a.flow,
                 &mut a.sampler,
                 o,

@@ -14,9 +14,14 @@ use std::vec;
 use std::vec::Vec;
 
 fn blob(seed: u64) -> Vec<u8> {
+    blob_in(seed, faultflow_core::FlowForm::REFERENCE)
+}
+
+fn blob_in(seed: u64, form: faultflow_core::FlowForm) -> Vec<u8> {
     let mut rng = SplitMix64::new(seed);
     let mut b = DeviceBundle {
         sampler: SamplerParams::DEFAULT,
+        form,
         flow: DeviceFlowNet::zeroed(),
         retrieval: DeviceRetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
@@ -167,6 +172,41 @@ fn adaptation_runs_real_updates() {
     crate::blob::load_into(&b, &mut fresh, &mut retr, crate::blob::Target::Both).expect("load");
     assert_ne!(&fresh, &fw.adapter().flow, "weights did not move");
     assert!(fw.adapter().flow.all_finite());
+}
+
+/// A blob in the log-flow form: the firmware reads and fine-tunes the network in that form
+/// (taken from the blob, not the config), and the ring holds the observations with the time
+/// step in place of the target, as the host trainer stores them.
+#[test]
+fn log_flow_blob_adapts_in_its_form() {
+    use faultflow_core::FlowForm;
+    let b = blob_in(4, FlowForm::LOG_RESIDUAL);
+    let fw = run_adapting(fast_cfg(), &b, |_, _| {});
+    assert_eq!(fw.config().fine_tune.form, FlowForm::LOG_RESIDUAL);
+    let c = *fw.counters();
+    assert_eq!(fw.mode(), Mode::Adapting);
+    assert_eq!(c.updates, 3, "{c:?}");
+    assert_eq!(
+        c.rollbacks + c.failed_selections + c.tune_errors,
+        0,
+        "{c:?}"
+    );
+    let mut fresh = DeviceFlowNet::zeroed();
+    let mut retr = DeviceRetrievalNet::zeroed();
+    crate::blob::load_into(&b, &mut fresh, &mut retr, crate::blob::Target::Both).expect("load");
+    assert_ne!(&fresh, &fw.adapter().flow, "weights did not move");
+    assert!(fw.adapter().flow.all_finite());
+    let ring = &fw.adapter().replay;
+    assert!(!ring.is_empty());
+    let ep = ring.get(0).expect("an episode");
+    for t in [0, 1, 25, EPISODE_LEN] {
+        let s = ep.state(t).expect("state");
+        let want = 2.0 * t as f32 / EPISODE_LEN as f32 - 1.0;
+        assert_eq!((s[4], s[5]), (want, 0.0), "t {t}");
+    }
+    // The same seed in the reference form acts differently: the form is really used.
+    let reference = run_adapting(fast_cfg(), &blob(4), |_, _| {});
+    assert_ne!(reference.adapter().flow, fw.adapter().flow);
 }
 
 #[test]

@@ -228,6 +228,7 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
             mode: SampleMode::Proportional,
             ..SamplerParams::DEFAULT
         },
+        form: faultflow_core::FlowForm::REFERENCE,
         flow: DeviceFlowNet::zeroed(),
         retrieval: DeviceRetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,

@@ -103,6 +103,8 @@ pub struct Common {
     pub eval_every: Option<u64>,
     /// Episodes per evaluation (None: preset default).
     pub eval_episodes: Option<usize>,
+    /// Seed of the evaluation episodes (None: the default, 12345).
+    pub eval_seed: Option<u64>,
 }
 
 /// Resolves flags over the preset.
@@ -125,6 +127,7 @@ pub fn config(
     set!(steps = common.steps);
     set!(eval_every = common.eval_every);
     set!(eval_episodes = common.eval_episodes);
+    set!(eval_seed = common.eval_seed);
     set!(hidden = a.hidden);
     set!(step.flow_actions = a.flow_actions);
     set!(explore_candidates = a.explore_candidates);

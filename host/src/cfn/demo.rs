@@ -102,6 +102,7 @@ pub fn run(d: &Demo) -> Result<Vec<Row>> {
         steps: Some(steps),
         eval_every: Some(d.eval_every),
         eval_episodes: None,
+        eval_seed: None,
     };
     let stage1_dir = d.out.join("stage1-normal");
     let s1cfg = config(

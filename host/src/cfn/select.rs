@@ -4,10 +4,11 @@
 
 use crate::kernels::{dense_forward, dense_forward_1, narrow_accumulate, relu};
 use anyhow::{Result, bail};
-use faultflow_core::SplitMix64;
 use faultflow_core::math::Float;
 use faultflow_core::nn::{FlowNet, unit};
+use faultflow_core::sampler::log_reservoir;
 use faultflow_core::sampler::{ActionBox, SampleMode, Selection};
+use faultflow_core::{FlowForm, SplitMix64, dense_reward};
 use rand_core::Rng;
 
 const CHUNK: usize = 2048;
@@ -26,8 +27,7 @@ pub struct BatchedSampler {
 }
 
 /// How a network trained in the log-flow form (`--log-flow`) is read: each candidate's
-/// log-flow is `scale·z − residual_beta·‖a‖²` (the residual form adds the edge's dense
-/// reward; its distance term is common to all candidates, so it is left out).
+/// log-flow is `scale·z + residual_beta·r(s, a)` ([`FlowForm`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct LogForm {
     scale: f32,
@@ -35,13 +35,13 @@ struct LogForm {
 }
 
 impl BatchedSampler {
-    /// A sampler reading the network as `step` trains it: softplus flows (the reference), or
+    /// A sampler reading the network in `form`: softplus flows (the reference), or
     /// log-flows weighted in the log domain, whose argmax compares log-flows.
-    pub fn for_form(step: &super::step::StepConfig) -> Self {
+    pub fn for_form(form: &FlowForm) -> Self {
         Self {
-            log_form: step.log_flow.then(|| LogForm {
-                scale: step.log_scale(),
-                residual_beta: if step.residual { step.step_beta } else { 0.0 },
+            log_form: form.log_flow.then(|| LogForm {
+                scale: form.log_scale(),
+                residual_beta: form.residual_beta(),
             }),
             ..Self::default()
         }
@@ -124,8 +124,11 @@ impl BatchedSampler {
                 let i = done + j as u32;
                 let cand = &self.xa[j * A..(j + 1) * A];
                 let (z, f, keep) = if let Some(form) = self.log_form {
-                    let z = form.scale * z
-                        - form.residual_beta * cand.iter().map(|x| x * x).sum::<f32>();
+                    let mut z = form.scale * z;
+                    if form.residual_beta != 0.0 {
+                        let a: &[f32; A] = cand.try_into()?;
+                        z += form.residual_beta * dense_reward(state, a);
+                    }
                     if !z.is_finite() {
                         bail!("flow network produced a non-finite log-flow");
                     }
@@ -191,23 +194,6 @@ impl BatchedSampler {
     }
 }
 
-/// One step of weighted reservoir sampling with log-weights: after candidates with
-/// log-weights `z_0..z_i`, `ln Σ e^z` is `lt` and candidate `i` replaces the kept one with
-/// probability `e^{z_i} / Σ e^z` (`u` uniform in [0, 1)), which keeps each candidate with
-/// probability ∝ `e^z` without forming `e^z` (it over- or underflows for sharp flows).
-fn log_reservoir(first: bool, lt_prev: f32, z: f32, u: f32) -> (f32, bool) {
-    if first {
-        return (z, true);
-    }
-    let (hi, lo) = if z > lt_prev {
-        (z, lt_prev)
-    } else {
-        (lt_prev, z)
-    };
-    let lt = hi + (lo - hi).exp().ln_1p();
-    (lt, u < (z - lt).exp())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -251,49 +237,20 @@ mod tests {
         assert!(same >= 76, "{same} of 80 selections identical");
     }
 
-    /// The log-domain reservoir keeps candidate `j` with probability `e^{z_j} / Σ e^z`, also
-    /// for log-weights whose exponentials overflow f32.
+    /// In the residual log-flow form the argmax is over `scale·z + β_s·r(s, a)`: checked
+    /// against the core network's own forward pass on the same candidates, and the whole
+    /// selection (both modes) against the core sampler reading the same form.
     #[test]
-    fn log_reservoir_samples_in_proportion() {
-        for offset in [0.0f32, 500.0, -500.0] {
-            let z = [0.0f32, 2f32.ln(), 3f32.ln(), 0.0].map(|x| x + offset);
-            let mut rng = SplitMix64::new(7);
-            let mut counts = [0u32; 4];
-            let n = 60_000;
-            for _ in 0..n {
-                let (mut lt, mut kept) = (0.0, 0);
-                for (i, &zi) in z.iter().enumerate() {
-                    let u = unit::<f32, _>(&mut rng);
-                    let (l, keep) = log_reservoir(i == 0, lt, zi, u);
-                    lt = l;
-                    if keep {
-                        kept = i;
-                    }
-                }
-                assert!((lt - (offset + 7f32.ln())).abs() < 1e-3 * offset.abs().max(1.0));
-                counts[kept] += 1;
-            }
-            for (c, w) in counts.iter().zip([1.0, 2.0, 3.0, 1.0]) {
-                let p = *c as f64 / n as f64;
-                assert!((p - w / 7.0).abs() < 0.01, "offset {offset}: {counts:?}");
-            }
-        }
-    }
-
-    /// In the residual log-flow form the argmax is over `scale·z − β_s‖a‖²`: checked against
-    /// the core network's own forward pass on the same candidates.
-    #[test]
-    fn log_flow_argmax_reads_the_residual_form() {
+    fn log_flow_reads_the_residual_form_as_the_core_does() {
         use faultflow_core::nn::FlowTrace;
+        use faultflow_core::sampler::select_action_in;
         let mut net = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
         net.init(&mut SplitMix64::new(3));
         let boxa = ActionBox::uniform(-1.0, 1.0);
-        let mut step = crate::cfn::step::StepConfig::reference(15, 1e-3, 1e-3);
-        step.log_flow = true;
-        step.residual = true;
-        step.step_beta = 10.0;
-        let mut bs = BatchedSampler::for_form(&step);
-        assert_eq!(step.log_scale(), 10.0);
+        let form = FlowForm::LOG_RESIDUAL;
+        let mut bs = BatchedSampler::for_form(&form);
+        let mut scratch = SamplerScratch::new();
+        let mut same = 0;
         for trial in 0..20u64 {
             let s: [f32; 10] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.3).cos());
             let m = 50;
@@ -312,17 +269,42 @@ mod tests {
             let mut cand = base.fork(0);
             let mut tr = FlowTrace::new();
             let (mut best, mut best_i) = (f32::MIN, 0);
+            let d = (s[8] * s[8] + s[9] * s[9]).sqrt();
             for i in 0..m {
                 let mut a = [0.0; 2];
                 boxa.draw(&mut cand, &mut a);
                 net.forward(&s, &a, &mut tr);
-                let v = 10.0 * tr.z - 10.0 * (a[0] * a[0] + a[1] * a[1]);
+                let v = 10.0 * tr.z - 10.0 * (d + a[0] * a[0] + a[1] * a[1]);
                 if v > best {
                     (best, best_i) = (v, i);
                 }
             }
             assert_eq!(sel.index, best_i, "trial {trial}");
             assert!((sel.flow - best).abs() < 1e-3 * best.abs().max(1.0));
+            for mode in [SampleMode::Argmax, SampleMode::Proportional] {
+                let m = 300 + 2000 * (trial % 2) as u32;
+                let a = select_action_in(
+                    &form,
+                    &*net,
+                    &mut scratch,
+                    &s,
+                    &boxa,
+                    m,
+                    mode,
+                    &mut SplitMix64::new(trial),
+                )
+                .unwrap();
+                let b = bs
+                    .select(&net, &s, &boxa, m, mode, &mut SplitMix64::new(trial))
+                    .unwrap();
+                assert!((a.total_flow - b.total_flow).abs() <= 1e-4 * a.total_flow.abs().max(1.0));
+                assert!(
+                    (a.flow - b.flow).abs() <= 1e-4 * a.flow.abs().max(1.0),
+                    "{a:?} vs {b:?}"
+                );
+                same += (a.index == b.index) as u32;
+            }
         }
+        assert!(same >= 38, "{same} of 40 selections identical");
     }
 }

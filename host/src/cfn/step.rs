@@ -20,8 +20,8 @@
 //! - `flow_scale = Z`: terminal target `ln(1 + λ·Z·R)`; lets flows that the step rewards
 //!   shrink stay above the `1 +` of the log.
 //!
-//! The *log-flow form* (`log_flow`, host only: the model format cannot describe it yet) and
-//! its options, which together make the flow learn Reacher (README, "Does the CFlowNet learn"):
+//! The *log-flow form* (`log_flow`; the core's [`FlowForm`], so model blobs record it and the
+//! device reads and fine-tunes it the same way) and its options, which together make the flow learn Reacher (README, "Does the CFlowNet learn"):
 //!
 //! - `log_flow`: the output is `ln F = β_s·z` (`log_scale`; `β_s` when step rewards are on)
 //!   and both sides of flow matching are log-sum-exps, `(ln Σ_in e^{ln F} − ln Σ_out
@@ -45,11 +45,11 @@ use crate::kernels::{
     narrow_backward, relu, relu_backward,
 };
 use anyhow::{Result, bail};
-use faultflow_core::SplitMix64;
 use faultflow_core::math::Float;
 use faultflow_core::nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
 use faultflow_core::replay::Episode;
 use faultflow_core::sampler::ActionBox;
+use faultflow_core::{FlowForm, SplitMix64};
 use serde::{Deserialize, Serialize};
 
 /// How the terminal reward `R` is formed from the last stored reward `r` (`reward_dist`).
@@ -138,33 +138,25 @@ impl StepConfig {
         ((self.flow_actions + 1) as f32 * self.flow_scale * big_r).ln_1p()
     }
 
-    /// The log-flow form's output unit: `ln F = scale·z`, so the network works in units
-    /// of the dense reward (`β_s`) rather than of `ln F`, whose range grows with `β_s`.
-    pub fn log_scale(&self) -> f32 {
-        if self.log_flow && self.step_beta > 0.0 {
-            self.step_beta
-        } else {
-            1.0
+    /// The core's description of this form (what a model blob records).
+    pub fn flow_form(&self) -> FlowForm {
+        FlowForm {
+            log_flow: self.log_flow,
+            residual: self.residual,
+            observed_parent: self.observed_parent,
+            time_feature: self.time_feature,
+            step_beta: self.step_beta,
+            terminal_beta: match self.terminal {
+                TerminalReward::Linear => 0.0,
+                TerminalReward::Exp { beta } => beta,
+            },
+            flow_scale: self.flow_scale,
         }
     }
 
-    /// How the network's output is read (what a policy or a transfer must agree on): `None`
-    /// for the reference's softplus flows, else a description of the host-only form.
-    pub fn host_only_form(&self) -> Option<String> {
-        if !self.log_flow && !self.time_feature {
-            return None;
-        }
-        let mut f = Vec::new();
-        if self.log_flow {
-            f.push(format!("--log-flow (scale {})", self.log_scale()));
-        }
-        if self.residual {
-            f.push(format!("--residual (β_s {})", self.step_beta));
-        }
-        if self.time_feature {
-            f.push("--time-feature".to_string());
-        }
-        Some(f.join(" "))
+    /// The log-flow form's output unit ([`FlowForm::log_scale`]).
+    pub fn log_scale(&self) -> f32 {
+        self.flow_form().log_scale()
     }
 
     /// [`terminal_target`](Self::terminal_target) of the log-flow loss: `ln(λ·Z·R)`, formed
@@ -178,26 +170,19 @@ impl StepConfig {
     }
 }
 
-/// What the flow network sees at step `t` of a `len`-step episode: the observation, or with
-/// `time_feature` the observation with the target coordinates (indices 4, 5; the target is
-/// also in the fingertip − target vector) replaced by `2t/len − 1` and 0.
+/// What the flow network sees at step `t` of a `len`-step episode ([`FlowForm::observe`]).
 pub fn observe(cfg: &StepConfig, mut obs: [f32; 10], t: usize, len: usize) -> [f32; 10] {
-    if cfg.time_feature {
-        obs[4] = 2.0 * t as f32 / len as f32 - 1.0;
-        obs[5] = 0.0;
-    }
+    cfg.flow_form().observe(&mut obs, t, len);
     obs
 }
 
-/// Dense reward of the transition `(p, a)` under the Reacher observation layout
-/// (fingertip − target at indices 8, 9), the v2 pre-step convention the study used.
+/// Dense reward of the transition `(p, a)` ([`faultflow_core::dense_reward`]; slices of
+/// other lengths than the Reacher layout's give no distance term).
 pub fn transition_reward(p: &[f32], a: &[f32]) -> f32 {
-    let d = if p.len() >= 10 {
-        (p[8] * p[8] + p[9] * p[9]).sqrt()
-    } else {
-        0.0
-    };
-    -d - a.iter().map(|x| x * x).sum::<f32>()
+    match (<&[f32; 10]>::try_from(p), <&[f32; 2]>::try_from(a)) {
+        (Ok(p), Ok(a)) => faultflow_core::dense_reward(p, a),
+        _ => -a.iter().map(|x| x * x).sum::<f32>(),
+    }
 }
 
 /// What a step did.
@@ -737,9 +722,40 @@ mod tests {
     }
 
     /// The batched step computes the core's per-sample step: same loss, same gradients,
-    /// same updated weights, within f32 rounding.
+    /// same updated weights, within f32 rounding, in the reference form and in every
+    /// extension (the core's `FlowForm` is the host's `StepConfig::flow_form`).
     #[test]
     fn matches_the_core_fine_tuner() {
+        let reference = StepConfig::reference(5, 1e-3, 1e-3);
+        let mut softplus_ext = reference;
+        softplus_ext.step_beta = 2.0;
+        softplus_ext.terminal = TerminalReward::Exp { beta: 3.0 };
+        softplus_ext.flow_scale = 2.0;
+        let mut log = reference;
+        log.log_flow = true;
+        let mut log_steps = log;
+        log_steps.step_beta = 5.0;
+        log_steps.terminal = TerminalReward::Exp { beta: 10.0 };
+        let mut log_residual = log_steps;
+        log_residual.residual = true;
+        log_residual.observed_parent = true;
+        log_residual.time_feature = true;
+        let mut log_residual_retrieved = log_residual;
+        log_residual_retrieved.observed_parent = false;
+        for cfg in [
+            reference,
+            softplus_ext,
+            log,
+            log_steps,
+            log_residual,
+            log_residual_retrieved,
+        ] {
+            matches_the_core_in(cfg);
+        }
+    }
+
+    fn matches_the_core_in(cfg: StepConfig) {
+        let form = cfg.flow_form();
         let mut rng = SplitMix64::new(1);
         let ring = ring(&mut rng);
         let mut flow = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
@@ -748,6 +764,7 @@ mod tests {
         retr.init(&mut rng);
 
         let mut core_cfg = FineTuneConfig::<f32, 2>::new();
+        core_cfg.form = form;
         core_cfg.flow_adam.lr = 1e-3;
         core_cfg.retrieval_adam.lr = 1e-3;
         let mut tuner = Box::new(FineTuner::<f32, 10, 2, 16, LEN, 3, 5>::new());
@@ -762,7 +779,6 @@ mod tests {
         ring.sample_batch(&mut step_rng, &mut handles).unwrap();
         let seed = SplitMix64::new(step_rng.next_u64());
         let batch: Vec<_> = handles.iter().map(|h| ring.episode(*h).unwrap()).collect();
-        let cfg = StepConfig::reference(5, 1e-3, 1e-3);
         let mut bt = BatchedTuner::<10, 2, 16>::new();
         let (mut f2, mut r2) = (flow.clone(), retr.clone());
         let s2 = bt.step(&cfg, &mut f2, &mut r2, &batch, seed).unwrap();
@@ -771,7 +787,7 @@ mod tests {
             |a: f64, b: f64, tol: f64| (a - b).abs() <= tol * a.abs().max(b.abs()).max(1e-30);
         assert!(
             close(s1.flow_loss as f64, s2.flow_loss, 1e-4),
-            "{} vs {}",
+            "{form}: {} vs {}",
             s1.flow_loss,
             s2.flow_loss
         );
@@ -788,7 +804,7 @@ mod tests {
                 den += x * x;
             }
             let rel = (num / den).sqrt();
-            assert!(rel < 1e-4, "{what}: relative difference {rel:e}");
+            assert!(rel < 1e-4, "{form}: {what}: relative difference {rel:e}");
         };
         let n = tuner.flow_grad().param_count();
         cmp(

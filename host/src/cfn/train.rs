@@ -15,11 +15,11 @@ use crate::run::{EvalRow, RunDir};
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::SplitMix64;
 use faultflow_core::bundle::{ObsNorm, PolicyBundle, SamplerParams};
-use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
+use faultflow_core::env::{EnvConfig, ReacherEnv, RewardConvention, RewardKind};
 use faultflow_core::nn::{FlowNet, RetrievalNet};
 use faultflow_core::replay::Episode;
 use faultflow_core::sampler::{ActionBox, SampleMode};
-use faultflow_core::{FaultSpec, ReacherParams};
+use faultflow_core::{FaultSpec, FlowForm, ReacherParams};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand_core::Rng;
 use serde::{Deserialize, Serialize};
@@ -306,6 +306,7 @@ impl<const H: usize> Agent<H> {
                 reward_shift: cfg.step.reward_shift,
                 ..SamplerParams::DEFAULT
             },
+            form: cfg.step.flow_form(),
             flow: (*self.flow).clone(),
             retrieval: (*self.retrieval).clone(),
             obs_norm: ObsNorm::IDENTITY,
@@ -341,8 +342,8 @@ pub struct FlowPolicy<'a, const H: usize> {
     rng: SplitMix64,
     /// Selections that failed (non-finite flows); the action was zero.
     pub failures: u64,
-    /// The loss's form, for `observe` (None: the reference's).
-    step: Option<super::step::StepConfig>,
+    /// How the network is read (and whether it sees the time step).
+    form: FlowForm,
     /// Step within the episode (episodes have a fixed length).
     t: usize,
 }
@@ -357,17 +358,17 @@ impl<'a, const H: usize> FlowPolicy<'a, H> {
             m,
             rng: SplitMix64::new(seed),
             failures: 0,
-            step: None,
+            form: FlowForm::REFERENCE,
             t: 0,
         }
     }
 }
 
 impl<const H: usize> FlowPolicy<'_, H> {
-    /// Reads the network as the loss of `step` trained it (log-flow and residual forms).
-    pub fn flow_form(mut self, step: &super::step::StepConfig) -> Self {
-        self.sampler = BatchedSampler::for_form(step);
-        self.step = Some(*step);
+    /// Reads the network in the form it was trained in (log-flow, residual, time step).
+    pub fn flow_form(mut self, form: &FlowForm) -> Self {
+        self.sampler = BatchedSampler::for_form(form);
+        self.form = *form;
         self
     }
 }
@@ -375,10 +376,9 @@ impl<const H: usize> FlowPolicy<'_, H> {
 impl<const H: usize> Policy for FlowPolicy<'_, H> {
     fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
         let boxa = ActionBox::uniform(-1.0, 1.0);
-        let obs = &match &self.step {
-            Some(st) => observe(st, *obs, self.t, LEN),
-            None => *obs,
-        };
+        let mut obs = *obs;
+        self.form.observe(&mut obs, self.t, LEN);
+        let obs = &obs;
         self.t = (self.t + 1) % LEN;
         let mode = match self.readout {
             Readout::Sample => SampleMode::Proportional,
@@ -507,8 +507,8 @@ pub struct RunSummary {
     pub updates: u64,
     /// Wall seconds.
     pub wall_s: f64,
-    /// Path of the exported model (None: a host-only form, see `StepConfig::host_only_form`).
-    pub model: Option<PathBuf>,
+    /// Path of the exported model.
+    pub model: PathBuf,
 }
 
 /// Trains (Stage 1, or Stage 3 when `cfg.from` is set) and returns the summary.
@@ -553,14 +553,13 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         let transfer_from = cfg.from.as_ref().filter(|_| cfg.transfer != Transfer::None);
         if let Some(from) = transfer_from {
             let src = run_config(Path::new(from))?.step;
-            let (a, b) = (src.host_only_form(), cfg.step.host_only_form());
-            if a != b {
-                let show = |f: Option<String>| f.unwrap_or_else(|| "the reference form".into());
+            let (a, b) = (src.flow_form(), cfg.step.flow_form());
+            if !a.reads_like(&b) {
                 bail!(
-                    "{from} was trained with {}, this run would read it as {}: pass the same \
-                     flow-form flags to adapt",
-                    show(a),
-                    show(b)
+                    "{from} was trained in the flow form {}, this run would read it as {}: \
+                     pass the same flow-form flags to adapt",
+                    a,
+                    b
                 );
             }
             let st = load_from::<H>(Path::new(from))?;
@@ -585,7 +584,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     env.set_steps_since_onset(c.since_onset);
     let eval_cfg = cfg.env_config(RewardKind::Dense)?;
     let boxa = ActionBox::<f32, 2>::uniform(-1.0, 1.0);
-    let mut sampler = BatchedSampler::for_form(&cfg.step);
+    let mut sampler = BatchedSampler::for_form(&cfg.step.flow_form());
 
     let bar = if opts.quiet {
         ProgressBar::hidden()
@@ -604,7 +603,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     let eval_now =
         |run: &mut RunDir, agent: &Agent<H>, steps: u64, bar: &ProgressBar| -> Result<()> {
             let mut pol = FlowPolicy::new(&agent.flow, cfg.eval_candidates, cfg.eval_seed ^ 0x5eed)
-                .flow_form(&cfg.step);
+                .flow_form(&cfg.step.flow_form());
             let ev = evaluate(&mut pol, &eval_cfg, cfg.eval_episodes, cfg.eval_seed)?;
             let row = EvalRow {
                 env_steps: steps,
@@ -696,11 +695,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         }
     }
     bar.finish_and_clear();
-    // A host-only form has no model blob: the v1 format cannot tell the device how to read it.
-    let model = match cfg.step.host_only_form() {
-        None => Some(run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?),
-        Some(_) => None,
-    };
+    let model = run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?;
     run.finish(c.env_steps)?;
     if let Some(l) = c.last {
         crate::atomic::write_json(
@@ -731,13 +726,6 @@ fn run_config(run_dir: &Path) -> Result<CfnConfig> {
 /// Writes the model blob of a run's latest checkpoint to `out`.
 pub fn export(run_dir: &Path, out: &Path) -> Result<usize> {
     let cfg = run_config(run_dir)?;
-    if let Some(form) = cfg.step.host_only_form() {
-        bail!(
-            "{} was trained with {form}, a host-only extension: the model format (v1) \
-             cannot describe it, so it has no device blob",
-            run_dir.display()
-        );
-    }
     let bytes = match cfg.hidden {
         16 => export_h::<16>(run_dir, &cfg)?,
         32 => export_h::<32>(run_dir, &cfg)?,
@@ -764,6 +752,7 @@ fn export_h<const H: usize>(run_dir: &Path, cfg: &CfnConfig) -> Result<Vec<u8>> 
 pub fn eval_model(
     model: &Path,
     env: &str,
+    convention: RewardConvention,
     episodes: usize,
     seed: u64,
     readout: Readout,
@@ -774,6 +763,7 @@ pub fn eval_model(
         .map_err(|e| anyhow!("{}: {e}", model.display()))?;
     let cfg = EnvConfig {
         faults: FaultSpec::parse(env).map_err(|e| anyhow!("invalid env {env:?}: {e}"))?,
+        convention,
         ..EnvConfig::default()
     };
     match header.dims.hidden {
@@ -797,7 +787,8 @@ fn eval_h<const H: usize>(
     let b = Box::new(
         PolicyBundle::<10, 2, H>::decode(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?,
     );
-    let mut pol = FlowPolicy::new(&b.flow, b.sampler.eval_candidates, seed ^ 0x5eed);
+    let mut pol =
+        FlowPolicy::new(&b.flow, b.sampler.eval_candidates, seed ^ 0x5eed).flow_form(&b.form);
     pol.readout = readout;
     evaluate(&mut pol, cfg, episodes, seed)
 }
