@@ -651,11 +651,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if from_cfg["algo"] == "cfn" {
                 let mut cfn = cfn;
                 cfn.hidden = hidden.or(from_cfg["hidden"].as_u64().map(|h| h as usize));
-                if let Some(p) = from_cfg["preset"].as_str()
-                    && cfn.preset == "device"
-                    && p != "device"
-                {
-                    cfn.preset = p.to_string();
+                if cfn.preset.is_none() {
+                    cfn.preset = from_cfg["preset"].as_str().map(str::to_string);
                 }
                 let t = match transfer {
                     Transfer::None => faultflow_host::cfn::train::Transfer::None,
@@ -774,6 +771,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } => {
             let mut cfn = cfn;
             cfn.hidden = hidden;
+            cfn.preset.get_or_insert_with(|| "device-log".to_string());
             for f in &faults {
                 parse_env(f)?;
             }

@@ -9,11 +9,15 @@ use anyhow::Result;
 #[derive(Clone, Debug, Default, clap::Args)]
 #[command(next_help_heading = "CFlowNet options (defaults from --preset)")]
 pub struct CfnArgs {
-    /// Preset: `device` (H 32, K 15, M 256, 16 episodes per batch; trains in minutes) or
-    /// `paper` (the study's: H 256, K 99, M 10,000, 128 episodes per batch, 2,000-episode
-    /// buffer, lr 3e-4 / 3e-5, update every 7 steps, 150 warm-up episodes).
-    #[arg(long, default_value = "device")]
-    pub preset: String,
+    /// Preset: `device` (the reference recipe at the device's sizes: H 32, K 15, M 256, 16
+    /// episodes per batch; trains in minutes), `device-log` (the same sizes in the log-flow
+    /// form that learns Reacher: --log-flow --residual --observed-parent --time-feature,
+    /// β_s 30, exp:30, one update per env step) or `paper` (the study's: H 256, K 99,
+    /// M 10,000, 128 episodes per batch, 2,000-episode buffer, lr 3e-4 / 3e-5, update every 7
+    /// steps, 150 warm-up episodes). Default: `device` for train, `device-log` for demo, the
+    /// source run's for adapt.
+    #[arg(long)]
+    pub preset: Option<String>,
     /// Hidden width of both networks (16, 32, 64, 128, 256); set from the command's
     /// `--hidden`, which the baselines share.
     #[arg(skip)]
@@ -114,7 +118,7 @@ pub fn config(
     transfer: Transfer,
     from: Option<String>,
 ) -> Result<CfnConfig> {
-    let mut c = CfnConfig::preset(&a.preset)?;
+    let mut c = CfnConfig::preset(a.preset.as_deref().unwrap_or("device"))?;
     c.env = common.env.clone();
     c.seed = common.seed;
     macro_rules! set {

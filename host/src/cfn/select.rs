@@ -79,9 +79,9 @@ impl BatchedSampler {
         self.mean.clear();
         self.mean.resize(A, 0.0);
         self.total = 0.0;
-        // The kept candidate's (log-)flow before softplus, and the first log-flow (the mean's
-        // reference point in the log-flow form).
-        let (mut best_z, mut z0) = (f32::MIN, 0.0f32);
+        // The kept candidate's (log-)flow before softplus, and the log-flow the mean's weights
+        // are relative to in the log-flow form.
+        let (mut best_z, mut z_ref) = (f32::MIN, 0.0f32);
         let mut done = 0u32;
         while done < m {
             let n = (m - done).min(CHUNK as u32) as usize;
@@ -143,10 +143,19 @@ impl BatchedSampler {
                         SampleMode::Proportional => sampled,
                         SampleMode::Argmax => i == 0 || z > best_z,
                     };
+                    // The mean's weights are e^{z − z_ref}, z_ref the largest log-flow so
+                    // far: the sums are rescaled when it grows, so no weight overflows.
                     if i == 0 {
-                        z0 = z;
+                        z_ref = z;
+                    } else if z > z_ref {
+                        let c = ((z_ref - z) as f64).exp();
+                        self.total *= c;
+                        for acc in self.mean.iter_mut() {
+                            *acc *= c;
+                        }
+                        z_ref = z;
                     }
-                    (z, (z - z0).exp(), keep)
+                    (z, (z - z_ref).exp(), keep)
                 } else {
                     let f = z.softplus();
                     if !f.is_finite() {
@@ -306,5 +315,39 @@ mod tests {
             }
         }
         assert!(same >= 38, "{same} of 40 selections identical");
+    }
+
+    /// The flow-weighted mean stays finite for log-flows whose exponentials overflow, and for
+    /// a sharp flow it is the argmax candidate.
+    #[test]
+    fn mean_read_out_of_sharp_log_flows() {
+        let mut net = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
+        net.init(&mut SplitMix64::new(5));
+        let mut form = FlowForm::LOG_RESIDUAL;
+        form.residual = false;
+        form.step_beta = 5000.0;
+        let mut bs = BatchedSampler::for_form(&form);
+        let boxa = ActionBox::uniform(-1.0, 1.0);
+        for trial in 0..10u64 {
+            let s: [f32; 10] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.7).sin());
+            let sel = bs
+                .select(
+                    &net,
+                    &s,
+                    &boxa,
+                    500,
+                    SampleMode::Argmax,
+                    &mut SplitMix64::new(trial),
+                )
+                .unwrap();
+            let mean: [f32; 2] = bs.last_mean();
+            for (m, a) in mean.iter().zip(&sel.action) {
+                assert!(
+                    m.is_finite() && (m - a).abs() < 0.1,
+                    "{mean:?} vs {:?}",
+                    sel.action
+                );
+            }
+        }
     }
 }

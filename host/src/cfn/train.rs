@@ -139,12 +139,30 @@ impl CfnConfig {
         }
     }
 
+    /// The device preset in the log-flow form that learns Reacher (README, "Does the CFlowNet
+    /// learn Reacher?"): log flows in reward units with the residual, the observed parent and
+    /// the time step, `β_s = 30`, `R = exp(30·r)`, one update per env step.
+    pub fn device_log() -> Self {
+        let mut c = Self::device();
+        c.preset = "device-log".into();
+        c.step.log_flow = true;
+        c.step.residual = true;
+        c.step.observed_parent = true;
+        c.step.time_feature = true;
+        c.step.step_beta = 30.0;
+        c.step.terminal = TerminalReward::Exp { beta: 30.0 };
+        c.step.reward_shift = 0.0;
+        c.update_every = 1;
+        c
+    }
+
     /// A preset by name.
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "paper" => Ok(Self::paper()),
             "device" => Ok(Self::device()),
-            _ => bail!("unknown preset {name:?} (expected paper or device)"),
+            "device-log" => Ok(Self::device_log()),
+            _ => bail!("unknown preset {name:?} (expected paper, device or device-log)"),
         }
     }
 
