@@ -7,5 +7,5 @@ fn main() {
     println!("cargo:rustc-link-search={}", out.display());
     println!("cargo:rustc-link-arg=-Tlink.x");
     println!("cargo:rerun-if-changed=memory.x");
-    println!("cargo:rerun-if-changed=../blobs/reacher-h32.ffpb");
+    println!("cargo:rerun-if-changed=../blobs/reacher-h32-log.ffpb");
 }

@@ -25,16 +25,17 @@ use cortex_m_semihosting::{debug, hprintln};
 use faultflow_core::device::{BATCH, EPISODE_LEN, FLOW_ACTIONS, HIDDEN};
 use faultflow_core::flow::FineTuner;
 use faultflow_core::sampler::select_flop;
-use faultflow_core::{FaultSpec, Params, Progress, SampleMode, SplitMix64, select_action};
+use faultflow_core::{FaultSpec, Params, Progress, SampleMode, SplitMix64, select_action_in};
 use faultflow_firmware::board::{Board, MotorCommand, Rejection, SensorFrame};
 use faultflow_firmware::{Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup};
 use panic_semihosting as _;
 
-/// The model blob, as written by the desktop runner (see `firmware-sim/blobs/README.md`).
-const BLOB_BYTES: &[u8; BLOB_LEN] = include_bytes!("../../blobs/reacher-h32.ffpb");
+/// The model blob: the host's `device-log` preset exported by `faultflow train` (see
+/// `firmware-sim/blobs/README.md`).
+const BLOB_BYTES: &[u8; BLOB_LEN] = include_bytes!("../../blobs/reacher-h32-log.ffpb");
 /// Its length: the size of a `DeviceBundle` blob (postcard header + 4 bytes per weight +
 /// CRC) — a blob of any other size is a compile error here.
-const BLOB_LEN: usize = 17_563;
+const BLOB_LEN: usize = 17_581;
 static BLOB: &[u8] = BLOB_BYTES;
 
 /// The blob with one byte flipped in the middle of the weights (CRC must catch it).
@@ -311,9 +312,11 @@ fn main() -> ! {
     let mut rng = SplitMix64::new(1);
     let t0 = clock.instructions();
     let mut sink = 0.0f32;
+    let form = fw.config().fine_tune.form;
     for _ in 0..20 {
         let a = fw.adapter_mut();
-        if let Ok(s) = select_action(
+        if let Ok(s) = select_action_in(
+            &form,
             &a.flow,
             &mut a.sampler,
             &obs,
@@ -363,7 +366,8 @@ fn main() -> ! {
         step_insn = clock.instructions() - t0;
     }
     type Tuner = FineTuner<f32, 10, 2, HIDDEN, EPISODE_LEN, BATCH, FLOW_ACTIONS>;
-    let step_flop = Tuner::step_flop(true, true);
+    // The blob's form decides the step's work (the observed parent alone: no retrieval passes).
+    let step_flop = Tuner::step_flop_in(fw.config().fine_tune.form.observed_parent, true, true);
     let sel_flop = select_flop::<10, 2, HIDDEN>(m);
     let c = *fw.counters();
     let finite = fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite();
