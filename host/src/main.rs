@@ -157,8 +157,9 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// The main job on built-in defaults: CFlowNet Stage 1 on the healthy arm (device
-    /// preset), then each of the study's four faults adapted with params+buffer; prints a
+    /// The main job on built-in defaults: CFlowNet Stage 1 on the healthy arm (device-log
+    /// preset: the device's sizes in the log-flow form), then each of the study's four faults
+    /// adapted with params+buffer; prints a
     /// table and writes demo.png, demo.csv and demo.json. Rerunning continues where it stopped.
     Demo {
         /// Output folder.

@@ -1,6 +1,6 @@
 //! `faultflow demo`: the study's pipeline end to end on built-in defaults — Stage 1 on the
-//! healthy arm (device preset), then for each of the four faults Stage 3 with
-//! `params+buffer`, a table and a PNG of the learning curves.
+//! healthy arm (the `device-log` preset unless `--preset` says otherwise), then for each of
+//! the four faults Stage 3 with `params+buffer`, a table and a PNG of the learning curves.
 
 use super::cli::{CfnArgs, Common, config};
 use super::train::{RunOptions, Transfer, train};
@@ -34,7 +34,7 @@ pub struct Demo {
     pub eval_every: u64,
     /// Faults to adapt to.
     pub faults: Vec<String>,
-    /// CFlowNet hyperparameters (device preset unless overridden).
+    /// CFlowNet hyperparameters (`device-log` preset unless overridden).
     pub cfn: CfnArgs,
     /// No progress bars.
     pub quiet: bool,
