@@ -322,12 +322,14 @@ enum BenchCmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
-    /// CFlowNet update and action selection at the paper preset, the device preset and the
-    /// reduced setting of peers.md, vs the reference PyTorch code's times measured there.
+    /// CFlowNet update and action selection at the paper preset, the device presets (reference
+    /// and log-flow form) and the reduced setting of peers.md, vs the reference PyTorch code's
+    /// times measured there.
     Cfn {
         /// Print the JSON object (keys `update_ms_paper`, `select_ms_paper`,
         /// `update_ms_device`, `select_us_device`, `train_env_steps_per_s_device`,
-        /// `peak_rss_mb`, ratios) instead of a summary.
+        /// `update_ms_device_log`, `train_env_steps_per_s_device_log`, `peak_rss_mb`, ratios)
+        /// instead of a summary.
         #[arg(long)]
         json: bool,
         /// Repeats; the median and minimum are reported (paper update: at most 3).
@@ -512,6 +514,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     println!(
                         "device training  {:>10.0} env steps/s",
                         f("train_env_steps_per_s_device")
+                    );
+                    println!("device-log update {:>9.2} ms", f("update_ms_device_log"));
+                    println!(
+                        "device-log train {:>10.0} env steps/s (one update per step)",
+                        f("train_env_steps_per_s_device_log")
                     );
                 }
                 Ok(ExitCode::SUCCESS)

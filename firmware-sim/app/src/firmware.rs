@@ -108,7 +108,8 @@ pub struct FirmwareConfig {
     pub keep_replay_on_fault: bool,
     /// What the ring stores as the terminal reward.
     pub stored_reward: StoredReward,
-    /// Fine-tuning hyperparameters (its action box is replaced by the blob's at boot).
+    /// Fine-tuning hyperparameters (its action box and flow form are replaced by the blob's at
+    /// boot: the loss must train the network in the form it is read in).
     pub fine_tune: FineTuneConfig<f32, ACTION>,
     /// Fine-tuning FLOPs per tick (at least one work unit runs per slice).
     pub slice_flop: u64,

@@ -1,5 +1,5 @@
-//! `faultflow bench cfn`: the host CFlowNet paths at the paper preset, the device preset and
-//! the reduced setting of `../shared/reference/peers.md`, beside the reference PyTorch
+//! `faultflow bench cfn`: the host CFlowNet paths at the paper preset, the device presets
+//! (reference and log-flow form) and the reduced setting of `../shared/reference/peers.md`, beside the reference PyTorch
 //! figures measured on this machine (peers.md), as ratios.
 
 use super::{Timing, peak_rss_mb, time_repeats};
@@ -54,6 +54,15 @@ struct Measured {
 }
 
 fn update<const H: usize>(repeats: usize, b: usize, k: usize, seed: u64) -> Result<Measured> {
+    update_in::<H>(repeats, b, StepConfig::reference(k, 3e-4, 3e-5), seed)
+}
+
+fn update_in<const H: usize>(
+    repeats: usize,
+    b: usize,
+    mut cfg: StepConfig,
+    seed: u64,
+) -> Result<Measured> {
     let store = random_store(b.max(8), seed)?;
     let mut rng = SplitMix64::new(seed);
     let mut flow = Box::new(FlowNet::<f32, 10, 2, H>::zeroed());
@@ -61,7 +70,6 @@ fn update<const H: usize>(repeats: usize, b: usize, k: usize, seed: u64) -> Resu
     flow.init(&mut rng);
     retr.init(&mut rng);
     let mut tuner = BatchedTuner::<10, 2, H>::new();
-    let mut cfg = StepConfig::reference(k, 3e-4, 3e-5);
     // The reference's timed `train()` is the flow update; the retrieval is fine-tuned on
     // one episode in five.
     cfg.train_retrieval = false;
@@ -139,31 +147,42 @@ pub fn run(o: &CfnBench) -> Result<Value> {
         o.seed,
     );
 
-    // The whole device-preset training loop (updates from the first episodes on).
-    let dir = std::env::temp_dir().join(format!("faultflow-bench-cfn-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let mut cfg = CfnConfig::device();
-    cfg.steps = o.train_steps;
-    cfg.warmup_episodes = 2;
-    cfg.pretrain_steps = 0;
-    cfg.eval_every = u64::MAX / 2;
-    cfg.checkpoint_episodes = u64::MAX / 2;
-    let t0 = Instant::now();
-    let before = super::CpuSample::now();
-    train(
-        &cfg,
-        &RunOptions {
-            out: dir.clone(),
-            resume: false,
-            quiet: true,
-            retrieval: None,
-        },
-    )?;
-    let train_s = t0.elapsed().as_secs_f64();
-    let busy = before
-        .zip(super::CpuSample::now())
-        .and_then(|(a, b)| a.busy_fraction(&b));
-    let _ = std::fs::remove_dir_all(&dir);
+    let log_cfg = CfnConfig::device_log();
+    let device_log = update_in::<32>(r, log_cfg.batch_episodes, log_cfg.step, o.seed)?;
+
+    // The whole training loop (updates from the first episodes on), env steps per second.
+    let train_loop = |mut cfg: CfnConfig| -> Result<(f64, Option<f64>)> {
+        let dir = std::env::temp_dir().join(format!(
+            "faultflow-bench-cfn-{}-{}",
+            cfg.preset,
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        cfg.steps = o.train_steps;
+        cfg.warmup_episodes = 2;
+        cfg.pretrain_steps = 0;
+        cfg.eval_every = u64::MAX / 2;
+        cfg.checkpoint_episodes = u64::MAX / 2;
+        let t0 = Instant::now();
+        let before = super::CpuSample::now();
+        train(
+            &cfg,
+            &RunOptions {
+                out: dir.clone(),
+                resume: false,
+                quiet: true,
+                retrieval: None,
+            },
+        )?;
+        let train_s = t0.elapsed().as_secs_f64();
+        let busy = before
+            .zip(super::CpuSample::now())
+            .and_then(|(a, b)| a.busy_fraction(&b));
+        let _ = std::fs::remove_dir_all(&dir);
+        Ok((o.train_steps as f64 / train_s, busy))
+    };
+    let (train_sps, busy) = train_loop(CfnConfig::device())?;
+    let (train_sps_log, busy_log) = train_loop(CfnConfig::device_log())?;
 
     let gflops = |flop: u64, t: &Timing| flop as f64 / t.median_s / 1e9;
     Ok(json!({
@@ -187,8 +206,13 @@ pub fn run(o: &CfnBench) -> Result<Value> {
         "update_ms_device_best": device.update.min_s * 1e3,
         "update_gflop_per_s_device": gflops(device.update_flop, &device.update),
         "select_us_device": sel_dev.median_s * 1e6,
-        "train_env_steps_per_s_device": o.train_steps as f64 / train_s,
+        "train_env_steps_per_s_device": train_sps,
         "train_cpu_busy_fraction": busy,
+        "update_ms_device_log": device_log.update.median_s * 1e3,
+        "update_ms_device_log_best": device_log.update.min_s * 1e3,
+        "update_gflop_per_s_device_log": gflops(device_log.update_flop, &device_log.update),
+        "train_env_steps_per_s_device_log": train_sps_log,
+        "train_cpu_busy_fraction_device_log": busy_log,
         "peak_rss_mb": peak_rss_mb(),
         "reference_pytorch_s": {
             "update_paper": reference::UPDATE_PAPER_S, "select_paper": reference::SELECT_PAPER_S,
@@ -200,6 +224,7 @@ pub fn run(o: &CfnBench) -> Result<Value> {
             "update_paper": paper.as_ref().map(|m| &m.update), "select_paper": sel_paper,
             "update_reduced": reduced.update, "select_reduced_argmax": sel_red_arg,
             "update_device": device.update, "select_device": sel_dev,
+            "update_device_log": device_log.update,
         },
         "matmul_threads": std::env::var("MATMUL_NUM_THREADS").ok(),
     }))
