@@ -61,14 +61,23 @@ fn sgemm(
             false,
             false,
             false,
-            parallelism(),
+            parallelism(m, k, n),
         );
     }
 }
 
-/// Threads per GEMM: `MATMUL_NUM_THREADS` (read once), else every core. The product is
-/// split over rows and columns of C, never over `k`, so results do not depend on it.
-fn parallelism() -> gemm::Parallelism {
+/// Threads per GEMM: `MATMUL_NUM_THREADS` (read once), else every core; one thread for
+/// products with an inner or output width below [`PARALLEL_MIN_WIDTH`], whose thread
+/// synchronisation costs more than it saves (the device preset's H 32 update: 5.8 ms on one
+/// thread, 7.8 ms on two). The product is split over rows and columns of C, never over `k`,
+/// so results do not depend on the thread count.
+/// Narrowest `k`, `n` (and fewest rows `m`) a multi-threaded GEMM is used for.
+const PARALLEL_MIN_WIDTH: usize = 64;
+
+fn parallelism(m: usize, k: usize, n: usize) -> gemm::Parallelism {
+    if k.min(n) < PARALLEL_MIN_WIDTH || m < PARALLEL_MIN_WIDTH {
+        return gemm::Parallelism::None;
+    }
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     let n = *THREADS.get_or_init(|| {
         std::env::var("MATMUL_NUM_THREADS")
