@@ -593,12 +593,11 @@ impl<
         // Each in-edge's term: `ln F + w` (log form) or `e^w·F`, `w` its reward weight.
         let (mut lse_in, mut sum_in) = (Lse::new(), T::ZERO);
         for (p, a) in in_edges.clone() {
-            let f = flow.forward(p, a, tr);
             let w = in_weight(form, beta, p, a);
             if log {
-                lse_in.push(scale * tr.z + w);
+                lse_in.push(scale * flow.logit(p, a, tr) + w);
             } else {
-                sum_in += w.exp() * f;
+                sum_in += times_exp(w, flow.forward(p, a, tr));
             }
         }
         let inflow = if log { lse_in.value() } else { sum_in.ln_1p() };
@@ -606,16 +605,17 @@ impl<
         // Outflow: the true next action and K uniform ones at s_t; or the terminal target.
         let (mut lse_out, mut sum_out) = (Lse::new(), T::ZERO);
         let other = if terminal {
-            Self::terminal_target(cfg, ep.terminal_reward())
+            let lambda = T::from_f64(Self::LAMBDA as f64);
+            form.terminal_target(lambda, cfg.reward_shift, ep.terminal_reward())
         } else {
             flow.state_part(s, &mut self.state_part);
             let a_next = ep.action(t).ok_or(FineTuneError::EmptyBatch)?;
             for a in core::iter::once(a_next).chain(self.out_actions.iter()) {
-                let f = flow.forward_from_state_part(&self.state_part, a, tr);
                 if log {
-                    lse_out.push(scale * tr.z + out_weight(form, beta, s, a));
+                    let z = flow.logit_from_state_part(&self.state_part, a, tr);
+                    lse_out.push(scale * z + out_weight(form, beta, s, a));
                 } else {
-                    sum_out += f;
+                    sum_out += flow.forward_from_state_part(&self.state_part, a, tr);
                 }
             }
             if log {
@@ -631,19 +631,19 @@ impl<
             return Err(FineTuneError::NonFiniteLoss);
         }
 
-        // Backward, recomputing each term's forward pass. Softplus form: every term of a sum
+        // Backward, recomputing each term's forward pass (to `z`: the flow itself is not needed). Softplus form: every term of a sum
         // shares ∂L/∂F = ±2·diff/(B·(1 + Σ)) (times its weight); log form: ∂L/∂z is
         // ±2·diff/B·scale times the term's softmax weight.
         let g = T::from_f64(2.0) * diff * inv_b;
         let c_in = g / (T::ONE + sum_in);
         for (p, a) in in_edges {
-            flow.forward(p, a, tr);
+            let z = flow.logit(p, a, tr);
             let w = in_weight(form, beta, p, a);
             if log {
-                let dz = scale * g * (scale * tr.z + w - inflow).exp();
+                let dz = scale * g * (scale * z + w - inflow).exp();
                 flow.backward_logit(p, a, tr, dz, &mut self.flow_grad);
             } else {
-                flow.backward(p, a, tr, c_in * w.exp(), &mut self.flow_grad);
+                flow.backward(p, a, tr, times_exp(w, c_in), &mut self.flow_grad);
             }
         }
         self.flop += Self::inflow_flop(kr as u64) + 6;
@@ -652,11 +652,11 @@ impl<
             self.state_grad = [T::ZERO; H];
             let a_next = ep.action(t).ok_or(FineTuneError::EmptyBatch)?;
             for a in core::iter::once(a_next).chain(self.out_actions.iter()) {
-                flow.forward_from_state_part(&self.state_part, a, tr);
+                let z = flow.logit_from_state_part(&self.state_part, a, tr);
                 let dz = if log {
-                    -scale * g * (scale * tr.z + out_weight(form, beta, s, a) - other).exp()
+                    -scale * g * (scale * z + out_weight(form, beta, s, a) - other).exp()
                 } else {
-                    c_out * tr.z.sigmoid()
+                    c_out * z.sigmoid()
                 };
                 flow.backward_logit_shared_state(
                     a,
@@ -670,30 +670,6 @@ impl<
             self.flop += Self::outflow_flop();
         }
         Ok(())
-    }
-
-    /// The terminal target: `ln(1 + λ·Z·R)`, or `ln(λ·Z) + ln R` in the log form (formed in
-    /// the log domain, so a sharp `R` neither overflows nor underflows).
-    fn terminal_target(cfg: &FineTuneConfig<T, A>, r_last: T) -> T {
-        let form = &cfg.form;
-        let lz = T::from_f64(Self::LAMBDA as f64) * T::from_f32(form.flow_scale);
-        let tb = T::from_f32(form.terminal_beta);
-        let exp_r = tb > T::ZERO;
-        if form.log_flow {
-            let ln_r = if exp_r {
-                tb * r_last
-            } else {
-                (cfg.reward_shift + r_last).max(T::from_f64(1e-30)).ln()
-            };
-            lz.ln() + ln_r
-        } else {
-            let big_r = if exp_r {
-                (tb * r_last).exp()
-            } else {
-                (cfg.reward_shift + r_last).max(T::ZERO)
-            };
-            (lz * big_r).ln_1p()
-        }
     }
 
     /// MSE term and gradient of transition `t` for the retrieval network.
@@ -732,6 +708,13 @@ fn in_weight<T: Float, const S: usize, const A: usize>(
     } else {
         -beta * dense_reward(p, a)
     }
+}
+
+/// `e^w·x`, and `x` itself when the weight is off: the reference form pays no `exp(0)` per
+/// term for an option it does not use.
+#[inline]
+fn times_exp<T: Float>(w: T, x: T) -> T {
+    if w == T::ZERO { x } else { w.exp() * x }
 }
 
 /// What an out-edge adds to `scale·z` in the log form: `β_s·r(s, a)` in the residual form.

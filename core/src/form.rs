@@ -123,6 +123,31 @@ impl FlowForm {
         }
     }
 
+    /// The flow-matching target of a terminal state with `lambda` (= λ = K + 1) terms per
+    /// flow sum and last stored reward `r_last`: `ln(1 + λ·Z·R)`, or `ln(λ·Z) + ln R` in the
+    /// log form (formed in the log domain, so a sharp `R` neither overflows nor underflows),
+    /// with `R = exp(β·r_last)` or `max(0, reward_shift + r_last)`.
+    pub fn terminal_target<T: Float>(&self, lambda: T, reward_shift: T, r_last: T) -> T {
+        let lz = lambda * T::from_f32(self.flow_scale);
+        let tb = T::from_f32(self.terminal_beta);
+        let exp_r = tb > T::ZERO;
+        if self.log_flow {
+            let ln_r = if exp_r {
+                tb * r_last
+            } else {
+                (reward_shift + r_last).max(T::from_f64(1e-30)).ln()
+            };
+            lz.ln() + ln_r
+        } else {
+            let big_r = if exp_r {
+                (tb * r_last).exp()
+            } else {
+                (reward_shift + r_last).max(T::ZERO)
+            };
+            (lz * big_r).ln_1p()
+        }
+    }
+
     /// What the network sees at step `t` of a `len`-step episode: `obs` itself, or with
     /// `time_feature` the target coordinates (indices 4, 5; the target is also in the
     /// fingertip − target vector) replaced by `2t/len − 1` and 0.

@@ -245,51 +245,46 @@ pub fn select_action_split<
     let beta = T::from_f32(form.residual_beta());
     for i in 0..m {
         actions.draw(candidates, &mut scratch.candidate);
-        let f = net.forward_from_state_part(
-            &scratch.state_part,
-            &scratch.candidate,
-            &mut scratch.trace,
-        );
-        let keep = if log {
-            let mut u = scale * scratch.trace.z;
+        let sp = &scratch.state_part;
+        // The candidate's score (F, or ln F in the log form), the running total and whether
+        // the proportional draw keeps it.
+        let proportional = mode == SampleMode::Proportional && i > 0;
+        let (score, sampled) = if log {
+            let mut u =
+                scale * net.logit_from_state_part(sp, &scratch.candidate, &mut scratch.trace);
             if beta != T::ZERO {
                 u += beta * dense_reward(state, &scratch.candidate);
             }
             if !u.is_finite() {
                 return Err(SamplerError::NonFiniteFlow);
             }
-            let (lt, sampled) = match mode {
-                SampleMode::Proportional if i > 0 => {
-                    log_reservoir(false, best.total_flow, u, unit::<T, R2>(choice))
-                }
-                _ => log_reservoir(i == 0, best.total_flow, u, T::ZERO),
+            let draw = if proportional {
+                unit::<T, R2>(choice)
+            } else {
+                T::ZERO
             };
-            best.total_flow = lt;
-            let keep = match mode {
-                SampleMode::Proportional => sampled,
-                SampleMode::Argmax => i == 0 || u > best.flow,
-            };
-            if keep {
-                best.flow = u;
-            }
-            keep
+            let (total, sampled) = log_reservoir(i == 0, best.total_flow, u, draw);
+            best.total_flow = total;
+            (u, sampled)
         } else {
+            let f = net.forward_from_state_part(sp, &scratch.candidate, &mut scratch.trace);
             if !f.is_finite() {
                 return Err(SamplerError::NonFiniteFlow);
             }
             best.total_flow += f;
-            let keep = match mode {
-                // The first candidate is always kept, so an all-zero flow still returns one.
-                SampleMode::Proportional => i == 0 || unit::<T, R2>(choice) * best.total_flow < f,
-                SampleMode::Argmax => i == 0 || f > best.flow,
-            };
-            if keep {
-                best.flow = f;
-            }
-            keep
+            (
+                f,
+                !proportional || unit::<T, R2>(choice) * best.total_flow < f,
+            )
+        };
+        let keep = match mode {
+            // The first candidate is always kept, so an all-zero flow still returns one.
+            SampleMode::Proportional => sampled,
+            SampleMode::Argmax => i == 0 || score > best.flow,
         };
         if keep {
             best.action = scratch.candidate;
+            best.flow = score;
             best.index = i;
         }
     }

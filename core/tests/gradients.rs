@@ -234,6 +234,17 @@ fn small_ring(rng: &mut SplitMix64) -> Ring {
     ring
 }
 
+/// The small ring and both networks, initialised from one seeded stream.
+fn fixture(seed: u64) -> (Ring, FlowNet<f64, 3, 2, 8>, RetrievalNet<f64, 3, 2, 8>) {
+    let mut rng = SplitMix64::new(seed);
+    let ring = small_ring(&mut rng);
+    let mut flow = FlowNet::zeroed();
+    flow.init(&mut rng);
+    let mut retr = RetrievalNet::zeroed();
+    retr.init(&mut rng);
+    (ring, flow, retr)
+}
+
 /// Runs one step with learning rate 0 (the networks stay put) and returns the tuner.
 fn step_at(
     flow: &FlowNet<f64, 3, 2, 8>,
@@ -268,12 +279,7 @@ fn step_in(
 
 #[test]
 fn flow_matching_loss() {
-    let mut rng = SplitMix64::new(5);
-    let ring = small_ring(&mut rng);
-    let mut flow = FlowNet::<f64, 3, 2, 8>::zeroed();
-    flow.init(&mut rng);
-    let mut retr = RetrievalNet::<f64, 3, 2, 8>::zeroed();
-    retr.init(&mut rng);
+    let (ring, mut flow, mut retr) = fixture(5);
     let tuner = step_at(&flow, &retr, &ring);
     let (flow_loss, retr_loss) = tuner.losses();
     assert!(flow_loss > 0.0 && retr_loss > 0.0);
@@ -302,6 +308,8 @@ fn flow_matching_loss_in_every_form() {
     log_steps.terminal_beta = 5.0;
     let mut residual_retrieved = FlowForm::LOG_RESIDUAL;
     residual_retrieved.observed_parent = false;
+    // `check` restores every weight it perturbs, so one set of networks serves every form.
+    let (ring, mut flow, retr) = fixture(15);
     for form in [
         softplus_ext,
         log,
@@ -309,12 +317,6 @@ fn flow_matching_loss_in_every_form() {
         FlowForm::LOG_RESIDUAL,
         residual_retrieved,
     ] {
-        let mut rng = SplitMix64::new(15);
-        let ring = small_ring(&mut rng);
-        let mut flow = FlowNet::<f64, 3, 2, 8>::zeroed();
-        flow.init(&mut rng);
-        let mut retr = RetrievalNet::<f64, 3, 2, 8>::zeroed();
-        retr.init(&mut rng);
         let tuner = step_in(form, &flow, &retr, &ring);
         assert!(tuner.losses().0 > 0.0, "{form}");
         let grad = tuner.flow_grad().clone();
@@ -324,12 +326,6 @@ fn flow_matching_loss_in_every_form() {
         });
     }
     // The forms differ in their loss.
-    let mut rng = SplitMix64::new(15);
-    let ring = small_ring(&mut rng);
-    let mut flow = FlowNet::<f64, 3, 2, 8>::zeroed();
-    flow.init(&mut rng);
-    let mut retr = RetrievalNet::<f64, 3, 2, 8>::zeroed();
-    retr.init(&mut rng);
     let l = |f| step_in(f, &flow, &retr, &ring).losses().0;
     assert_ne!(l(FlowForm::REFERENCE), l(softplus_ext));
     assert_ne!(l(log), l(log_steps));
@@ -342,12 +338,7 @@ fn flow_matching_loss_in_every_form() {
 #[test]
 fn flow_matching_loss_matches_its_definition() {
     use faultflow_core::sampler::ActionBox;
-    let mut rng = SplitMix64::new(6);
-    let ring = small_ring(&mut rng);
-    let mut flow = FlowNet::<f64, 3, 2, 8>::zeroed();
-    flow.init(&mut rng);
-    let mut retr = RetrievalNet::<f64, 3, 2, 8>::zeroed();
-    retr.init(&mut rng);
+    let (ring, flow, retr) = fixture(6);
     let tuner = step_at(&flow, &retr, &ring);
 
     // Replay the tuner's draws: batch from the step rng, then per-state forks of its seed.
@@ -402,12 +393,7 @@ fn flow_matching_loss_matches_its_definition() {
 /// weights to one run whole.
 #[test]
 fn slicing_does_not_change_the_result() {
-    let mut rng = SplitMix64::new(7);
-    let ring = small_ring(&mut rng);
-    let mut flow = FlowNet::<f64, 3, 2, 8>::zeroed();
-    flow.init(&mut rng);
-    let mut retr = RetrievalNet::<f64, 3, 2, 8>::zeroed();
-    retr.init(&mut rng);
+    let (ring, flow, retr) = fixture(7);
     let cfg = FineTuneConfig::<f64, 2>::new();
 
     let (mut f1, mut r1) = (flow.clone(), retr.clone());

@@ -109,11 +109,19 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
     /// backward pass.
     #[inline]
     pub fn forward_from_state_part(&self, sp: &[T; H], a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
+        self.logit_from_state_part(sp, a, tr).softplus()
+    }
+
+    /// The output before softplus, `z`, from a precomputed state part; fills `tr` as
+    /// [`forward_from_state_part`](Self::forward_from_state_part) does (the log-flow form
+    /// and recomputed passes need `z` and the trace, not the flow).
+    #[inline]
+    pub fn logit_from_state_part(&self, sp: &[T; H], a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
         tr.h1 = *sp;
         self.finish(a, tr)
     }
 
-    /// The rest of the forward pass once `tr.h1` holds the state part.
+    /// The rest of the forward pass once `tr.h1` holds the state part; returns `z`.
     #[inline]
     fn finish(&self, a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
         self.l1.add_action(a, &mut tr.h1);
@@ -123,12 +131,19 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
         let mut z = [T::ZERO; 1];
         self.l3.forward(&tr.h2, &mut z);
         tr.z = z[0];
-        tr.z.softplus()
+        tr.z
     }
 
     /// `F(s, a)`; fills `tr` for a backward pass.
     #[inline]
     pub fn forward(&self, s: &[T; S], a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
+        self.logit(s, a, tr).softplus()
+    }
+
+    /// The output before softplus, `z`, at `(s, a)`; fills `tr` as [`forward`](Self::forward)
+    /// does.
+    #[inline]
+    pub fn logit(&self, s: &[T; S], a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
         self.l1.state_part(s, &mut tr.h1);
         self.finish(a, tr)
     }

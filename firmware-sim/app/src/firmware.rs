@@ -347,8 +347,6 @@ pub struct Firmware {
     adapter: DeviceAdapter,
     last_good: DeviceFlowNet,
     obs_norm: ObsNorm<STATE>,
-    /// The blob's flow form (how the sampler reads the network and the fine-tuner trains it).
-    form: FlowForm,
     actions: ActionBox<f32, ACTION>,
     candidates: u32,
     mode: Mode,
@@ -380,7 +378,6 @@ impl Firmware {
             adapter: DeviceAdapter::new(),
             last_good: DeviceFlowNet::zeroed(),
             obs_norm: ObsNorm::IDENTITY,
-            form: FlowForm::REFERENCE,
             actions: ActionBox {
                 lo: [-1.0; ACTION],
                 hi: [1.0; ACTION],
@@ -440,9 +437,9 @@ impl Firmware {
         a.tuner.reset();
         a.replay.clear();
         self.obs_norm = info.obs_norm;
-        self.form = info.form;
         self.actions = info.sampler.action_box();
-        // The loss must train the network in the form it is read in.
+        // The loss must train the network in the form it is read in; the sampler and the
+        // observation read the same `fine_tune.form`.
         self.cfg.fine_tune.actions = self.actions;
         self.cfg.fine_tune.form = info.form;
         self.candidates = if self.cfg.candidates == 0 {
@@ -519,7 +516,7 @@ impl Firmware {
     pub fn export_bundle(&self, sampler: faultflow_core::bundle::SamplerParams) -> DeviceBundle {
         DeviceBundle {
             sampler,
-            form: self.form,
+            form: self.cfg.fine_tune.form,
             flow: self.adapter.flow.clone(),
             retrieval: self.adapter.retrieval.clone(),
             obs_norm: self.obs_norm,
@@ -641,7 +638,7 @@ impl Firmware {
                 let mut o = [0.0; STATE];
                 self.obs_norm.apply(&f.observation(), &mut o);
                 // `t` is this state's index in the episode: 0 after a boundary, `LEN` for the last.
-                self.form.observe(&mut o, self.t, EPISODE_LEN);
+                self.cfg.fine_tune.form.observe(&mut o, self.t, EPISODE_LEN);
                 let d = f.distance();
                 if o.iter().all(|x| x.is_finite()) && d.is_finite() {
                     return Some((o, d));
@@ -792,7 +789,7 @@ impl Firmware {
         for attempt in 0..2 {
             let a = &mut self.adapter;
             match select_action_in(
-                &self.form,
+                &self.cfg.fine_tune.form,
                 &a.flow,
                 &mut a.sampler,
                 o,

@@ -206,34 +206,50 @@ impl BatchedSampler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faultflow_core::sampler::{SamplerScratch, select_action};
+    use faultflow_core::sampler::{SamplerScratch, select_action_in};
+
+    /// The core sampler's selection and `bs`'s (reused across calls, as in training) at `s`,
+    /// from generators with the same seed.
+    fn core_and_batched<const H: usize>(
+        form: &FlowForm,
+        bs: &mut BatchedSampler,
+        net: &FlowNet<f32, 10, 2, H>,
+        s: &[f32; 10],
+        m: u32,
+        mode: SampleMode,
+        seed: u64,
+    ) -> (Selection<f32, 2>, Selection<f32, 2>) {
+        let boxa = ActionBox::uniform(-1.0, 1.0);
+        let a = select_action_in(
+            form,
+            net,
+            &mut SamplerScratch::new(),
+            s,
+            &boxa,
+            m,
+            mode,
+            &mut SplitMix64::new(seed),
+        )
+        .unwrap();
+        let b = bs
+            .select(net, s, &boxa, m, mode, &mut SplitMix64::new(seed))
+            .unwrap();
+        (a, b)
+    }
 
     #[test]
     fn matches_the_core_sampler() {
         let mut net = Box::new(FlowNet::<f32, 10, 2, 32>::zeroed());
         net.init(&mut SplitMix64::new(1));
-        let boxa = ActionBox::uniform(-1.0, 1.0);
-        let mut scratch = SamplerScratch::new();
-        let mut bs = BatchedSampler::default();
+        let form = FlowForm::REFERENCE;
+        let mut bs = BatchedSampler::for_form(&form);
         let mut same = 0;
         for trial in 0..40u64 {
             let s: [f32; 10] =
                 core::array::from_fn(|i| ((trial as f32) * 0.1 + i as f32 * 0.05).sin());
             for mode in [SampleMode::Argmax, SampleMode::Proportional] {
                 let m = 300 + 2000 * (trial % 2) as u32; // one chunk and several
-                let a = select_action(
-                    &*net,
-                    &mut scratch,
-                    &s,
-                    &boxa,
-                    m,
-                    mode,
-                    &mut SplitMix64::new(trial),
-                )
-                .unwrap();
-                let b = bs
-                    .select(&net, &s, &boxa, m, mode, &mut SplitMix64::new(trial))
-                    .unwrap();
+                let (a, b) = core_and_batched(&form, &mut bs, &net, &s, m, mode, trial);
                 assert!((a.total_flow - b.total_flow).abs() <= 1e-4 * a.total_flow);
                 // GEMM rounding can swap near-ties; the chosen flow is then equal within rounding.
                 assert!(
@@ -252,13 +268,11 @@ mod tests {
     #[test]
     fn log_flow_reads_the_residual_form_as_the_core_does() {
         use faultflow_core::nn::FlowTrace;
-        use faultflow_core::sampler::select_action_in;
         let mut net = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
         net.init(&mut SplitMix64::new(3));
         let boxa = ActionBox::uniform(-1.0, 1.0);
         let form = FlowForm::LOG_RESIDUAL;
         let mut bs = BatchedSampler::for_form(&form);
-        let mut scratch = SamplerScratch::new();
         let mut same = 0;
         for trial in 0..20u64 {
             let s: [f32; 10] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.3).cos());
@@ -292,20 +306,7 @@ mod tests {
             assert!((sel.flow - best).abs() < 1e-3 * best.abs().max(1.0));
             for mode in [SampleMode::Argmax, SampleMode::Proportional] {
                 let m = 300 + 2000 * (trial % 2) as u32;
-                let a = select_action_in(
-                    &form,
-                    &*net,
-                    &mut scratch,
-                    &s,
-                    &boxa,
-                    m,
-                    mode,
-                    &mut SplitMix64::new(trial),
-                )
-                .unwrap();
-                let b = bs
-                    .select(&net, &s, &boxa, m, mode, &mut SplitMix64::new(trial))
-                    .unwrap();
+                let (a, b) = core_and_batched(&form, &mut bs, &net, &s, m, mode, trial);
                 assert!((a.total_flow - b.total_flow).abs() <= 1e-4 * a.total_flow.abs().max(1.0));
                 assert!(
                     (a.flow - b.flow).abs() <= 1e-4 * a.flow.abs().max(1.0),

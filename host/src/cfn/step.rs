@@ -154,13 +154,10 @@ impl StepConfig {
         }
     }
 
-    /// The log-flow form's output unit ([`FlowForm::log_scale`]).
-    pub fn log_scale(&self) -> f32 {
-        self.flow_form().log_scale()
-    }
-
     /// [`terminal_target`](Self::terminal_target) of the log-flow loss: `ln(λ·Z·R)`, formed
-    /// in the log domain so a sharp `R` neither overflows nor underflows.
+    /// in the log domain so a sharp `R` neither overflows nor underflows. (The core's
+    /// [`FlowForm::terminal_target`] is the same formula in libm's arithmetic; this one uses
+    /// std's, which rounds differently, and trained host runs are kept bit-identical.)
     fn log_terminal_target(&self, r_last: f32) -> f32 {
         let ln_r = match self.terminal {
             TerminalReward::Linear => (self.reward_shift + r_last).max(1e-30).ln(),
@@ -492,6 +489,7 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
             }
         }
         let dz = sized(&mut w.dz, rows);
+        let sc = cfg.flow_form().log_scale();
         let mut q = 0;
         for i in 0..n_states {
             let terminal = i % LEN == LEN - 1;
@@ -500,7 +498,6 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
             let ep = eps[i / LEN];
             let diff = if cfg.log_flow {
                 // ln Σ e^{scale·z_j + wt_j}: the softmax weights are the gradient.
-                let sc = cfg.log_scale();
                 let u = |j: usize| sc * z[j] + wt[j];
                 let lse = |r: core::ops::Range<usize>| {
                     let m = r.clone().map(u).fold(f32::MIN, f32::max);
