@@ -2,7 +2,6 @@
 //! flow form in its header) as the reference form, the `device-log` blob in its log-flow
 //! form, and both act on the simulated arm (the log-flow one beats the zero-action policy).
 
-use faultflow_core::bundle::FORMAT_VERSION;
 use faultflow_core::env::{EnvConfig, ReacherEnv};
 use faultflow_core::sampler::{SampleMode, SamplerScratch, select_action_in};
 use faultflow_core::{DeviceBundle, FlowForm, SplitMix64};
@@ -52,7 +51,7 @@ fn checked_in_blobs_load_in_their_forms() {
     assert_eq!(v1.form, FlowForm::REFERENCE);
 
     let (h2, _) = DeviceBundle::peek_header(LOG).expect("log header");
-    assert_eq!(h2.version, FORMAT_VERSION);
+    assert_eq!(h2.version, 2);
     let log = DeviceBundle::decode(LOG).expect("log blob");
     assert!(log.form.log_flow && log.form.residual && log.form.time_feature);
     assert_eq!(log.form.log_scale(), 30.0);

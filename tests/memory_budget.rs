@@ -81,7 +81,7 @@ fn model_blob_fits_64_kib() {
 /// The study's H = 256 for comparison: why the device cannot hold it.
 #[test]
 fn paper_size_would_not_fit() {
-    type Paper = faultflow_core::device::Adapter<f32, 10, 2, 256, 50, 8, 4, 15>;
+    type Paper = faultflow_core::device::Adapter<f32, 10, 2, 256, 256, 50, 8, 4, 15>;
     let bytes = size_of::<Paper>();
     println!("the same state at H 256: {:.0} KiB", bytes as f64 / 1024.0);
     assert!(bytes > 8 * ADAPTATION_BUDGET);

@@ -1,5 +1,6 @@
-//! The model format: a [`PolicyBundle`] (both networks, the sampler's hyperparameters and
-//! the observation normalisation) as a self-checking byte blob.
+//! The model format: a [`PolicyBundle`] (the flow network, the retrieval network if the form
+//! needs one, the sampler's hyperparameters and the observation normalisation) as a
+//! self-checking byte blob.
 //!
 //! # Layout
 //!
@@ -10,10 +11,20 @@
 //! The header starts with the 4 raw magic bytes and records the format version, the network
 //! dimensions, the body length, the sampler's hyperparameters and (from version 2) the
 //! [`FlowForm`] the networks were trained in, so a loader can reject a blob for the wrong
-//! firmware *before* decoding any weights. Version 1 blobs (no form) still load, as the
-//! reference form. The CRC covers header and body. postcard writes `f32` as 4
-//! little-endian bytes and fixed arrays without length prefixes, so the body is exactly
-//! `4 × (flow params + retrieval params + 2·S)` bytes.
+//! firmware *before* decoding any weights. The CRC covers header and body. postcard writes
+//! `f32` as 4 little-endian bytes and fixed arrays without length prefixes, so the body is
+//! exactly `4 × (flow params + retrieval params + 2·S)` bytes.
+//!
+//! | version | what changed | read by this build as |
+//! |---|---|---|
+//! | 1 | first | the reference form, both networks `H` wide |
+//! | 2 | the flow form in the header | both networks `H` wide |
+//! | 3 | the retrieval network's own width `HR` in [`Dims`] | written now |
+//!
+//! `HR = 0` is a bundle without a retrieval network (its type keeps only a constant output
+//! bias, 4·S bytes): the observed-parent form never reads one, and on the device its
+//! weights, gradient and moments are better spent on a wider flow network. Such a bundle must
+//! carry an observed-parent form ([`BundleError::NeedsRetrieval`] otherwise).
 //!
 //! [`PolicyBundle::decode`] never panics: every byte string yields a bundle or a
 //! [`BundleError`], checked in this order: truncated/bad magic, header decoding, version,
@@ -28,8 +39,9 @@ use serde_with::serde_as;
 
 /// First four bytes of every bundle.
 pub const MAGIC: [u8; 4] = *b"FFPB";
-/// The format version this build writes (it reads this one and version 1).
-pub const FORMAT_VERSION: u16 = 2;
+/// The format version this build writes (it reads it and every version down to
+/// [`FORMAT_VERSION_MIN`]).
+pub const FORMAT_VERSION: u16 = 3;
 /// The oldest version this build reads (no flow form: the reference form).
 pub const FORMAT_VERSION_MIN: u16 = 1;
 /// Upper bound of an encoded header (postcard varints of its fields).
@@ -106,14 +118,44 @@ pub struct BundleHeader {
     pub form: FlowForm,
 }
 
+/// The header of version 2 (one hidden width for both networks).
+#[derive(Deserialize)]
+struct HeaderV2 {
+    magic: [u8; 4],
+    version: u16,
+    dims: DimsV2,
+    body_len: u32,
+    sampler: SamplerParams,
+    form: FlowForm,
+}
+
 /// The header of version 1 (no form).
 #[derive(Deserialize)]
 struct HeaderV1 {
     magic: [u8; 4],
     version: u16,
-    dims: Dims,
+    dims: DimsV2,
     body_len: u32,
     sampler: SamplerParams,
+}
+
+/// Dimensions in versions 1 and 2: both networks `hidden` wide.
+#[derive(Deserialize)]
+struct DimsV2 {
+    state: u32,
+    action: u32,
+    hidden: u32,
+}
+
+impl From<DimsV2> for Dims {
+    fn from(d: DimsV2) -> Self {
+        Self {
+            state: d.state,
+            action: d.action,
+            hidden: d.hidden,
+            retrieval_hidden: d.hidden,
+        }
+    }
 }
 
 /// Network dimensions recorded in a blob.
@@ -124,8 +166,10 @@ pub struct Dims {
     pub state: u32,
     /// Action size `A`.
     pub action: u32,
-    /// Hidden width `H`.
+    /// Hidden width `H` of the flow network.
     pub hidden: u32,
+    /// Hidden width `HR` of the retrieval network (0: none; before version 3: `H`).
+    pub retrieval_hidden: u32,
 }
 
 /// Observation normalisation `x ↦ (x − mean) · scale`, applied before the networks (and to
@@ -198,6 +242,8 @@ pub enum BundleError {
     Malformed,
     /// A weight is NaN or infinite.
     NonFinite,
+    /// The form takes parents from a retrieval network, and the bundle has none (`HR = 0`).
+    NeedsRetrieval,
     /// The output buffer is too small to encode into.
     BufferTooSmall,
 }
@@ -214,13 +260,16 @@ impl fmt::Display for BundleError {
             }
             Self::DimensionMismatch { expected, found } => write!(
                 f,
-                "bundle is for S={} A={} H={}, expected S={} A={} H={}",
+                "bundle is for S={} A={} H={} HR={}, expected S={} A={} H={} HR={} \
+                 (HR: the retrieval network's width, 0 for none)",
                 found.state,
                 found.action,
                 found.hidden,
+                found.retrieval_hidden,
                 expected.state,
                 expected.action,
-                expected.hidden
+                expected.hidden,
+                expected.retrieval_hidden
             ),
             Self::CrcMismatch { stored, computed } => {
                 write!(
@@ -232,6 +281,9 @@ impl fmt::Display for BundleError {
             Self::TrailingBytes { extra } => write!(f, "{extra} trailing bytes after the bundle"),
             Self::Malformed => f.write_str("bundle contents do not decode"),
             Self::NonFinite => f.write_str("bundle holds non-finite weights"),
+            Self::NeedsRetrieval => f.write_str(
+                "bundle's flow form reads retrieved parents but it has no retrieval network",
+            ),
             Self::BufferTooSmall => f.write_str("output buffer too small for the bundle"),
         }
     }
@@ -239,9 +291,10 @@ impl fmt::Display for BundleError {
 
 impl core::error::Error for BundleError {}
 
-/// Everything a device needs to act and to keep learning.
+/// Everything a device needs to act and to keep learning: a flow network `H` wide and a
+/// retrieval network `HR` wide (`HR = 0`: none, for observed-parent forms).
 #[derive(Clone, Debug, PartialEq)]
-pub struct PolicyBundle<const S: usize, const A: usize, const H: usize> {
+pub struct PolicyBundle<const S: usize, const A: usize, const H: usize, const HR: usize> {
     /// Sampler hyperparameters.
     pub sampler: SamplerParams,
     /// The flow form of the networks.
@@ -249,42 +302,46 @@ pub struct PolicyBundle<const S: usize, const A: usize, const H: usize> {
     /// Edge-flow network.
     pub flow: FlowNet<f32, S, A, H>,
     /// Retrieval network.
-    pub retrieval: RetrievalNet<f32, S, A, H>,
+    pub retrieval: RetrievalNet<f32, S, A, HR>,
     /// Observation normalisation.
     pub obs_norm: ObsNorm<S>,
 }
 
 #[derive(Serialize)]
 #[serde(bound = "")]
-struct BodyRef<'a, const S: usize, const A: usize, const H: usize> {
+struct BodyRef<'a, const S: usize, const A: usize, const H: usize, const HR: usize> {
     flow: &'a FlowNet<f32, S, A, H>,
-    retrieval: &'a RetrievalNet<f32, S, A, H>,
+    retrieval: &'a RetrievalNet<f32, S, A, HR>,
     obs_norm: &'a ObsNorm<S>,
 }
 
 #[derive(Deserialize)]
 #[serde(bound = "")]
-struct Body<const S: usize, const A: usize, const H: usize> {
+struct Body<const S: usize, const A: usize, const H: usize, const HR: usize> {
     flow: FlowNet<f32, S, A, H>,
-    retrieval: RetrievalNet<f32, S, A, H>,
+    retrieval: RetrievalNet<f32, S, A, HR>,
     obs_norm: ObsNorm<S>,
 }
 
-impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
+impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBundle<S, A, H, HR> {
     /// The dimensions of this type.
     pub const DIMS: Dims = Dims {
         state: S as u32,
         action: A as u32,
         hidden: H as u32,
+        retrieval_hidden: HR as u32,
     };
     /// Exact body size in bytes.
     pub const BODY_LEN: usize =
-        4 * (FlowNet::<f32, S, A, H>::PARAMS + RetrievalNet::<f32, S, A, H>::PARAMS + 2 * S);
+        4 * (FlowNet::<f32, S, A, H>::PARAMS + RetrievalNet::<f32, S, A, HR>::PARAMS + 2 * S);
     /// An upper bound of the encoded size (a buffer this large always suffices).
     pub const MAX_ENCODED_LEN: usize = HEADER_MAX + Self::BODY_LEN + 4;
 
     /// Writes the blob into `buf`, returning its length.
     pub fn encode(&self, buf: &mut [u8]) -> Result<usize, BundleError> {
+        if HR == 0 && !self.form.observed_parent {
+            return Err(BundleError::NeedsRetrieval);
+        }
         // The body is written first, after room for the largest header, because the header
         // records the body's length; then the body is moved up behind the real header.
         let body_room = buf
@@ -337,12 +394,24 @@ impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
             FORMAT_VERSION => {
                 postcard::take_from_bytes::<BundleHeader>(bytes).map_err(malformed)?
             }
+            2 => {
+                let (h, rest) = postcard::take_from_bytes::<HeaderV2>(bytes).map_err(malformed)?;
+                let header = BundleHeader {
+                    magic: h.magic,
+                    version: h.version,
+                    dims: h.dims.into(),
+                    body_len: h.body_len,
+                    sampler: h.sampler,
+                    form: h.form,
+                };
+                (header, rest)
+            }
             1 => {
                 let (h, rest) = postcard::take_from_bytes::<HeaderV1>(bytes).map_err(malformed)?;
                 let header = BundleHeader {
                     magic: h.magic,
                     version: h.version,
-                    dims: h.dims,
+                    dims: h.dims.into(),
                     body_len: h.body_len,
                     sampler: h.sampler,
                     form: FlowForm::REFERENCE,
@@ -386,8 +455,12 @@ impl<const S: usize, const A: usize, const H: usize> PolicyBundle<S, A, H> {
         {
             return Err(BundleError::Malformed);
         }
-        let (body, rest) = postcard::take_from_bytes::<Body<S, A, H>>(&bytes[head_len..content])
-            .map_err(|_| BundleError::Malformed)?;
+        if HR == 0 && !header.form.observed_parent {
+            return Err(BundleError::NeedsRetrieval);
+        }
+        let (body, rest) =
+            postcard::take_from_bytes::<Body<S, A, H, HR>>(&bytes[head_len..content])
+                .map_err(|_| BundleError::Malformed)?;
         if !rest.is_empty() {
             return Err(BundleError::Malformed);
         }

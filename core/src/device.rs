@@ -35,8 +35,10 @@ use core::mem::size_of;
 pub const STATE: usize = 10;
 /// Action size.
 pub const ACTION: usize = 2;
-/// Hidden width of both networks on the device.
+/// Hidden width of the flow network on the device.
 pub const HIDDEN: usize = 32;
+/// Hidden width of the retrieval network on the device (0: none).
+pub const RETRIEVAL_HIDDEN: usize = 32;
 /// Steps per episode.
 pub const EPISODE_LEN: usize = 50;
 /// Episodes in the replay ring.
@@ -60,6 +62,7 @@ pub struct Adapter<
     const S: usize,
     const A: usize,
     const H: usize,
+    const HR: usize,
     const LEN: usize,
     const CAP: usize,
     const B: usize,
@@ -68,13 +71,13 @@ pub struct Adapter<
     /// Edge-flow network.
     pub flow: FlowNet<T, S, A, H>,
     /// Retrieval network.
-    pub retrieval: RetrievalNet<T, S, A, H>,
+    pub retrieval: RetrievalNet<T, S, A, HR>,
     /// Recent episodes.
     pub replay: Replay<T, S, A, LEN, CAP>,
     /// Scratch of `select_action`.
     pub sampler: SamplerScratch<T, A, H>,
     /// Fine-tuning state.
-    pub tuner: FineTuner<T, S, A, H, LEN, B, K>,
+    pub tuner: FineTuner<T, S, A, H, HR, LEN, B, K>,
 }
 
 impl<
@@ -82,11 +85,12 @@ impl<
     const S: usize,
     const A: usize,
     const H: usize,
+    const HR: usize,
     const LEN: usize,
     const CAP: usize,
     const B: usize,
     const K: usize,
-> Adapter<T, S, A, H, LEN, CAP, B, K>
+> Adapter<T, S, A, H, HR, LEN, CAP, B, K>
 {
     /// All zero (networks included: load or initialise them before use). `const`, so a
     /// firmware can put the adapter in a `static`.
@@ -106,11 +110,12 @@ impl<
     const S: usize,
     const A: usize,
     const H: usize,
+    const HR: usize,
     const LEN: usize,
     const CAP: usize,
     const B: usize,
     const K: usize,
-> Default for Adapter<T, S, A, H, LEN, CAP, B, K>
+> Default for Adapter<T, S, A, H, HR, LEN, CAP, B, K>
 {
     fn default() -> Self {
         Self::new()
@@ -121,14 +126,15 @@ impl<
     const S: usize,
     const A: usize,
     const H: usize,
+    const HR: usize,
     const LEN: usize,
     const CAP: usize,
     const B: usize,
     const K: usize,
-> Adapter<f32, S, A, H, LEN, CAP, B, K>
+> Adapter<f32, S, A, H, HR, LEN, CAP, B, K>
 {
     /// Copies the networks of a loaded bundle in (and resets the optimiser state).
-    pub fn load(&mut self, bundle: &PolicyBundle<S, A, H>) {
+    pub fn load(&mut self, bundle: &PolicyBundle<S, A, H, HR>) {
         self.flow.clone_from(&bundle.flow);
         self.retrieval.clone_from(&bundle.retrieval);
         self.tuner.reset();
@@ -138,18 +144,28 @@ impl<
 /// The default device flow network.
 pub type DeviceFlowNet = FlowNet<f32, STATE, ACTION, HIDDEN>;
 /// The default device retrieval network.
-pub type DeviceRetrievalNet = RetrievalNet<f32, STATE, ACTION, HIDDEN>;
+pub type DeviceRetrievalNet = RetrievalNet<f32, STATE, ACTION, RETRIEVAL_HIDDEN>;
 /// The default device replay ring.
 pub type DeviceReplay = Replay<f32, STATE, ACTION, EPISODE_LEN, REPLAY_EPISODES>;
 /// The default device fine-tuner.
-pub type DeviceFineTuner = FineTuner<f32, STATE, ACTION, HIDDEN, EPISODE_LEN, BATCH, FLOW_ACTIONS>;
+pub type DeviceFineTuner =
+    FineTuner<f32, STATE, ACTION, HIDDEN, RETRIEVAL_HIDDEN, EPISODE_LEN, BATCH, FLOW_ACTIONS>;
 /// The default device sampler scratch.
 pub type DeviceSamplerScratch = SamplerScratch<f32, ACTION, HIDDEN>;
 /// The complete default on-device adaptation state.
-pub type DeviceAdapter =
-    Adapter<f32, STATE, ACTION, HIDDEN, EPISODE_LEN, REPLAY_EPISODES, BATCH, FLOW_ACTIONS>;
+pub type DeviceAdapter = Adapter<
+    f32,
+    STATE,
+    ACTION,
+    HIDDEN,
+    RETRIEVAL_HIDDEN,
+    EPISODE_LEN,
+    REPLAY_EPISODES,
+    BATCH,
+    FLOW_ACTIONS,
+>;
 /// The default device model.
-pub type DeviceBundle = PolicyBundle<STATE, ACTION, HIDDEN>;
+pub type DeviceBundle = PolicyBundle<STATE, ACTION, HIDDEN, RETRIEVAL_HIDDEN>;
 
 /// One row of the memory table.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -195,6 +195,7 @@ pub struct FineTuner<
     const S: usize,
     const A: usize,
     const H: usize,
+    const HR: usize,
     const LEN: usize,
     const B: usize,
     const K: usize,
@@ -202,16 +203,17 @@ pub struct FineTuner<
     /// Adam state of the flow network.
     pub flow_adam: Adam<T, FlowNet<T, S, A, H>>,
     /// Adam state of the retrieval network.
-    pub retrieval_adam: Adam<T, RetrievalNet<T, S, A, H>>,
+    pub retrieval_adam: Adam<T, RetrievalNet<T, S, A, HR>>,
     flow_grad: FlowNet<T, S, A, H>,
-    retrieval_grad: RetrievalNet<T, S, A, H>,
+    retrieval_grad: RetrievalNet<T, S, A, HR>,
     parents: [[T; S]; K],
     in_actions: [[T; A]; K],
     out_actions: [[T; A]; K],
     state_part: [T; H],
+    retrieval_state_part: [T; HR],
     state_grad: [T; H],
     flow_trace: FlowTrace<T, H>,
-    retrieval_trace: RetrievalTrace<T, S, H>,
+    retrieval_trace: RetrievalTrace<T, S, HR>,
     batch: [EpisodeHandle; B],
     phase: Phase,
     cursor: usize,
@@ -232,10 +234,11 @@ impl<
     const S: usize,
     const A: usize,
     const H: usize,
+    const HR: usize,
     const LEN: usize,
     const B: usize,
     const K: usize,
-> FineTuner<T, S, A, H, LEN, B, K>
+> FineTuner<T, S, A, H, HR, LEN, B, K>
 {
     /// `λ = K + 1`, the terminal-reward scale (the number of terms of a flow sum).
     pub const LAMBDA: usize = K + 1;
@@ -249,7 +252,7 @@ impl<
     pub const FLOW_TERMINAL_FLOP: u64 = Self::inflow_flop(K as u64) + 6;
     /// FLOPs of one retrieval sample (forward, MSE, backward).
     pub const RETRIEVAL_SAMPLE_FLOP: u64 =
-        Retr::<T, S, A, H>::FORWARD_FLOP + 3 * S as u64 + Retr::<T, S, A, H>::BACKWARD_FLOP;
+        Retr::<T, S, A, HR>::FORWARD_FLOP + 3 * S as u64 + Retr::<T, S, A, HR>::BACKWARD_FLOP;
     /// Units of one step (matched states, retrieval samples, two updates) when both networks
     /// are trained.
     pub const UNITS: u32 = (2 * B * LEN + 2) as u32;
@@ -258,8 +261,8 @@ impl<
     /// parent alone).
     const fn inflow_flop(k: u64) -> u64 {
         let terms = k + 1;
-        Retr::<T, S, A, H>::STATE_FLOP
-            + k * Retr::<T, S, A, H>::CANDIDATE_FLOP
+        Retr::<T, S, A, HR>::STATE_FLOP
+            + k * Retr::<T, S, A, HR>::CANDIDATE_FLOP
             + terms * Flow::<T, S, A, H>::FORWARD_FLOP
             + terms
             + 1
@@ -300,9 +303,9 @@ impl<
             f += b * ((len - 1) * (terminal + Self::outflow_flop()) + terminal);
             f += Adam::<T, Flow<T, S, A, H>>::step_flop(Flow::<T, S, A, H>::PARAMS);
         }
-        if train_retrieval {
+        if train_retrieval && HR > 0 {
             f += b * len * Self::RETRIEVAL_SAMPLE_FLOP;
-            f += Adam::<T, Retr<T, S, A, H>>::step_flop(Retr::<T, S, A, H>::PARAMS);
+            f += Adam::<T, Retr<T, S, A, HR>>::step_flop(Retr::<T, S, A, HR>::PARAMS);
         }
         f
     }
@@ -319,6 +322,7 @@ impl<
             in_actions: [[T::ZERO; A]; K],
             out_actions: [[T::ZERO; A]; K],
             state_part: [T::ZERO; H],
+            retrieval_state_part: [T::ZERO; HR],
             state_grad: [T::ZERO; H],
             flow_trace: FlowTrace::new(),
             retrieval_trace: RetrievalTrace::new(),
@@ -348,7 +352,7 @@ impl<
     }
 
     /// The retrieval-network gradient of the current (or last) step.
-    pub fn retrieval_grad(&self) -> &RetrievalNet<T, S, A, H> {
+    pub fn retrieval_grad(&self) -> &RetrievalNet<T, S, A, HR> {
         &self.retrieval_grad
     }
 
@@ -378,6 +382,10 @@ impl<
         if !cfg.actions.is_valid() || !cfg.reward_shift.is_finite() || cfg.form.check().is_err() {
             return Err(FineTuneError::InvalidConfig);
         }
+        // Without a retrieval network (`HR = 0`) only the observed parent can be the inflow.
+        if HR == 0 && !cfg.form.observed_parent {
+            return Err(FineTuneError::InvalidConfig);
+        }
         replay.sample_batch(rng, &mut self.batch)?;
         self.seed = SplitMix64::new(rng.next_u64());
         self.flow_grad.fill(T::ZERO);
@@ -399,14 +407,19 @@ impl<
             self.phase = Phase::Retrieval;
             self.cursor = 0;
         }
-        if self.phase == Phase::Retrieval && !cfg.train_retrieval {
+        if self.phase == Phase::Retrieval && !Self::trains_retrieval(cfg) {
             self.phase = Phase::Idle;
         }
     }
 
+    /// The retrieval network is trained when asked to and when there is one (`HR > 0`).
+    fn trains_retrieval(cfg: &FineTuneConfig<T, A>) -> bool {
+        cfg.train_retrieval && HR > 0
+    }
+
     fn total_units(cfg: &FineTuneConfig<T, A>) -> u32 {
         let per = (B * LEN + 1) as u32;
-        per * cfg.train_flow as u32 + per * cfg.train_retrieval as u32
+        per * cfg.train_flow as u32 + per * Self::trains_retrieval(cfg) as u32
     }
 
     /// Runs units of the step begun by [`begin`](Self::begin) until `flop_budget` FLOPs are
@@ -418,7 +431,7 @@ impl<
         &mut self,
         cfg: &FineTuneConfig<T, A>,
         flow: &mut FlowNet<T, S, A, H>,
-        retrieval: &mut RetrievalNet<T, S, A, H>,
+        retrieval: &mut RetrievalNet<T, S, A, HR>,
         replay: &Replay<T, S, A, LEN, CAP>,
         flop_budget: u64,
     ) -> Result<Progress, FineTuneError> {
@@ -450,7 +463,7 @@ impl<
         &mut self,
         cfg: &FineTuneConfig<T, A>,
         flow: &mut FlowNet<T, S, A, H>,
-        retrieval: &mut RetrievalNet<T, S, A, H>,
+        retrieval: &mut RetrievalNet<T, S, A, HR>,
         replay: &Replay<T, S, A, LEN, CAP>,
         rng: &mut R,
     ) -> Result<StepStats, FineTuneError> {
@@ -490,7 +503,7 @@ impl<
         &mut self,
         cfg: &FineTuneConfig<T, A>,
         flow: &mut FlowNet<T, S, A, H>,
-        retrieval: &mut RetrievalNet<T, S, A, H>,
+        retrieval: &mut RetrievalNet<T, S, A, HR>,
         replay: &Replay<T, S, A, LEN, CAP>,
     ) -> Result<Option<StepStats>, FineTuneError> {
         match self.phase {
@@ -535,7 +548,7 @@ impl<
                     &self.retrieval_grad,
                 )?;
                 self.retrieval_grad_norm = r.grad_norm;
-                self.flop += Adam::<T, Retr<T, S, A, H>>::step_flop(Retr::<T, S, A, H>::PARAMS);
+                self.flop += Adam::<T, Retr<T, S, A, HR>>::step_flop(Retr::<T, S, A, HR>::PARAMS);
                 self.phase = Phase::Idle;
             }
         }
@@ -552,7 +565,7 @@ impl<
         &mut self,
         cfg: &FineTuneConfig<T, A>,
         flow: &FlowNet<T, S, A, H>,
-        retrieval: &RetrievalNet<T, S, A, H>,
+        retrieval: &RetrievalNet<T, S, A, HR>,
         ep: &Episode<T, S, A, LEN>,
         t: usize,
         rng: &mut SplitMix64,
@@ -581,9 +594,13 @@ impl<
         }
         // Inflow: the true parent transition, plus the parents of s_t through G.
         if retrieved {
-            retrieval.state_part(s, &mut self.state_part);
+            retrieval.state_part(s, &mut self.retrieval_state_part);
             for (p, a) in self.parents.iter_mut().zip(&self.in_actions) {
-                retrieval.forward_from_state_part(&self.state_part, a, &mut self.retrieval_trace);
+                retrieval.forward_from_state_part(
+                    &self.retrieval_state_part,
+                    a,
+                    &mut self.retrieval_trace,
+                );
                 *p = self.retrieval_trace.out;
             }
         }
@@ -675,7 +692,7 @@ impl<
     /// MSE term and gradient of transition `t` for the retrieval network.
     fn retrieval_sample(
         &mut self,
-        retrieval: &RetrievalNet<T, S, A, H>,
+        retrieval: &RetrievalNet<T, S, A, HR>,
         ep: &Episode<T, S, A, LEN>,
         t: usize,
     ) {
@@ -768,10 +785,11 @@ impl<
     const S: usize,
     const A: usize,
     const H: usize,
+    const HR: usize,
     const LEN: usize,
     const B: usize,
     const K: usize,
-> Default for FineTuner<T, S, A, H, LEN, B, K>
+> Default for FineTuner<T, S, A, H, HR, LEN, B, K>
 {
     fn default() -> Self {
         Self::new()

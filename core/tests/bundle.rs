@@ -56,11 +56,19 @@ fn each_error_is_typed() {
     let mut bad = blob.clone();
     bad[0] = b'X';
     assert_eq!(DeviceBundle::decode(&bad), Err(BundleError::BadMagic));
-    let mut v3 = blob.clone();
-    v3[4] = 3; // version varint right after the magic
+    let future = faultflow_core::bundle::FORMAT_VERSION + 1;
+    let mut next = blob.clone();
+    next[4] = future as u8; // version varint right after the magic
     assert_eq!(
-        DeviceBundle::decode(&v3),
-        Err(BundleError::UnsupportedVersion { found: 3 })
+        DeviceBundle::decode(&next),
+        Err(BundleError::UnsupportedVersion { found: future })
+    );
+    let msg = BundleError::UnsupportedVersion { found: future }.to_string();
+    assert!(msg.contains("reads 1 to"), "{msg}");
+    next[4] = 0;
+    assert_eq!(
+        DeviceBundle::decode(&next),
+        Err(BundleError::UnsupportedVersion { found: 0 })
     );
     assert_eq!(
         DeviceBundle::decode(&blob[..blob.len() - 1]),
@@ -80,7 +88,7 @@ fn each_error_is_typed() {
         Err(BundleError::CrcMismatch { .. })
     ));
     // A valid blob of other dimensions.
-    let mut other = PolicyBundle::<10, 2, 16> {
+    let mut other = PolicyBundle::<10, 2, 16, 16> {
         sampler: SamplerParams::DEFAULT,
         form: faultflow_core::FlowForm::REFERENCE,
         flow: faultflow_core::nn::FlowNet::zeroed(),
@@ -88,7 +96,7 @@ fn each_error_is_typed() {
         obs_norm: ObsNorm::IDENTITY,
     };
     other.flow.init(&mut SplitMix64::new(3));
-    let mut buf = vec![0u8; PolicyBundle::<10, 2, 16>::MAX_ENCODED_LEN];
+    let mut buf = vec![0u8; PolicyBundle::<10, 2, 16, 16>::MAX_ENCODED_LEN];
     let n = other.encode(&mut buf).unwrap();
     match DeviceBundle::decode(&buf[..n]) {
         Err(BundleError::DimensionMismatch { expected, found }) => {
@@ -124,6 +132,7 @@ fn fuzzed_blobs_never_panic() {
             Err(BundleError::TrailingBytes { .. }) => "trailing",
             Err(BundleError::Malformed) => "malformed",
             Err(BundleError::NonFinite) => "nonfinite",
+            Err(BundleError::NeedsRetrieval) => "needs-retrieval",
             Err(BundleError::BufferTooSmall) => "buffer",
         };
         *seen.entry(key).or_insert(0u32) += 1;
@@ -166,50 +175,145 @@ fn fuzzed_blobs_never_panic() {
     assert!(seen.get("truncated").copied().unwrap_or(0) > 100);
 }
 
-/// A version-1 blob (no flow form in the header) still loads, as the reference form.
-#[test]
-fn version_1_blobs_load_as_the_reference_form() {
+/// The headers of the older versions, written independently of the loader: versions 1 and
+/// 2 have one hidden width for both networks, version 1 no flow form.
+mod old {
     use faultflow_core::FlowForm;
-    use faultflow_core::bundle::{BundleHeader, Dims};
+    use faultflow_core::bundle::SamplerParams;
+
     #[derive(serde::Serialize)]
-    struct HeaderV1 {
-        magic: [u8; 4],
-        version: u16,
-        dims: Dims,
-        body_len: u32,
-        sampler: SamplerParams,
+    pub struct DimsV2 {
+        pub state: u32,
+        pub action: u32,
+        pub hidden: u32,
     }
+
+    #[derive(serde::Serialize)]
+    pub struct HeaderV1 {
+        pub magic: [u8; 4],
+        pub version: u16,
+        pub dims: DimsV2,
+        pub body_len: u32,
+        pub sampler: SamplerParams,
+    }
+
+    #[derive(serde::Serialize)]
+    pub struct HeaderV2 {
+        pub magic: [u8; 4],
+        pub version: u16,
+        pub dims: DimsV2,
+        pub body_len: u32,
+        pub sampler: SamplerParams,
+        pub form: FlowForm,
+    }
+}
+
+/// `header ++ body of blob ++ CRC`: the blob re-framed with another header.
+fn reframe(header: &impl serde::Serialize, blob: &[u8]) -> Vec<u8> {
+    let (_, head_len) = DeviceBundle::peek_header(blob).unwrap();
+    let mut head = [0u8; 96];
+    let mut out = postcard::to_slice(header, &mut head).unwrap().to_vec();
+    out.extend_from_slice(&blob[head_len..blob.len() - 4]);
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI).checksum(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// A version-1 blob (no flow form in the header) still loads, as the reference form; a
+/// version-2 blob loads with its form.
+#[test]
+fn version_1_and_2_blobs_load() {
+    use faultflow_core::FlowForm;
     let mut b = bundle(8);
     b.form = FlowForm::REFERENCE;
-    let v2 = encode(&b);
-    let (h, head_len) = DeviceBundle::peek_header(&v2).unwrap();
-    let BundleHeader {
-        magic,
-        dims,
-        body_len,
-        sampler,
-        ..
-    } = h;
-    let mut head = [0u8; 96];
-    let v1_head = postcard::to_slice(
-        &HeaderV1 {
-            magic,
+    let v3 = encode(&b);
+    let (h, _) = DeviceBundle::peek_header(&v3).unwrap();
+    assert_eq!(h.dims.retrieval_hidden, h.dims.hidden);
+    let dims = || old::DimsV2 {
+        state: h.dims.state,
+        action: h.dims.action,
+        hidden: h.dims.hidden,
+    };
+    let v1 = reframe(
+        &old::HeaderV1 {
+            magic: h.magic,
             version: 1,
-            dims,
-            body_len,
-            sampler,
+            dims: dims(),
+            body_len: h.body_len,
+            sampler: h.sampler,
         },
-        &mut head,
-    )
-    .unwrap()
-    .to_vec();
-    let mut v1 = v1_head;
-    v1.extend_from_slice(&v2[head_len..v2.len() - 4]);
-    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI).checksum(&v1);
-    v1.extend_from_slice(&crc.to_le_bytes());
+        &v3,
+    );
     let back = DeviceBundle::decode(&v1).unwrap();
     assert_eq!(back, *b);
     assert_eq!(back.form, FlowForm::REFERENCE);
+
+    let b = bundle(10);
+    let v3 = encode(&b);
+    let v2 = reframe(
+        &old::HeaderV2 {
+            magic: h.magic,
+            version: 2,
+            dims: dims(),
+            body_len: h.body_len,
+            sampler: b.sampler,
+            form: b.form,
+        },
+        &v3,
+    );
+    let back = DeviceBundle::decode(&v2).unwrap();
+    assert_eq!(back, *b);
+    assert_eq!(DeviceBundle::peek_header(&v2).unwrap().0.version, 2);
+}
+
+/// `HR = 0`: a bundle without a retrieval network round-trips in an observed-parent form,
+/// is refused (both ways) in a form that reads retrieved parents, and does not load into a
+/// type that has one.
+#[test]
+fn bundles_without_a_retrieval_network() {
+    use faultflow_core::FlowForm;
+    use faultflow_core::bundle::BundleHeader;
+    type NoRetrieval = PolicyBundle<10, 2, 24, 0>;
+    let mut b = Box::new(NoRetrieval {
+        sampler: SamplerParams::DEFAULT,
+        form: FlowForm::LOG_RESIDUAL,
+        flow: faultflow_core::nn::FlowNet::zeroed(),
+        retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
+        obs_norm: ObsNorm::IDENTITY,
+    });
+    assert!(b.form.observed_parent);
+    b.flow.init(&mut SplitMix64::new(11));
+    let mut buf = vec![0u8; NoRetrieval::MAX_ENCODED_LEN];
+    let n = b.encode(&mut buf).unwrap();
+    // The body: the flow network, the retrieval network's constant output (S floats) and
+    // the normalisation.
+    let flow_params = faultflow_core::nn::FlowNet::<f32, 10, 2, 24>::PARAMS;
+    assert_eq!(NoRetrieval::BODY_LEN, 4 * (flow_params + 10 + 20));
+    assert_eq!(*b, NoRetrieval::decode(&buf[..n]).unwrap());
+    let (h, _) = NoRetrieval::peek_header(&buf[..n]).unwrap();
+    assert_eq!((h.dims.hidden, h.dims.retrieval_hidden), (24, 0));
+    match PolicyBundle::<10, 2, 24, 24>::decode(&buf[..n]) {
+        Err(BundleError::DimensionMismatch { found, .. }) => assert_eq!(found.retrieval_hidden, 0),
+        r => panic!("expected a dimension mismatch, got {r:?}"),
+    }
+    let mut reference = b.clone();
+    reference.form = FlowForm::REFERENCE;
+    assert_eq!(reference.encode(&mut buf), Err(BundleError::NeedsRetrieval));
+    // The same refusal on decoding: a header that claims a retrieved-parent form.
+    let forged = reframe(
+        &BundleHeader {
+            form: FlowForm {
+                observed_parent: false,
+                ..FlowForm::LOG_RESIDUAL
+            },
+            ..h
+        },
+        &buf[..n],
+    );
+    assert_eq!(
+        NoRetrieval::decode(&forged),
+        Err(BundleError::NeedsRetrieval)
+    );
 }
 
 /// A header whose flow form is inconsistent (residual without log flows) is refused.

@@ -216,7 +216,7 @@ fn retrieval_network() {
 
 // The full flow-matching step on a small configuration: S 3, A 2, H 8, episodes of 4 steps,
 // minibatch of 2, K 3 uniform actions per state.
-type Tuner = FineTuner<f64, 3, 2, 8, 4, 2, 3>;
+type Tuner = FineTuner<f64, 3, 2, 8, 8, 4, 2, 3>;
 type Ring = Replay<f64, 3, 2, 4, 5>;
 
 fn small_ring(rng: &mut SplitMix64) -> Ring {
@@ -426,5 +426,38 @@ fn slicing_does_not_change_the_result() {
         s1.flop,
         Tuner::step_flop(true, true),
         "FLOP count is the documented one"
+    );
+}
+
+/// Without a retrieval network (`HR = 0`) the observed-parent form trains the flow network
+/// exactly as with one (it never reads it), costs no retrieval work, and a form that reads
+/// retrieved parents is refused.
+#[test]
+fn no_retrieval_network_in_the_observed_parent_form() {
+    type Bare = FineTuner<f64, 3, 2, 8, 0, 4, 2, 3>;
+    let (ring, flow, retr) = fixture(21);
+    let mut cfg = FineTuneConfig::<f64, 2>::new();
+    cfg.form = FlowForm::LOG_RESIDUAL;
+    let mut with = Box::new(Tuner::new());
+    let (mut f1, mut r1) = (flow.clone(), retr.clone());
+    cfg.train_retrieval = false;
+    let s1 = with
+        .step(&cfg, &mut f1, &mut r1, &ring, &mut SplitMix64::new(5))
+        .unwrap();
+    cfg.train_retrieval = true; // asked for, but there is nothing to train
+    let mut bare = Box::new(Bare::new());
+    let mut f2 = flow.clone();
+    let mut none = RetrievalNet::<f64, 3, 2, 0>::zeroed();
+    let s2 = bare
+        .step(&cfg, &mut f2, &mut none, &ring, &mut SplitMix64::new(5))
+        .unwrap();
+    assert_eq!(f1, f2, "the same flow update");
+    assert_ne!(f1, flow, "the step moved the weights");
+    assert_eq!(s2.flop, Bare::step_flop_in(true, true, true));
+    assert_eq!(s2.retrieval_loss, 0.0);
+    cfg.form.observed_parent = false;
+    assert_eq!(
+        bare.step(&cfg, &mut f2, &mut none, &ring, &mut SplitMix64::new(5)),
+        Err(faultflow_core::FineTuneError::InvalidConfig)
     );
 }

@@ -147,6 +147,9 @@ enum Cmd {
         /// the candidates; sample: ∝ F).
         #[arg(long, value_enum, default_value = "argmax")]
         readout: Readout,
+        /// CFlowNet models: candidates per selection (default: the blob's evaluation M).
+        #[arg(long, value_name = "M")]
+        candidates: Option<u32>,
     },
     /// Export a run's actor from its latest checkpoint.
     Export {
@@ -707,6 +710,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             reward,
             json,
             readout,
+            candidates,
         } => {
             if episodes == 0 {
                 bail!("--episodes must be positive");
@@ -722,6 +726,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     episodes,
                     seed,
                     readout,
+                    candidates,
                 )?;
                 if json {
                     println!("{}", serde_json::to_string_pretty(&ev)?);

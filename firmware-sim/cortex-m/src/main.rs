@@ -22,8 +22,7 @@ use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use faultflow_core::device::{BATCH, EPISODE_LEN, FLOW_ACTIONS, HIDDEN};
-use faultflow_core::flow::FineTuner;
+use faultflow_core::device::{EPISODE_LEN, HIDDEN};
 use faultflow_core::sampler::select_flop;
 use faultflow_core::{FaultSpec, Params, Progress, SampleMode, SplitMix64, select_action_in};
 use faultflow_firmware::board::{Board, MotorCommand, Rejection, SensorFrame};
@@ -365,7 +364,7 @@ fn main() -> ! {
         }
         step_insn = clock.instructions() - t0;
     }
-    type Tuner = FineTuner<f32, 10, 2, HIDDEN, EPISODE_LEN, BATCH, FLOW_ACTIONS>;
+    type Tuner = faultflow_core::device::DeviceFineTuner;
     // The blob's form decides the step's work (the observed parent alone: no retrieval passes).
     let step_flop = Tuner::step_flop_in(fw.config().fine_tune.form.observed_parent, true, true);
     let sel_flop = select_flop::<10, 2, HIDDEN>(m);

@@ -236,15 +236,7 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
     init.flow.init(&mut rng);
     init.retrieval.init(&mut rng);
     let blob0 = encode(&init)?;
-    type Tuner = faultflow_core::flow::FineTuner<
-        f32,
-        10,
-        2,
-        { faultflow_core::device::HIDDEN },
-        EPISODE_LEN,
-        { faultflow_core::device::BATCH },
-        { faultflow_core::device::FLOW_ACTIONS },
-    >;
+    type Tuner = faultflow_core::device::DeviceFineTuner;
     // One update per episode: a step sliced over the episode, as a device with 50× the
     // chip's compute would run it. More: whole steps every EPISODE_LEN / N ticks.
     let n = cli.pretrain_updates.max(1);

@@ -92,6 +92,10 @@ pub struct CfnArgs {
     /// Checkpoint every this many episodes.
     #[arg(long)]
     pub checkpoint_episodes: Option<u64>,
+    /// Polyak average of the flow network's weights (e.g. 0.999; 0: off): evaluations, the
+    /// exported blob and a transfer use the average.
+    #[arg(long, value_name = "TAU")]
+    pub ema: Option<f32>,
 }
 
 /// Run settings every algorithm shares.
@@ -147,6 +151,7 @@ pub fn config(
     set!(step.step_beta = a.step_beta);
     set!(step.flow_scale = a.flow_scale);
     set!(checkpoint_episodes = a.checkpoint_episodes);
+    set!(ema = a.ema);
     c.step.log_flow |= a.log_flow;
     c.step.residual |= a.residual;
     c.step.observed_parent |= a.observed_parent;

@@ -764,7 +764,7 @@ mod tests {
         core_cfg.form = form;
         core_cfg.flow_adam.lr = 1e-3;
         core_cfg.retrieval_adam.lr = 1e-3;
-        let mut tuner = Box::new(FineTuner::<f32, 10, 2, 16, LEN, 3, 5>::new());
+        let mut tuner = Box::new(FineTuner::<f32, 10, 2, 16, 16, LEN, 3, 5>::new());
         let (mut f1, mut r1) = (flow.clone(), retr.clone());
         let s1 = tuner
             .step(&core_cfg, &mut f1, &mut r1, &ring, &mut SplitMix64::new(9))

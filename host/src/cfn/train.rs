@@ -14,9 +14,9 @@ use crate::eval::{Policy, evaluate};
 use crate::run::{EvalRow, RunDir};
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::SplitMix64;
-use faultflow_core::bundle::{ObsNorm, PolicyBundle, SamplerParams};
+use faultflow_core::bundle::{BundleError, ObsNorm, PolicyBundle, SamplerParams};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardConvention, RewardKind};
-use faultflow_core::nn::{FlowNet, RetrievalNet};
+use faultflow_core::nn::{FlowNet, Params, RetrievalNet};
 use faultflow_core::replay::Episode;
 use faultflow_core::sampler::{ActionBox, SampleMode};
 use faultflow_core::{FaultSpec, FlowForm, ReacherParams};
@@ -92,6 +92,17 @@ pub struct CfnConfig {
     pub transfer: Transfer,
     /// Stage 3: the Stage 1 run folder.
     pub from: Option<String>,
+    /// Polyak average of the flow network, `w̄ ← τ·w̄ + (1 − τ)·w` after every update
+    /// (0: off). Evaluations, the exported model and a transfer use `w̄`: flow matching's
+    /// targets are Monte-Carlo log-sum-exps, so the live weights wander around the fixed point
+    /// and the average sits closer to it. Left out of `config.json` when off, so runs made
+    /// before it existed resume unchanged.
+    #[serde(default, skip_serializing_if = "is_off")]
+    pub ema: f32,
+}
+
+fn is_off(x: &f32) -> bool {
+    *x == 0.0
 }
 
 impl CfnConfig {
@@ -119,6 +130,7 @@ impl CfnConfig {
             checkpoint_episodes: 100,
             transfer: Transfer::None,
             from: None,
+            ema: 0.0,
         }
     }
 
@@ -167,9 +179,10 @@ impl CfnConfig {
     }
 
     fn check(&self) -> Result<()> {
-        if !matches!(self.hidden, 16 | 32 | 64 | 128 | 256) {
+        if !super::WIDTHS.contains(&self.hidden) {
             bail!(
-                "--hidden must be one of 16, 32, 64, 128, 256 (got {})",
+                "--hidden must be one of {:?} (got {})",
+                super::WIDTHS,
                 self.hidden
             );
         }
@@ -186,6 +199,9 @@ impl CfnConfig {
             bail!("learning rates must be non-negative");
         }
         FaultSpec::parse(&self.env).map_err(|e| anyhow!("invalid env {:?}: {e}", self.env))?;
+        if !(0.0..1.0).contains(&self.ema) {
+            bail!("--ema must be in [0, 1) (got {})", self.ema);
+        }
         if (self.step.residual || self.step.observed_parent) && !self.step.log_flow {
             bail!("--residual and --observed-parent need --log-flow");
         }
@@ -297,6 +313,8 @@ pub struct Agent<const H: usize> {
     pub retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
     /// Optimisers and buffers of the batched step.
     pub tuner: BatchedTuner<10, 2, H>,
+    /// Polyak average of `flow` ([`CfnConfig::ema`]), when on.
+    pub ema: Option<Box<FlowNet<f32, 10, 2, H>>>,
 }
 
 impl<const H: usize> Agent<H> {
@@ -311,31 +329,71 @@ impl<const H: usize> Agent<H> {
             flow,
             retrieval,
             tuner: BatchedTuner::new(),
+            ema: None,
         }
     }
 
-    /// The model blob of these networks.
+    /// The flow network that is evaluated and exported: the average when there is one.
+    pub fn policy_flow(&self) -> &FlowNet<f32, 10, 2, H> {
+        self.ema.as_deref().unwrap_or(&self.flow)
+    }
+
+    /// `w̄ ← τ·w̄ + (1 − τ)·w` (after an update).
+    fn average(&mut self, tau: f32) {
+        if let Some(ema) = self.ema.as_deref_mut() {
+            for i in 0..<FlowNet<f32, 10, 2, H> as Params<f32>>::BLOCKS {
+                let w = self.flow.block(i);
+                for (a, &x) in ema.block_mut(i).iter_mut().zip(w) {
+                    *a = tau * *a + (1.0 - tau) * x;
+                }
+            }
+        }
+    }
+
+    /// The model blob of these networks. An observed-parent form never reads the retrieval
+    /// network, so its blob has none (`HR = 0`, format version 3): that is what lets the
+    /// device spend the memory on a wider flow network.
     pub fn bundle_bytes(&self, cfg: &CfnConfig) -> Result<Vec<u8>> {
-        let b = Box::new(PolicyBundle::<10, 2, H> {
-            sampler: SamplerParams {
-                explore_candidates: cfg.explore_candidates,
-                eval_candidates: cfg.eval_candidates,
-                flow_actions: cfg.step.flow_actions as u32,
-                reward_shift: cfg.step.reward_shift,
-                ..SamplerParams::DEFAULT
-            },
+        if cfg.step.flow_form().observed_parent {
+            let b = Box::new(PolicyBundle::<10, 2, H, 0> {
+                sampler: self.sampler_params(cfg),
+                form: cfg.step.flow_form(),
+                flow: self.policy_flow().clone(),
+                retrieval: RetrievalNet::zeroed(),
+                obs_norm: ObsNorm::IDENTITY,
+            });
+            return encode_bundle(&*b);
+        }
+        let b = Box::new(PolicyBundle::<10, 2, H, H> {
+            sampler: self.sampler_params(cfg),
             form: cfg.step.flow_form(),
-            flow: (*self.flow).clone(),
+            flow: self.policy_flow().clone(),
             retrieval: (*self.retrieval).clone(),
             obs_norm: ObsNorm::IDENTITY,
         });
-        let mut buf = vec![0u8; PolicyBundle::<10, 2, H>::MAX_ENCODED_LEN];
-        let n = b
-            .encode(&mut buf)
-            .map_err(|e| anyhow!("cannot encode model: {e}"))?;
-        buf.truncate(n);
-        Ok(buf)
+        encode_bundle(&*b)
     }
+
+    fn sampler_params(&self, cfg: &CfnConfig) -> SamplerParams {
+        SamplerParams {
+            explore_candidates: cfg.explore_candidates,
+            eval_candidates: cfg.eval_candidates,
+            flow_actions: cfg.step.flow_actions as u32,
+            reward_shift: cfg.step.reward_shift,
+            ..SamplerParams::DEFAULT
+        }
+    }
+}
+
+fn encode_bundle<const H: usize, const HR: usize>(
+    b: &PolicyBundle<10, 2, H, HR>,
+) -> Result<Vec<u8>> {
+    let mut buf = vec![0u8; PolicyBundle::<10, 2, H, HR>::MAX_ENCODED_LEN];
+    let n = b
+        .encode(&mut buf)
+        .map_err(|e| anyhow!("cannot encode model: {e}"))?;
+    buf.truncate(n);
+    Ok(buf)
 }
 
 /// How the evaluation policy reads an action out of the flow.
@@ -434,6 +492,50 @@ pub struct State<const H: usize> {
     updates: u64,
     since_onset: u64,
     last: Option<LastStats>,
+    ema: Option<Box<FlowNet<f32, 10, 2, H>>>,
+}
+
+/// [`State`] as checkpoints wrote it before [`CfnConfig::ema`] existed (postcard has no
+/// optional trailing fields, so such a checkpoint is read with this layout).
+#[derive(Deserialize)]
+#[serde(bound = "")]
+struct StateV1<const H: usize> {
+    flow: Box<FlowNet<f32, 10, 2, H>>,
+    retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
+    flow_m: Box<FlowNet<f32, 10, 2, H>>,
+    flow_v: Box<FlowNet<f32, 10, 2, H>>,
+    flow_t: u32,
+    retrieval_m: Box<RetrievalNet<f32, 10, 2, H>>,
+    retrieval_v: Box<RetrievalNet<f32, 10, 2, H>>,
+    retrieval_t: u32,
+    store: Vec<Vec<f32>>,
+    episode: u64,
+    env_steps: u64,
+    updates: u64,
+    since_onset: u64,
+    last: Option<LastStats>,
+}
+
+impl<const H: usize> From<StateV1<H>> for State<H> {
+    fn from(o: StateV1<H>) -> Self {
+        Self {
+            flow: o.flow,
+            retrieval: o.retrieval,
+            flow_m: o.flow_m,
+            flow_v: o.flow_v,
+            flow_t: o.flow_t,
+            retrieval_m: o.retrieval_m,
+            retrieval_v: o.retrieval_v,
+            retrieval_t: o.retrieval_t,
+            store: o.store,
+            episode: o.episode,
+            env_steps: o.env_steps,
+            updates: o.updates,
+            since_onset: o.since_onset,
+            last: o.last,
+            ema: None,
+        }
+    }
 }
 
 /// Training diagnostics of the latest update.
@@ -464,12 +566,14 @@ impl<const H: usize> State<H> {
             updates: c.updates,
             since_onset: c.since_onset,
             last: c.last,
+            ema: agent.ema.clone(),
         }
     }
 
     fn restore(self, agent: &mut Agent<H>, cap: usize) -> Result<(EpisodeStore, Counters)> {
         agent.flow = self.flow;
         agent.retrieval = self.retrieval;
+        agent.ema = self.ema;
         agent.tuner.flow_adam.m = *self.flow_m;
         agent.tuner.flow_adam.v = *self.flow_v;
         agent.tuner.flow_adam.set_steps(self.flow_t);
@@ -532,22 +636,20 @@ pub struct RunSummary {
 /// Trains (Stage 1, or Stage 3 when `cfg.from` is set) and returns the summary.
 pub fn train(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSummary> {
     cfg.check()?;
-    match cfg.hidden {
-        16 => train_h::<16>(cfg, opts),
-        32 => train_h::<32>(cfg, opts),
-        64 => train_h::<64>(cfg, opts),
-        128 => train_h::<128>(cfg, opts),
-        256 => train_h::<256>(cfg, opts),
-        h => bail!("unsupported hidden width {h}"),
-    }
+    super::with_width!(cfg.hidden, train_h(cfg, opts))
 }
 
 /// Loads a Stage 1 checkpoint for transfer.
 fn load_from<const H: usize>(from: &Path) -> Result<State<H>> {
     let p = from.join("checkpoint.bin");
-    let ck = crate::run::read_checkpoint::<State<H>>(&p)
-        .with_context(|| format!("cannot transfer from {}", from.display()))?;
-    Ok(ck.state)
+    let state = match crate::run::read_checkpoint::<State<H>>(&p) {
+        Ok(ck) => ck.state,
+        Err(e) => match crate::run::read_checkpoint::<StateV1<H>>(&p) {
+            Ok(ck) => ck.state.into(),
+            Err(_) => return Err(e.context(format!("cannot transfer from {}", from.display()))),
+        },
+    };
+    Ok(state)
 }
 
 fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSummary> {
@@ -558,7 +660,14 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     let mut agent = Agent::<H>::new(SplitMix64::new(cfg.seed).fork(1).next_u64());
     let mut store = EpisodeStore::new(cfg.buffer_episodes);
     let mut c = Counters::default();
-    let resumed = match run.load_checkpoint::<State<H>>()? {
+    let saved = match run.load_checkpoint::<State<H>>() {
+        Ok(st) => st,
+        Err(e) => match run.load_checkpoint::<StateV1<H>>() {
+            Ok(st) => st.map(State::from),
+            Err(_) => return Err(e),
+        },
+    };
+    let resumed = match saved {
         Some(st) => {
             let (s, cc) = st.restore(&mut agent, cfg.buffer_episodes)?;
             store = s;
@@ -581,7 +690,8 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
                 );
             }
             let st = load_from::<H>(Path::new(from))?;
-            agent.flow = st.flow;
+            // The source's policy is its average when it kept one.
+            agent.flow = st.ema.unwrap_or(st.flow);
             agent.retrieval = st.retrieval;
             if cfg.transfer == Transfer::ParamsBuffer {
                 store = EpisodeStore::from_flat(cfg.buffer_episodes, &st.store)?;
@@ -593,6 +703,10 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             let r = super::pretrain::pretrain::<H>(&cfg.env, cfg.pretrain_steps, cfg.seed, lr)?;
             *agent.retrieval = *r.net;
         }
+    }
+
+    if cfg.ema > 0.0 && agent.ema.is_none() {
+        agent.ema = Some(agent.flow.clone());
     }
 
     let base = SplitMix64::new(cfg.seed);
@@ -620,8 +734,12 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
 
     let eval_now =
         |run: &mut RunDir, agent: &Agent<H>, steps: u64, bar: &ProgressBar| -> Result<()> {
-            let mut pol = FlowPolicy::new(&agent.flow, cfg.eval_candidates, cfg.eval_seed ^ 0x5eed)
-                .flow_form(&cfg.step.flow_form());
+            let mut pol = FlowPolicy::new(
+                agent.policy_flow(),
+                cfg.eval_candidates,
+                cfg.eval_seed ^ 0x5eed,
+            )
+            .flow_form(&cfg.step.flow_form());
             let ev = evaluate(&mut pol, &eval_cfg, cfg.eval_episodes, cfg.eval_seed)?;
             let row = EvalRow {
                 env_steps: steps,
@@ -693,6 +811,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
                 }
                 c.last = Some(last);
                 c.updates += 1;
+                agent.average(cfg.ema);
             }
             complete = t + 1 == LEN;
             if c.env_steps % cfg.eval_every == 0 {
@@ -744,14 +863,7 @@ fn run_config(run_dir: &Path) -> Result<CfnConfig> {
 /// Writes the model blob of a run's latest checkpoint to `out`.
 pub fn export(run_dir: &Path, out: &Path) -> Result<usize> {
     let cfg = run_config(run_dir)?;
-    let bytes = match cfg.hidden {
-        16 => export_h::<16>(run_dir, &cfg)?,
-        32 => export_h::<32>(run_dir, &cfg)?,
-        64 => export_h::<64>(run_dir, &cfg)?,
-        128 => export_h::<128>(run_dir, &cfg)?,
-        256 => export_h::<256>(run_dir, &cfg)?,
-        h => bail!("unsupported hidden width {h}"),
-    };
+    let bytes = super::with_width!(cfg.hidden, export_h(run_dir, &cfg))?;
     crate::atomic::write(out, &bytes)?;
     Ok(bytes.len())
 }
@@ -762,6 +874,7 @@ fn export_h<const H: usize>(run_dir: &Path, cfg: &CfnConfig) -> Result<Vec<u8>> 
         flow: st.flow,
         retrieval: st.retrieval,
         tuner: BatchedTuner::new(),
+        ema: st.ema,
     };
     agent.bundle_bytes(cfg)
 }
@@ -774,24 +887,26 @@ pub fn eval_model(
     episodes: usize,
     seed: u64,
     readout: Readout,
+    candidates: Option<u32>,
 ) -> Result<crate::eval::Evaluation> {
+    if candidates == Some(0) {
+        bail!("--candidates must be positive");
+    }
     let bytes =
         std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
-    let (header, _) = PolicyBundle::<10, 2, 32>::peek_header(&bytes)
+    let (header, _) = PolicyBundle::<10, 2, 32, 32>::peek_header(&bytes)
         .map_err(|e| anyhow!("{}: {e}", model.display()))?;
     let cfg = EnvConfig {
         faults: FaultSpec::parse(env).map_err(|e| anyhow!("invalid env {env:?}: {e}"))?,
         convention,
         ..EnvConfig::default()
     };
-    match header.dims.hidden {
-        16 => eval_h::<16>(&bytes, model, &cfg, episodes, seed, readout),
-        32 => eval_h::<32>(&bytes, model, &cfg, episodes, seed, readout),
-        64 => eval_h::<64>(&bytes, model, &cfg, episodes, seed, readout),
-        128 => eval_h::<128>(&bytes, model, &cfg, episodes, seed, readout),
-        256 => eval_h::<256>(&bytes, model, &cfg, episodes, seed, readout),
-        h => bail!("{}: unsupported hidden width {h}", model.display()),
-    }
+    let h = header.dims.hidden as usize;
+    super::with_width!(
+        h,
+        eval_h(&bytes, model, &cfg, episodes, seed, readout, candidates)
+    )
+    .with_context(|| format!("cannot evaluate {}", model.display()))
 }
 
 fn eval_h<const H: usize>(
@@ -801,14 +916,29 @@ fn eval_h<const H: usize>(
     episodes: usize,
     seed: u64,
     readout: Readout,
+    candidates: Option<u32>,
 ) -> Result<crate::eval::Evaluation> {
-    let b = Box::new(
-        PolicyBundle::<10, 2, H>::decode(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?,
-    );
-    let mut pol =
-        FlowPolicy::new(&b.flow, b.sampler.eval_candidates, seed ^ 0x5eed).flow_form(&b.form);
+    let (flow, sampler, form) =
+        decode_flow::<H>(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let m = candidates.unwrap_or(sampler.eval_candidates);
+    let mut pol = FlowPolicy::new(&flow, m, seed ^ 0x5eed).flow_form(&form);
     pol.readout = readout;
     evaluate(&mut pol, cfg, episodes, seed)
+}
+
+/// The flow network, sampler parameters and form of a blob with or without a retrieval
+/// network (`HR = H`, or 0 for observed-parent forms).
+pub fn decode_flow<const H: usize>(
+    bytes: &[u8],
+) -> Result<(Box<FlowNet<f32, 10, 2, H>>, SamplerParams, FlowForm), BundleError> {
+    let (header, _) = PolicyBundle::<10, 2, H, 0>::peek_header(bytes)?;
+    if header.dims.retrieval_hidden == 0 {
+        let b = Box::new(PolicyBundle::<10, 2, H, 0>::decode(bytes)?);
+        Ok((Box::new(b.flow), b.sampler, b.form))
+    } else {
+        let b = Box::new(PolicyBundle::<10, 2, H, H>::decode(bytes)?);
+        Ok((Box::new(b.flow), b.sampler, b.form))
+    }
 }
 
 /// Terminal-reward flag syntax: `linear` or `exp:BETA`.
