@@ -118,6 +118,13 @@ fn verify(bytes: &[u8]) -> Result<(SamplerParams, FlowForm, usize), BlobError> {
     Ok((header.sampler, header.form, head_len))
 }
 
+/// The fingerprint of a blob that [`load_into`] accepted: its stored CRC-32/ISCSI (the last
+/// four bytes, verified against the content). Persisted slots carry it, so that slots adapted
+/// from another factory blob are ignored. `None` for a blob shorter than 4 bytes.
+pub fn fingerprint(bytes: &[u8]) -> Option<u32> {
+    bytes.last_chunk::<4>().map(|c| u32::from_le_bytes(*c))
+}
+
 /// Reads consecutive little-endian `f32`s, refusing non-finite ones.
 struct F32Reader<'a> {
     bytes: &'a [u8],

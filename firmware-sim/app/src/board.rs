@@ -15,6 +15,7 @@
 //! simulated board reads it from the plant, which models the damage.
 
 use crate::event::Event;
+use crate::persist::Flash;
 use core::fmt;
 use faultflow_core::{Observation, Real};
 
@@ -211,6 +212,12 @@ pub trait Board {
     fn new_episode(&mut self);
     /// The log sink.
     fn log(&mut self, event: &Event);
+    /// The two flash slots that keep adapted weights across a reboot
+    /// ([`persist`](crate::persist)); `None` (the default) on a board without one, which then
+    /// always boots the factory blob.
+    fn flash(&mut self) -> Option<&mut dyn Flash> {
+        None
+    }
 }
 
 #[cfg(test)]

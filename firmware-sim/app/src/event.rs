@@ -2,7 +2,8 @@
 //! allocating; `Display` gives one human-readable line each.
 
 use crate::board::Rejection;
-use crate::firmware::{EpisodeReport, RollbackCause, SafeReason};
+use crate::firmware::{BootSource, EpisodeReport, RollbackCause, SafeReason};
+use crate::persist::{FlashError, SlotError};
 use core::fmt;
 use faultflow_core::FineTuneError;
 
@@ -19,6 +20,46 @@ pub enum Event {
         candidates: u32,
         /// Fine-tuning FLOPs per tick.
         slice_flop: u64,
+        /// Where the flow network's weights came from.
+        from: BootSource,
+    },
+    /// A flash slot was not loaded at boot (never fatal: the other slot or the factory blob
+    /// is used).
+    SlotRejected {
+        /// The slot.
+        slot: u8,
+        /// Why.
+        reason: SlotError,
+    },
+    /// The flow network was restored from a flash slot at boot.
+    Restored {
+        /// The slot.
+        slot: u8,
+        /// Its sequence number.
+        seq: u32,
+    },
+    /// A write of the last-good flow network to flash began.
+    PersistStarted {
+        /// The slot being written.
+        slot: u8,
+        /// The sequence number it will get.
+        seq: u32,
+    },
+    /// The last-good copy changed under a running write: the write began again.
+    PersistRestarted,
+    /// A slot write completed and is committed.
+    Persisted {
+        /// The slot.
+        slot: u8,
+        /// Its sequence number.
+        seq: u32,
+    },
+    /// A slot write was abandoned (that slot is invalid; the other is intact).
+    PersistFailed {
+        /// The slot.
+        slot: u8,
+        /// Why.
+        error: FlashError,
     },
     /// The firmware entered safe mode (zero torque from now on).
     SafeMode(SafeReason),
@@ -66,11 +107,39 @@ impl fmt::Display for Event {
                 retrieval_params,
                 candidates,
                 slice_flop,
+                from,
             } => write!(
                 f,
                 "boot: blob ok, flow {flow_params} + retrieval {retrieval_params} params, \
-                 M = {candidates}, {slice_flop} fine-tuning FLOP/tick"
+                 M = {candidates}, {slice_flop} fine-tuning FLOP/tick, flow weights from {from}"
             ),
+            Self::SlotRejected { slot, reason } => {
+                write!(f, "flash slot {slot} not loaded: {reason}")
+            }
+            Self::Restored { slot, seq } => {
+                write!(
+                    f,
+                    "flow network restored from flash slot {slot} (seq {seq})"
+                )
+            }
+            Self::PersistStarted { slot, seq } => {
+                write!(
+                    f,
+                    "writing last-good weights to flash slot {slot} (seq {seq})"
+                )
+            }
+            Self::PersistRestarted => {
+                f.write_str("last-good weights changed during a flash write: write restarted")
+            }
+            Self::Persisted { slot, seq } => {
+                write!(
+                    f,
+                    "last-good weights committed to flash slot {slot} (seq {seq})"
+                )
+            }
+            Self::PersistFailed { slot, error } => {
+                write!(f, "flash write of slot {slot} abandoned: {error}")
+            }
             Self::SafeMode(r) => write!(f, "SAFE MODE (zero torque): {r}"),
             Self::SensorRejected(r) => write!(f, "sensor reading rejected: {r}"),
             Self::FaultAnnounced {

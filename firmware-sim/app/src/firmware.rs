@@ -51,6 +51,7 @@
 use crate::blob::{self, BlobError, Target};
 use crate::board::{Board, MotorCommand, Rejection, SensorLimits};
 use crate::event::Event;
+use crate::persist::{self, SlotWriter, WriteProgress};
 use core::fmt;
 use faultflow_core::bundle::ObsNorm;
 use faultflow_core::device::{
@@ -136,7 +137,27 @@ pub struct FirmwareConfig {
     pub limits: SensorLimits,
     /// Consecutive rejected readings before safe mode.
     pub max_rejections: u32,
+    /// Keep the last-good flow network in the board's flash ([`Board::flash`], two slots,
+    /// see [`persist`]) and boot the newest valid slot. Off: flash is neither read nor written.
+    pub persist: bool,
+    /// Bytes a running flash write programs per tick, in the tick's idle time (rounded down to
+    /// whole 32-bit words). A write must fit in one episode (checked at boot), so that the
+    /// next snapshot, at an episode's end, never lands on a running write.
+    pub persist_bytes_per_tick: u32,
+    /// Episodes between the starts of two flash writes (0: every snapshot). The first
+    /// snapshot after boot is always written. Flash wears: see [`PERSIST_EVERY_DEFAULT`].
+    pub persist_every: u32,
 }
+
+/// Default flash budget per tick: 256 B = 64 words, 1.0 ms typical and 6.4 ms worst case of
+/// programming on the STM32F405 (16 / 100 µs per word), 28 ticks per write of the device's
+/// flow network.
+pub const PERSIST_BYTES_DEFAULT: u32 = 256;
+/// Default spacing of flash writes: 500 episodes (500 s of robot time). A sector endures
+/// 10,000 erase cycles (STM32F4 datasheet minimum) and the two slots alternate, so the
+/// flash lasts ≈ 20,000 writes ≈ 116 days of continuous adaptation at this spacing (at one
+/// write per 10-episode snapshot it would be ≈ 2.3 days).
+pub const PERSIST_EVERY_DEFAULT: u32 = 500;
 
 /// Firmware defaults for the STM32F405 (see the crate README for how they were measured).
 pub const SLICE_FLOP_DEFAULT: u64 = 1_000_000;
@@ -188,6 +209,9 @@ impl FirmwareConfig {
             max_position: 1.0,
         },
         max_rejections: 25,
+        persist: true,
+        persist_bytes_per_tick: PERSIST_BYTES_DEFAULT,
+        persist_every: PERSIST_EVERY_DEFAULT,
     };
 
     fn check(&self) -> Result<(), &'static str> {
@@ -208,6 +232,12 @@ impl FirmwareConfig {
         }
         if !self.fine_tune.reward_shift.is_finite() {
             return Err("reward_shift is not finite");
+        }
+        if self.persist
+            && persist::write_steps(DeviceFlowNet::PARAMS, self.persist_bytes_per_tick as usize)
+                >= EPISODE_LEN
+        {
+            return Err("persist_bytes_per_tick too small: a flash write must fit in an episode");
         }
         Ok(())
     }
@@ -270,6 +300,29 @@ impl fmt::Display for RollbackCause {
     }
 }
 
+/// Where the flow network's weights came from at boot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BootSource {
+    /// The factory blob (no valid flash slot, no flash, or persistence off).
+    Factory,
+    /// A flash slot written by an earlier run.
+    Slot {
+        /// The slot.
+        slot: u8,
+        /// Its sequence number.
+        seq: u32,
+    },
+}
+
+impl fmt::Display for BootSource {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Factory => f.write_str("the factory blob"),
+            Self::Slot { slot, seq } => write!(f, "flash slot {slot} (seq {seq})"),
+        }
+    }
+}
+
 /// What the firmware is doing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
@@ -312,6 +365,14 @@ pub struct Counters {
     pub late_slices: u32,
     /// Ticks that ended after their deadline.
     pub overruns: u32,
+    /// Flash slots found invalid at boot (not counting empty ones).
+    pub slots_invalid: u32,
+    /// Flash writes committed.
+    pub persist_writes: u32,
+    /// Flash writes abandoned or refused.
+    pub persist_failures: u32,
+    /// Flash writes begun again because the last-good copy changed under them.
+    pub persist_restarts: u32,
 }
 
 /// The end of one episode.
@@ -368,6 +429,11 @@ pub struct Firmware {
     best_recent: f32,
     rejections_in_row: u32,
     deadline_us: u64,
+    /// The incremental flash writer (writes `last_good`).
+    persist: SlotWriter,
+    /// Episode at which the last flash write started (since boot).
+    last_persist_episode: Option<u32>,
+    boot_source: BootSource,
 }
 
 impl Firmware {
@@ -399,6 +465,10 @@ impl Firmware {
                 episodes_skipped: 0,
                 late_slices: 0,
                 overruns: 0,
+                slots_invalid: 0,
+                persist_writes: 0,
+                persist_failures: 0,
+                persist_restarts: 0,
             },
             fault_latched: false,
             t: 0,
@@ -414,6 +484,9 @@ impl Firmware {
             best_recent: f32::NEG_INFINITY,
             rejections_in_row: 0,
             deadline_us: 0,
+            persist: SlotWriter::new(),
+            last_persist_episode: None,
+            boot_source: BootSource::Factory,
         }
     }
 
@@ -447,6 +520,7 @@ impl Firmware {
         } else {
             self.cfg.candidates
         };
+        self.restore(board);
         self.last_good.copy_from(&self.adapter.flow);
         self.mode = if self.cfg.adapt == AdaptWhen::Always {
             Mode::Adapting
@@ -459,8 +533,122 @@ impl Firmware {
             retrieval_params: DeviceRetrievalNet::PARAMS as u32,
             candidates: self.candidates,
             slice_flop: self.cfg.slice_flop,
+            from: self.boot_source,
         });
         Ok(())
+    }
+
+    /// Overlays the newest valid flash slot's flow weights on the factory ones just loaded
+    /// (when persistence is on and the board has flash). Invalid slots are logged and skipped;
+    /// nothing here can enter safe mode.
+    fn restore<B: Board>(&mut self, board: &mut B) {
+        self.boot_source = BootSource::Factory;
+        self.last_persist_episode = None;
+        let fingerprint = blob::fingerprint(board.model_blob()).unwrap_or(0);
+        self.persist.reset(fingerprint, None);
+        if !self.cfg.persist {
+            return;
+        }
+        // Into the last-good buffer first: the acting network only changes on success (the
+        // caller then copies the acting network into last-good).
+        let a = &mut self.adapter;
+        let Some(r) = board
+            .flash()
+            .map(|f| persist::restore(f, fingerprint, &mut a.flow, &mut self.last_good))
+        else {
+            return;
+        };
+        self.persist.reset(fingerprint, r.newest);
+        for (slot, v) in r.slots.iter().enumerate() {
+            if let Err(reason) = v {
+                if *reason != persist::SlotError::Empty {
+                    self.counters.slots_invalid += 1;
+                }
+                board.log(&Event::SlotRejected {
+                    slot: slot as u8,
+                    reason: *reason,
+                });
+            }
+        }
+        if let (Some((slot, _)), Some(reason)) = (r.newest, r.load_error) {
+            // It changed between the scan and the load (an unstable read): the factory
+            // weights stay.
+            self.counters.slots_invalid += 1;
+            board.log(&Event::SlotRejected { slot, reason });
+        }
+        if let Some((slot, seq)) = r.loaded {
+            self.boot_source = BootSource::Slot { slot, seq };
+            board.log(&Event::Restored { slot, seq });
+        }
+    }
+
+    /// Where the flow weights came from at boot.
+    pub fn boot_source(&self) -> BootSource {
+        self.boot_source
+    }
+
+    /// True while a flash write is in progress.
+    pub fn persisting(&self) -> bool {
+        self.persist.busy()
+    }
+
+    /// The last-good copy changed: a running flash write begins again (it must write one
+    /// consistent snapshot); with `write`, a new write starts if persistence allows it.
+    fn last_good_changed<B: Board>(&mut self, board: &mut B, write: bool) {
+        if self.persist.busy() {
+            self.persist.restart();
+            self.counters.persist_restarts += 1;
+            board.log(&Event::PersistRestarted);
+            return;
+        }
+        if !write || !self.cfg.persist {
+            return;
+        }
+        if let Some(e) = self.last_persist_episode
+            && self.episode.saturating_sub(e) < self.cfg.persist_every
+        {
+            return;
+        }
+        let Some(started) = board
+            .flash()
+            .map(|f| self.persist.start(f, DeviceFlowNet::PARAMS))
+        else {
+            return;
+        };
+        self.last_persist_episode = Some(self.episode);
+        match started {
+            Ok((slot, seq)) => board.log(&Event::PersistStarted { slot, seq }),
+            Err(_) => {
+                self.counters.persist_failures += 1;
+                board.log(&Event::PersistFailed {
+                    slot: 0,
+                    error: persist::FlashError::OutOfRange,
+                });
+            }
+        }
+    }
+
+    /// One tick's share of a running flash write.
+    fn persist_step<B: Board>(&mut self, board: &mut B) {
+        let budget = self.cfg.persist_bytes_per_tick as usize;
+        let progress = match board.flash() {
+            Some(f) => self.persist.step(f, &self.last_good, budget),
+            None => {
+                self.persist.abort();
+                return;
+            }
+        };
+        match progress {
+            WriteProgress::Done { slot, seq } => {
+                self.counters.persist_writes += 1;
+                board.log(&Event::Persisted { slot, seq });
+            }
+            WriteProgress::Failed { slot, error } => {
+                self.counters.persist_failures += 1;
+                board.log(&Event::PersistFailed { slot, error });
+            }
+            WriteProgress::Idle | WriteProgress::Running => {}
+        }
     }
 
     fn enter_safe<B: Board>(&mut self, board: &mut B, why: SafeReason) -> SafeReason {
@@ -585,6 +773,12 @@ impl Firmware {
                 self.counters.late_slices += 1;
             }
         }
+        // A running flash write gets the idle time that is left (it programs from the
+        // last-good copy, which only changes at episode ends and the fault edge).
+        if self.persist.busy() && board.now_us() + u64::from(self.cfg.slice_reserve_us) <= deadline
+        {
+            self.persist_step(board);
+        }
         self.finish_tick_wait(board, deadline);
         report
     }
@@ -615,7 +809,9 @@ impl Firmware {
         }
         if a.flow.all_finite() {
             self.last_good.copy_from(&a.flow);
+            self.last_good_changed(board, false);
         }
+        let a = &mut self.adapter;
         self.recent_len = 0;
         self.best_recent = f32::NEG_INFINITY;
         if self.cfg.adapt != AdaptWhen::Never {
@@ -755,6 +951,7 @@ impl Firmware {
             board.log(&Event::Snapshot {
                 episode: self.episode,
             });
+            self.last_good_changed(board, true);
         }
     }
 

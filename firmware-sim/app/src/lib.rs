@@ -14,6 +14,7 @@
 //! - [`blob`]: verifying the blob and loading it into the networks in place.
 //! - [`firmware`]: the control loop, fault state machine, adaptation, guard, safe mode.
 //! - [`event`]: log records.
+//! - [`persist`]: adapted weights in two CRC-checked flash slots (survive a reboot).
 //! - [`sim`]: a board that plays the robot with the Reacher simulator.
 #![no_std]
 #![forbid(unsafe_code)]
@@ -26,16 +27,20 @@ pub mod blob;
 pub mod board;
 pub mod event;
 pub mod firmware;
+pub mod persist;
 pub mod sim;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_persist;
 
 pub use blob::BlobError;
 pub use board::{Board, Field, LogSink, MotorCommand, Rejection, SensorFrame, SensorLimits};
 pub use event::Event;
 pub use firmware::{
-    AdaptWhen, Counters, EpisodeReport, Firmware, FirmwareConfig, Mode, RollbackCause, SafeReason,
-    StoredReward, TickReport,
+    AdaptWhen, BootSource, Counters, EpisodeReport, Firmware, FirmwareConfig, Mode, RollbackCause,
+    SafeReason, StoredReward, TickReport,
 };
+pub use persist::{Flash, FlashError, RamFlash, SlotError};
 pub use sim::{SimBoard, SimEpisode, SimSetup};

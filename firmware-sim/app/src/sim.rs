@@ -10,6 +10,7 @@
 
 use crate::board::{Board, MotorCommand, Rejection, SensorFrame};
 use crate::event::Event;
+use crate::persist::{Flash, FlashError};
 use faultflow_core::env::{EnvConfig, EnvError};
 use faultflow_core::{FaultSpec, ReacherEnv};
 
@@ -40,8 +41,30 @@ pub struct SimEpisode {
     pub faulted: bool,
 }
 
-/// The simulated robot.
-pub struct SimBoard<'b, L: FnMut(&Event)> {
+/// A board without persistent storage (the default flash type of [`SimBoard`]): it cannot be
+/// constructed, so `Option<NoFlash>` is always `None`.
+#[derive(Clone, Copy, Debug)]
+pub enum NoFlash {}
+
+impl Flash for NoFlash {
+    fn slot_len(&self) -> usize {
+        match *self {}
+    }
+    fn read(&self, _slot: usize, _offset: usize, _buf: &mut [u8]) -> Result<(), FlashError> {
+        match *self {}
+    }
+    fn erase(&mut self, _slot: usize) -> Result<(), FlashError> {
+        match *self {}
+    }
+    fn program(&mut self, _slot: usize, _offset: usize, _bytes: &[u8]) -> Result<(), FlashError> {
+        match *self {}
+    }
+}
+
+/// The simulated robot, optionally with flash slots `F` for persisted weights (a
+/// [`RamFlash`](crate::persist::RamFlash), or a [`CutFlash`](crate::persist::CutFlash) to
+/// cut power during a write; attach it with [`SimBoard::with_flash`]).
+pub struct SimBoard<'b, L: FnMut(&Event), F: Flash = NoFlash> {
     env: ReacherEnv<f32>,
     setup: SimSetup,
     blob: &'b [u8],
@@ -54,9 +77,10 @@ pub struct SimBoard<'b, L: FnMut(&Event)> {
     last_distance: f32,
     finished: Option<SimEpisode>,
     env_errors: u32,
+    flash: Option<F>,
 }
 
-impl<'b, L: FnMut(&Event)> SimBoard<'b, L> {
+impl<'b, L: FnMut(&Event)> SimBoard<'b, L, NoFlash> {
     /// A board with the healthy arm, the blob in its "flash" and a log sink. Fails only if
     /// the healthy arm's parameters were not simulable.
     pub fn new(setup: SimSetup, blob: &'b [u8], log: L) -> Result<Self, EnvError> {
@@ -74,9 +98,41 @@ impl<'b, L: FnMut(&Event)> SimBoard<'b, L> {
             last_distance: 0.0,
             finished: None,
             env_errors: 0,
+            flash: None,
         };
         b.maybe_inject();
         Ok(b)
+    }
+}
+
+impl<'b, L: FnMut(&Event), F: Flash> SimBoard<'b, L, F> {
+    /// The same board with `flash` as its persistent store.
+    pub fn with_flash<G: Flash>(self, flash: G) -> SimBoard<'b, L, G> {
+        SimBoard {
+            env: self.env,
+            setup: self.setup,
+            blob: self.blob,
+            log: self.log,
+            now_us: self.now_us,
+            ticks: self.ticks,
+            episode: self.episode,
+            announced: self.announced,
+            ep_return: self.ep_return,
+            last_distance: self.last_distance,
+            finished: self.finished,
+            env_errors: self.env_errors,
+            flash: Some(flash),
+        }
+    }
+
+    /// The flash, if any.
+    pub fn flash_ref(&self) -> Option<&F> {
+        self.flash.as_ref()
+    }
+
+    /// The flash, mutable (tests swap its contents, e.g. to "reboot" after a cut).
+    pub fn flash_mut(&mut self) -> Option<&mut F> {
+        self.flash.as_mut()
     }
 
     fn maybe_inject(&mut self) {
@@ -109,7 +165,7 @@ impl<'b, L: FnMut(&Event)> SimBoard<'b, L> {
     }
 }
 
-impl<L: FnMut(&Event)> Board for SimBoard<'_, L> {
+impl<L: FnMut(&Event), F: Flash> Board for SimBoard<'_, L, F> {
     fn read_sensors(&mut self) -> Result<SensorFrame, Rejection> {
         let p = self.env.plant();
         let s = p.state();
@@ -169,5 +225,9 @@ impl<L: FnMut(&Event)> Board for SimBoard<'_, L> {
 
     fn log(&mut self, event: &Event) {
         (self.log)(event)
+    }
+
+    fn flash(&mut self) -> Option<&mut dyn Flash> {
+        self.flash.as_mut().map(|f| f as &mut dyn Flash)
     }
 }

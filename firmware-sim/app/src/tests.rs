@@ -13,7 +13,7 @@ use std::boxed::Box;
 use std::vec;
 use std::vec::Vec;
 
-fn blob(seed: u64) -> Vec<u8> {
+pub(crate) fn blob(seed: u64) -> Vec<u8> {
     blob_in(seed, faultflow_core::FlowForm::REFERENCE)
 }
 
@@ -34,7 +34,7 @@ fn blob_in(seed: u64, form: faultflow_core::FlowForm) -> Vec<u8> {
     buf
 }
 
-fn setup(fault_at: Option<u32>) -> SimSetup {
+pub(crate) fn setup(fault_at: Option<u32>) -> SimSetup {
     SimSetup {
         seed: 3,
         fault: FaultSpec::parse("actuator").expect("spec"),
@@ -48,7 +48,7 @@ fn firmware(cfg: FirmwareConfig) -> Box<Firmware> {
 }
 
 /// A config that finishes a whole fine-tuning step in one tick, so tests need few ticks.
-fn fast_cfg() -> FirmwareConfig {
+pub(crate) fn fast_cfg() -> FirmwareConfig {
     FirmwareConfig {
         slice_flop: u64::MAX,
         candidates: 16,
