@@ -12,9 +12,10 @@ use faultflow_core::bundle::{ObsNorm, SamplerParams};
 use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
 use faultflow_core::{DeviceBundle, FaultSpec, SampleMode, SplitMix64};
 use faultflow_firmware::firmware::{CANDIDATES_DEFAULT, SLICE_FLOP_DEFAULT};
+use faultflow_firmware::persist::{DEVICE_SLOT_LEN, DeviceFlash, SLOTS};
 use faultflow_firmware::{
-    AdaptWhen, Event, Firmware, FirmwareConfig, Mode, RollbackCause, SimBoard, SimSetup,
-    StoredReward,
+    AdaptWhen, BootSource, Event, Firmware, FirmwareConfig, Flash, Mode, RollbackCause, SimBoard,
+    SimSetup, SlotError, StoredReward,
 };
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -111,6 +112,14 @@ struct Cli {
     /// Write the blob that was used (pre-trained or given) to this file.
     #[arg(long, value_name = "FILE")]
     save_blob: Option<PathBuf>,
+    /// Flash image of the two weight slots (2 × 16 KiB), kept across runs: the adapted run
+    /// boots the newest valid slot in it (if any, and if it was adapted from the same blob)
+    /// and writes its last-good weights back into it. Created (erased) when missing.
+    #[arg(long, value_name = "FILE")]
+    flash: Option<PathBuf>,
+    /// Episodes between two flash writes (the first snapshot after boot is always written).
+    #[arg(long, default_value_t = FirmwareConfig::DEFAULT.persist_every, value_name = "N")]
+    persist_every: u32,
 }
 
 /// One run's per-episode record.
@@ -125,6 +134,7 @@ struct RunOut {
     rows: Vec<Row>,
     final_mode: Mode,
     counters: faultflow_firmware::Counters,
+    booted_from: BootSource,
 }
 
 fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
@@ -144,6 +154,7 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
         slice_flop: cli.slice_flop,
         return_floor: cli.return_floor,
         return_drop: cli.return_drop.unwrap_or(f32::INFINITY),
+        persist_every: cli.persist_every,
         ..FirmwareConfig::DEFAULT
     };
     cfg.fine_tune.flow_adam.lr = cli.lr;
@@ -151,18 +162,24 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
     cfg
 }
 
-/// Runs the firmware on a fresh simulated board for `episodes` episodes.
+/// Runs the firmware on a fresh simulated board for `episodes` episodes (with the flash
+/// slots in `flash`, if given).
 fn run(
     cfg: FirmwareConfig,
     setup: SimSetup,
     blob: &[u8],
     episodes: u32,
     fw_out: Option<&mut Option<Box<Firmware>>>,
+    flash: Option<&mut DeviceFlash>,
 ) -> Result<RunOut> {
-    let mut board = SimBoard::new(setup, blob, |e: &Event| {
+    let board = SimBoard::new(setup, blob, |e: &Event| {
         // Return-guard rollbacks are counted in the summary; only the unusual ones are shown.
         let shown = match e {
-            Event::SafeMode(_) => true,
+            Event::SafeMode(_)
+            | Event::Restored { .. }
+            | Event::Persisted { .. }
+            | Event::PersistFailed { .. } => true,
+            Event::SlotRejected { reason, .. } => *reason != SlotError::Empty,
             Event::RolledBack { cause, .. } => !matches!(
                 cause,
                 RollbackCause::ReturnDrop | RollbackCause::ReturnCollapse
@@ -174,6 +191,18 @@ fn run(
         }
     })
     .map_err(|e| anyhow!("simulator: {e}"))?;
+    match flash {
+        Some(f) => drive(cfg, board.with_flash(f), episodes, fw_out),
+        None => drive(cfg, board, episodes, fw_out),
+    }
+}
+
+fn drive<L: FnMut(&Event), F: Flash>(
+    cfg: FirmwareConfig,
+    mut board: SimBoard<'_, L, F>,
+    episodes: u32,
+    fw_out: Option<&mut Option<Box<Firmware>>>,
+) -> Result<RunOut> {
     let mut fw = Box::new(Firmware::new(cfg));
     if let Err(why) = fw.boot(&mut board) {
         bail!("firmware refused to boot (safe mode): {why}");
@@ -202,6 +231,7 @@ fn run(
         rows,
         final_mode: fw.mode(),
         counters: *fw.counters(),
+        booted_from: fw.boot_source(),
     };
     if let Some(slot) = fw_out {
         *slot = Some(fw);
@@ -269,7 +299,14 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
         nan_at_tick: None,
     };
     let mut fw = None;
-    let out = run(cfg, setup, &blob0, cli.pretrain_episodes, Some(&mut fw))?;
+    let out = run(
+        cfg,
+        setup,
+        &blob0,
+        cli.pretrain_episodes,
+        Some(&mut fw),
+        None,
+    )?;
     let fw = fw.ok_or_else(|| anyhow!("pre-training produced no firmware"))?;
     let n = out.rows.len();
     let last = mean(out.rows.iter().rev().take(10).map(|r| r.ret));
@@ -278,6 +315,35 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
         out.counters.updates, out.counters.rollbacks
     );
     encode(&fw.export_bundle(init.sampler))
+}
+
+/// Reads a flash image (both slots back to back); erased when the file does not exist.
+fn read_flash(path: &Path) -> Result<Box<DeviceFlash>> {
+    let mut flash = Box::new(DeviceFlash::new());
+    if !path.exists() {
+        return Ok(flash);
+    }
+    let bytes = fs::read(path).with_context(|| format!("read flash image {}", path.display()))?;
+    if bytes.len() != SLOTS * DEVICE_SLOT_LEN {
+        bail!(
+            "flash image {} has {} bytes, expected {}",
+            path.display(),
+            bytes.len(),
+            SLOTS * DEVICE_SLOT_LEN
+        );
+    }
+    for (s, chunk) in bytes.chunks_exact(DEVICE_SLOT_LEN).enumerate() {
+        flash.slot_mut(s).copy_from_slice(chunk);
+    }
+    Ok(flash)
+}
+
+fn write_flash(path: &Path, flash: &DeviceFlash) -> Result<()> {
+    let mut bytes = Vec::with_capacity(SLOTS * DEVICE_SLOT_LEN);
+    for s in 0..SLOTS {
+        bytes.extend_from_slice(flash.slot(s));
+    }
+    fs::write(path, bytes).with_context(|| format!("write flash image {}", path.display()))
 }
 
 fn mean(xs: impl Iterator<Item = f32>) -> f64 {
@@ -361,13 +427,18 @@ fn real_main() -> Result<()> {
         fault_at_episode: Some(cli.fault_at_episode),
         nan_at_tick: None,
     };
+    let mut flash = cli.flash.as_deref().map(read_flash).transpose()?;
     let adapted = run(
         config(&cli, AdaptWhen::AfterFault),
         setup,
         &blob,
         cli.episodes,
         None,
+        flash.as_deref_mut(),
     )?;
+    if let (Some(p), Some(f)) = (&cli.flash, &flash) {
+        write_flash(p, f)?;
+    }
     let baseline = if cli.no_baseline {
         None
     } else {
@@ -376,6 +447,7 @@ fn real_main() -> Result<()> {
             setup,
             &blob,
             cli.episodes,
+            None,
             None,
         )?)
     };
@@ -411,7 +483,8 @@ fn real_main() -> Result<()> {
          \"slice_flop\": {}, \"candidates\": {}, \"replay\": \"{:?}\", \
          \"return_before_fault\": {:.4}, \"return_after_fault\": {:.4}, \
          \"adapted_last10\": {:.4}, \"unadapted_last10\": {}, \"updates\": {}, \
-         \"rollbacks\": {}, \"episodes_recorded\": {}, \"episodes_skipped\": {}, \"mode\": \"{:?}\"}}",
+         \"rollbacks\": {}, \"episodes_recorded\": {}, \"episodes_skipped\": {}, \"mode\": \"{:?}\", \
+         \"booted_from\": \"{}\", \"flash_writes\": {}}}",
         cli.fault,
         cli.seed,
         cli.episodes,
@@ -429,6 +502,8 @@ fn real_main() -> Result<()> {
         c.episodes_recorded,
         c.episodes_skipped,
         adapted.final_mode,
+        adapted.booted_from,
+        c.persist_writes,
     );
     fs::write(cli.out.join("summary.json"), format!("{json}\n"))?;
     println!("{json}");
