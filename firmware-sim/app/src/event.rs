@@ -3,7 +3,7 @@
 
 use crate::board::Rejection;
 use crate::firmware::{BootSource, EpisodeReport, RollbackCause, SafeReason};
-use crate::persist::{FlashError, SlotError};
+use crate::persist::{FlashError, SlotError, StartError};
 use core::fmt;
 use faultflow_core::FineTuneError;
 
@@ -45,6 +45,8 @@ pub enum Event {
         /// The sequence number it will get.
         seq: u32,
     },
+    /// A flash write could not start (nothing was written).
+    PersistRefused(StartError),
     /// The last-good copy changed under a running write: the write began again.
     PersistRestarted,
     /// A slot write completed and is committed.
@@ -128,6 +130,7 @@ impl fmt::Display for Event {
                     "writing last-good weights to flash slot {slot} (seq {seq})"
                 )
             }
+            Self::PersistRefused(e) => write!(f, "flash write not started: {e}"),
             Self::PersistRestarted => {
                 f.write_str("last-good weights changed during a flash write: write restarted")
             }

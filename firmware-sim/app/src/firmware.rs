@@ -18,7 +18,19 @@
 //! 5. Select the action with the CFlowNet sampler (`M` candidates), write it.
 //! 6. Adaptation: one bounded slice of the sliced flow-matching step,
 //!    [`FirmwareConfig::slice_flop`] FLOPs, when the board clock says there is time left.
-//! 7. Wait for the next tick.
+//! 7. Persistence: a running flash write of the last-good copy programs
+//!    [`FirmwareConfig::persist_bytes_per_tick`] more bytes, when there is time left
+//!    (see [`persist`]).
+//! 8. Wait for the next tick.
+//!
+//! # Persistence
+//!
+//! At boot the factory blob is loaded and verified, then the newest valid flash slot's flow
+//! weights (if any, see [`persist`]) replace the factory flow network; every slot that is not
+//! loaded is logged ([`Event::SlotRejected`]) and never causes safe mode. When the guard
+//! refreshes the last-good copy, a write of it to the older slot starts (the first refresh
+//! after boot, then at most every [`FirmwareConfig::persist_every`] episodes). The write reads
+//! `last_good` as it programs; if `last_good` changes under it (the fault edge), it restarts.
 //!
 //! # Why the ring is not written while a step reads it
 //!
@@ -618,12 +630,9 @@ impl Firmware {
         self.last_persist_episode = Some(self.episode);
         match started {
             Ok((slot, seq)) => board.log(&Event::PersistStarted { slot, seq }),
-            Err(_) => {
+            Err(e) => {
                 self.counters.persist_failures += 1;
-                board.log(&Event::PersistFailed {
-                    slot: 0,
-                    error: persist::FlashError::OutOfRange,
-                });
+                board.log(&Event::PersistRefused(e));
             }
         }
     }

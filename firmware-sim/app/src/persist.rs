@@ -654,6 +654,16 @@ pub enum StartError {
     TooLarge,
 }
 
+impl core::fmt::Display for StartError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::Busy => "a write is in progress",
+            Self::SequenceExhausted => "sequence numbers exhausted",
+            Self::TooLarge => "the network does not fit a slot",
+        })
+    }
+}
+
 /// What a [`SlotWriter::step`] did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WriteProgress {

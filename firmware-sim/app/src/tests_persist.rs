@@ -231,7 +231,7 @@ fn small_net_power_cut_at_every_byte() {
 
 /// THE power-cut test on the device network and the real firmware boot: a first write (old =
 /// factory), a second (old = slot 0) and a third (erases the valid older slot 0; old = slot
-/// 1); clean and partial cuts at the erase, every 16th payload byte and every header byte;
+/// 1); clean and partial cuts at every step (the erase, every payload and header byte);
 /// every boot must come up controlling, with the old or the new weights exactly.
 #[test]
 fn device_power_cut_during_a_slot_write() {
@@ -283,8 +283,9 @@ fn device_power_cut_during_a_slot_write() {
         1,
         &mut boot,
     );
-    // 6,053 steps per write: 379 strided + the 32 header steps (+ overlaps), × 2 modes × 3.
-    assert!(cuts > 2 * 3 * 400, "{cuts}");
+    // 6,053 steps per write (erase, 6,020 payload bytes, 32 header bytes) × 2 modes × 3.
+    assert_eq!(cuts, 3 * 2 * (1 + 4 * DeviceFlowNet::PARAMS + HEADER_LEN));
+    assert_eq!(cuts, 36_318);
 }
 
 #[test]
