@@ -880,7 +880,8 @@ impl SlotWriter {
         WriteProgress::Running
     }
 
-    /// Runs a whole write synchronously (tests, tools): `start` then `step` until done.
+    /// Runs a whole write synchronously (tests, tools): `start` then `step` until done. A
+    /// refused start is reported as [`FlashError::OutOfRange`].
     pub fn write_all<P: Params<f32>>(
         &mut self,
         flash: &mut dyn Flash,
