@@ -1,0 +1,758 @@
+//! The input generator of the blob fuzzer (`tests/fuzz_blob.rs`): seeded, deterministic,
+//! no dependencies beyond the workspace's. Case `i` of seed `s` draws from
+//! `SplitMix64::new(s).fork(i)` only, so any case replays on its own.
+//!
+//! It is written against the public bundle API (`encode`, `peek_header`, `BundleHeader`,
+//! `MAX_ENCODED_LEN`), so a format change (a new header field, a new version) needs at most a
+//! new [`Layout`].
+
+#![allow(dead_code)] // each test file uses a part
+
+use faultflow_core::bundle::{BundleHeader, Dims, FORMAT_VERSION, ObsNorm, SamplerParams};
+use faultflow_core::device::{BLOB_BUDGET, DeviceFlowNet, DeviceRetrievalNet};
+use faultflow_core::{DeviceBundle, FlowForm, Params, PolicyBundle, SampleMode, SplitMix64};
+use serde::Serialize;
+
+/// The checked-in version-1 blob (reference form).
+pub const BLOB_V1: &[u8] = include_bytes!("../../../blobs/reacher-h32.ffpb");
+/// The checked-in version-2 blob (log-flow form).
+pub const BLOB_V2: &[u8] = include_bytes!("../../../blobs/reacher-h32-log.ffpb");
+
+const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
+
+/// The CRC-32/ISCSI of the format.
+pub fn crc(bytes: &[u8]) -> u32 {
+    CRC.checksum(bytes)
+}
+
+/// Bytes worth trying (varint continuation bits, sign bits, all ones).
+pub const INTERESTING_BYTES: [u8; 10] =
+    [0x00, 0xFF, 0x7F, 0x80, 0x01, 0xFE, 0x81, 0x40, 0xC0, 0x02];
+
+/// `f32` bit patterns worth trying: NaNs (quiet, signalling, negative), infinities, the
+/// extremes, subnormals, signed zeros.
+pub const INTERESTING_F32: [u32; 18] = [
+    0x7FC0_0000, // quiet NaN
+    0x7F80_0001, // signalling NaN
+    0xFFC0_0000, // negative NaN
+    0x7FFF_FFFF, // NaN, all mantissa bits
+    0x7F80_0000, // +inf
+    0xFF80_0000, // −inf
+    0x7F7F_FFFF, // f32::MAX
+    0xFF7F_FFFF, // f32::MIN
+    0x0080_0000, // MIN_POSITIVE
+    0x0000_0001, // smallest subnormal
+    0x8000_0001, // negative subnormal
+    0x0000_0000, // +0
+    0x8000_0000, // −0
+    0x3F80_0000, // 1
+    0xBF80_0000, // −1
+    0x3400_0000, // EPSILON
+    0x7149_F2CA, // 1e30
+    0xF149_F2CA, // −1e30
+];
+
+/// `u32` values worth trying for counts, lengths and dimensions (varint width edges).
+pub fn interesting_u32(rng: &mut SplitMix64) -> u32 {
+    let body = DeviceBundle::BODY_LEN as u32;
+    const FIXED: [u32; 20] = [
+        0,
+        1,
+        2,
+        10,
+        16,
+        32,
+        64,
+        0x7F,
+        0x80,
+        0xFF,
+        0x100,
+        0x3FFF,
+        0x4000,
+        0xFFFF,
+        0x1_0000,
+        0x1F_FFFF,
+        0x20_0000,
+        0x7FFF_FFFF,
+        0x8000_0000,
+        u32::MAX,
+    ];
+    match rng.below(4) {
+        0 => body.wrapping_add(rng.below(9) as u32).wrapping_sub(4),
+        1 => rng.next() as u32,
+        _ => FIXED[rng.below(FIXED.len() as u64) as usize],
+    }
+}
+
+/// An `f32` worth trying: an interesting pattern, a random bit pattern or an ordinary value.
+pub fn interesting_f32(rng: &mut SplitMix64) -> f32 {
+    match rng.below(4) {
+        0 | 1 => f32::from_bits(INTERESTING_F32[rng.below(INTERESTING_F32.len() as u64) as usize]),
+        2 => f32::from_bits(rng.next() as u32),
+        _ => (rng.uniform(-4.0, 4.0)) as f32,
+    }
+}
+
+fn chance(rng: &mut SplitMix64, num: u64, den: u64) -> bool {
+    rng.below(den) < num
+}
+
+fn pick<'a, T>(rng: &mut SplitMix64, xs: &'a [T]) -> &'a T {
+    &xs[rng.below(xs.len() as u64) as usize]
+}
+
+/// Random bytes.
+pub fn random_bytes(rng: &mut SplitMix64, len: usize) -> Vec<u8> {
+    let mut v = Vec::with_capacity(len + 8);
+    while v.len() < len {
+        v.extend_from_slice(&rng.next().to_le_bytes());
+    }
+    v.truncate(len);
+    v
+}
+
+// ---------------------------------------------------------------------------------------
+// Headers
+
+/// The header layouts this harness can write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Layout {
+    /// Version 1: no flow form.
+    V1,
+    /// This build's [`BundleHeader`].
+    Current,
+}
+
+#[derive(Serialize)]
+struct HeaderV1 {
+    magic: [u8; 4],
+    version: u16,
+    dims: Dims,
+    body_len: u32,
+    sampler: SamplerParams,
+}
+
+/// Serialises `h` in `layout` (whatever `h.version` says).
+pub fn encode_header(h: &BundleHeader, layout: Layout) -> Vec<u8> {
+    let mut buf = [0u8; 256];
+    let n = match layout {
+        Layout::V1 => postcard::to_slice(
+            &HeaderV1 {
+                magic: h.magic,
+                version: h.version,
+                dims: h.dims,
+                body_len: h.body_len,
+                sampler: h.sampler,
+            },
+            &mut buf,
+        ),
+        Layout::Current => postcard::to_slice(h, &mut buf),
+    }
+    .expect("header fits")
+    .len();
+    buf[..n].to_vec()
+}
+
+/// The layout [`DeviceBundle::peek_header`] read a header of `version` in.
+pub fn layout_of(version: u16) -> Layout {
+    if version == 1 {
+        Layout::V1
+    } else {
+        Layout::Current
+    }
+}
+
+/// Writes the trailing CRC over everything before it (no-op below 4 bytes).
+pub fn fix_crc(v: &mut [u8]) {
+    if v.len() >= 4 {
+        let n = v.len() - 4;
+        let c = crc(&v[..n]);
+        v[n..].copy_from_slice(&c.to_le_bytes());
+    }
+}
+
+/// If the header parses, rewrites its `body_len` to what actually follows it (minus the
+/// CRC), re-serialising the header in the layout it was read in. Returns whether it parsed.
+pub fn fix_body_len(v: &mut Vec<u8>) -> bool {
+    let Ok((mut h, head_len)) = DeviceBundle::peek_header(v) else {
+        return false;
+    };
+    let rest = v.len() - head_len;
+    if rest < 4 {
+        return true;
+    }
+    let body = (rest - 4) as u32;
+    if h.body_len != body {
+        h.body_len = body;
+        let head = encode_header(&h, layout_of(h.version));
+        v.splice(..head_len, head);
+    }
+    true
+}
+
+/// Assembles `header | body | CRC` (the CRC over header and body).
+pub fn assemble(header: &[u8], body: &[u8]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(header.len() + body.len() + 4);
+    v.extend_from_slice(header);
+    v.extend_from_slice(body);
+    v.extend_from_slice(&crc(&v).to_le_bytes());
+    v
+}
+
+// ---------------------------------------------------------------------------------------
+// Bundles
+
+/// Random sampler parameters: usually sane, sometimes edge values.
+pub fn random_sampler(rng: &mut SplitMix64) -> SamplerParams {
+    let mut s = SamplerParams::DEFAULT;
+    if chance(rng, 1, 2) {
+        let lo = -(rng.uniform(0.0, 3.0) as f32);
+        s.action_low = lo;
+        s.action_high = lo + rng.uniform(0.0, 4.0) as f32;
+    }
+    s.explore_candidates = 1 + rng.below(512) as u32;
+    s.eval_candidates = 1 + rng.below(512) as u32;
+    s.mode = if chance(rng, 1, 2) {
+        SampleMode::Argmax
+    } else {
+        SampleMode::Proportional
+    };
+    s.flow_actions = rng.below(64) as u32;
+    s.reward_shift = rng.uniform(-2.0, 2.0) as f32;
+    if chance(rng, 1, 4) {
+        edit_sampler(rng, &mut s);
+    }
+    s
+}
+
+/// One field of `s` set to an edge value.
+pub fn edit_sampler(rng: &mut SplitMix64, s: &mut SamplerParams) {
+    match rng.below(7) {
+        0 => s.action_low = interesting_f32(rng),
+        1 => s.action_high = interesting_f32(rng),
+        2 => s.explore_candidates = interesting_u32(rng),
+        3 => s.eval_candidates = interesting_u32(rng),
+        4 => {
+            s.mode = if s.mode == SampleMode::Argmax {
+                SampleMode::Proportional
+            } else {
+                SampleMode::Argmax
+            }
+        }
+        5 => s.flow_actions = interesting_u32(rng),
+        _ => s.reward_shift = interesting_f32(rng),
+    }
+}
+
+/// A random flow form: usually consistent, sometimes not.
+pub fn random_form(rng: &mut SplitMix64) -> FlowForm {
+    let mut f = if chance(rng, 1, 2) {
+        FlowForm::REFERENCE
+    } else {
+        FlowForm::LOG_RESIDUAL
+    };
+    if chance(rng, 1, 2) {
+        f.step_beta = rng.uniform(0.0, 40.0) as f32;
+        f.terminal_beta = rng.uniform(0.0, 40.0) as f32;
+        f.flow_scale = rng.uniform(0.01, 10.0) as f32;
+        f.time_feature = chance(rng, 1, 2);
+    }
+    if chance(rng, 1, 4) {
+        edit_form(rng, &mut f);
+    }
+    f
+}
+
+/// One field of `f` set to an edge value (or a flag flipped).
+pub fn edit_form(rng: &mut SplitMix64, f: &mut FlowForm) {
+    match rng.below(7) {
+        0 => f.log_flow = !f.log_flow,
+        1 => f.residual = !f.residual,
+        2 => f.observed_parent = !f.observed_parent,
+        3 => f.time_feature = !f.time_feature,
+        4 => f.step_beta = interesting_f32(rng),
+        5 => f.terminal_beta = interesting_f32(rng),
+        _ => f.flow_scale = interesting_f32(rng),
+    }
+}
+
+/// Every `f32` of the networks, block by block.
+pub fn for_each_weight(b: &mut DeviceBundle, mut f: impl FnMut(&mut f32)) {
+    for i in 0..DeviceFlowNet::BLOCKS {
+        b.flow.block_mut(i).iter_mut().for_each(&mut f);
+    }
+    for i in 0..DeviceRetrievalNet::BLOCKS {
+        b.retrieval.block_mut(i).iter_mut().for_each(&mut f);
+    }
+    b.obs_norm.mean.iter_mut().for_each(&mut f);
+    b.obs_norm.scale.iter_mut().for_each(&mut f);
+}
+
+/// A freshly built bundle: initialised networks, random normalisation, random sampler and
+/// form; with `hostile`, weights of every magnitude and now and then a NaN or infinity.
+pub fn random_bundle(rng: &mut SplitMix64, hostile: bool) -> Box<DeviceBundle> {
+    let mut b = Box::new(PolicyBundle {
+        sampler: random_sampler(rng),
+        form: random_form(rng),
+        flow: DeviceFlowNet::zeroed(),
+        retrieval: DeviceRetrievalNet::zeroed(),
+        obs_norm: ObsNorm::IDENTITY,
+    });
+    let mut init = rng.fork(1);
+    b.flow.init(&mut init);
+    b.retrieval.init(&mut init);
+    for (m, s) in b.obs_norm.mean.iter_mut().zip(&mut b.obs_norm.scale) {
+        *m = rng.uniform(-1.0, 1.0) as f32;
+        *s = rng.uniform(0.1, 10.0) as f32;
+    }
+    if hostile {
+        // Per weight: 1 in `rate` gets an edge pattern (a NaN or infinity among them).
+        let rate = [8u64, 500, 20_000, 1_000_000][rng.below(4) as usize];
+        let mut r = rng.fork(2);
+        for_each_weight(&mut b, |w| {
+            if r.below(rate) == 0 {
+                *w = interesting_f32(&mut r);
+            }
+        });
+    }
+    b
+}
+
+/// `b` encoded.
+pub fn encode(b: &DeviceBundle) -> Vec<u8> {
+    let mut buf = vec![0u8; DeviceBundle::MAX_ENCODED_LEN];
+    let n = b.encode(&mut buf).expect("encode");
+    buf.truncate(n);
+    buf
+}
+
+/// A valid blob of other dimensions than the device's (the generic `encode`).
+pub fn other_dims_blob<const S: usize, const A: usize, const H: usize>(
+    rng: &mut SplitMix64,
+) -> Vec<u8> {
+    let mut b = Box::new(PolicyBundle::<S, A, H> {
+        sampler: random_sampler(rng),
+        form: random_form(rng),
+        flow: faultflow_core::FlowNet::zeroed(),
+        retrieval: faultflow_core::RetrievalNet::zeroed(),
+        obs_norm: ObsNorm::IDENTITY,
+    });
+    b.flow.init(rng);
+    b.retrieval.init(rng);
+    let mut buf = vec![0u8; PolicyBundle::<S, A, H>::MAX_ENCODED_LEN];
+    let n = b.encode(&mut buf).expect("encode");
+    buf.truncate(n);
+    buf
+}
+
+/// `blob` (any version this build reads) rewritten with a version-1 header.
+pub fn as_v1(blob: &[u8]) -> Vec<u8> {
+    let (mut h, head_len) = DeviceBundle::peek_header(blob).expect("seed header");
+    h.version = 1;
+    let head = encode_header(&h, Layout::V1);
+    assemble(&head, &blob[head_len..blob.len() - 4])
+}
+
+/// The seed corpus: both checked-in blobs, fresh encodings (sane and hostile), version-1
+/// re-encodings, and valid blobs of other dimensions.
+pub fn seed_pool(seed: u64) -> Vec<Vec<u8>> {
+    let mut rng = SplitMix64::new(seed).fork(u64::MAX);
+    let mut pool = vec![BLOB_V1.to_vec(), BLOB_V2.to_vec()];
+    for i in 0..6 {
+        let mut b = random_bundle(&mut rng, false);
+        // Seeds should mostly be valid, so that mutations start from a loadable blob.
+        if i < 4 {
+            b.sampler = SamplerParams::DEFAULT;
+            b.form = if i % 2 == 0 {
+                FlowForm::REFERENCE
+            } else {
+                FlowForm::LOG_RESIDUAL
+            };
+        }
+        pool.push(encode(&b));
+    }
+    pool.push(encode(&random_bundle(&mut rng, true)));
+    let fresh = pool[2].clone();
+    pool.push(as_v1(&fresh));
+    pool.push(as_v1(BLOB_V2));
+    pool.push(other_dims_blob::<10, 2, 16>(&mut rng));
+    pool.push(other_dims_blob::<4, 1, 8>(&mut rng));
+    pool
+}
+
+// ---------------------------------------------------------------------------------------
+// Mutations
+
+/// What one case was made of (for the histogram and the failure report).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Class {
+    /// Byte-level mutations of a seed, the CRC left as it falls.
+    Raw,
+    /// Byte-level mutations of a seed, then the header's body length and the CRC rewritten,
+    /// so the mutation reaches the checks behind the CRC.
+    Fixed,
+    /// A seed's header re-serialised with edited fields (version, dimensions, lengths,
+    /// sampler, form), the body kept or resized, then length and CRC usually fixed.
+    Header,
+    /// A seed's header with a random body (mostly finite floats) and a valid CRC.
+    Body,
+    /// A freshly encoded random bundle, not mutated.
+    Fresh,
+    /// Random bytes of random length (`0..=2×` the blob size).
+    Random,
+    /// Random bytes behind the magic and a version varint.
+    RandomMagic,
+}
+
+impl Class {
+    /// All classes, in histogram order.
+    pub const ALL: [Class; 7] = [
+        Class::Raw,
+        Class::Fixed,
+        Class::Header,
+        Class::Body,
+        Class::Fresh,
+        Class::Random,
+        Class::RandomMagic,
+    ];
+}
+
+/// One generated input.
+pub struct Case {
+    /// How it was made.
+    pub class: Class,
+    /// Its bytes.
+    pub bytes: Vec<u8>,
+    /// For [`Class::Fresh`]: the bundle that was encoded.
+    pub fresh: Option<Box<DeviceBundle>>,
+    /// The operations applied, in order (for the report).
+    pub ops: Vec<&'static str>,
+}
+
+/// Where a seed's header ends (the seeds all parse).
+fn head_len(v: &[u8]) -> usize {
+    DeviceBundle::peek_header(v).map(|(_, n)| n).unwrap_or(0)
+}
+
+/// One random byte-level mutation of `v`; `head` biases positions into the header.
+fn mutate(rng: &mut SplitMix64, v: &mut Vec<u8>, pool: &[Vec<u8>], head: usize) -> &'static str {
+    let pos = |rng: &mut SplitMix64, len: usize| -> usize {
+        if len == 0 {
+            0
+        } else if head > 0 && chance(rng, 1, 3) {
+            rng.below(head.min(len) as u64) as usize
+        } else {
+            rng.below(len as u64) as usize
+        }
+    };
+    match rng.below(12) {
+        0 | 1 => {
+            for _ in 0..1 + rng.below(8) {
+                if !v.is_empty() {
+                    let p = pos(rng, v.len());
+                    v[p] ^= 1 << rng.below(8);
+                }
+            }
+            "bit flips"
+        }
+        2 => {
+            if !v.is_empty() {
+                let p = pos(rng, v.len());
+                v[p] = *pick(rng, &INTERESTING_BYTES);
+            }
+            "byte set"
+        }
+        3 => {
+            // An edge f32 pattern on a body float boundary (or anywhere).
+            let len = v.len();
+            if len >= 4 {
+                let p = if chance(rng, 3, 4) && head + 8 <= len {
+                    head + 4 * rng.below(((len - head - 4) / 4) as u64) as usize
+                } else {
+                    rng.below((len - 3) as u64) as usize
+                };
+                let x = *pick(rng, &INTERESTING_F32);
+                v[p..p + 4].copy_from_slice(&x.to_le_bytes());
+            }
+            "f32 set"
+        }
+        4 => {
+            let n = rng.below(v.len() as u64 + 1) as usize;
+            v.truncate(n);
+            "truncate"
+        }
+        5 => {
+            let n = match rng.below(8) {
+                0 => rng.below(2 * BLOB_V2.len() as u64) as usize,
+                1 => BLOB_BUDGET + 1 - v.len().min(BLOB_BUDGET),
+                _ => 1 + rng.below(16) as usize,
+            };
+            if chance(rng, 1, 2) {
+                v.resize(v.len() + n, 0);
+            } else {
+                v.extend(random_bytes(rng, n));
+            }
+            "extend"
+        }
+        6 => {
+            let p = pos(rng, v.len() + 1).min(v.len());
+            let cap = if chance(rng, 1, 2) { 4 } else { 64 };
+            let n = 1 + rng.below(cap) as usize;
+            let ins = random_bytes(rng, n);
+            v.splice(p..p, ins);
+            "insert"
+        }
+        7 => {
+            if !v.is_empty() {
+                let p = pos(rng, v.len());
+                let cap = if chance(rng, 1, 2) { 4 } else { 64 };
+                let n = (1 + rng.below(cap) as usize).min(v.len() - p);
+                v.drain(p..p + n);
+            }
+            "delete"
+        }
+        8 => {
+            let other = pick(rng, pool);
+            let a = rng.below(v.len() as u64 + 1) as usize;
+            let b = rng.below(other.len() as u64 + 1) as usize;
+            v.truncate(a);
+            v.extend_from_slice(&other[b..]);
+            "splice"
+        }
+        9 => {
+            // Copy a chunk over another place (same length).
+            if v.len() >= 2 {
+                let n = 1 + rng.below((v.len() / 2).min(256) as u64) as usize;
+                let from = rng.below((v.len() - n + 1) as u64) as usize;
+                let to = rng.below((v.len() - n + 1) as u64) as usize;
+                v.copy_within(from..from + n, to);
+            }
+            "copy chunk"
+        }
+        10 => {
+            // A header byte set to an interesting value (varints, bools, enum tags).
+            if head > 0 && !v.is_empty() {
+                let p = rng.below(head.min(v.len()) as u64) as usize;
+                v[p] = if chance(rng, 1, 2) {
+                    *pick(rng, &INTERESTING_BYTES)
+                } else {
+                    rng.next() as u8
+                };
+            }
+            "header byte"
+        }
+        _ => {
+            // A run of random bytes.
+            if !v.is_empty() {
+                let p = pos(rng, v.len());
+                let n = (1 + rng.below(32) as usize).min(v.len() - p);
+                let r = random_bytes(rng, n);
+                v[p..p + n].copy_from_slice(&r);
+            }
+            "random run"
+        }
+    }
+}
+
+/// Edits 1–3 header fields of seed `v` and re-serialises it.
+fn edit_header(rng: &mut SplitMix64, v: &[u8], ops: &mut Vec<&'static str>) -> Vec<u8> {
+    let (mut h, head_len) = DeviceBundle::peek_header(v).expect("seed header");
+    let mut layout = layout_of(h.version);
+    let mut body = v[head_len..v.len() - 4].to_vec();
+    for _ in 0..1 + rng.below(3) {
+        match rng.below(9) {
+            0 => {
+                h.version = match rng.below(6) {
+                    0 => 0,
+                    1 => 1,
+                    2 => FORMAT_VERSION,
+                    3 => FORMAT_VERSION + 1,
+                    4 => u16::MAX,
+                    _ => rng.next() as u16,
+                };
+                ops.push("version");
+            }
+            1 => {
+                layout = if layout == Layout::V1 {
+                    Layout::Current
+                } else {
+                    Layout::V1
+                };
+                ops.push("layout");
+            }
+            2 => {
+                let d = &mut h.dims;
+                let f = match rng.below(3) {
+                    0 => &mut d.state,
+                    1 => &mut d.action,
+                    _ => &mut d.hidden,
+                };
+                *f = if chance(rng, 1, 2) {
+                    f.wrapping_add(rng.below(3) as u32).wrapping_sub(1)
+                } else {
+                    interesting_u32(rng)
+                };
+                ops.push("dims");
+            }
+            3 => {
+                h.body_len = interesting_u32(rng);
+                ops.push("body_len");
+            }
+            4 | 5 => {
+                edit_sampler(rng, &mut h.sampler);
+                ops.push("sampler");
+            }
+            6 | 7 => {
+                edit_form(rng, &mut h.form);
+                ops.push("form");
+            }
+            _ => {
+                h.magic[rng.below(4) as usize] ^= 1 << rng.below(8);
+                ops.push("magic");
+            }
+        }
+    }
+    if chance(rng, 1, 4) {
+        // Body resized (as for other dimensions), cut or grown.
+        let n = rng.below(body.len() as u64 + 64) as usize;
+        body.resize(n, 0);
+        ops.push("body resized");
+    }
+    let mut out = assemble(&encode_header(&h, layout), &body);
+    if chance(rng, 4, 5) {
+        fix_body_len(&mut out);
+        ops.push("fix len");
+    }
+    if chance(rng, 19, 20) {
+        fix_crc(&mut out);
+        ops.push("fix crc");
+    }
+    out
+}
+
+/// Case `index` of the run seeded `seed`.
+pub fn case(seed: u64, index: u64, pool: &[Vec<u8>]) -> Case {
+    let mut rng = SplitMix64::new(seed).fork(index);
+    let mut ops = Vec::new();
+    let mut fresh = None;
+    let roll = rng.below(100);
+    let class = match roll {
+        0..20 => Class::Raw,
+        20..50 => Class::Fixed,
+        50..72 => Class::Header,
+        72..77 => Class::Body,
+        77..82 => Class::Fresh,
+        82..91 => Class::Random,
+        _ => Class::RandomMagic,
+    };
+    let bytes = match class {
+        Class::Raw | Class::Fixed => {
+            let mut v = pick(&mut rng, pool).clone();
+            let head = head_len(&v);
+            // 1–4 mutations, geometrically fewer of the many.
+            let mut n = 1;
+            while n < 4 && chance(&mut rng, 1, 3) {
+                n += 1;
+            }
+            for _ in 0..n {
+                ops.push(mutate(&mut rng, &mut v, pool, head));
+            }
+            if class == Class::Fixed {
+                if chance(&mut rng, 9, 10) && fix_body_len(&mut v) {
+                    ops.push("fix len");
+                }
+                fix_crc(&mut v);
+                ops.push("fix crc");
+            }
+            v
+        }
+        Class::Header => {
+            let v = pick(&mut rng, pool).clone();
+            edit_header(&mut rng, &v, &mut ops)
+        }
+        Class::Body => {
+            let v = pick(&mut rng, pool);
+            let (_, head_len) = DeviceBundle::peek_header(v).expect("seed header");
+            let n = v.len() - 4 - head_len;
+            let mut body = Vec::with_capacity(n);
+            // Finite floats of a random magnitude; 1 in `rate` an arbitrary bit pattern.
+            let rate = [64u64, 4096, u64::MAX][rng.below(3) as usize];
+            let scale = 10f64.powi(rng.below(60) as i32 - 30);
+            while body.len() + 4 <= n {
+                let x = if rng.below(rate) == 0 {
+                    f32::from_bits(rng.next() as u32)
+                } else {
+                    (rng.uniform(-1.0, 1.0) * scale) as f32
+                };
+                body.extend_from_slice(&x.to_le_bytes());
+            }
+            body.resize(n, 0);
+            ops.push("random body");
+            assemble(&v[..head_len], &body)
+        }
+        Class::Fresh => {
+            let hostile = chance(&mut rng, 1, 2);
+            let b = random_bundle(&mut rng, hostile);
+            let v = encode(&b);
+            fresh = Some(b);
+            ops.push(if hostile {
+                "hostile bundle"
+            } else {
+                "sane bundle"
+            });
+            v
+        }
+        Class::Random => {
+            let len = rng.below(2 * BLOB_V2.len() as u64 + 1) as usize;
+            // Short strings are where the header paths are; draw them often.
+            let len = if chance(&mut rng, 1, 2) {
+                len % 128
+            } else {
+                len
+            };
+            ops.push("random");
+            random_bytes(&mut rng, len)
+        }
+        Class::RandomMagic => {
+            let len = rng.below(2 * BLOB_V2.len() as u64 + 1) as usize;
+            let len = if chance(&mut rng, 1, 2) {
+                len % 128
+            } else {
+                len
+            };
+            let mut v = b"FFPB".to_vec();
+            let version = match rng.below(5) {
+                0 => 0,
+                1 => 1,
+                2 => FORMAT_VERSION,
+                3 => FORMAT_VERSION + 1,
+                _ => rng.next() as u16,
+            };
+            // The version as postcard writes it (LEB128).
+            let mut x = version;
+            loop {
+                let b = (x & 0x7F) as u8;
+                x >>= 7;
+                if x == 0 {
+                    v.push(b);
+                    break;
+                }
+                v.push(b | 0x80);
+            }
+            v.extend(random_bytes(&mut rng, len));
+            if chance(&mut rng, 1, 2) {
+                fix_body_len(&mut v);
+                fix_crc(&mut v);
+                ops.push("fix len+crc");
+            }
+            ops.push("magic+version+random");
+            v
+        }
+    };
+    Case {
+        class,
+        bytes,
+        fresh,
+        ops,
+    }
+}
