@@ -249,7 +249,20 @@ fn run(seed: u64, first: u64, cases: u64) -> BTreeMap<(Class, &'static str), u64
     for index in first..first + cases {
         let case = fuzz_gen::case(seed, index, &pool);
         match check(&case, index, &mut nets) {
-            Ok(r) => *hist.entry((case.class, variant(&r))).or_insert(0) += 1,
+            Ok(r) => {
+                *hist.entry((case.class, variant(&r))).or_insert(0) += 1;
+                // The firmware's own refusals (decode says Truncated or something else).
+                let own = if case.bytes.is_empty() {
+                    Some("load_into Missing")
+                } else if case.bytes.len() > BLOB_MAX {
+                    Some("load_into TooLarge")
+                } else {
+                    None
+                };
+                if let Some(own) = own {
+                    *hist.entry((case.class, own)).or_insert(0) += 1;
+                }
+            }
             Err(why) => {
                 let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
                     .join(format!("fuzz_blob-{seed:#x}-{index}.bin"));
@@ -330,6 +343,9 @@ fn fuzz_blob_loaders() {
         "only {fixed_deep} of {fixed} CRC-fixed mutations got past the CRC"
     );
     let min = (cases / 2000).max(1);
+    for own in ["load_into Missing", "load_into TooLarge"] {
+        assert!(count(&|_, w| w == own) > 0, "{own} never reached");
+    }
     for v in [
         "Ok",
         "BadMagic",
