@@ -204,7 +204,7 @@ fn check(case: &Case, index: u64, nets: &mut Nets) -> Result<Result<(), BundleEr
 
     // Restoring the factory retrieval network: same checks, except that the flow network's
     // weights are skipped (checked at boot).
-    if index % 8 == 0 {
+    if index.is_multiple_of(8) {
         let mut flow = DeviceFlowNet::zeroed();
         let r = catch_unwind(AssertUnwindSafe(|| {
             load_into(bytes, &mut flow, &mut nets.retrieval, Target::RetrievalOnly)
