@@ -53,12 +53,14 @@ impl<T: Float, const A: usize> ActionBox<T, A> {
         }
     }
 
-    /// True when every bound is finite and `lo ≤ hi`.
+    /// True when every bound is finite, `lo ≤ hi` and the width `hi − lo` is finite too
+    /// ([`draw`](Self::draw) computes `lo + (hi − lo)·u`: `[−f32::MAX, f32::MAX]` would draw
+    /// infinities).
     pub fn is_valid(&self) -> bool {
         self.lo
             .iter()
             .zip(&self.hi)
-            .all(|(l, h)| l.is_finite() && h.is_finite() && l <= h)
+            .all(|(l, h)| l.is_finite() && h.is_finite() && l <= h && (*h - *l).is_finite())
     }
 
     /// A uniform draw from the box.

@@ -222,3 +222,35 @@ fn an_inconsistent_form_is_refused() {
         Err(BundleError::Malformed)
     );
 }
+
+/// An action box whose bounds are finite but whose width `hi − lo` overflows cannot be
+/// sampled from (the draw is infinite): the loader refuses it, the sampler too.
+#[test]
+fn an_action_box_of_infinite_width_is_refused() {
+    use faultflow_core::sampler::{ActionBox, SamplerError, SamplerScratch, select_action_in};
+    let mut b = bundle(10);
+    b.sampler.action_low = -f32::MAX;
+    b.sampler.action_high = f32::MAX;
+    assert_eq!(
+        DeviceBundle::decode(&encode(&b)),
+        Err(BundleError::Malformed)
+    );
+    let wide = ActionBox::<f32, 2>::uniform(-f32::MAX, f32::MAX);
+    assert!(!wide.is_valid());
+    assert!(ActionBox::<f32, 2>::uniform(-f32::MAX / 2.0, f32::MAX / 2.0).is_valid());
+    let mut scratch = SamplerScratch::new();
+    let r = select_action_in(
+        &b.form,
+        &b.flow,
+        &mut scratch,
+        &[0.0; 10],
+        &wide,
+        8,
+        faultflow_core::SampleMode::Argmax,
+        &mut SplitMix64::new(1),
+    );
+    assert_eq!(r.err(), Some(SamplerError::InvalidActionBox));
+    b.sampler.action_low = -f32::MAX / 2.0;
+    b.sampler.action_high = f32::MAX / 2.0;
+    assert_eq!(DeviceBundle::decode(&encode(&b)).unwrap(), *b);
+}

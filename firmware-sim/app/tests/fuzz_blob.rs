@@ -63,7 +63,8 @@ fn variant(r: &Result<(), BundleError>) -> &'static str {
 const DEEP: [&str; 4] = ["Ok", "DimensionMismatch", "Malformed", "NonFinite"];
 
 /// Whether a decoded bundle is what the format promises (stated here independently of the
-/// loaders): finite weights and normalisation, a finite non-empty action box, candidates,
+/// loaders): finite weights and normalisation, an action box of finite bounds and width,
+/// candidates,
 /// a finite reward shift and a consistent form.
 fn valid(b: &DeviceBundle) -> bool {
     let mut finite = true;
@@ -74,6 +75,8 @@ fn valid(b: &DeviceBundle) -> bool {
     let sampler = s.action_low.is_finite()
         && s.action_high.is_finite()
         && s.action_low <= s.action_high
+        // The sampler draws `low + (high − low)·u`: the width must be finite too.
+        && (s.action_high - s.action_low).is_finite()
         && s.explore_candidates > 0
         && s.eval_candidates > 0
         && s.reward_shift.is_finite();
@@ -366,4 +369,67 @@ fn fuzz_blob_loaders() {
             }
         }
     }
+}
+
+/// Found by this fuzzer (seed 0x13f022b10b, case 213): a CRC-valid blob whose action box is
+/// `[−f32::MAX, f32::MAX]` — finite bounds, but a width that overflows — was accepted by both
+/// loaders; the firmware booted and then failed every action selection (the draw
+/// `lo + (hi − lo)·u` is infinite). Both loaders now refuse it as malformed, and the firmware
+/// boots into safe mode instead.
+#[test]
+fn an_action_box_of_infinite_width_is_refused() {
+    use faultflow_core::FaultSpec;
+    use faultflow_firmware::{
+        Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup,
+    };
+    let (mut h, head_len) = DeviceBundle::peek_header(fuzz_gen::BLOB_V2).unwrap();
+    // The header of case 213 (its sampler and form).
+    h.sampler.action_low = -f32::MAX;
+    h.sampler.action_high = f32::MAX;
+    h.sampler.explore_candidates = 79;
+    h.sampler.eval_candidates = 509;
+    h.sampler.flow_actions = 16;
+    h.sampler.reward_shift = -1.1530167;
+    h.form = faultflow_core::FlowForm {
+        terminal_beta: 1e-45,
+        ..faultflow_core::FlowForm::REFERENCE
+    };
+    let body = &fuzz_gen::BLOB_V2[head_len..fuzz_gen::BLOB_V2.len() - 4];
+    let bad = fuzz_gen::assemble(
+        &fuzz_gen::encode_header(&h, fuzz_gen::Layout::Current),
+        body,
+    );
+    assert_eq!(DeviceBundle::decode(&bad), Err(BundleError::Malformed));
+    let mut nets = Nets {
+        flow: Box::new(DeviceFlowNet::zeroed()),
+        retrieval: Box::new(DeviceRetrievalNet::zeroed()),
+    };
+    assert_eq!(
+        load_into(&bad, &mut nets.flow, &mut nets.retrieval, Target::Both),
+        Err(BlobError::Bundle(BundleError::Malformed))
+    );
+    // Half that width is fine.
+    h.sampler.action_low = -f32::MAX / 2.0;
+    h.sampler.action_high = f32::MAX / 2.0;
+    let ok = fuzz_gen::assemble(
+        &fuzz_gen::encode_header(&h, fuzz_gen::Layout::Current),
+        body,
+    );
+    assert!(DeviceBundle::decode(&ok).is_ok());
+    assert!(load_into(&ok, &mut nets.flow, &mut nets.retrieval, Target::Both).is_ok());
+
+    let setup = SimSetup {
+        seed: 3,
+        fault: FaultSpec::parse("actuator").unwrap(),
+        fault_at_episode: None,
+        nan_at_tick: None,
+    };
+    let mut board = SimBoard::new(setup, &bad, |_: &Event| {}).unwrap();
+    let mut fw = Box::new(Firmware::new(FirmwareConfig::DEFAULT));
+    let why = fw.boot(&mut board).expect_err("booted");
+    assert_eq!(
+        why,
+        SafeReason::Blob(BlobError::Bundle(BundleError::Malformed))
+    );
+    assert_eq!(fw.mode(), Mode::Safe(why));
 }

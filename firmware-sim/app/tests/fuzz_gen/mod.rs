@@ -18,7 +18,8 @@ pub const BLOB_V1: &[u8] = include_bytes!("../../../blobs/reacher-h32.ffpb");
 /// The checked-in version-2 blob (log-flow form).
 pub const BLOB_V2: &[u8] = include_bytes!("../../../blobs/reacher-h32-log.ffpb");
 
-const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
+// Slice-by-16: the same CRC as the loaders' (which the tests check), faster to compute.
+const CRC: crc::Crc<u32, crc::Table<16>> = crc::Crc::<u32, crc::Table<16>>::new(&crc::CRC_32_ISCSI);
 
 /// The CRC-32/ISCSI of the format.
 pub fn crc(bytes: &[u8]) -> u32 {
@@ -227,7 +228,13 @@ pub fn random_sampler(rng: &mut SplitMix64) -> SamplerParams {
 
 /// One field of `s` set to an edge value.
 pub fn edit_sampler(rng: &mut SplitMix64, s: &mut SamplerParams) {
-    match rng.below(7) {
+    match rng.below(8) {
+        7 => {
+            // A box symmetric about 0 of an edge half-width (its width may overflow).
+            let x = interesting_f32(rng).abs();
+            s.action_low = -x;
+            s.action_high = x;
+        }
         0 => s.action_low = interesting_f32(rng),
         1 => s.action_high = interesting_f32(rng),
         2 => s.explore_candidates = interesting_u32(rng),
