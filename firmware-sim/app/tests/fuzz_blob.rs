@@ -19,9 +19,9 @@
 
 mod fuzz_gen;
 
-use faultflow_core::bundle::{FORMAT_VERSION, FORMAT_VERSION_MIN};
+use faultflow_core::bundle::{BundleHeader, FORMAT_VERSION, FORMAT_VERSION_MIN, SamplerParams};
 use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet};
-use faultflow_core::{BundleError, DeviceBundle};
+use faultflow_core::{BundleError, DeviceBundle, FlowForm};
 use faultflow_firmware::BlobError;
 use faultflow_firmware::blob::{BLOB_MAX, Target, load_into};
 use fuzz_gen::{Case, Class};
@@ -62,32 +62,62 @@ fn variant(r: &Result<(), BundleError>) -> &'static str {
 /// The variants past the CRC check.
 const DEEP: [&str; 4] = ["Ok", "DimensionMismatch", "Malformed", "NonFinite"];
 
-/// Whether a decoded bundle is what the format promises (stated here independently of the
-/// loaders): finite weights and normalisation, an action box of finite bounds and width,
-/// candidates,
-/// a finite reward shift and a consistent form.
-fn valid(b: &DeviceBundle) -> bool {
-    let mut finite = true;
-    let mut b2 = b.clone();
-    fuzz_gen::for_each_weight(&mut b2, |w| finite &= w.is_finite());
-    let s = &b.sampler;
-    let f = &b.form;
-    let sampler = s.action_low.is_finite()
+/// Whether sampler parameters are what the format promises (stated here independently of
+/// the loaders): an action box of finite bounds and width, candidates, a finite reward shift.
+fn sampler_valid(s: &SamplerParams) -> bool {
+    s.action_low.is_finite()
         && s.action_high.is_finite()
         && s.action_low <= s.action_high
         // The sampler draws `low + (high − low)·u`: the width must be finite too.
         && (s.action_high - s.action_low).is_finite()
         && s.explore_candidates > 0
         && s.eval_candidates > 0
-        && s.reward_shift.is_finite();
-    let form = (f.log_flow || !(f.residual || f.observed_parent))
+        && s.reward_shift.is_finite()
+}
+
+/// Whether a flow form is consistent: the log-flow extensions only with log flows,
+/// finite non-negative betas, a finite positive flow scale.
+fn form_valid(f: &FlowForm) -> bool {
+    (f.log_flow || !(f.residual || f.observed_parent))
         && f.step_beta.is_finite()
         && f.step_beta >= 0.0
         && f.terminal_beta.is_finite()
         && f.terminal_beta >= 0.0
         && f.flow_scale.is_finite()
-        && f.flow_scale > 0.0;
-    finite && sampler && form
+        && f.flow_scale > 0.0
+}
+
+/// Whether a decoded bundle is valid: the above and finite weights and normalisation.
+fn valid(b: &DeviceBundle) -> bool {
+    let mut finite = true;
+    let mut b2 = b.clone();
+    fuzz_gen::for_each_weight(&mut b2, |w| finite &= w.is_finite());
+    finite && sampler_valid(&b.sampler) && form_valid(&b.form)
+}
+
+/// The histogram key of an outcome: the variant, for `Malformed` and `Truncated` with the
+/// stage that refused (from the header as `peek_header` reads it).
+fn outcome_key(
+    r: &Result<(), BundleError>,
+    peeked: &Result<(BundleHeader, usize), BundleError>,
+) -> &'static str {
+    match (r, peeked) {
+        (Err(BundleError::Malformed), Err(_)) => "Malformed (header)",
+        (Err(BundleError::Malformed), Ok((h, _))) => {
+            if h.body_len as usize != DeviceBundle::BODY_LEN {
+                "Malformed (body_len)"
+            } else if !sampler_valid(&h.sampler) {
+                "Malformed (sampler)"
+            } else if !form_valid(&h.form) {
+                "Malformed (form)"
+            } else {
+                "Malformed (body)"
+            }
+        }
+        (Err(BundleError::Truncated), Err(_)) => "Truncated (header)",
+        (Err(BundleError::Truncated), Ok(_)) => "Truncated (length)",
+        _ => variant(r),
+    }
 }
 
 /// Reusable buffers for the firmware loader.
@@ -97,7 +127,7 @@ struct Nets {
 }
 
 /// Checks one input; `Err` describes a violation.
-fn check(case: &Case, index: u64, nets: &mut Nets) -> Result<Result<(), BundleError>, String> {
+fn check(case: &Case, index: u64, nets: &mut Nets) -> Result<&'static str, String> {
     let bytes = &case.bytes[..];
     let decoded = catch_unwind(|| DeviceBundle::decode(bytes))
         .map_err(|_| "DeviceBundle::decode panicked".to_string())?;
@@ -230,7 +260,7 @@ fn check(case: &Case, index: u64, nets: &mut Nets) -> Result<Result<(), BundleEr
         }
     }
 
-    Ok(decoded.map(|_| ()))
+    Ok(outcome_key(&decoded.map(|_| ()), &peeked))
 }
 
 fn hex(bytes: &[u8]) -> String {
@@ -252,8 +282,8 @@ fn run(seed: u64, first: u64, cases: u64) -> BTreeMap<(Class, &'static str), u64
     for index in first..first + cases {
         let case = fuzz_gen::case(seed, index, &pool);
         match check(&case, index, &mut nets) {
-            Ok(r) => {
-                *hist.entry((case.class, variant(&r))).or_insert(0) += 1;
+            Ok(key) => {
+                *hist.entry((case.class, key)).or_insert(0) += 1;
                 // The firmware's own refusals (decode says Truncated or something else).
                 let own = if case.bytes.is_empty() {
                     Some("load_into Missing")
@@ -290,13 +320,13 @@ fn print_histogram(hist: &BTreeMap<(Class, &'static str), u64>) {
     let mut variants: Vec<&str> = hist.keys().map(|(_, v)| *v).collect();
     variants.sort();
     variants.dedup();
-    let mut out = format!("{:<18}", "outcome");
+    let mut out = format!("{:<22}", "outcome");
     for c in Class::ALL {
         let _ = write!(out, "{:>12}", format!("{c:?}"));
     }
     let _ = writeln!(out, "{:>12}", "total");
     for v in variants {
-        let _ = write!(out, "{v:<18}");
+        let _ = write!(out, "{v:<22}");
         let mut total = 0;
         for c in Class::ALL {
             let n = hist.get(&(c, v)).copied().unwrap_or(0);
@@ -340,7 +370,7 @@ fn fuzz_blob_loaders() {
             .sum()
     };
     let fixed = count(&|c, _| c == Class::Fixed);
-    let fixed_deep = count(&|c, v| c == Class::Fixed && DEEP.contains(&v));
+    let fixed_deep = count(&|c, v| c == Class::Fixed && DEEP.iter().any(|d| v.starts_with(d)));
     assert!(
         fixed_deep * 2 > fixed,
         "only {fixed_deep} of {fixed} CRC-fixed mutations got past the CRC"
@@ -355,18 +385,20 @@ fn fuzz_blob_loaders() {
         "UnsupportedVersion",
         "DimensionMismatch",
         "CrcMismatch",
-        "Truncated",
+        "Truncated (header)",
+        "Truncated (length)",
         "TrailingBytes",
-        "Malformed",
+        "Malformed (header)",
+        "Malformed (body_len)",
+        "Malformed (sampler)",
+        "Malformed (form)",
         "NonFinite",
     ] {
         let n = count(&|_, w| w == v);
         assert!(n >= min, "{v} reached {n} times (< {min})");
-        for deep in DEEP {
-            if v == deep {
-                let n = count(&|c, w| w == v && c != Class::Fresh);
-                assert!(n >= min, "{v} reached by mutations only {n} times");
-            }
+        if DEEP.iter().any(|d| v.starts_with(d)) {
+            let n = count(&|c, w| w == v && c != Class::Fresh);
+            assert!(n >= min, "{v} reached by mutations only {n} times");
         }
     }
 }
