@@ -9,11 +9,13 @@
 //! the same bundle). A freshly encoded bundle must load exactly when it is valid. The
 //! outcome histogram is printed and must show the deep checks (behind the CRC) reached.
 //!
-//! `cargo test` runs [`CI_CASES`] cases; the full run (issue 13) is
+//! `cargo test` runs [`CI_CASES`] cases; the full run (issue 13) is `tools/fuzz-blob.sh`,
 //!
 //! ```sh
 //! FAULTFLOW_FUZZ_CASES=1000000 cargo test --release -p faultflow-firmware --test fuzz_blob -- --nocapture
 //! ```
+//!
+//! (here, not in `faultflow-tests`, so a release build needs only the core and this crate).
 //!
 //! `FAULTFLOW_FUZZ_SEED` changes the seed; `FAULTFLOW_FUZZ_CASE=i` replays case `i` alone.
 
