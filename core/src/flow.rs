@@ -261,7 +261,13 @@ impl<
     /// parent alone).
     const fn inflow_flop(k: u64) -> u64 {
         let terms = k + 1;
-        Retr::<T, S, A, HR>::STATE_FLOP
+        // The retrieval network's state part is computed only when it retrieves parents.
+        let retrieval_state = if k > 0 {
+            Retr::<T, S, A, HR>::STATE_FLOP
+        } else {
+            0
+        };
+        retrieval_state
             + k * Retr::<T, S, A, HR>::CANDIDATE_FLOP
             + terms * Flow::<T, S, A, H>::FORWARD_FLOP
             + terms

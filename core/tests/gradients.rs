@@ -453,6 +453,7 @@ fn no_retrieval_network_in_the_observed_parent_form() {
         .unwrap();
     assert_eq!(f1, f2, "the same flow update");
     assert_ne!(f1, flow, "the step moved the weights");
+    assert_eq!(s1.flop, s2.flop, "no retrieval work is counted either way");
     assert_eq!(s2.flop, Bare::step_flop_in(true, true, true));
     assert_eq!(s2.retrieval_loss, 0.0);
     cfg.form.observed_parent = false;
