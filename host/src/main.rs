@@ -150,6 +150,13 @@ enum Cmd {
         /// CFlowNet models: candidates per selection (default: the blob's evaluation M).
         #[arg(long, value_name = "M")]
         candidates: Option<u32>,
+        /// CFlowNet models, argmax: local refinement with this many more candidates drawn
+        /// around the argmax (the better of the two is taken; 0: none).
+        #[arg(long, value_name = "M2", default_value_t = 0)]
+        refine: u32,
+        /// Half-width of the refinement box around the argmax (clipped to the action box).
+        #[arg(long, value_name = "W", default_value_t = 0.25)]
+        refine_width: f32,
     },
     /// Export a run's actor from its latest checkpoint.
     Export {
@@ -711,6 +718,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             json,
             readout,
             candidates,
+            refine,
+            refine_width,
         } => {
             if episodes == 0 {
                 bail!("--episodes must be positive");
@@ -725,8 +734,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     reward.into(),
                     episodes,
                     seed,
-                    readout,
-                    candidates,
+                    faultflow_host::cfn::train::ReadoutOpts {
+                        readout,
+                        candidates,
+                        refine,
+                        refine_width,
+                    },
                 )?;
                 if json {
                     println!("{}", serde_json::to_string_pretty(&ev)?);

@@ -422,6 +422,11 @@ pub struct FlowPolicy<'a, const H: usize> {
     form: FlowForm,
     /// Step within the episode (episodes have a fixed length).
     t: usize,
+    /// Local refinement of the argmax: this many more candidates in a box of half-width
+    /// `refine_width` around it (0: none).
+    pub refine: u32,
+    /// Half-width of the refinement box.
+    pub refine_width: f32,
 }
 
 impl<'a, const H: usize> FlowPolicy<'a, H> {
@@ -436,6 +441,8 @@ impl<'a, const H: usize> FlowPolicy<'a, H> {
             failures: 0,
             form: FlowForm::REFERENCE,
             t: 0,
+            refine: 0,
+            refine_width: 0.25,
         }
     }
 }
@@ -465,6 +472,20 @@ impl<const H: usize> Policy for FlowPolicy<'_, H> {
             .select(self.net, obs, &boxa, self.m, mode, &mut self.rng)
         {
             Ok(_) if self.readout == Readout::Mean => self.sampler.last_mean(),
+            Ok(s) if self.readout == Readout::Argmax && self.refine > 0 => {
+                let w = self.refine_width;
+                let near = ActionBox {
+                    lo: s.action.map(|a| (a - w).max(-1.0)),
+                    hi: s.action.map(|a| (a + w).min(1.0)),
+                };
+                match self
+                    .sampler
+                    .select(self.net, obs, &near, self.refine, mode, &mut self.rng)
+                {
+                    Ok(r) if r.flow > s.flow => r.action,
+                    _ => s.action,
+                }
+            }
             Ok(s) => s.action,
             Err(_) => {
                 self.failures += 1;
@@ -879,18 +900,34 @@ fn export_h<const H: usize>(run_dir: &Path, cfg: &CfnConfig) -> Result<Vec<u8>> 
     agent.bundle_bytes(cfg)
 }
 
-/// Evaluates a model blob on `env`: the argmax policy over the blob's eval candidates.
+/// How an evaluation reads actions out of a blob's flow network.
+#[derive(Clone, Copy, Debug)]
+pub struct ReadoutOpts {
+    /// Argmax, flow-weighted mean or a sample.
+    pub readout: Readout,
+    /// Candidates per selection (None: the blob's evaluation M).
+    pub candidates: Option<u32>,
+    /// Argmax only: this many more candidates around the argmax (0: none).
+    pub refine: u32,
+    /// Half-width of the refinement box.
+    pub refine_width: f32,
+}
+
+/// Evaluates a model blob on `env`: the argmax policy over the blob's eval candidates
+/// unless `opts` says otherwise.
 pub fn eval_model(
     model: &Path,
     env: &str,
     convention: RewardConvention,
     episodes: usize,
     seed: u64,
-    readout: Readout,
-    candidates: Option<u32>,
+    opts: ReadoutOpts,
 ) -> Result<crate::eval::Evaluation> {
-    if candidates == Some(0) {
+    if opts.candidates == Some(0) {
         bail!("--candidates must be positive");
+    }
+    if !(opts.refine_width > 0.0 && opts.refine_width.is_finite()) {
+        bail!("--refine-width must be positive");
     }
     let bytes =
         std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
@@ -904,7 +941,7 @@ pub fn eval_model(
     let h = header.dims.hidden as usize;
     super::with_width!(
         h,
-        eval_h(&bytes, model, &cfg, episodes, seed, readout, candidates)
+        eval_h(&bytes, model, &cfg, episodes, seed, opts)
     )
     .with_context(|| format!("cannot evaluate {}", model.display()))
 }
@@ -915,14 +952,15 @@ fn eval_h<const H: usize>(
     cfg: &EnvConfig,
     episodes: usize,
     seed: u64,
-    readout: Readout,
-    candidates: Option<u32>,
+    opts: ReadoutOpts,
 ) -> Result<crate::eval::Evaluation> {
     let (flow, sampler, form) =
         decode_flow::<H>(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    let m = candidates.unwrap_or(sampler.eval_candidates);
+    let m = opts.candidates.unwrap_or(sampler.eval_candidates);
     let mut pol = FlowPolicy::new(&flow, m, seed ^ 0x5eed).flow_form(&form);
-    pol.readout = readout;
+    pol.readout = opts.readout;
+    pol.refine = opts.refine;
+    pol.refine_width = opts.refine_width;
     evaluate(&mut pol, cfg, episodes, seed)
 }
 
