@@ -22,11 +22,13 @@
 mod fuzz_gen;
 
 use faultflow_core::bundle::{BundleHeader, FORMAT_VERSION, FORMAT_VERSION_MIN, SamplerParams};
-use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet};
-use faultflow_core::{BundleError, DeviceBundle, FlowForm};
+use faultflow_core::device::{
+    ACTION, DeviceFlowNet, DeviceRetrievalNet, HIDDEN, RETRIEVAL_HIDDEN, STATE,
+};
+use faultflow_core::{BundleError, DeviceBundle, FlowForm, PolicyBundle};
 use faultflow_firmware::BlobError;
 use faultflow_firmware::blob::{BLOB_MAX, Target, load_into};
-use fuzz_gen::{Case, Class};
+use fuzz_gen::{Case, Class, Layout};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -35,6 +37,18 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 const CI_CASES: u64 = 100_000;
 /// The default seed.
 const SEED: u64 = 0x0013_F022_B10B;
+/// The twin's share of the cases (1 in this many).
+const TWIN_SHARE: u64 = 4;
+
+/// The retrieval width of the twin: none if the device has a retrieval network, `H` if not.
+const TWIN_HR: usize = if RETRIEVAL_HIDDEN == 0 { HIDDEN } else { 0 };
+/// The device's networks with the other kind of retrieval network. Only `decode` reads it
+/// (the firmware loader is the device's), so that `NeedsRetrieval` (a type without a
+/// retrieval network) and the old headers' `HR = H` are fuzzed whatever the device is.
+type Twin = PolicyBundle<STATE, ACTION, HIDDEN, TWIN_HR>;
+/// The device's bundle type, spelled out for the generic harness.
+type DeviceCase = Case<STATE, ACTION, HIDDEN, RETRIEVAL_HIDDEN>;
+type Hist = BTreeMap<(Class, &'static str), u64>;
 
 fn env_u64(name: &str) -> Option<u64> {
     let v = std::env::var(name).ok()?;
@@ -57,12 +71,19 @@ fn variant(r: &Result<(), BundleError>) -> &'static str {
         Err(BundleError::TrailingBytes { .. }) => "TrailingBytes",
         Err(BundleError::Malformed) => "Malformed",
         Err(BundleError::NonFinite) => "NonFinite",
+        Err(BundleError::NeedsRetrieval) => "NeedsRetrieval",
         Err(BundleError::BufferTooSmall) => "BufferTooSmall",
     }
 }
 
 /// The variants past the CRC check.
-const DEEP: [&str; 4] = ["Ok", "DimensionMismatch", "Malformed", "NonFinite"];
+const DEEP: [&str; 5] = [
+    "Ok",
+    "DimensionMismatch",
+    "Malformed",
+    "NeedsRetrieval",
+    "NonFinite",
+];
 
 /// Whether sampler parameters are what the format promises (stated here independently of
 /// the loaders): an action box of finite bounds and width, candidates, a finite reward shift.
@@ -89,24 +110,33 @@ fn form_valid(f: &FlowForm) -> bool {
         && f.flow_scale > 0.0
 }
 
+/// Whether a form can run on networks of retrieval width `hr`: without a retrieval network
+/// (`hr = 0`) only an observed-parent form.
+fn retrieval_ok(hr: usize, f: &FlowForm) -> bool {
+    hr != 0 || f.observed_parent
+}
+
 /// Whether a decoded bundle is valid: the above and finite weights and normalisation.
-fn valid(b: &DeviceBundle) -> bool {
+fn valid<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    b: &PolicyBundle<S, A, H, HR>,
+) -> bool {
     let mut finite = true;
     let mut b2 = b.clone();
     fuzz_gen::for_each_weight(&mut b2, |w| finite &= w.is_finite());
-    finite && sampler_valid(&b.sampler) && form_valid(&b.form)
+    finite && sampler_valid(&b.sampler) && form_valid(&b.form) && retrieval_ok(HR, &b.form)
 }
 
 /// The histogram key of an outcome: the variant, for `Malformed` and `Truncated` with the
-/// stage that refused (from the header as `peek_header` reads it).
+/// stage that refused (from the header as `peek_header` reads it; `body_len`: the type's).
 fn outcome_key(
     r: &Result<(), BundleError>,
     peeked: &Result<(BundleHeader, usize), BundleError>,
+    body_len: usize,
 ) -> &'static str {
     match (r, peeked) {
         (Err(BundleError::Malformed), Err(_)) => "Malformed (header)",
         (Err(BundleError::Malformed), Ok((h, _))) => {
-            if h.body_len as usize != DeviceBundle::BODY_LEN {
+            if h.body_len as usize != body_len {
                 "Malformed (body_len)"
             } else if !sampler_valid(&h.sampler) {
                 "Malformed (sampler)"
@@ -122,23 +152,135 @@ fn outcome_key(
     }
 }
 
+type Decoded<const S: usize, const A: usize, const H: usize, const HR: usize> = (
+    Result<PolicyBundle<S, A, H, HR>, BundleError>,
+    Result<(BundleHeader, usize), BundleError>,
+);
+
+/// The checks of `decode` and `peek_header` alone, for any bundle type; returns both results.
+fn check_decode<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    case: &Case<S, A, H, HR>,
+) -> Result<Decoded<S, A, H, HR>, String> {
+    let bytes = &case.bytes[..];
+    let decoded = catch_unwind(|| PolicyBundle::<S, A, H, HR>::decode(bytes))
+        .map_err(|_| "decode panicked".to_string())?;
+    let peeked = catch_unwind(|| PolicyBundle::<S, A, H, HR>::peek_header(bytes))
+        .map_err(|_| "peek_header panicked".to_string())?;
+
+    // `peek_header` is `decode`'s first stage: its error is decode's, and past it decode
+    // cannot fail on magic or version.
+    match &peeked {
+        Err(e) if decoded.as_ref().err() != Some(e) => {
+            return Err(format!(
+                "peek_header {e:?} but decode {:?}",
+                decoded.as_ref().err()
+            ));
+        }
+        Ok(_)
+            if matches!(
+                decoded,
+                Err(BundleError::BadMagic | BundleError::UnsupportedVersion { .. })
+            ) =>
+        {
+            return Err(format!(
+                "peek_header accepted, decode {:?}",
+                decoded.as_ref().err()
+            ));
+        }
+        Ok((h, _)) if !(FORMAT_VERSION_MIN..=FORMAT_VERSION).contains(&h.version) => {
+            return Err(format!("peek_header accepted version {}", h.version));
+        }
+        // Before version 3 the header has no retrieval width: it reads as `HR = H`.
+        Ok((h, _)) if h.version < 3 && h.dims.retrieval_hidden != h.dims.hidden => {
+            return Err(format!(
+                "a version-{} header read as {:?} (HR must be H)",
+                h.version, h.dims
+            ));
+        }
+        _ => {}
+    }
+    if let (Err(BundleError::NeedsRetrieval), Ok((h, _))) = (&decoded, &peeked)
+        && (HR != 0 || h.form.observed_parent)
+    {
+        return Err(format!("NeedsRetrieval for HR = {HR}, form {:?}", h.form));
+    }
+
+    if matches!(decoded, Err(BundleError::BufferTooSmall)) {
+        return Err("decode returned an encoding error".into());
+    }
+
+    // An accepted blob is valid and round-trips.
+    if let Ok(b) = &decoded {
+        if !valid(b) {
+            return Err(format!(
+                "accepted an invalid bundle: {:?} {:?}",
+                b.sampler, b.form
+            ));
+        }
+        let again = fuzz_gen::encode(b);
+        match PolicyBundle::<S, A, H, HR>::decode(&again) {
+            Ok(b2) if b2 == *b => {}
+            r => {
+                return Err(format!(
+                    "re-encoding does not decode to the same: {:?}",
+                    r.err()
+                ));
+            }
+        }
+    }
+
+    // A fresh bundle is encoded exactly when its form suits its retrieval width, and loads
+    // exactly when it is valid, with the typed reason otherwise.
+    if let Some((b, verdict)) = &case.fresh {
+        let want = if retrieval_ok(HR, &b.form) {
+            Ok(())
+        } else {
+            Err(BundleError::NeedsRetrieval)
+        };
+        if *verdict != want {
+            return Err(format!("encode: expected {want:?}, got {verdict:?}"));
+        }
+        if verdict.is_ok() {
+            // The harness writes version 3 as the encoder does.
+            let (h, n) = peeked.as_ref().map_err(|e| format!("fresh header {e:?}"))?;
+            if fuzz_gen::encode_header(h, Layout::V3) != bytes[..*n] {
+                return Err("the harness's version-3 header differs from encode's".into());
+            }
+        }
+        let mut finite = true;
+        let mut z = b.clone();
+        fuzz_gen::for_each_weight(&mut z, |w| finite &= w.is_finite());
+        let expected = if !(sampler_valid(&b.sampler) && form_valid(&b.form)) {
+            Err(BundleError::Malformed)
+        } else if !retrieval_ok(HR, &b.form) {
+            Err(BundleError::NeedsRetrieval)
+        } else if !finite {
+            Err(BundleError::NonFinite)
+        } else {
+            Ok(())
+        };
+        let got = decoded.as_ref().map(|_| ()).map_err(|e| *e);
+        if got != expected || decoded.as_ref().is_ok_and(|d| d != &**b) {
+            return Err(format!("fresh bundle: expected {expected:?}, got {got:?}"));
+        }
+    }
+    Ok((decoded, peeked))
+}
+
 /// Reusable buffers for the firmware loader.
 struct Nets {
     flow: Box<DeviceFlowNet>,
     retrieval: Box<DeviceRetrievalNet>,
 }
 
-/// Checks one input; `Err` describes a violation.
-fn check(case: &Case, index: u64, nets: &mut Nets) -> Result<&'static str, String> {
+/// Checks one input of the device type with both loaders; `Err` describes a violation.
+fn check(case: &DeviceCase, index: u64, nets: &mut Nets) -> Result<&'static str, String> {
     let bytes = &case.bytes[..];
-    let decoded = catch_unwind(|| DeviceBundle::decode(bytes))
-        .map_err(|_| "DeviceBundle::decode panicked".to_string())?;
+    let (decoded, peeked) = check_decode(case)?;
     let loaded = catch_unwind(AssertUnwindSafe(|| {
         load_into(bytes, &mut nets.flow, &mut nets.retrieval, Target::Both)
     }))
     .map_err(|_| "load_into panicked".to_string())?;
-    let peeked = catch_unwind(|| DeviceBundle::peek_header(bytes))
-        .map_err(|_| "peek_header panicked".to_string())?;
 
     // The two loaders agree.
     match (&decoded, &loaded) {
@@ -167,76 +309,6 @@ fn check(case: &Case, index: u64, nets: &mut Nets) -> Result<&'static str, Strin
         return Err(format!("load_into's own errors misapplied: {loaded:?}"));
     }
 
-    // `peek_header` is `decode`'s first stage: its error is decode's, and past it decode
-    // cannot fail on magic or version.
-    match &peeked {
-        Err(e) if decoded.as_ref().err() != Some(e) => {
-            return Err(format!(
-                "peek_header {e:?} but decode {:?}",
-                decoded.as_ref().err()
-            ));
-        }
-        Ok(_)
-            if matches!(
-                decoded,
-                Err(BundleError::BadMagic | BundleError::UnsupportedVersion { .. })
-            ) =>
-        {
-            return Err(format!(
-                "peek_header accepted, decode {:?}",
-                decoded.as_ref().err()
-            ));
-        }
-        Ok((h, _)) if !(FORMAT_VERSION_MIN..=FORMAT_VERSION).contains(&h.version) => {
-            return Err(format!("peek_header accepted version {}", h.version));
-        }
-        _ => {}
-    }
-
-    if matches!(decoded, Err(BundleError::BufferTooSmall)) {
-        return Err("decode returned an encoding error".into());
-    }
-
-    // An accepted blob is valid and round-trips.
-    if let Ok(b) = &decoded {
-        if !valid(b) {
-            return Err(format!(
-                "accepted an invalid bundle: {:?} {:?}",
-                b.sampler, b.form
-            ));
-        }
-        let again = fuzz_gen::encode(b);
-        match DeviceBundle::decode(&again) {
-            Ok(b2) if b2 == *b => {}
-            r => {
-                return Err(format!(
-                    "re-encoding does not decode to the same: {:?}",
-                    r.err()
-                ));
-            }
-        }
-    }
-
-    // A fresh bundle loads exactly when it is valid, with the typed reason otherwise.
-    if let Some(b) = &case.fresh {
-        let header_ok = {
-            let mut z = b.clone();
-            fuzz_gen::for_each_weight(&mut z, |w| *w = 0.0);
-            valid(&z)
-        };
-        let expected = if !header_ok {
-            Err(BundleError::Malformed)
-        } else if !valid(b) {
-            Err(BundleError::NonFinite)
-        } else {
-            Ok(())
-        };
-        let got = decoded.as_ref().map(|_| ()).map_err(|e| *e);
-        if got != expected || decoded.as_ref().is_ok_and(|d| d != &**b) {
-            return Err(format!("fresh bundle: expected {expected:?}, got {got:?}"));
-        }
-    }
-
     // Restoring the factory retrieval network: same checks, except that the flow network's
     // weights are skipped (checked at boot).
     if index.is_multiple_of(8) {
@@ -262,7 +334,17 @@ fn check(case: &Case, index: u64, nets: &mut Nets) -> Result<&'static str, Strin
         }
     }
 
-    Ok(outcome_key(&decoded.map(|_| ()), &peeked))
+    Ok(outcome_key(
+        &decoded.map(|_| ()),
+        &peeked,
+        DeviceBundle::BODY_LEN,
+    ))
+}
+
+/// Checks one input of the twin type (`decode` only).
+fn check_twin(case: &Case<STATE, ACTION, HIDDEN, TWIN_HR>) -> Result<&'static str, String> {
+    let (decoded, peeked) = check_decode(case)?;
+    Ok(outcome_key(&decoded.map(|_| ()), &peeked, Twin::BODY_LEN))
 }
 
 fn hex(bytes: &[u8]) -> String {
@@ -273,17 +355,20 @@ fn hex(bytes: &[u8]) -> String {
     s
 }
 
-/// Runs `cases` cases of `seed` (from `first`), panicking with a report on any violation.
-fn run(seed: u64, first: u64, cases: u64) -> BTreeMap<(Class, &'static str), u64> {
-    let pool = fuzz_gen::seed_pool(seed);
-    let mut nets = Nets {
-        flow: Box::new(DeviceFlowNet::zeroed()),
-        retrieval: Box::new(DeviceRetrievalNet::zeroed()),
-    };
+/// Runs `cases` cases of `seed` (from `first`) for bundle type `PolicyBundle<S, A, H, HR>`
+/// (`what` names it in reports) through `check`, panicking with a report on any violation.
+fn run<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    what: &str,
+    seed: u64,
+    first: u64,
+    cases: u64,
+    mut check: impl FnMut(&Case<S, A, H, HR>, u64) -> Result<&'static str, String>,
+) -> Hist {
+    let pool = fuzz_gen::seed_pool::<S, A, H, HR>(seed);
     let mut hist = BTreeMap::new();
     for index in first..first + cases {
-        let case = fuzz_gen::case(seed, index, &pool);
-        match check(&case, index, &mut nets) {
+        let case = fuzz_gen::case::<S, A, H, HR>(seed, index, &pool);
+        match check(&case, index) {
             Ok(key) => {
                 *hist.entry((case.class, key)).or_insert(0) += 1;
                 // The firmware's own refusals (decode says Truncated or something else).
@@ -300,12 +385,12 @@ fn run(seed: u64, first: u64, cases: u64) -> BTreeMap<(Class, &'static str), u64
             }
             Err(why) => {
                 let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-                    .join(format!("fuzz_blob-{seed:#x}-{index}.bin"));
+                    .join(format!("fuzz_blob-{seed:#x}-{index}-hr{HR}.bin"));
                 let _ = std::fs::write(&path, &case.bytes);
                 panic!(
-                    "fuzz case {index} (seed {seed:#x}, replay with FAULTFLOW_FUZZ_SEED={seed:#x} \
-                     FAULTFLOW_FUZZ_CASE={index}): {why}\nclass {:?}, ops {:?}, {} bytes \
-                     (written to {})\nhex: {}",
+                    "fuzz case {index} of the {what} (S={S} A={A} H={H} HR={HR}; seed {seed:#x}, \
+                     replay with FAULTFLOW_FUZZ_SEED={seed:#x} FAULTFLOW_FUZZ_CASE={index}): \
+                     {why}\nclass {:?}, ops {:?}, {} bytes (written to {})\nhex: {}",
                     case.class,
                     case.ops,
                     case.bytes.len(),
@@ -318,7 +403,7 @@ fn run(seed: u64, first: u64, cases: u64) -> BTreeMap<(Class, &'static str), u64
     hist
 }
 
-fn print_histogram(hist: &BTreeMap<(Class, &'static str), u64>) {
+fn print_histogram(hist: &Hist) {
     let mut variants: Vec<&str> = hist.keys().map(|(_, v)| *v).collect();
     variants.sort();
     variants.dedup();
@@ -340,31 +425,10 @@ fn print_histogram(hist: &BTreeMap<(Class, &'static str), u64>) {
     println!("{out}");
 }
 
-#[test]
-fn fuzz_blob_loaders() {
-    let seed = env_u64("FAULTFLOW_FUZZ_SEED").unwrap_or(SEED);
-    if let Some(index) = env_u64("FAULTFLOW_FUZZ_CASE") {
-        let pool = fuzz_gen::seed_pool(seed);
-        let case = fuzz_gen::case(seed, index, &pool);
-        println!(
-            "case {index}: class {:?}, ops {:?}, {} bytes\nhex: {}",
-            case.class,
-            case.ops,
-            case.bytes.len(),
-            hex(&case.bytes)
-        );
-        run(seed, index, 1);
-        return;
-    }
-    let cases = env_u64("FAULTFLOW_FUZZ_CASES").unwrap_or(CI_CASES);
-    let t = std::time::Instant::now();
-    let hist = run(seed, 0, cases);
-    let secs = t.elapsed().as_secs_f64();
-    println!("{cases} cases of seed {seed:#x} in {secs:.1} s, no panic, loaders agree:");
-    print_histogram(&hist);
-
-    // The fuzzer must not degenerate into CRC failures: the CRC-fixed classes reach the
-    // checks behind the CRC, and every reachable outcome is reached.
+/// The fuzzer must not degenerate into CRC failures: the CRC-fixed classes reach the checks
+/// behind the CRC, and every reachable outcome is reached (`NeedsRetrieval` exactly when the
+/// type has no retrieval network; the firmware's own errors with `firmware`).
+fn assert_coverage(what: &str, hist: &Hist, cases: u64, hr: usize, firmware: bool) {
     let count = |pred: &dyn Fn(Class, &str) -> bool| -> u64 {
         hist.iter()
             .filter(|((c, v), _)| pred(*c, v))
@@ -375,13 +439,15 @@ fn fuzz_blob_loaders() {
     let fixed_deep = count(&|c, v| c == Class::Fixed && DEEP.iter().any(|d| v.starts_with(d)));
     assert!(
         fixed_deep * 2 > fixed,
-        "only {fixed_deep} of {fixed} CRC-fixed mutations got past the CRC"
+        "{what}: only {fixed_deep} of {fixed} CRC-fixed mutations got past the CRC"
     );
     let min = (cases / 2000).max(1);
-    for own in ["load_into Missing", "load_into TooLarge"] {
-        assert!(count(&|_, w| w == own) > 0, "{own} never reached");
+    if firmware {
+        for own in ["load_into Missing", "load_into TooLarge"] {
+            assert!(count(&|_, w| w == own) > 0, "{what}: {own} never reached");
+        }
     }
-    for v in [
+    let mut required = vec![
         "Ok",
         "BadMagic",
         "UnsupportedVersion",
@@ -395,14 +461,62 @@ fn fuzz_blob_loaders() {
         "Malformed (sampler)",
         "Malformed (form)",
         "NonFinite",
-    ] {
+    ];
+    if hr == 0 {
+        required.push("NeedsRetrieval");
+    } else {
+        let n = count(&|_, w| w == "NeedsRetrieval");
+        assert_eq!(n, 0, "{what}: NeedsRetrieval with a retrieval network");
+    }
+    for v in required {
         let n = count(&|_, w| w == v);
-        assert!(n >= min, "{v} reached {n} times (< {min})");
+        assert!(n >= min, "{what}: {v} reached {n} times (< {min})");
         if DEEP.iter().any(|d| v.starts_with(d)) {
             let n = count(&|c, w| w == v && c != Class::Fresh);
-            assert!(n >= min, "{v} reached by mutations only {n} times");
+            assert!(n >= min, "{what}: {v} reached by mutations only {n} times");
         }
     }
+}
+
+#[test]
+fn fuzz_blob_loaders() {
+    let seed = env_u64("FAULTFLOW_FUZZ_SEED").unwrap_or(SEED);
+    let mut nets = Nets {
+        flow: Box::new(DeviceFlowNet::zeroed()),
+        retrieval: Box::new(DeviceRetrievalNet::zeroed()),
+    };
+    let device = format!("device type (S={STATE} A={ACTION} H={HIDDEN} HR={RETRIEVAL_HIDDEN})");
+    let twin = format!("twin type (HR={TWIN_HR}, decode only)");
+    if let Some(index) = env_u64("FAULTFLOW_FUZZ_CASE") {
+        // Replays case `index` of both types.
+        let pool = fuzz_gen::seed_pool::<STATE, ACTION, HIDDEN, RETRIEVAL_HIDDEN>(seed);
+        let case: DeviceCase = fuzz_gen::case(seed, index, &pool);
+        println!(
+            "case {index} of the {device}: class {:?}, ops {:?}, {} bytes\nhex: {}",
+            case.class,
+            case.ops,
+            case.bytes.len(),
+            hex(&case.bytes)
+        );
+        run(&device, seed, index, 1, |c, i| check(c, i, &mut nets));
+        run(&twin, seed, index, 1, |c, _| check_twin(c));
+        return;
+    }
+    let cases = env_u64("FAULTFLOW_FUZZ_CASES").unwrap_or(CI_CASES);
+    let twin_cases = cases / TWIN_SHARE;
+    let t = std::time::Instant::now();
+    let hist = run(&device, seed, 0, cases, |c, i| check(c, i, &mut nets));
+    let secs = t.elapsed().as_secs_f64();
+    println!("{cases} cases of seed {seed:#x} in {secs:.1} s, {device}: no panic, loaders agree:");
+    print_histogram(&hist);
+    let t = std::time::Instant::now();
+    let twin_hist = run(&twin, seed, 0, twin_cases, |c, _| check_twin(c));
+    let secs = t.elapsed().as_secs_f64();
+    println!("{twin_cases} cases of seed {seed:#x} in {secs:.1} s, {twin}: no panic:");
+    print_histogram(&twin_hist);
+
+    assert_coverage(&device, &hist, cases, RETRIEVAL_HIDDEN, true);
+    assert_coverage(&twin, &twin_hist, twin_cases, TWIN_HR, false);
 }
 
 /// Found by this fuzzer (seed 0x13f022b10b, case 213): a CRC-valid blob whose action box is
@@ -416,23 +530,42 @@ fn an_action_box_of_infinite_width_is_refused() {
     use faultflow_firmware::{
         Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup,
     };
-    let (mut h, head_len) = DeviceBundle::peek_header(fuzz_gen::BLOB_V2).unwrap();
-    // The header of case 213 (its sampler and form).
+    // A blob of the device type with a form: a checked-in one if one matches, else fresh.
+    let blob = fuzz_gen::checked_in_blobs()
+        .into_iter()
+        .map(|(_, b)| b)
+        .find(|b| {
+            fuzz_gen::peek(b).is_ok_and(|(h, _)| h.version >= 2 && h.dims == DeviceBundle::DIMS)
+        })
+        .unwrap_or_else(|| {
+            let mut b = fuzz_gen::random_bundle::<STATE, ACTION, HIDDEN, RETRIEVAL_HIDDEN>(
+                &mut faultflow_core::SplitMix64::new(213),
+                false,
+            );
+            b.sampler = SamplerParams::DEFAULT;
+            b.form = FlowForm::LOG_RESIDUAL;
+            fuzz_gen::encode(&b)
+        });
+    let (mut h, head_len) = fuzz_gen::peek(&blob).unwrap();
+    // The header of case 213 (its sampler and form; without a retrieval network the form
+    // must take observed parents).
     h.sampler.action_low = -f32::MAX;
     h.sampler.action_high = f32::MAX;
     h.sampler.explore_candidates = 79;
     h.sampler.eval_candidates = 509;
     h.sampler.flow_actions = 16;
     h.sampler.reward_shift = -1.1530167;
-    h.form = faultflow_core::FlowForm {
+    h.form = FlowForm {
         terminal_beta: 1e-45,
-        ..faultflow_core::FlowForm::REFERENCE
+        ..if RETRIEVAL_HIDDEN == 0 {
+            FlowForm::LOG_RESIDUAL
+        } else {
+            FlowForm::REFERENCE
+        }
     };
-    let body = &fuzz_gen::BLOB_V2[head_len..fuzz_gen::BLOB_V2.len() - 4];
-    let bad = fuzz_gen::assemble(
-        &fuzz_gen::encode_header(&h, fuzz_gen::Layout::Current),
-        body,
-    );
+    let layout = fuzz_gen::layout_of(h.version);
+    let body = &blob[head_len..blob.len() - 4];
+    let bad = fuzz_gen::assemble(&fuzz_gen::encode_header(&h, layout), body);
     assert_eq!(DeviceBundle::decode(&bad), Err(BundleError::Malformed));
     let mut nets = Nets {
         flow: Box::new(DeviceFlowNet::zeroed()),
@@ -445,10 +578,7 @@ fn an_action_box_of_infinite_width_is_refused() {
     // Half that width is fine.
     h.sampler.action_low = -f32::MAX / 2.0;
     h.sampler.action_high = f32::MAX / 2.0;
-    let ok = fuzz_gen::assemble(
-        &fuzz_gen::encode_header(&h, fuzz_gen::Layout::Current),
-        body,
-    );
+    let ok = fuzz_gen::assemble(&fuzz_gen::encode_header(&h, layout), body);
     assert!(DeviceBundle::decode(&ok).is_ok());
     assert!(load_into(&ok, &mut nets.flow, &mut nets.retrieval, Target::Both).is_ok());
 

@@ -3,20 +3,49 @@
 //! `SplitMix64::new(s).fork(i)` only, so any case replays on its own.
 //!
 //! It is written against the public bundle API (`encode`, `peek_header`, `BundleHeader`,
-//! `MAX_ENCODED_LEN`), so a format change (a new header field, a new version) needs at most a
-//! new [`Layout`].
+//! `BODY_LEN`, `MAX_ENCODED_LEN`), so a format change (a new header field, a new version)
+//! needs at most a new [`Layout`]. The header layouts are the harness's own structs, not the
+//! loader's, so a loader that misreads a layout disagrees with them.
+//!
+//! Everything that builds bundles is generic over the bundle type `PolicyBundle<S, A, H, HR>`
+//! (the fuzzer runs the device type, whatever its dimensions, and a twin of another `HR`),
+//! and nothing assumes the checked-in blobs match it.
 
 #![allow(dead_code)] // each test file uses a part
 
-use faultflow_core::bundle::{BundleHeader, Dims, FORMAT_VERSION, ObsNorm, SamplerParams};
-use faultflow_core::device::{BLOB_BUDGET, DeviceFlowNet, DeviceRetrievalNet};
-use faultflow_core::{DeviceBundle, FlowForm, Params, PolicyBundle, SampleMode, SplitMix64};
+use faultflow_core::bundle::{BundleHeader, FORMAT_VERSION, ObsNorm, SamplerParams};
+use faultflow_core::device::BLOB_BUDGET;
+use faultflow_core::{
+    BundleError, DeviceBundle, FlowForm, FlowNet, Params, PolicyBundle, RetrievalNet, SampleMode,
+    SplitMix64,
+};
 use serde::Serialize;
 
-/// The checked-in version-1 blob (reference form).
+/// The checked-in version-1 blob (reference form, H = HR = 32).
 pub const BLOB_V1: &[u8] = include_bytes!("../../../blobs/reacher-h32.ffpb");
-/// The checked-in version-2 blob (log-flow form).
+/// The checked-in version-2 blob (log-flow form, H = HR = 32).
 pub const BLOB_V2: &[u8] = include_bytes!("../../../blobs/reacher-h32-log.ffpb");
+/// Blobs checked in later, used when present (read at run time: a missing file is skipped).
+pub const LATER_BLOBS: [&str; 1] = ["reacher-h56-log.ffpb"];
+
+/// The checked-in blobs: [`BLOB_V1`], [`BLOB_V2`] and those of [`LATER_BLOBS`] that exist, by
+/// file name.
+pub fn checked_in_blobs() -> Vec<(&'static str, Vec<u8>)> {
+    let mut v = vec![
+        ("reacher-h32.ffpb", BLOB_V1.to_vec()),
+        ("reacher-h32-log.ffpb", BLOB_V2.to_vec()),
+    ];
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../blobs");
+    for name in LATER_BLOBS {
+        let path = dir.join(name);
+        match std::fs::read(&path) {
+            Ok(bytes) => v.push((name, bytes)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => panic!("{}: {e}", path.display()),
+        }
+    }
+    v
+}
 
 // Slice-by-16: the same CRC as the loaders' (which the tests check), faster to compute.
 const CRC: crc::Crc<u32, crc::Table<16>> = crc::Crc::<u32, crc::Table<16>>::new(&crc::CRC_32_ISCSI);
@@ -53,9 +82,10 @@ pub const INTERESTING_F32: [u32; 18] = [
     0xF149_F2CA, // −1e30
 ];
 
-/// `u32` values worth trying for counts, lengths and dimensions (varint width edges).
-pub fn interesting_u32(rng: &mut SplitMix64) -> u32 {
-    let body = DeviceBundle::BODY_LEN as u32;
+/// `u32` values worth trying for counts, lengths and dimensions (varint width edges), or one
+/// within 4 of `near`.
+pub fn interesting_u32(rng: &mut SplitMix64, near: u32) -> u32 {
+    let body = near;
     const FIXED: [u32; 20] = [
         0,
         1,
@@ -118,49 +148,132 @@ pub fn random_bytes(rng: &mut SplitMix64, len: usize) -> Vec<u8> {
 /// The header layouts this harness can write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Layout {
-    /// Version 1: no flow form.
+    /// Version 1: three dimensions (both networks `hidden` wide), no flow form.
     V1,
-    /// This build's [`BundleHeader`].
-    Current,
+    /// Version 2: three dimensions and the flow form.
+    V2,
+    /// Version 3 (this build's [`BundleHeader`]): four dimensions (`retrieval_hidden` too).
+    V3,
+}
+
+impl Layout {
+    /// All layouts, oldest first.
+    pub const ALL: [Layout; 3] = [Layout::V1, Layout::V2, Layout::V3];
+}
+
+/// Dimensions of versions 1 and 2.
+#[derive(Serialize)]
+struct DimsV1 {
+    state: u32,
+    action: u32,
+    hidden: u32,
+}
+
+/// Dimensions of version 3.
+#[derive(Serialize)]
+struct DimsV3 {
+    state: u32,
+    action: u32,
+    hidden: u32,
+    retrieval_hidden: u32,
 }
 
 #[derive(Serialize)]
 struct HeaderV1 {
     magic: [u8; 4],
     version: u16,
-    dims: Dims,
+    dims: DimsV1,
     body_len: u32,
     sampler: SamplerParams,
 }
 
-/// Serialises `h` in `layout` (whatever `h.version` says).
+#[derive(Serialize)]
+struct HeaderV2 {
+    magic: [u8; 4],
+    version: u16,
+    dims: DimsV1,
+    body_len: u32,
+    sampler: SamplerParams,
+    form: FlowForm,
+}
+
+#[derive(Serialize)]
+struct HeaderV3 {
+    magic: [u8; 4],
+    version: u16,
+    dims: DimsV3,
+    body_len: u32,
+    sampler: SamplerParams,
+    form: FlowForm,
+}
+
+/// Serialises `h` in `layout` (whatever `h.version` says; V1 drops the form, V1 and V2 drop
+/// `retrieval_hidden`).
 pub fn encode_header(h: &BundleHeader, layout: Layout) -> Vec<u8> {
     let mut buf = [0u8; 256];
+    let d = h.dims;
+    let dims_v1 = DimsV1 {
+        state: d.state,
+        action: d.action,
+        hidden: d.hidden,
+    };
     let n = match layout {
         Layout::V1 => postcard::to_slice(
             &HeaderV1 {
                 magic: h.magic,
                 version: h.version,
-                dims: h.dims,
+                dims: dims_v1,
                 body_len: h.body_len,
                 sampler: h.sampler,
             },
             &mut buf,
         ),
-        Layout::Current => postcard::to_slice(h, &mut buf),
+        Layout::V2 => postcard::to_slice(
+            &HeaderV2 {
+                magic: h.magic,
+                version: h.version,
+                dims: dims_v1,
+                body_len: h.body_len,
+                sampler: h.sampler,
+                form: h.form,
+            },
+            &mut buf,
+        ),
+        Layout::V3 => postcard::to_slice(
+            &HeaderV3 {
+                magic: h.magic,
+                version: h.version,
+                dims: DimsV3 {
+                    state: d.state,
+                    action: d.action,
+                    hidden: d.hidden,
+                    retrieval_hidden: d.retrieval_hidden,
+                },
+                body_len: h.body_len,
+                sampler: h.sampler,
+                form: h.form,
+            },
+            &mut buf,
+        ),
     }
     .expect("header fits")
     .len();
     buf[..n].to_vec()
 }
 
-/// The layout [`DeviceBundle::peek_header`] read a header of `version` in.
+/// The layout the loaders read a header of `version` in (any other version is refused, and
+/// this build writes it as version 3 would be).
 pub fn layout_of(version: u16) -> Layout {
-    if version == 1 {
-        Layout::V1
-    } else {
-        Layout::Current
+    match version {
+        1 => Layout::V1,
+        2 => Layout::V2,
+        _ => Layout::V3,
     }
+}
+
+/// The header of `blob` as `peek_header` reads it (the same for every bundle type).
+pub fn peek(blob: &[u8]) -> Result<(BundleHeader, usize), BundleError> {
+    DeviceBundle::peek_header(blob)
 }
 
 /// Writes the trailing CRC over everything before it (no-op below 4 bytes).
@@ -175,7 +288,7 @@ pub fn fix_crc(v: &mut [u8]) {
 /// If the header parses, rewrites its `body_len` to what actually follows it (minus the
 /// CRC), re-serialising the header in the layout it was read in. Returns whether it parsed.
 pub fn fix_body_len(v: &mut Vec<u8>) -> bool {
-    let Ok((mut h, head_len)) = DeviceBundle::peek_header(v) else {
+    let Ok((mut h, head_len)) = peek(v) else {
         return false;
     };
     let rest = v.len() - head_len;
@@ -237,8 +350,8 @@ pub fn edit_sampler(rng: &mut SplitMix64, s: &mut SamplerParams) {
         }
         0 => s.action_low = interesting_f32(rng),
         1 => s.action_high = interesting_f32(rng),
-        2 => s.explore_candidates = interesting_u32(rng),
-        3 => s.eval_candidates = interesting_u32(rng),
+        2 => s.explore_candidates = interesting_u32(rng, s.explore_candidates),
+        3 => s.eval_candidates = interesting_u32(rng, s.eval_candidates),
         4 => {
             s.mode = if s.mode == SampleMode::Argmax {
                 SampleMode::Proportional
@@ -246,7 +359,7 @@ pub fn edit_sampler(rng: &mut SplitMix64, s: &mut SamplerParams) {
                 SampleMode::Argmax
             }
         }
-        5 => s.flow_actions = interesting_u32(rng),
+        5 => s.flow_actions = interesting_u32(rng, s.flow_actions),
         _ => s.reward_shift = interesting_f32(rng),
     }
 }
@@ -284,11 +397,14 @@ pub fn edit_form(rng: &mut SplitMix64, f: &mut FlowForm) {
 }
 
 /// Every `f32` of the networks, block by block.
-pub fn for_each_weight(b: &mut DeviceBundle, mut f: impl FnMut(&mut f32)) {
-    for i in 0..DeviceFlowNet::BLOCKS {
+pub fn for_each_weight<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    b: &mut PolicyBundle<S, A, H, HR>,
+    mut f: impl FnMut(&mut f32),
+) {
+    for i in 0..FlowNet::<f32, S, A, H>::BLOCKS {
         b.flow.block_mut(i).iter_mut().for_each(&mut f);
     }
-    for i in 0..DeviceRetrievalNet::BLOCKS {
+    for i in 0..RetrievalNet::<f32, S, A, HR>::BLOCKS {
         b.retrieval.block_mut(i).iter_mut().for_each(&mut f);
     }
     b.obs_norm.mean.iter_mut().for_each(&mut f);
@@ -297,12 +413,15 @@ pub fn for_each_weight(b: &mut DeviceBundle, mut f: impl FnMut(&mut f32)) {
 
 /// A freshly built bundle: initialised networks, random normalisation, random sampler and
 /// form; with `hostile`, weights of every magnitude and now and then a NaN or infinity.
-pub fn random_bundle(rng: &mut SplitMix64, hostile: bool) -> Box<DeviceBundle> {
+pub fn random_bundle<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    rng: &mut SplitMix64,
+    hostile: bool,
+) -> Box<PolicyBundle<S, A, H, HR>> {
     let mut b = Box::new(PolicyBundle {
         sampler: random_sampler(rng),
         form: random_form(rng),
-        flow: DeviceFlowNet::zeroed(),
-        retrieval: DeviceRetrievalNet::zeroed(),
+        flow: FlowNet::zeroed(),
+        retrieval: RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
     });
     let mut init = rng.fork(1);
@@ -325,65 +444,138 @@ pub fn random_bundle(rng: &mut SplitMix64, hostile: bool) -> Box<DeviceBundle> {
     b
 }
 
-/// `b` encoded.
-pub fn encode(b: &DeviceBundle) -> Vec<u8> {
-    let mut buf = vec![0u8; DeviceBundle::MAX_ENCODED_LEN];
+/// Whether [`PolicyBundle::encode`] must refuse `b` (`NeedsRetrieval`: no retrieval network,
+/// and a form that reads retrieved parents).
+pub fn encode_refuses<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    b: &PolicyBundle<S, A, H, HR>,
+) -> bool {
+    HR == 0 && !b.form.observed_parent
+}
+
+/// `b` encoded (it must be encodable).
+pub fn encode<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    b: &PolicyBundle<S, A, H, HR>,
+) -> Vec<u8> {
+    let mut buf = vec![0u8; PolicyBundle::<S, A, H, HR>::MAX_ENCODED_LEN];
     let n = b.encode(&mut buf).expect("encode");
     buf.truncate(n);
     buf
 }
 
-/// A valid blob of other dimensions than the device's (the generic `encode`).
-pub fn other_dims_blob<const S: usize, const A: usize, const H: usize>(
+/// `b` as a blob even where `encode` refuses it: encoded with an observed-parent form, then
+/// the header rewritten (version 3) with `b`'s own form and the CRC fixed. Also returns
+/// `encode`'s verdict on `b` itself.
+pub fn encode_forced<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    b: &PolicyBundle<S, A, H, HR>,
+) -> (Vec<u8>, Result<(), BundleError>) {
+    let mut buf = vec![0u8; PolicyBundle::<S, A, H, HR>::MAX_ENCODED_LEN];
+    let verdict = b.encode(&mut buf).map(|n| buf.truncate(n));
+    if verdict.is_ok() {
+        return (buf, Ok(()));
+    }
+    let mut c = b.clone();
+    c.form.observed_parent = true;
+    let v = encode(&c);
+    let (mut h, head_len) = peek(&v).expect("own header");
+    h.form = b.form;
+    let out = assemble(&encode_header(&h, Layout::V3), &v[head_len..v.len() - 4]);
+    (out, verdict.map(|_| ()))
+}
+
+/// A valid blob of the given dimensions (a retrieval-free one with an observed-parent form).
+pub fn blob_of<const S: usize, const A: usize, const H: usize, const HR: usize>(
     rng: &mut SplitMix64,
 ) -> Vec<u8> {
-    let mut b = Box::new(PolicyBundle::<S, A, H> {
+    let mut b = Box::new(PolicyBundle::<S, A, H, HR> {
         sampler: random_sampler(rng),
         form: random_form(rng),
-        flow: faultflow_core::FlowNet::zeroed(),
-        retrieval: faultflow_core::RetrievalNet::zeroed(),
+        flow: FlowNet::zeroed(),
+        retrieval: RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
     });
+    if encode_refuses(&b) {
+        b.form = FlowForm::LOG_RESIDUAL;
+    }
     b.flow.init(rng);
     b.retrieval.init(rng);
-    let mut buf = vec![0u8; PolicyBundle::<S, A, H>::MAX_ENCODED_LEN];
-    let n = b.encode(&mut buf).expect("encode");
-    buf.truncate(n);
-    buf
+    encode(&b)
 }
 
-/// `blob` (any version this build reads) rewritten with a version-1 header.
-pub fn as_v1(blob: &[u8]) -> Vec<u8> {
-    let (mut h, head_len) = DeviceBundle::peek_header(blob).expect("seed header");
-    h.version = 1;
-    let head = encode_header(&h, Layout::V1);
+/// `blob` (any version this build reads) re-framed in `layout`, with that layout's version,
+/// length and CRC valid. Version 1 drops the form, versions 1 and 2 the retrieval width
+/// (they are read back as `HR = H`).
+pub fn reframe(blob: &[u8], layout: Layout) -> Vec<u8> {
+    let (mut h, head_len) = peek(blob).expect("seed header");
+    h.version = match layout {
+        Layout::V1 => 1,
+        Layout::V2 => 2,
+        Layout::V3 => 3,
+    };
+    let head = encode_header(&h, layout);
     assemble(&head, &blob[head_len..blob.len() - 4])
 }
 
-/// The seed corpus: both checked-in blobs, fresh encodings (sane and hostile), version-1
-/// re-encodings, and valid blobs of other dimensions.
-pub fn seed_pool(seed: u64) -> Vec<Vec<u8>> {
+/// `blob` rewritten with a version-1 header.
+pub fn as_v1(blob: &[u8]) -> Vec<u8> {
+    reframe(blob, Layout::V1)
+}
+
+/// `blob` rewritten with a version-2 header.
+pub fn as_v2(blob: &[u8]) -> Vec<u8> {
+    reframe(blob, Layout::V2)
+}
+
+/// The seed corpus for bundle type `PolicyBundle<S, A, H, HR>`: the checked-in blobs (they
+/// need not match it), fresh encodings of the type (sane and hostile), version-1 and
+/// version-2 re-framings of them (loadable only when `HR = H`), and valid blobs of other
+/// dimensions (among them the same `S, A, H` with another `HR`).
+pub fn seed_pool<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    seed: u64,
+) -> Vec<Vec<u8>> {
     let mut rng = SplitMix64::new(seed).fork(u64::MAX);
-    let mut pool = vec![BLOB_V1.to_vec(), BLOB_V2.to_vec()];
+    let mut pool: Vec<Vec<u8>> = checked_in_blobs().into_iter().map(|(_, b)| b).collect();
+    let first_fresh = pool.len();
     for i in 0..6 {
-        let mut b = random_bundle(&mut rng, false);
+        let mut b = random_bundle::<S, A, H, HR>(&mut rng, false);
         // Seeds should mostly be valid, so that mutations start from a loadable blob.
         if i < 4 {
             b.sampler = SamplerParams::DEFAULT;
-            b.form = if i % 2 == 0 {
-                FlowForm::REFERENCE
-            } else {
-                FlowForm::LOG_RESIDUAL
+            b.form = match (i % 2, HR) {
+                (0, 0) => FlowForm {
+                    residual: false,
+                    ..FlowForm::LOG_RESIDUAL
+                },
+                (0, _) => FlowForm::REFERENCE,
+                _ => FlowForm::LOG_RESIDUAL,
             };
+        }
+        if encode_refuses(&b) {
+            b.form.observed_parent = true;
         }
         pool.push(encode(&b));
     }
-    pool.push(encode(&random_bundle(&mut rng, true)));
-    let fresh = pool[2].clone();
+    let mut hostile = random_bundle::<S, A, H, HR>(&mut rng, true);
+    if encode_refuses(&hostile) {
+        hostile.form.observed_parent = true;
+    }
+    pool.push(encode(&hostile));
+    let fresh = pool[first_fresh].clone();
+    let fresh_log = pool[first_fresh + 1].clone();
     pool.push(as_v1(&fresh));
+    pool.push(as_v2(&fresh_log));
     pool.push(as_v1(BLOB_V2));
-    pool.push(other_dims_blob::<10, 2, 16>(&mut rng));
-    pool.push(other_dims_blob::<4, 1, 8>(&mut rng));
+    pool.push(blob_of::<10, 2, 16, 16>(&mut rng));
+    pool.push(blob_of::<4, 1, 8, 8>(&mut rng));
+    pool.push(blob_of::<4, 1, 8, 0>(&mut rng));
+    // The same networks but for the retrieval width.
+    if HR == 0 {
+        pool.push(blob_of::<S, A, H, H>(&mut rng));
+    } else {
+        pool.push(blob_of::<S, A, H, 0>(&mut rng));
+    }
+    for v in &pool {
+        peek(v).expect("every seed's header parses");
+    }
     pool
 }
 
@@ -424,21 +616,22 @@ impl Class {
     ];
 }
 
-/// One generated input.
-pub struct Case {
+/// One generated input for bundle type `PolicyBundle<S, A, H, HR>`.
+pub struct Case<const S: usize, const A: usize, const H: usize, const HR: usize> {
     /// How it was made.
     pub class: Class,
     /// Its bytes.
     pub bytes: Vec<u8>,
-    /// For [`Class::Fresh`]: the bundle that was encoded.
-    pub fresh: Option<Box<DeviceBundle>>,
+    /// For [`Class::Fresh`]: the bundle the bytes hold, and what `encode` said of it
+    /// (refused ones are written by [`encode_forced`]).
+    pub fresh: Option<(Box<PolicyBundle<S, A, H, HR>>, Result<(), BundleError>)>,
     /// The operations applied, in order (for the report).
     pub ops: Vec<&'static str>,
 }
 
 /// Where a seed's header ends (the seeds all parse).
 fn head_len(v: &[u8]) -> usize {
-    DeviceBundle::peek_header(v).map(|(_, n)| n).unwrap_or(0)
+    peek(v).map(|(_, n)| n).unwrap_or(0)
 }
 
 /// One random byte-level mutation of `v`; `head` biases positions into the header.
@@ -561,55 +754,93 @@ fn mutate(rng: &mut SplitMix64, v: &mut Vec<u8>, pool: &[Vec<u8>], head: usize) 
     }
 }
 
-/// Edits 1–3 header fields of seed `v` and re-serialises it.
-fn edit_header(rng: &mut SplitMix64, v: &[u8], ops: &mut Vec<&'static str>) -> Vec<u8> {
-    let (mut h, head_len) = DeviceBundle::peek_header(v).expect("seed header");
+/// Edits 1–3 header fields of seed `v` and re-serialises it (for type `PolicyBundle<S, A, H,
+/// HR>`: some edits aim at its dimensions).
+fn edit_header<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    rng: &mut SplitMix64,
+    v: &[u8],
+    ops: &mut Vec<&'static str>,
+) -> Vec<u8> {
+    let dims = PolicyBundle::<S, A, H, HR>::DIMS;
+    let body_len = PolicyBundle::<S, A, H, HR>::BODY_LEN;
+    let (mut h, head_len) = peek(v).expect("seed header");
     let mut layout = layout_of(h.version);
     let mut body = v[head_len..v.len() - 4].to_vec();
     for _ in 0..1 + rng.below(3) {
-        match rng.below(9) {
+        match rng.below(11) {
             0 => {
-                h.version = match rng.below(6) {
+                h.version = match rng.below(7) {
                     0 => 0,
                     1 => 1,
-                    2 => FORMAT_VERSION,
-                    3 => FORMAT_VERSION + 1,
-                    4 => u16::MAX,
+                    2 => 2,
+                    3 => FORMAT_VERSION,
+                    4 => FORMAT_VERSION + 1,
+                    5 => u16::MAX,
                     _ => rng.next() as u16,
                 };
+                // Usually in the layout of the version (else a layout confusion).
+                if chance(rng, 1, 2) {
+                    layout = layout_of(h.version);
+                }
                 ops.push("version");
             }
             1 => {
-                layout = if layout == Layout::V1 {
-                    Layout::Current
-                } else {
-                    Layout::V1
-                };
+                // Another of the three layouts (the version left as it is).
+                let others: Vec<Layout> =
+                    Layout::ALL.into_iter().filter(|l| *l != layout).collect();
+                layout = *pick(rng, &others);
                 ops.push("layout");
             }
             2 => {
                 let d = &mut h.dims;
-                let f = match rng.below(3) {
+                let f = match rng.below(4) {
                     0 => &mut d.state,
                     1 => &mut d.action,
-                    _ => &mut d.hidden,
+                    2 => &mut d.hidden,
+                    _ => &mut d.retrieval_hidden,
                 };
                 *f = if chance(rng, 1, 2) {
                     f.wrapping_add(rng.below(3) as u32).wrapping_sub(1)
                 } else {
-                    interesting_u32(rng)
+                    interesting_u32(rng, *f)
                 };
                 ops.push("dims");
             }
             3 => {
-                h.body_len = interesting_u32(rng);
+                // The retrieval width: none, the flow width, the type's, or another.
+                let hidden = h.dims.hidden;
+                h.dims.retrieval_hidden = match rng.below(5) {
+                    0 | 1 => 0,
+                    2 => hidden,
+                    3 => dims.retrieval_hidden,
+                    _ => interesting_u32(rng, hidden),
+                };
+                if chance(rng, 1, 2) {
+                    layout = Layout::V3;
+                    h.version = 3;
+                }
+                ops.push("retrieval_hidden");
+            }
+            4 => {
+                // No retrieval network, with or without the observed-parent form it needs.
+                h.dims.retrieval_hidden = 0;
+                h.form.observed_parent = chance(rng, 1, 2);
+                if chance(rng, 3, 4) {
+                    h.form.log_flow = true;
+                }
+                layout = Layout::V3;
+                h.version = 3;
+                ops.push("HR 0 + observed parent");
+            }
+            5 => {
+                h.body_len = interesting_u32(rng, body_len as u32);
                 ops.push("body_len");
             }
-            4 | 5 => {
+            6 | 7 => {
                 edit_sampler(rng, &mut h.sampler);
                 ops.push("sampler");
             }
-            6 | 7 => {
+            8 | 9 => {
                 edit_form(rng, &mut h.form);
                 ops.push("form");
             }
@@ -619,7 +850,12 @@ fn edit_header(rng: &mut SplitMix64, v: &[u8], ops: &mut Vec<&'static str>) -> V
             }
         }
     }
-    if chance(rng, 1, 4) {
+    if h.dims == dims && body.len() != body_len && chance(rng, 3, 4) {
+        // The header now claims the type's dimensions: the body cut or padded to fit, so
+        // the blob reaches the checks behind the dimensions.
+        body.resize(body_len, 0);
+        ops.push("body fit");
+    } else if chance(rng, 1, 4) {
         // Body resized (as for other dimensions), cut or grown.
         let n = rng.below(body.len() as u64 + 64) as usize;
         body.resize(n, 0);
@@ -637,8 +873,13 @@ fn edit_header(rng: &mut SplitMix64, v: &[u8], ops: &mut Vec<&'static str>) -> V
     out
 }
 
-/// Case `index` of the run seeded `seed`.
-pub fn case(seed: u64, index: u64, pool: &[Vec<u8>]) -> Case {
+/// Case `index` of the run seeded `seed`, for bundle type `PolicyBundle<S, A, H, HR>` (its
+/// seed pool: [`seed_pool`]).
+pub fn case<const S: usize, const A: usize, const H: usize, const HR: usize>(
+    seed: u64,
+    index: u64,
+    pool: &[Vec<u8>],
+) -> Case<S, A, H, HR> {
     let mut rng = SplitMix64::new(seed).fork(index);
     let mut ops = Vec::new();
     let mut fresh = None;
@@ -675,11 +916,11 @@ pub fn case(seed: u64, index: u64, pool: &[Vec<u8>]) -> Case {
         }
         Class::Header => {
             let v = pick(&mut rng, pool).clone();
-            edit_header(&mut rng, &v, &mut ops)
+            edit_header::<S, A, H, HR>(&mut rng, &v, &mut ops)
         }
         Class::Body => {
             let v = pick(&mut rng, pool);
-            let (_, head_len) = DeviceBundle::peek_header(v).expect("seed header");
+            let (_, head_len) = peek(v).expect("seed header");
             let n = v.len() - 4 - head_len;
             let mut body = Vec::with_capacity(n);
             // Finite floats of a random magnitude; 1 in `rate` an arbitrary bit pattern.
@@ -699,14 +940,17 @@ pub fn case(seed: u64, index: u64, pool: &[Vec<u8>]) -> Case {
         }
         Class::Fresh => {
             let hostile = chance(&mut rng, 1, 2);
-            let b = random_bundle(&mut rng, hostile);
-            let v = encode(&b);
-            fresh = Some(b);
+            let b = random_bundle::<S, A, H, HR>(&mut rng, hostile);
+            let (v, verdict) = encode_forced(&b);
             ops.push(if hostile {
                 "hostile bundle"
             } else {
                 "sane bundle"
             });
+            if verdict.is_err() {
+                ops.push("encode refused, header forged");
+            }
+            fresh = Some((b, verdict));
             v
         }
         Class::Random => {
@@ -728,11 +972,12 @@ pub fn case(seed: u64, index: u64, pool: &[Vec<u8>]) -> Case {
                 len
             };
             let mut v = b"FFPB".to_vec();
-            let version = match rng.below(5) {
+            let version = match rng.below(6) {
                 0 => 0,
                 1 => 1,
-                2 => FORMAT_VERSION,
-                3 => FORMAT_VERSION + 1,
+                2 => 2,
+                3 => FORMAT_VERSION,
+                4 => FORMAT_VERSION + 1,
                 _ => rng.next() as u16,
             };
             // The version as postcard writes it (LEB128).
