@@ -5,7 +5,7 @@
 //! value, ≈ 17.5 KB, and postcard may hold more than one copy on the stack while it builds
 //! it. On the STM32F405 the adaptation state already takes most of the 128 KiB, so the
 //! firmware instead checks the blob exactly as `decode` does (header, length, CRC,
-//! dimensions, hyperparameters) and then copies the body's `f32`s into the networks in place:
+//! dimensions, hyperparameters, a form that suits the retrieval width) and then copies the body's `f32`s into the networks in place:
 //! postcard writes an `f32` as 4 little-endian bytes and fixed arrays without length
 //! prefixes, in field order, which is the networks' [`Params`] block order. A unit test checks
 //! that the result equals `decode`'s for random bundles, so a format change cannot slip by.
@@ -114,6 +114,10 @@ fn verify(bytes: &[u8]) -> Result<(SamplerParams, FlowForm, usize), BlobError> {
         && s.reward_shift.is_finite();
     if body_len != DeviceBundle::BODY_LEN || !sampler_ok || header.form.check().is_err() {
         return Err(BundleError::Malformed.into());
+    }
+    // Without a retrieval network (HR = 0) only an observed-parent form runs, as in `decode`.
+    if DeviceBundle::DIMS.retrieval_hidden == 0 && !header.form.observed_parent {
+        return Err(BundleError::NeedsRetrieval.into());
     }
     Ok((header.sampler, header.form, head_len))
 }

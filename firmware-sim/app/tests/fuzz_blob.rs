@@ -388,7 +388,7 @@ fn run<const S: usize, const A: usize, const H: usize, const HR: usize>(
                     .join(format!("fuzz_blob-{seed:#x}-{index}-hr{HR}.bin"));
                 let _ = std::fs::write(&path, &case.bytes);
                 panic!(
-                    "fuzz case {index} of the {what} (S={S} A={A} H={H} HR={HR}; seed {seed:#x}, \
+                    "fuzz case {index} of the {what} (seed {seed:#x}, \
                      replay with FAULTFLOW_FUZZ_SEED={seed:#x} FAULTFLOW_FUZZ_CASE={index}): \
                      {why}\nclass {:?}, ops {:?}, {} bytes (written to {})\nhex: {}",
                     case.class,
@@ -589,7 +589,12 @@ fn an_action_box_of_infinite_width_is_refused() {
         nan_at_tick: None,
     };
     let mut board = SimBoard::new(setup, &bad, |_: &Event| {}).unwrap();
-    let mut fw = Box::new(Firmware::new(FirmwareConfig::DEFAULT));
+    // Persistence off: the refusal must not depend on how the flash writes are sized for
+    // the device's networks.
+    let mut fw = Box::new(Firmware::new(FirmwareConfig {
+        persist: false,
+        ..FirmwareConfig::DEFAULT
+    }));
     let why = fw.boot(&mut board).expect_err("booted");
     assert_eq!(
         why,
