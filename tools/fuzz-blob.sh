@@ -1,7 +1,8 @@
 #!/usr/bin/env sh
 # The blob-loader fuzz run of issue 13: DeviceBundle::decode and the firmware's load_into on
-# FAULTFLOW_FUZZ_CASES (default 1,000,000) seeded mutated and random inputs; prints the time and
-# the outcome histogram, fails on a panic, a disagreement or an accepted invalid blob.
+# FAULTFLOW_FUZZ_CASES (default 1,000,000) seeded mutated and random inputs of the device type
+# (and a quarter as many of its decode-only twin of the other HR); prints the times and
+# the outcome histograms, fails on a panic, a disagreement or an accepted invalid blob.
 # Builds only faultflow-core and faultflow-firmware (release). Extra arguments go to cargo.
 set -eu
 cd "$(dirname "$0")/.."

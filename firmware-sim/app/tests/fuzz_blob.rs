@@ -6,8 +6,14 @@
 //! contents, or the same `BundleError`; the firmware's own `Missing`/`TooLarge` only where
 //! they apply), `peek_header` agrees with `decode`'s header stage, and an accepted blob is
 //! valid (finite weights, a valid sampler and form, and it re-encodes to bytes that decode to
-//! the same bundle). A freshly encoded bundle must load exactly when it is valid. The
-//! outcome histogram is printed and must show the deep checks (behind the CRC) reached.
+//! the same bundle; `HR = 0` only with an observed-parent form). A freshly encoded bundle
+//! must be encoded exactly when its form suits its `HR`, and load exactly when it is valid.
+//! The outcome histogram is printed and must show the deep checks (behind the CRC) reached.
+//!
+//! The harness is generic over the bundle type and assumes no dimensions: it runs the device
+//! type (`DeviceBundle`, both loaders) and, on a quarter as many cases, `decode` alone for a
+//! twin with the device's `S, A, H` and the other kind of retrieval network (`HR = 0` if the
+//! device has one, `HR = H` if not), so `NeedsRetrieval` is reached whatever the device is.
 //!
 //! `cargo test` runs [`CI_CASES`] cases; the full run (issue 13) is `tools/fuzz-blob.sh`,
 //!
@@ -357,8 +363,10 @@ fn hex(bytes: &[u8]) -> String {
 
 /// Runs `cases` cases of `seed` (from `first`) for bundle type `PolicyBundle<S, A, H, HR>`
 /// (`what` names it in reports) through `check`, panicking with a report on any violation.
+/// With `firmware`, the firmware loader's own refusals are counted too.
 fn run<const S: usize, const A: usize, const H: usize, const HR: usize>(
     what: &str,
+    firmware: bool,
     seed: u64,
     first: u64,
     cases: u64,
@@ -372,7 +380,9 @@ fn run<const S: usize, const A: usize, const H: usize, const HR: usize>(
             Ok(key) => {
                 *hist.entry((case.class, key)).or_insert(0) += 1;
                 // The firmware's own refusals (decode says Truncated or something else).
-                let own = if case.bytes.is_empty() {
+                let own = if !firmware {
+                    None
+                } else if case.bytes.is_empty() {
                     Some("load_into Missing")
                 } else if case.bytes.len() > BLOB_MAX {
                     Some("load_into TooLarge")
@@ -498,19 +508,19 @@ fn fuzz_blob_loaders() {
             case.bytes.len(),
             hex(&case.bytes)
         );
-        run(&device, seed, index, 1, |c, i| check(c, i, &mut nets));
-        run(&twin, seed, index, 1, |c, _| check_twin(c));
+        run(&device, true, seed, index, 1, |c, i| check(c, i, &mut nets));
+        run(&twin, false, seed, index, 1, |c, _| check_twin(c));
         return;
     }
     let cases = env_u64("FAULTFLOW_FUZZ_CASES").unwrap_or(CI_CASES);
     let twin_cases = cases / TWIN_SHARE;
     let t = std::time::Instant::now();
-    let hist = run(&device, seed, 0, cases, |c, i| check(c, i, &mut nets));
+    let hist = run(&device, true, seed, 0, cases, |c, i| check(c, i, &mut nets));
     let secs = t.elapsed().as_secs_f64();
     println!("{cases} cases of seed {seed:#x} in {secs:.1} s, {device}: no panic, loaders agree:");
     print_histogram(&hist);
     let t = std::time::Instant::now();
-    let twin_hist = run(&twin, seed, 0, twin_cases, |c, _| check_twin(c));
+    let twin_hist = run(&twin, false, seed, 0, twin_cases, |c, _| check_twin(c));
     let secs = t.elapsed().as_secs_f64();
     println!("{twin_cases} cases of seed {seed:#x} in {secs:.1} s, {twin}: no panic:");
     print_histogram(&twin_hist);
