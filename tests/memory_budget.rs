@@ -1,8 +1,9 @@
 //! The on-device memory budget, from `size_of` of the very types the firmware uses.
 //!
-//! Budget: the complete adaptation state (both networks, gradients, Adam moments, replay ring,
-//! sampler and fine-tuning scratch) ≤ 96 KiB of the STM32F405's 128 KiB main SRAM, and the
-//! encoded model blob ≤ 64 KiB of its 1 MiB flash. Run with `--nocapture` for the table.
+//! Budget: the complete adaptation state (the flow network — the device has no retrieval
+//! network, `RETRIEVAL_HIDDEN = 0` —, its gradient and Adam moments, replay ring, sampler and
+//! fine-tuning scratch) ≤ 96 KiB of the STM32F405's 128 KiB main SRAM, and the encoded model
+//! blob ≤ 64 KiB of its 1 MiB flash. Run with `--nocapture` for the table.
 
 use faultflow_core::bundle::{ObsNorm, SamplerParams};
 use faultflow_core::device::{
@@ -41,17 +42,18 @@ fn adaptation_state_fits_96_kib() {
         total <= ADAPTATION_BUDGET,
         "adaptation state {total} B exceeds {ADAPTATION_BUDGET} B"
     );
-    // The parameter counts the device docs quote.
-    assert_eq!(DeviceFlowNet::PARAMS, 1505);
-    assert_eq!(DeviceRetrievalNet::PARAMS, 2858);
+    // The parameter counts the device docs quote: H 56, and no retrieval network (its type
+    // keeps only a constant output of S values).
+    assert_eq!(DeviceFlowNet::PARAMS, 3977);
+    assert_eq!(DeviceRetrievalNet::PARAMS, device::STATE);
     assert_eq!(
         size_of::<DeviceFlowNet>(),
         4 * DeviceFlowNet::PARAMS,
         "no hidden padding in weights"
     );
     assert!(
-        size_of::<DeviceFineTuner>() >= 3 * 4 * (1505 + 2858),
-        "tuner holds gradients and both moments"
+        size_of::<DeviceFineTuner>() >= 3 * 4 * 3977,
+        "tuner holds the gradient and both moments"
     );
 }
 
@@ -59,7 +61,7 @@ fn adaptation_state_fits_96_kib() {
 fn model_blob_fits_64_kib() {
     let mut b = Box::new(DeviceBundle {
         sampler: SamplerParams::DEFAULT,
-        form: faultflow_core::FlowForm::REFERENCE,
+        form: faultflow_core::FlowForm::LOG_RESIDUAL,
         flow: FlowNet::zeroed(),
         retrieval: RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,

@@ -47,7 +47,9 @@ fn acting_and_fine_tuning_do_not_allocate() {
     let mut rng = SplitMix64::new(1);
     dev.flow.init(&mut rng);
     dev.retrieval.init(&mut rng);
-    let cfg = FineTuneConfig::<f32, 2>::new();
+    // The device's form: it has no retrieval network, so the inflow is the observed parent.
+    let mut cfg = FineTuneConfig::<f32, 2>::new();
+    cfg.form = faultflow_core::FlowForm::LOG_RESIDUAL;
     let boxa = ActionBox::uniform(-1.0, 1.0);
 
     // Sanity: the counter works.

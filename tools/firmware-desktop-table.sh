@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The desktop-board table of issue 6: for each seed, pre-train a blob on the healthy arm with
-# the firmware's own loop, then for each of the study's four faults run the firmware with
+# the firmware's own loop (--pretrain, in the device's log-flow form; the runner's default
+# would be the shipped blob), then for each of the study's four faults run the firmware with
 # on-device adaptation and without (same blob, seeds and episodes); print a markdown table of
 # the last-10-episode mean returns next to the study's CFlowNet figures.
 # Usage: tools/firmware-desktop-table.sh [OUT_DIR] [extra runner flags...]
@@ -20,7 +21,7 @@ declare -A study=([rom]=-4.6 [damping]=-4.9 [actuator]=-6.8 [structural]=-3.9)
 for s in "${seeds[@]}"; do
   # A blob already in OUT_DIR is reused (e.g. copied from a table with the same pre-training).
   [ -f "$out/blob-seed$s.ffpb" ] || "$bin" --seed "$s" --fault rom --episodes 21 --fault-at-episode 20 \
-    --no-baseline --save-blob "$out/blob-seed$s.ffpb" --out "$out/pretrain-seed$s" "$@" >/dev/null
+    --no-baseline --pretrain --save-blob "$out/blob-seed$s.ffpb" --out "$out/pretrain-seed$s" "$@" >/dev/null
   for f in "${faults[@]}"; do
     "$bin" --blob "$out/blob-seed$s.ffpb" --seed "$s" --fault "$f" --out "$out/$f-seed$s" "$@" >/dev/null
   done

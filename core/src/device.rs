@@ -6,22 +6,26 @@
 //! Budget: 96 KiB of the STM32F405's 128 KiB main SRAM for all adaptation state (the rest is
 //! stack, plant, drivers), and a model blob of at most 64 KiB of its 1 MiB flash.
 //!
-//! The study's H = 256 is far out of reach, and even H = 64 is not: weights, gradient and
-//! two Adam moments of both networks are 16 bytes per parameter, and at H = 64 the two
-//! networks have ≈ 14.7 k parameters, ≈ 235 KB. At **H = 32** they have 1 505 + 2 858 =
-//! 4 363 parameters, 69.8 KB with full Adam state for *both* networks. We keep Adam for the
-//! retrieval network on purpose: a fault changes the dynamics, and `G` (which predicts parent
-//! states from the dynamics) is the network that most needs to re-learn.
+//! The study's H = 256 is far out of reach: weights, gradient and two Adam moments are 16
+//! bytes per parameter, and at H = 256 the flow network alone has ≈ 69 k parameters.
 //!
-//! That leaves ≈ 26 KB for data and scratch. An episode stores its 51 observations once
-//! (`s'_t = s_{t+1}`), 50 actions and 50 rewards: 660 `f32` = 2 640 B. **8 episodes**
-//! (400 transitions, 21.1 KB) fit; a ring that small also turns over within 8 episodes after
-//! a fault, so adaptation trains on post-fault data quickly. Minibatches of **B = 4**
-//! episodes, **K = 15** uniform actions per state (so λ = 16) keep one step's cost at
-//! ≈ 80 MFLOP; the fine-tuning scratch (K parents, 2K actions, one trace per network) is
-//! under 2 KB because the backward pass recomputes activations instead of storing them. See
-//! the memory test (`tests/memory_budget.rs`) for the table, computed with `size_of` of these
-//! very types.
+//! **No retrieval network** (`RETRIEVAL_HIDDEN = 0`). The device runs the log-flow form with
+//! the observed parent ([`crate::form`]): a state's inflow is the edge the episode took into
+//! it, so the retrieval network `G` is never read. At H = 32 it took 2 858 of 4 363
+//! parameters (45.7 KB with its gradient and moments); the host measured that flow width is
+//! what limits the policy (H 32 → 64 halves the final distance, 0.09 → 0.05 m). So that
+//! memory goes to the flow network: **H = 56**, 3 977 parameters, 63.6 KB with full f32 Adam
+//! state, plus a 15.9 KB last-good copy in the firmware. H = 64 (5 057 parameters, 80.9 KB +
+//! 20.2 KB) would not fit the chip's 128 KiB with the ring and a 16 KiB stack; 56 is the
+//! widest multiple of 8 that does.
+//!
+//! An episode stores its 51 observations once (`s'_t = s_{t+1}`), 50 actions and 50
+//! rewards: 660 `f32` = 2 640 B. **8 episodes** (400 transitions, 21.1 KB); a ring that small
+//! also turns over within 8 episodes after a fault, so adaptation trains on post-fault data
+//! quickly. Minibatches of **B = 4** episodes, **K = 15** uniform actions per state (so
+//! λ = 16); the fine-tuning scratch (2K actions, one trace) is small because the backward pass
+//! recomputes activations instead of storing them. See the memory test
+//! (`tests/memory_budget.rs`) for the table, computed with `size_of` of these very types.
 
 use crate::bundle::PolicyBundle;
 use crate::flow::FineTuner;
@@ -36,9 +40,10 @@ pub const STATE: usize = 10;
 /// Action size.
 pub const ACTION: usize = 2;
 /// Hidden width of the flow network on the device.
-pub const HIDDEN: usize = 32;
-/// Hidden width of the retrieval network on the device (0: none).
-pub const RETRIEVAL_HIDDEN: usize = 32;
+pub const HIDDEN: usize = 56;
+/// Hidden width of the retrieval network on the device (0: none; the observed-parent form
+/// does not read one).
+pub const RETRIEVAL_HIDDEN: usize = 0;
 /// Steps per episode.
 pub const EPISODE_LEN: usize = 50;
 /// Episodes in the replay ring.

@@ -100,7 +100,7 @@ fn each_error_is_typed() {
     let n = other.encode(&mut buf).unwrap();
     match DeviceBundle::decode(&buf[..n]) {
         Err(BundleError::DimensionMismatch { expected, found }) => {
-            assert_eq!(expected.hidden, 32);
+            assert_eq!(expected.hidden, faultflow_core::device::HIDDEN as u32);
             assert_eq!(found.hidden, 16);
         }
         r => panic!("expected a dimension mismatch, got {r:?}"),
@@ -224,10 +224,26 @@ fn reframe(header: &impl serde::Serialize, blob: &[u8]) -> Vec<u8> {
 #[test]
 fn version_1_and_2_blobs_load() {
     use faultflow_core::FlowForm;
-    let mut b = bundle(8);
-    b.form = FlowForm::REFERENCE;
-    let v3 = encode(&b);
-    let (h, _) = DeviceBundle::peek_header(&v3).unwrap();
+    // Versions 1 and 2 had one width for both networks: a bundle with HR = H.
+    type Both = PolicyBundle<10, 2, 16, 16>;
+    let make = |seed, form| {
+        let mut rng = SplitMix64::new(seed);
+        let mut b = Box::new(Both {
+            sampler: SamplerParams::DEFAULT,
+            form,
+            flow: faultflow_core::nn::FlowNet::zeroed(),
+            retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
+            obs_norm: ObsNorm::IDENTITY,
+        });
+        b.flow.init(&mut rng);
+        b.retrieval.init(&mut rng);
+        let mut buf = vec![0u8; Both::MAX_ENCODED_LEN];
+        let n = b.encode(&mut buf).unwrap();
+        buf.truncate(n);
+        (b, buf)
+    };
+    let (b, v3) = make(8, FlowForm::REFERENCE);
+    let (h, _) = Both::peek_header(&v3).unwrap();
     assert_eq!(h.dims.retrieval_hidden, h.dims.hidden);
     let dims = || old::DimsV2 {
         state: h.dims.state,
@@ -244,12 +260,11 @@ fn version_1_and_2_blobs_load() {
         },
         &v3,
     );
-    let back = DeviceBundle::decode(&v1).unwrap();
+    let back = Both::decode(&v1).unwrap();
     assert_eq!(back, *b);
     assert_eq!(back.form, FlowForm::REFERENCE);
 
-    let b = bundle(10);
-    let v3 = encode(&b);
+    let (b, v3) = make(10, FlowForm::LOG_RESIDUAL);
     let v2 = reframe(
         &old::HeaderV2 {
             magic: h.magic,
@@ -261,9 +276,14 @@ fn version_1_and_2_blobs_load() {
         },
         &v3,
     );
-    let back = DeviceBundle::decode(&v2).unwrap();
+    let back = Both::decode(&v2).unwrap();
     assert_eq!(back, *b);
-    assert_eq!(DeviceBundle::peek_header(&v2).unwrap().0.version, 2);
+    assert_eq!(Both::peek_header(&v2).unwrap().0.version, 2);
+    // An old blob never fits a type without a retrieval network: a dimension error.
+    assert!(matches!(
+        PolicyBundle::<10, 2, 16, 0>::decode(&v2),
+        Err(BundleError::DimensionMismatch { .. })
+    ));
 }
 
 /// `HR = 0`: a bundle without a retrieval network round-trips in an observed-parent form,

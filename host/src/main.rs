@@ -194,7 +194,8 @@ enum Cmd {
             default_value = "rom,damping,actuator,structural"
         )]
         faults: Vec<String>,
-        /// Hidden width of both networks (default: the preset's).
+        /// Hidden width of the networks (default 32: the demo keeps the width of its
+        /// published table, docs/results/demo, which fits its time budget).
         #[arg(long)]
         hidden: Option<usize>,
         /// No progress bars.
@@ -796,7 +797,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             cfn,
         } => {
             let mut cfn = cfn;
-            cfn.hidden = hidden;
+            cfn.hidden = Some(hidden.unwrap_or(32));
+            cfn.ema.get_or_insert(0.0);
             cfn.preset.get_or_insert_with(|| "device-log".to_string());
             for f in &faults {
                 parse_env(f)?;

@@ -203,7 +203,7 @@ mod tests {
         let mut rng = SplitMix64::new(seed);
         let mut b = PolicyBundle {
             sampler: SamplerParams::DEFAULT,
-            form: faultflow_core::FlowForm::REFERENCE,
+            form: faultflow_core::FlowForm::LOG_RESIDUAL,
             flow: DeviceFlowNet::zeroed(),
             retrieval: DeviceRetrievalNet::zeroed(),
             obs_norm: ObsNorm::IDENTITY,

@@ -15,7 +15,9 @@
 //!    what the env reports as `reward_dist`).
 //! 4. After the episode's last command: finish the episode (report, divergence guard),
 //!    [`Board::new_episode`], read the first state of the next one.
-//! 5. Select the action with the CFlowNet sampler (`M` candidates), write it.
+//! 5. Select the action with the CFlowNet sampler, write it. Default: argmax over `M = 64`
+//!    uniform candidates, refined by 32 more in a ±0.15 box around it
+//!    ([`FirmwareConfig::refine`]), which scores like argmax over 256–4096 candidates.
 //! 6. Adaptation: one bounded slice of the sliced flow-matching step,
 //!    [`FirmwareConfig::slice_flop`] FLOPs, when the board clock says there is time left.
 //! 7. Persistence: a running flash write of the last-good copy programs
@@ -34,7 +36,7 @@
 //!
 //! # Why the ring is not written while a step reads it
 //!
-//! A step reads `B` sampled episodes over many ticks (≈ 80 MFLOP in slices). Starting an
+//! A step reads `B` sampled episodes over many ticks (≈ 90 MFLOP in slices at H 56). Starting an
 //! episode in a full ring evicts the oldest, which a running step may be reading; the core
 //! then abandons the step (`ReplayChanged`) and the work is lost. So an episode that would
 //! evict while a step runs is not recorded (counted in [`Counters::episodes_skipped`]), and a
@@ -43,12 +45,11 @@
 //!
 //! # Divergence guard
 //!
-//! The last-good copy is of the **flow network only** (6,020 B). Copying the retrieval
-//! network too (11,432 B more) would leave the STM32F405 2.4 KB of its 128 KiB after a
-//! 16 KiB stack reserve — no margin — and the flow network is the one that acts: a bad
-//! retrieval network only makes updates worse, which the guard then catches in the flow
-//! network. If the retrieval network ever holds a NaN or infinity, its factory weights are
-//! reloaded from the blob in flash (in place, no extra RAM).
+//! The last-good copy is of the **flow network** (15,908 B at H 56), the one that acts; the
+//! device has no retrieval network ([`faultflow_core::device::RETRIEVAL_HIDDEN`] = 0: the
+//! observed-parent form never reads one). With a blob that carries one (another device
+//! build), a retrieval network that ever holds a NaN or infinity gets its factory weights
+//! back from the blob in flash (in place, no extra RAM).
 //!
 //! Rollback (restore last-good flow weights, reset the optimiser, abandon the step) when a
 //! step's loss or gradient is non-finite, when the flow network produces a non-finite flow or
@@ -114,6 +115,12 @@ pub struct FirmwareConfig {
     pub candidates: u32,
     /// How the action is picked from the candidates while controlling.
     pub mode: SampleMode,
+    /// Argmax only: a local refinement, this many more candidates drawn in a box of
+    /// half-width [`refine_width`](Self::refine_width) around the argmax, the better of the
+    /// two acting (0: none). It buys the precision of a larger `M` for fewer evaluations.
+    pub refine: u32,
+    /// Half-width of the refinement box (clipped to the blob's action box).
+    pub refine_width: f32,
     /// When to fine-tune.
     pub adapt: AdaptWhen,
     /// Keep the ring's pre-fault episodes at the announcement (`params+buffer`) or clear it
@@ -161,10 +168,10 @@ pub struct FirmwareConfig {
     pub persist_every: u32,
 }
 
-/// Default flash budget per tick: 256 B = 64 words, 1.0 ms typical and 6.4 ms worst case of
-/// programming on the STM32F405 (16 / 100 µs per word), 28 ticks per write of the device's
-/// flow network.
-pub const PERSIST_BYTES_DEFAULT: u32 = 256;
+/// Default flash budget per tick: 512 B = 128 words, 2.0 ms typical and 12.8 ms worst case
+/// of programming on the STM32F405 (16 / 100 µs per word), 32 ticks per write of the
+/// device's flow network (H 56: 15.9 KB; a write must fit in one 50-tick episode).
+pub const PERSIST_BYTES_DEFAULT: u32 = 512;
 /// Default spacing of flash writes: 500 episodes (500 s of robot time). A sector endures
 /// 10,000 erase cycles (STM32F4 datasheet minimum) and the two slots alternate, so the
 /// flash lasts ≈ 20,000 writes ≈ 116 days of continuous adaptation at this spacing (at one
@@ -172,9 +179,12 @@ pub const PERSIST_BYTES_DEFAULT: u32 = 256;
 pub const PERSIST_EVERY_DEFAULT: u32 = 500;
 
 /// Firmware defaults for the STM32F405 (see the crate README for how they were measured).
-pub const SLICE_FLOP_DEFAULT: u64 = 1_000_000;
+pub const SLICE_FLOP_DEFAULT: u64 = 500_000;
 /// Candidates per action selection on the device.
 pub const CANDIDATES_DEFAULT: u32 = 64;
+/// Candidates of the local refinement around the argmax on the device: M 64 + 32 acts like
+/// M 256–4096 on the shipped blob (100 episodes, `faultflow eval --refine`).
+pub const REFINE_DEFAULT: u32 = 32;
 
 impl FirmwareConfig {
     /// The default: `M = 64` proportional sampling, adapt after the fault keeping the ring,
@@ -185,7 +195,9 @@ impl FirmwareConfig {
         seed: 0,
         tick_us: 20_000,
         candidates: CANDIDATES_DEFAULT,
-        mode: SampleMode::Proportional,
+        mode: SampleMode::Argmax,
+        refine: REFINE_DEFAULT,
+        refine_width: 0.15,
         adapt: AdaptWhen::AfterFault,
         keep_replay_on_fault: true,
         stored_reward: StoredReward::SparseDist,
@@ -244,6 +256,9 @@ impl FirmwareConfig {
         }
         if !self.fine_tune.reward_shift.is_finite() {
             return Err("reward_shift is not finite");
+        }
+        if self.refine > 0 && !(self.refine_width.is_finite() && self.refine_width > 0.0) {
+            return Err("refine_width must be positive");
         }
         if self.persist
             && persist::write_steps(DeviceFlowNet::PARAMS, self.persist_bytes_per_tick as usize)
@@ -1004,7 +1019,30 @@ impl Firmware {
                 self.cfg.mode,
                 &mut self.rng,
             ) {
-                Ok(sel) => {
+                Ok(first) => {
+                    let sel = if self.cfg.refine > 0 && self.cfg.mode == SampleMode::Argmax {
+                        let w = self.cfg.refine_width;
+                        let mut near = self.actions;
+                        for i in 0..ACTION {
+                            near.lo[i] = (first.action[i] - w).max(self.actions.lo[i]);
+                            near.hi[i] = (first.action[i] + w).min(self.actions.hi[i]);
+                        }
+                        match select_action_in(
+                            &self.cfg.fine_tune.form,
+                            &a.flow,
+                            &mut a.sampler,
+                            o,
+                            &near,
+                            self.cfg.refine,
+                            SampleMode::Argmax,
+                            &mut self.rng,
+                        ) {
+                            Ok(r) if r.flow > first.flow => r,
+                            _ => first,
+                        }
+                    } else {
+                        first
+                    };
                     let [x, y] = sel.action;
                     if x.is_finite() && y.is_finite() {
                         return Some([x.clamp(-1.0, 1.0), y.clamp(-1.0, 1.0)]);

@@ -14,7 +14,7 @@ use std::vec;
 use std::vec::Vec;
 
 pub(crate) fn blob(seed: u64) -> Vec<u8> {
-    blob_in(seed, faultflow_core::FlowForm::REFERENCE)
+    blob_in(seed, faultflow_core::FlowForm::LOG_RESIDUAL)
 }
 
 fn blob_in(seed: u64, form: faultflow_core::FlowForm) -> Vec<u8> {
@@ -204,9 +204,14 @@ fn log_flow_blob_adapts_in_its_form() {
         let want = 2.0 * t as f32 / EPISODE_LEN as f32 - 1.0;
         assert_eq!((s[4], s[5]), (want, 0.0), "t {t}");
     }
-    // The same seed in the reference form acts differently: the form is really used.
-    let reference = run_adapting(fast_cfg(), &blob(4), |_, _| {});
-    assert_ne!(reference.adapter().flow, fw.adapter().flow);
+    // The same seed in another form acts differently: the form is really used.
+    let sharper = FlowForm {
+        step_beta: 30.0,
+        terminal_beta: 30.0,
+        ..FlowForm::LOG_RESIDUAL
+    };
+    let other = run_adapting(fast_cfg(), &blob_in(4, sharper), |_, _| {});
+    assert_ne!(other.adapter().flow, fw.adapter().flow);
 }
 
 #[test]

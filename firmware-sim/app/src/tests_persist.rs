@@ -17,7 +17,7 @@ use faultflow_core::{Params, SplitMix64};
 use std::boxed::Box;
 use std::vec::Vec;
 
-const BUDGET: usize = 256;
+const BUDGET: usize = crate::firmware::PERSIST_BYTES_DEFAULT as usize;
 
 fn bits<P: Params<f32>>(p: &P) -> Vec<u32> {
     (0..P::BLOCKS)
@@ -283,9 +283,9 @@ fn device_power_cut_during_a_slot_write() {
         1,
         &mut boot,
     );
-    // 6,053 steps per write (erase, 6,020 payload bytes, 32 header bytes) × 2 modes × 3.
+    // 15,941 steps per write (erase, 15,908 payload bytes at H 56, 32 header bytes) × 2
+    // modes × 3.
     assert_eq!(cuts, 3 * 2 * (1 + 4 * DeviceFlowNet::PARAMS + HEADER_LEN));
-    assert_eq!(cuts, 36_318);
 }
 
 #[test]

@@ -31,10 +31,10 @@ use panic_semihosting as _;
 
 /// The model blob: the host's `device-log` preset exported by `faultflow train` (see
 /// `firmware-sim/blobs/README.md`).
-const BLOB_BYTES: &[u8; BLOB_LEN] = include_bytes!("../../blobs/reacher-h32-log.ffpb");
+const BLOB_BYTES: &[u8; BLOB_LEN] = include_bytes!("../../blobs/reacher-h56-log.ffpb");
 /// Its length: the size of a `DeviceBundle` blob (postcard header + 4 bytes per weight +
 /// CRC) — a blob of any other size is a compile error here.
-const BLOB_LEN: usize = 17_581;
+const BLOB_LEN: usize = 16_077;
 static BLOB: &[u8] = BLOB_BYTES;
 
 /// The blob with one byte flipped in the middle of the weights (CRC must catch it).

@@ -52,10 +52,15 @@ enum Mode_ {
 #[derive(Parser, Debug)]
 #[command(name = "faultflow-firmware-desktop", version)]
 struct Cli {
-    /// Model blob (a DeviceBundle, e.g. from `faultflow export`). Without it, one is
-    /// pre-trained on the healthy arm with the firmware's own loop (see --pretrain-episodes).
-    #[arg(long, value_name = "FILE")]
+    /// Model blob (a DeviceBundle, e.g. from `faultflow export`). Default: the device's
+    /// shipped blob, `firmware-sim/blobs/reacher-h56-log.ffpb` (built in; the one the QEMU
+    /// binary embeds).
+    #[arg(long, value_name = "FILE", conflicts_with = "pretrain")]
     blob: Option<PathBuf>,
+    /// Instead of a blob, pre-train one on the healthy arm with the firmware's own loop, in
+    /// the device's log-flow form (see --pretrain-episodes).
+    #[arg(long)]
+    pretrain: bool,
     /// Fault to inject, in the FaultSpec syntax: `normal | KIND[@SEV][~RAMP](+...)`, kinds
     /// rom, damping, actuator, structural (e.g. `rom`, `damping@0.5`, `actuator~5000`,
     /// `rom+structural`).
@@ -80,8 +85,14 @@ struct Cli {
     #[arg(long, default_value_t = CANDIDATES_DEFAULT, value_name = "M")]
     candidates: u32,
     /// How the acting action is picked from the candidates.
-    #[arg(long, value_enum, default_value_t = Mode_::Proportional)]
+    #[arg(long, value_enum, default_value_t = Mode_::Argmax)]
     mode: Mode_,
+    /// Argmax: local refinement with this many more candidates around the argmax (0: none).
+    #[arg(long, default_value_t = FirmwareConfig::DEFAULT.refine, value_name = "M2")]
+    refine: u32,
+    /// Half-width of the refinement box.
+    #[arg(long, default_value_t = FirmwareConfig::DEFAULT.refine_width, value_name = "W")]
+    refine_width: f32,
     /// Fine-tuning FLOPs per 20 ms tick (default: what the Cortex-M4F does in the time a
     /// tick leaves after action selection, measured under QEMU; see the README).
     #[arg(long, default_value_t = SLICE_FLOP_DEFAULT, value_name = "FLOP")]
@@ -122,6 +133,9 @@ struct Cli {
     persist_every: u32,
 }
 
+/// The device's shipped blob (the one the QEMU binary embeds).
+const SHIPPED_BLOB: &[u8] = include_bytes!("../../blobs/reacher-h56-log.ffpb");
+
 /// One run's per-episode record.
 #[derive(Clone, Copy, Debug, Default)]
 struct Row {
@@ -145,6 +159,8 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
             Mode_::Proportional => SampleMode::Proportional,
             Mode_::Argmax => SampleMode::Argmax,
         },
+        refine: cli.refine,
+        refine_width: cli.refine_width,
         adapt,
         keep_replay_on_fault: cli.replay == ReplayOnFault::Keep,
         stored_reward: match cli.reward {
@@ -258,7 +274,13 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
             mode: SampleMode::Proportional,
             ..SamplerParams::DEFAULT
         },
-        form: faultflow_core::FlowForm::REFERENCE,
+        // The host's `device-log` form: the device has no retrieval network, so it needs the
+        // observed parent.
+        form: faultflow_core::FlowForm {
+            step_beta: 30.0,
+            terminal_beta: 30.0,
+            ..faultflow_core::FlowForm::LOG_RESIDUAL
+        },
         flow: DeviceFlowNet::zeroed(),
         retrieval: DeviceRetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
@@ -272,7 +294,7 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
     let n = cli.pretrain_updates.max(1);
     let (per_tick, interval) = if n == 1 {
         (
-            Tuner::step_flop(true, true).div_ceil(EPISODE_LEN as u64 - 2),
+            Tuner::step_flop_in(true, true, false).div_ceil(EPISODE_LEN as u64 - 2),
             0,
         )
     } else {
@@ -402,7 +424,8 @@ fn real_main() -> Result<()> {
     }
     let blob = match &cli.blob {
         Some(p) => fs::read(p).with_context(|| format!("read blob {}", p.display()))?,
-        None => pretrain(&cli)?,
+        None if cli.pretrain => pretrain(&cli)?,
+        None => SHIPPED_BLOB.to_vec(),
     };
     // Check the blob up front so a bad file gives a clear one-line error.
     DeviceBundle::decode(&blob).map_err(|e| anyhow!("blob: {e}"))?;

@@ -92,7 +92,9 @@ pub fn run(o: &CoreBench) -> Result<Value> {
     let sel_prop = time_select(SampleMode::Proportional);
     let sflop = select_flop::<10, 2, HIDDEN>(o.candidates);
 
-    let cfg = FineTuneConfig::<f32, 2>::new();
+    // The device's form (the observed parent: it has no retrieval network).
+    let mut cfg = FineTuneConfig::<f32, 2>::new();
+    cfg.form = faultflow_core::FlowForm::LOG_RESIDUAL;
     let d = &mut *dev;
     let mut step_err = None;
     let step = time_repeats(o.repeats, 1, || {
@@ -106,7 +108,7 @@ pub fn run(o: &CoreBench) -> Result<Value> {
     if let Some(e) = step_err {
         return Err(anyhow!("fine-tuning step failed: {e}"));
     }
-    let fflop = DeviceFineTuner::step_flop(true, true);
+    let fflop = DeviceFineTuner::step_flop_in(cfg.form.observed_parent, true, true);
     let (sel_g, sel_g_best) = rate(sflop, &sel_arg);
     let (ft_g, ft_g_best) = rate(fflop, &step);
     Ok(json!({

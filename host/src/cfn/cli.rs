@@ -9,10 +9,11 @@ use anyhow::Result;
 #[derive(Clone, Debug, Default, clap::Args)]
 #[command(next_help_heading = "CFlowNet options (defaults from --preset)")]
 pub struct CfnArgs {
-    /// Preset: `device` (the reference recipe at the device's sizes: H 32, K 15, M 256, 16
-    /// episodes per batch; trains in minutes), `device-log` (the same sizes in the log-flow
-    /// form that learns Reacher: --log-flow --residual --observed-parent --time-feature,
-    /// β_s 30, exp:30, one update per env step) or `paper` (the study's: H 256, K 99,
+    /// Preset: `device` (the reference recipe at the earlier device sizes: H 32, K 15, M 256,
+    /// 16 episodes per batch; trains in minutes), `device-log` (the device's recipe: the
+    /// log-flow form that learns Reacher, --log-flow --residual --observed-parent
+    /// --time-feature, β_s 30, exp:30, one update per env step, at the device's H 56 with
+    /// --ema 0.999; its blob loads on the firmware as exported) or `paper` (the study's: H 256, K 99,
     /// M 10,000, 128 episodes per batch, 2,000-episode buffer, lr 3e-4 / 3e-5, update every 7
     /// steps, 150 warm-up episodes). Default: `device` for train, `device-log` for demo, the
     /// source run's for adapt.

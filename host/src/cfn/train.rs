@@ -151,12 +151,16 @@ impl CfnConfig {
         }
     }
 
-    /// The device preset in the log-flow form that learns Reacher (README, "Does the CFlowNet
+    /// The device's recipe, the log-flow form that learns Reacher (README, "Does the CFlowNet
     /// learn Reacher?"): log flows in reward units with the residual, the observed parent and
-    /// the time step, `β_s = 30`, `R = exp(30·r)`, one update per env step.
+    /// the time step, `β_s = 30`, `R = exp(30·r)`, one update per env step, at the device's
+    /// flow width ([`faultflow_core::device::HIDDEN`], 56: the device has no retrieval
+    /// network, so its blob loads there as exported) with a Polyak average of 0.999.
     pub fn device_log() -> Self {
         let mut c = Self::device();
         c.preset = "device-log".into();
+        c.hidden = faultflow_core::device::HIDDEN;
+        c.ema = 0.999;
         c.step.log_flow = true;
         c.step.residual = true;
         c.step.observed_parent = true;
@@ -471,6 +475,21 @@ impl<const H: usize> Policy for FlowPolicy<'_, H> {
             .sampler
             .select(self.net, obs, &boxa, self.m, mode, &mut self.rng)
         {
+            Ok(s) if self.readout == Readout::Mean && self.refine > 0 => {
+                // The flow-weighted mean of the refinement candidates around the argmax.
+                let w = self.refine_width;
+                let near = ActionBox {
+                    lo: s.action.map(|a| (a - w).max(-1.0)),
+                    hi: s.action.map(|a| (a + w).min(1.0)),
+                };
+                match self
+                    .sampler
+                    .select(self.net, obs, &near, self.refine, mode, &mut self.rng)
+                {
+                    Ok(_) => self.sampler.last_mean(),
+                    _ => s.action,
+                }
+            }
             Ok(_) if self.readout == Readout::Mean => self.sampler.last_mean(),
             Ok(s) if self.readout == Readout::Argmax && self.refine > 0 => {
                 let w = self.refine_width;
@@ -939,11 +958,8 @@ pub fn eval_model(
         ..EnvConfig::default()
     };
     let h = header.dims.hidden as usize;
-    super::with_width!(
-        h,
-        eval_h(&bytes, model, &cfg, episodes, seed, opts)
-    )
-    .with_context(|| format!("cannot evaluate {}", model.display()))
+    super::with_width!(h, eval_h(&bytes, model, &cfg, episodes, seed, opts))
+        .with_context(|| format!("cannot evaluate {}", model.display()))
 }
 
 fn eval_h<const H: usize>(
