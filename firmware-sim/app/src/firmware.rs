@@ -402,6 +402,29 @@ pub struct Counters {
     pub persist_restarts: u32,
 }
 
+impl Counters {
+    /// All zero (a fresh boot).
+    pub const ZERO: Self = Self {
+        ticks: 0,
+        rejected_readings: 0,
+        non_finite_readings: 0,
+        failed_selections: 0,
+        updates: 0,
+        rollbacks: 0,
+        collapse_rollbacks: 0,
+        retrieval_reloads: 0,
+        tune_errors: 0,
+        episodes_recorded: 0,
+        episodes_skipped: 0,
+        late_slices: 0,
+        overruns: 0,
+        slots_invalid: 0,
+        persist_writes: 0,
+        persist_failures: 0,
+        persist_restarts: 0,
+    };
+}
+
 /// The end of one episode.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EpisodeReport {
@@ -478,25 +501,7 @@ impl Firmware {
             candidates: 1,
             mode: Mode::Off,
             rng: SplitMix64::new(cfg.seed),
-            counters: Counters {
-                ticks: 0,
-                rejected_readings: 0,
-                non_finite_readings: 0,
-                failed_selections: 0,
-                updates: 0,
-                rollbacks: 0,
-                collapse_rollbacks: 0,
-                retrieval_reloads: 0,
-                tune_errors: 0,
-                episodes_recorded: 0,
-                episodes_skipped: 0,
-                late_slices: 0,
-                overruns: 0,
-                slots_invalid: 0,
-                persist_writes: 0,
-                persist_failures: 0,
-                persist_restarts: 0,
-            },
+            counters: Counters::ZERO,
             fault_latched: false,
             t: 0,
             episode: 0,
@@ -520,6 +525,7 @@ impl Firmware {
     /// Loads and verifies the blob. On any error the firmware enters safe mode, logs why and
     /// returns the reason; it never panics.
     pub fn boot<B: Board>(&mut self, board: &mut B) -> Result<(), SafeReason> {
+        self.reset_bookkeeping();
         self.rng = SplitMix64::new(self.cfg.seed);
         if let Err(e) = self.cfg.check() {
             return Err(self.enter_safe(board, SafeReason::Config(e)));
@@ -695,6 +701,34 @@ impl Firmware {
     /// The configuration in use.
     pub fn config(&self) -> &FirmwareConfig {
         &self.cfg
+    }
+
+    /// Replaces the configuration; it takes effect at the next [`boot`](Self::boot) (which
+    /// re-reads the blob and starts from a fresh state, as after a reset). Lets one static
+    /// firmware run twice, e.g. frozen then adapting.
+    pub fn set_config(&mut self, cfg: FirmwareConfig) {
+        self.cfg = cfg;
+        self.mode = Mode::Off;
+    }
+
+    /// The loop's state as after a reset (a boot on a real chip starts from `.data`; a second
+    /// `boot` of the same value must too): counters, episode and fault state, guard window,
+    /// a running flash write.
+    fn reset_bookkeeping(&mut self) {
+        self.counters = Counters::ZERO;
+        self.fault_latched = false;
+        self.t = 0;
+        self.episode = 0;
+        self.recording = false;
+        self.have_prev = false;
+        self.ep_return = 0.0;
+        self.recent_len = 0;
+        self.recent_head = 0;
+        self.best_recent = f32::NEG_INFINITY;
+        self.rejections_in_row = 0;
+        self.persist = SlotWriter::new();
+        self.last_persist_episode = None;
+        self.boot_source = BootSource::Factory;
     }
 
     /// The adaptation state (networks, ring, optimiser).

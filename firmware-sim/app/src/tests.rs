@@ -364,3 +364,30 @@ fn board_trait_is_object_safe_enough_for_a_log_closure() {
     board.wait_until(10);
     assert_eq!(board.now_us(), 40_000);
 }
+
+/// A second `boot` of the same firmware starts afresh, as after a reset: on a new board with
+/// the same episodes it adapts exactly as the first run did (the QEMU run boots one static
+/// firmware twice, frozen then adapting).
+#[test]
+fn a_second_boot_starts_afresh() {
+    let b = blob(4);
+    let once = run_adapting(fast_cfg(), &b, |_, _| {});
+    let mut fw = firmware(FirmwareConfig {
+        adapt: crate::AdaptWhen::Never,
+        ..fast_cfg()
+    });
+    let mut board = SimBoard::new(setup(Some(4)), &b, |_: &Event| {}).expect("board");
+    fw.boot(&mut board).expect("boot");
+    for _ in 0..(7 * EPISODE_LEN) {
+        fw.tick(&mut board);
+    }
+    assert_eq!(fw.counters().updates, 0, "frozen");
+    fw.set_config(fast_cfg());
+    let mut board = SimBoard::new(setup(Some(4)), &b, |_: &Event| {}).expect("board");
+    fw.boot(&mut board).expect("boot");
+    for _ in 0..(7 * EPISODE_LEN) {
+        fw.tick(&mut board);
+    }
+    assert_eq!(fw.counters(), once.counters());
+    assert_eq!(fw.adapter().flow, once.adapter().flow);
+}

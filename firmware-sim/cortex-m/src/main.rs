@@ -2,9 +2,10 @@
 //!
 //! The robot is simulated on the chip itself ([`SimBoard`], `f32` plant); its simulation
 //! time is *not* charged to the firmware's ticks (the board clock pauses while the plant
-//! steps). The run: boot from the blob in flash, [`HEALTHY`] healthy episodes, then the
-//! study's actuator fault is announced and the firmware adapts on-device for the remaining
-//! episodes. Afterwards it measures, with SysTick under `-icount shift=0` (one guest
+//! steps). The run, twice on the same episodes: boot from the blob in flash, [`HEALTHY`]
+//! healthy episodes, then [`FAULT`] (a fault that hurts the frozen policy) is announced; the
+//! first pass keeps the policy frozen (the reference), the second adapts on-device for the
+//! remaining episodes. Afterwards it measures, with SysTick under `-icount shift=0` (one guest
 //! instruction = 1 ns of virtual time, so SysTick counts are instruction counts times its
 //! clock), one action selection, one fine-tuning slice and one whole fine-tuning step.
 //!
@@ -26,7 +27,9 @@ use faultflow_core::device::{EPISODE_LEN, HIDDEN};
 use faultflow_core::sampler::select_flop;
 use faultflow_core::{FaultSpec, Params, Progress, SampleMode, SplitMix64, select_action_in};
 use faultflow_firmware::board::{Board, MotorCommand, Rejection, SensorFrame};
-use faultflow_firmware::{Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup};
+use faultflow_firmware::{
+    AdaptWhen, Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup,
+};
 use panic_semihosting as _;
 
 /// The model blob: the host's `device-log` preset exported by `faultflow train` (see
@@ -66,10 +69,13 @@ fn flash_blob() -> &'static [u8] {
 
 /// Healthy episodes before the fault.
 const HEALTHY: u32 = 10;
-/// Episodes in the whole run.
-const EPISODES: u32 = 50;
-/// The fault announced after the healthy episodes (the study's preset of this kind).
-const FAULT: &str = "actuator";
+/// Episodes in the whole run (100 after the fault).
+const EPISODES: u32 = 110;
+/// The fault announced after the healthy episodes: one that costs the frozen device policy
+/// about half its healthy return on the desktop board (`docs/results/device/adapt-probe.csv`).
+const FAULT: &str = "structural@2";
+/// Episodes at the end of the run that measure the adapted (and the frozen) policy.
+const LAST: usize = 30;
 /// Seed of the run.
 const SEED: u64 = 0;
 /// End of RAM, where the main stack starts (memory.x).
@@ -204,6 +210,19 @@ fn log_event(e: &Event) {
 }
 
 /// Mean of `xs[lo..hi]` (0 for an empty range).
+/// Runs the firmware until `out` holds one dense return per episode.
+fn run_episodes<B: Board>(fw: &mut Firmware, board: &mut B, out: &mut [f32]) {
+    let mut done = 0usize;
+    while done < out.len() {
+        if let Some(ep) = fw.tick(board).episode {
+            if let Some(r) = out.get_mut(ep.index as usize) {
+                *r = ep.dense_return;
+            }
+            done += 1;
+        }
+    }
+}
+
 fn mean(xs: &[f32], lo: usize, hi: usize) -> f32 {
     let s = xs.get(lo..hi.min(xs.len())).unwrap_or(&[]);
     if s.is_empty() {
@@ -231,8 +250,10 @@ fn main() -> ! {
         ..FirmwareConfig::DEFAULT
     });
     static mut RETURNS: [f32; EPISODES as usize] = [0.0; EPISODES as usize];
+    static mut FROZEN: [f32; EPISODES as usize] = [0.0; EPISODES as usize];
     let fw: &'static mut Firmware = FIRMWARE;
     let returns: &'static mut [f32; EPISODES as usize] = RETURNS;
+    let frozen: &'static mut [f32; EPISODES as usize] = FROZEN;
 
     let Some(mut cp) = cortex_m::Peripherals::take() else {
         finish(false)
@@ -259,18 +280,37 @@ fn main() -> ! {
         fault_at_episode: Some(HEALTHY),
         nan_at_tick: None,
     };
-    let Ok(sim) = SimBoard::new(setup, flash_blob(), log_event) else {
-        finish(false)
-    };
-    let mut board = ChipBoard {
-        sim,
-        clock: &clock,
-        base_insn: Cell::new(clock.instructions()),
-        excluded: Cell::new(0),
-        base_us: 0,
-        min_sp: Cell::new(u32::MAX),
+    let new_board = || {
+        let Ok(sim) = SimBoard::new(setup, flash_blob(), log_event) else {
+            finish(false)
+        };
+        ChipBoard {
+            sim,
+            clock: &clock,
+            base_insn: Cell::new(clock.instructions()),
+            excluded: Cell::new(0),
+            base_us: 0,
+            min_sp: Cell::new(u32::MAX),
+        }
     };
 
+    // The reference: the same blob and episodes, never adapted.
+    let adapting = *fw.config();
+    if !cfg!(feature = "corrupt-blob") {
+        fw.set_config(FirmwareConfig {
+            adapt: AdaptWhen::Never,
+            ..adapting
+        });
+        let mut board = new_board();
+        if fw.boot(&mut board).is_err() {
+            hprintln!("RESULT \"safe_mode\": true, \"frozen_run\": true");
+            finish(false);
+        }
+        run_episodes(fw, &mut board, frozen);
+        fw.set_config(adapting);
+    }
+
+    let mut board = new_board();
     let booted = fw.boot(&mut board);
     if cfg!(feature = "corrupt-blob") {
         // Expected: safe mode, zero torque for a whole episode, no panic.
@@ -292,20 +332,14 @@ fn main() -> ! {
     }
 
     // The run itself.
-    let mut done = 0usize;
     let t_run = clock.instructions();
-    while done < EPISODES as usize {
-        if let Some(ep) = fw.tick(&mut board).episode {
-            if let Some(r) = returns.get_mut(ep.index as usize) {
-                *r = ep.dense_return;
-            }
-            done += 1;
-        }
-    }
+    run_episodes(fw, &mut board, returns);
     let run_insn = clock.instructions() - t_run;
 
-    // Cost of one action selection at the firmware's M (mean of 20).
+    // Cost of one action selection as the firmware acts: argmax over M, then the refinement
+    // around it (mean of 20).
     let m = fw.candidates();
+    let refine = adapting.refine;
     let obs = [1.0, 1.0, 0.0, 0.0, 0.1, 0.05, 0.0, 0.0, 0.02, -0.03];
     let abox = *fw.action_box();
     let mut rng = SplitMix64::new(1);
@@ -321,10 +355,29 @@ fn main() -> ! {
             &obs,
             &abox,
             m,
-            SampleMode::Proportional,
+            adapting.mode,
             &mut rng,
         ) {
             sink += s.action[0];
+            if refine > 0 {
+                let mut near = abox;
+                for i in 0..2 {
+                    near.lo[i] = (s.action[i] - adapting.refine_width).max(abox.lo[i]);
+                    near.hi[i] = (s.action[i] + adapting.refine_width).min(abox.hi[i]);
+                }
+                if let Ok(r) = select_action_in(
+                    &form,
+                    &a.flow,
+                    &mut a.sampler,
+                    &obs,
+                    &near,
+                    refine,
+                    SampleMode::Argmax,
+                    &mut rng,
+                ) {
+                    sink += r.action[0];
+                }
+            }
         }
     }
     let select_insn = (clock.instructions() - t0) / 20;
@@ -367,16 +420,30 @@ fn main() -> ! {
     type Tuner = faultflow_core::device::DeviceFineTuner;
     // The blob's form decides the step's work (the observed parent alone: no retrieval passes).
     let step_flop = Tuner::step_flop_in(fw.config().fine_tune.form.observed_parent, true, true);
-    let sel_flop = select_flop::<10, 2, HIDDEN>(m);
+    let sel_flop = select_flop::<10, 2, HIDDEN>(m) + select_flop::<10, 2, HIDDEN>(refine);
     let c = *fw.counters();
     let finite = fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite();
     let h = HEALTHY as usize;
     let n = EPISODES as usize;
-    let ok = finite && ok_step && !matches!(fw.mode(), Mode::Safe(_)) && sink.is_finite();
+    // What adaptation should show (issue 13): the adapted policy's last episodes beat both
+    // the first episodes after the fault and the frozen policy on the same episodes. Reported
+    // as `recovers`, not yet required: with this blob and budget it does not hold here (see
+    // firmware-sim/README.md). Required: a correct run inside the tick budget.
+    let after_fault = mean(returns, h, h + 10);
+    let adapted = mean(returns, n - LAST, n);
+    let frozen_last = mean(frozen, n - LAST, n);
+    let recovers = adapted > after_fault && adapted > frozen_last;
+    let ok = finite
+        && ok_step
+        && !matches!(fw.mode(), Mode::Safe(_))
+        && sink.is_finite()
+        && c.overruns == 0;
     hprintln!(
         "RESULT \"episodes\": {}, \"fault\": \"{}\", \"fault_at_episode\": {}, \
          \"return_before_fault\": {:.3}, \"return_after_fault\": {:.3}, \
-         \"return_after_adaptation\": {:.3}, \"updates\": {}, \"rollbacks\": {}, \
+         \"return_after_adaptation\": {:.3}, \"return_frozen_after_fault\": {:.3}, \
+         \"return_frozen_same_episodes\": {:.3}, \"last_episodes\": {}, \"recovers\": {}, \
+         \"refine\": {}, \"updates\": {}, \"rollbacks\": {}, \
          \"late_slices\": {}, \"overruns\": {}, \"episodes_recorded\": {}, \
          \"episodes_skipped\": {}, \"candidates\": {}, \"select_flop\": {}, \
          \"select_instructions\": {}, \"slice_flop\": {}, \"slice_instructions\": {}, \"max_slice_instructions\": {}, \
@@ -386,8 +453,13 @@ fn main() -> ! {
         FAULT,
         h,
         mean(returns, h.saturating_sub(10), h),
-        mean(returns, h, h + 10),
-        mean(returns, n.saturating_sub(10), n),
+        after_fault,
+        adapted,
+        mean(frozen, h, h + 10),
+        frozen_last,
+        LAST,
+        recovers,
+        refine,
         c.updates,
         c.rollbacks,
         c.late_slices,
