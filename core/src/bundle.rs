@@ -118,18 +118,15 @@ pub struct BundleHeader {
     pub form: FlowForm,
 }
 
-/// The header of version 2 (one hidden width for both networks).
+/// The header of version 2: version 1's, then the form (postcard lays a nested struct out as
+/// its fields in order, so this is the flat version-2 layout).
 #[derive(Deserialize)]
 struct HeaderV2 {
-    magic: [u8; 4],
-    version: u16,
-    dims: DimsV2,
-    body_len: u32,
-    sampler: SamplerParams,
+    v1: HeaderV1,
     form: FlowForm,
 }
 
-/// The header of version 1 (no form).
+/// The header of version 1 (one hidden width for both networks, no form).
 #[derive(Deserialize)]
 struct HeaderV1 {
     magic: [u8; 4],
@@ -137,6 +134,19 @@ struct HeaderV1 {
     dims: DimsV2,
     body_len: u32,
     sampler: SamplerParams,
+}
+
+impl HeaderV1 {
+    fn with_form(self, form: FlowForm) -> BundleHeader {
+        BundleHeader {
+            magic: self.magic,
+            version: self.version,
+            dims: self.dims.into(),
+            body_len: self.body_len,
+            sampler: self.sampler,
+            form,
+        }
+    }
 }
 
 /// Dimensions in versions 1 and 2: both networks `hidden` wide.
@@ -396,27 +406,11 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
             }
             2 => {
                 let (h, rest) = postcard::take_from_bytes::<HeaderV2>(bytes).map_err(malformed)?;
-                let header = BundleHeader {
-                    magic: h.magic,
-                    version: h.version,
-                    dims: h.dims.into(),
-                    body_len: h.body_len,
-                    sampler: h.sampler,
-                    form: h.form,
-                };
-                (header, rest)
+                (h.v1.with_form(h.form), rest)
             }
             1 => {
                 let (h, rest) = postcard::take_from_bytes::<HeaderV1>(bytes).map_err(malformed)?;
-                let header = BundleHeader {
-                    magic: h.magic,
-                    version: h.version,
-                    dims: h.dims.into(),
-                    body_len: h.body_len,
-                    sampler: h.sampler,
-                    form: FlowForm::REFERENCE,
-                };
-                (header, rest)
+                (h.with_form(FlowForm::REFERENCE), rest)
             }
             found => return Err(BundleError::UnsupportedVersion { found }),
         };

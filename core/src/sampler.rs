@@ -83,6 +83,9 @@ pub struct Selection<T, const A: usize> {
     pub index: u32,
     /// `Σ F` over all candidates, the sampler's normaliser (log form: `ln Σ F`).
     pub total_flow: T,
+    /// The flow-weighted mean of the candidates, `Σ F·a / Σ F`: a read-out that averages
+    /// the near-best actions instead of taking one (in the log form a soft argmax).
+    pub mean: [T; A],
 }
 
 /// Why a selection was refused.
@@ -142,9 +145,11 @@ impl<T: Float, const A: usize, const H: usize> Default for SamplerScratch<T, A, 
 }
 
 /// FLOPs of one selection over `m` candidates: the state part once, then per candidate the
-/// network from the state part and 2 for the running sum and keep test.
+/// network from the state part, 2 for the running sum and keep test and `1 + 3A` for the
+/// running mean.
 pub const fn select_flop<const S: usize, const A: usize, const H: usize>(m: u32) -> u64 {
-    FlowNet::<f32, S, A, H>::STATE_FLOP + m as u64 * (FlowNet::<f32, S, A, H>::CANDIDATE_FLOP + 2)
+    FlowNet::<f32, S, A, H>::STATE_FLOP
+        + m as u64 * (FlowNet::<f32, S, A, H>::CANDIDATE_FLOP + 2 + 1 + 3 * A as u64)
 }
 
 /// Chooses an action at `state` from `m` uniform candidates (see the module docs), reading
@@ -241,6 +246,7 @@ pub fn select_action_split<
         flow: T::ZERO,
         index: 0,
         total_flow: T::ZERO,
+        mean: [T::ZERO; A],
     };
     let log = form.log_flow;
     let scale = T::from_f32(form.log_scale());
@@ -267,6 +273,9 @@ pub fn select_action_split<
             };
             let (total, sampled) = log_reservoir(i == 0, best.total_flow, u, draw);
             best.total_flow = total;
+            // The running mean moves toward this candidate by its share of the total.
+            let share = if i == 0 { T::ONE } else { (u - total).exp() };
+            towards(&mut best.mean, &scratch.candidate, share);
             (u, sampled)
         } else {
             let f = net.forward_from_state_part(sp, &scratch.candidate, &mut scratch.trace);
@@ -274,6 +283,11 @@ pub fn select_action_split<
                 return Err(SamplerError::NonFiniteFlow);
             }
             best.total_flow += f;
+            if best.total_flow > T::ZERO {
+                towards(&mut best.mean, &scratch.candidate, f / best.total_flow);
+            } else if i == 0 {
+                best.mean = scratch.candidate;
+            }
             (
                 f,
                 !proportional || unit::<T, R2>(choice) * best.total_flow < f,
@@ -291,6 +305,15 @@ pub fn select_action_split<
         }
     }
     Ok(best)
+}
+
+/// `mean ← mean + share·(a − mean)`: a running weighted mean after one more element whose
+/// weight is `share` of the new total.
+#[inline]
+fn towards<T: Float, const A: usize>(mean: &mut [T; A], a: &[T; A], share: T) {
+    for (m, x) in mean.iter_mut().zip(a) {
+        *m += share * (*x - *m);
+    }
 }
 
 /// One step of weighted reservoir sampling with log-weights: after candidates with

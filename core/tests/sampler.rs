@@ -94,7 +94,7 @@ fn argmax_returns_the_best_candidate() {
     let boxa = ActionBox::uniform(-1.0, 1.0);
     for trial in 0..20u64 {
         let s = [0.1 * trial as f32, -0.3, 0.2];
-        let (_, flows) = candidates(&n, &s, 256, trial);
+        let (acts, flows) = candidates(&n, &s, 256, trial);
         let best = flows.iter().enumerate().fold(
             (0, f64::MIN),
             |b, (i, f)| if *f > b.1 { (i, *f) } else { b },
@@ -115,6 +115,71 @@ fn argmax_returns_the_best_candidate() {
         assert_eq!(sel.flow as f64, best.1);
         let total: f64 = flows.iter().sum();
         assert!((sel.total_flow as f64 - total).abs() < 1e-4 * total);
+        // The flow-weighted mean, against its definition.
+        for k in 0..2 {
+            let mean: f64 = acts
+                .iter()
+                .zip(&flows)
+                .map(|(a, f)| a[k] as f64 * f)
+                .sum::<f64>()
+                / total;
+            assert!(
+                (sel.mean[k] as f64 - mean).abs() < 1e-4,
+                "{k}: {sel:?} vs {mean}"
+            );
+        }
+    }
+}
+
+/// In the log form the mean weighs each candidate by `e^{ln F}` (a soft argmax), without
+/// forming `e^{ln F}`: it stays finite where the exponentials overflow.
+#[test]
+fn the_log_form_mean_is_the_softmax_weighted_mean() {
+    let n = net(4);
+    let mut scratch = SamplerScratch::new();
+    let boxa = ActionBox::uniform(-1.0, 1.0);
+    let mut form = faultflow_core::form::FlowForm::REFERENCE;
+    form.log_flow = true;
+    for (trial, scale) in [(0u64, 1.0f32), (1, 200.0)] {
+        form.step_beta = scale;
+        let s = [0.2, -0.1, 0.3];
+        let sel = select_action_split(
+            &form,
+            &*n,
+            &mut scratch,
+            &s,
+            &boxa,
+            64,
+            SampleMode::Argmax,
+            &mut SplitMix64::new(trial),
+            &mut SplitMix64::new(0),
+        )
+        .unwrap();
+        let mut rng = SplitMix64::new(trial);
+        let mut tr = FlowTrace::new();
+        let (mut us, mut acts) = (Vec::new(), Vec::new());
+        for _ in 0..64 {
+            let mut a = [0.0f32; 2];
+            boxa.draw(&mut rng, &mut a);
+            us.push(form.log_scale() as f64 * n.logit(&s, &a, &mut tr) as f64);
+            acts.push(a);
+        }
+        let max = us.iter().cloned().fold(f64::MIN, f64::max);
+        let w: Vec<f64> = us.iter().map(|u| (u - max).exp()).collect();
+        let sum: f64 = w.iter().sum();
+        for k in 0..2 {
+            let mean: f64 = acts
+                .iter()
+                .zip(&w)
+                .map(|(a, w)| a[k] as f64 * w)
+                .sum::<f64>()
+                / sum;
+            assert!(sel.mean[k].is_finite());
+            assert!(
+                (sel.mean[k] as f64 - mean).abs() < 1e-3,
+                "scale {scale}: {sel:?} vs {mean}"
+            );
+        }
     }
 }
 

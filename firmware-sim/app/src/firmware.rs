@@ -16,8 +16,8 @@
 //! 4. After the episode's last command: finish the episode (report, divergence guard),
 //!    [`Board::new_episode`], read the first state of the next one.
 //! 5. Select the action with the CFlowNet sampler, write it. Default: argmax over `M = 64`
-//!    uniform candidates, refined by 32 more in a ±0.15 box around it
-//!    ([`FirmwareConfig::refine`]), which scores like argmax over 256–4096 candidates.
+//!    uniform candidates, then the flow-weighted mean of 32 more in a ±0.3 box around it
+//!    ([`FirmwareConfig::refine`]), which scores better than argmax over 4096 candidates.
 //! 6. Adaptation: one bounded slice of the sliced flow-matching step,
 //!    [`FirmwareConfig::slice_flop`] FLOPs, when the board clock says there is time left.
 //! 7. Persistence: a running flash write of the last-good copy programs
@@ -121,6 +121,9 @@ pub struct FirmwareConfig {
     pub refine: u32,
     /// Half-width of the refinement box (clipped to the blob's action box).
     pub refine_width: f32,
+    /// Act with the flow-weighted mean of the refinement's candidates (a soft argmax near
+    /// the best action) instead of the better of the two argmaxes.
+    pub refine_mean: bool,
     /// When to fine-tune.
     pub adapt: AdaptWhen,
     /// Keep the ring's pre-fault episodes at the announcement (`params+buffer`) or clear it
@@ -182,8 +185,10 @@ pub const PERSIST_EVERY_DEFAULT: u32 = 500;
 pub const SLICE_FLOP_DEFAULT: u64 = 500_000;
 /// Candidates per action selection on the device.
 pub const CANDIDATES_DEFAULT: u32 = 64;
-/// Candidates of the local refinement around the argmax on the device: M 64 + 32 acts like
-/// M 256–4096 on the shipped blob (100 episodes, `faultflow eval --refine`).
+/// Candidates of the local refinement around the argmax on the device. On the shipped blob
+/// (100 episodes, `faultflow eval --refine`; `docs/results/device/readout-h56.csv`) the
+/// argmax of 64 refined by the argmax of 32 in ±0.15 scores −5.57, like the argmax of 4096;
+/// the flow-weighted mean of 32 in ±0.3 (the default) −5.38.
 pub const REFINE_DEFAULT: u32 = 32;
 
 impl FirmwareConfig {
@@ -197,7 +202,8 @@ impl FirmwareConfig {
         candidates: CANDIDATES_DEFAULT,
         mode: SampleMode::Argmax,
         refine: REFINE_DEFAULT,
-        refine_width: 0.15,
+        refine_width: 0.3,
+        refine_mean: true,
         adapt: AdaptWhen::AfterFault,
         keep_replay_on_fault: true,
         stored_reward: StoredReward::SparseDist,
@@ -1071,6 +1077,10 @@ impl Firmware {
                             SampleMode::Argmax,
                             &mut self.rng,
                         ) {
+                            Ok(r) if self.cfg.refine_mean => faultflow_core::sampler::Selection {
+                                action: r.mean,
+                                ..r
+                            },
                             Ok(r) if r.flow > first.flow => r,
                             _ => first,
                         }

@@ -375,7 +375,7 @@ fn main() -> ! {
                     SampleMode::Argmax,
                     &mut rng,
                 ) {
-                    sink += r.action[0];
+                    sink += r.action[0] + r.mean[0];
                 }
             }
         }

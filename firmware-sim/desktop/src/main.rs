@@ -93,6 +93,10 @@ struct Cli {
     /// Half-width of the refinement box.
     #[arg(long, default_value_t = FirmwareConfig::DEFAULT.refine_width, value_name = "W")]
     refine_width: f32,
+    /// What the refinement acts with: the flow-weighted mean of its candidates, or the
+    /// better of the two argmaxes.
+    #[arg(long, value_enum, default_value_t = if FirmwareConfig::DEFAULT.refine_mean { RefineReadout::Mean } else { RefineReadout::Argmax })]
+    refine_readout: RefineReadout,
     /// Fine-tuning FLOPs per 20 ms tick (default: what the Cortex-M4F does in the time a
     /// tick leaves after action selection, measured under QEMU; see the README).
     #[arg(long, default_value_t = SLICE_FLOP_DEFAULT, value_name = "FLOP")]
@@ -133,6 +137,15 @@ struct Cli {
     persist_every: u32,
 }
 
+/// What the local refinement acts with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum RefineReadout {
+    /// The flow-weighted mean of the refinement's candidates.
+    Mean,
+    /// The better of the first argmax and the refinement's.
+    Argmax,
+}
+
 /// The device's shipped blob (the one the QEMU binary embeds).
 const SHIPPED_BLOB: &[u8] = include_bytes!("../../blobs/reacher-h56-log.ffpb");
 
@@ -140,6 +153,8 @@ const SHIPPED_BLOB: &[u8] = include_bytes!("../../blobs/reacher-h56-log.ffpb");
 #[derive(Clone, Copy, Debug, Default)]
 struct Row {
     ret: f32,
+    /// Fingertip–target distance after the episode's last step (m).
+    distance: f32,
     updates: u32,
     rollbacks: u32,
 }
@@ -161,6 +176,7 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
         },
         refine: cli.refine,
         refine_width: cli.refine_width,
+        refine_mean: cli.refine_readout == RefineReadout::Mean,
         adapt,
         keep_replay_on_fault: cli.replay == ReplayOnFault::Keep,
         stored_reward: match cli.reward {
@@ -234,6 +250,7 @@ fn drive<L: FnMut(&Event), F: Flash>(
                 .ok_or_else(|| anyhow!("board lost an episode"))?;
             rows.push(Row {
                 ret: sim.dense_return,
+                distance: sim.final_distance,
                 updates: fw.counters().updates,
                 rollbacks: fw.counters().rollbacks,
             });
@@ -366,20 +383,23 @@ fn mean(xs: impl Iterator<Item = f32>) -> f64 {
 }
 
 fn write_csv(path: &Path, fault_at: u32, a: &[Row], b: Option<&[Row]>) -> Result<()> {
-    let mut s = String::from("episode,phase,return_adapted,return_unadapted,updates,rollbacks\n");
+    let mut s = String::from(
+        "episode,phase,return_adapted,return_unadapted,updates,rollbacks,distance_adapted,distance_unadapted\n",
+    );
     for (i, r) in a.iter().enumerate() {
         let phase = if (i as u32) < fault_at {
             "healthy"
         } else {
             "fault"
         };
-        let u = b
-            .and_then(|b| b.get(i))
-            .map(|r| format!("{:.6}", r.ret))
+        let other = b.and_then(|b| b.get(i));
+        let u = other.map(|r| format!("{:.6}", r.ret)).unwrap_or_default();
+        let ud = other
+            .map(|r| format!("{:.6}", r.distance))
             .unwrap_or_default();
         s.push_str(&format!(
-            "{i},{phase},{:.6},{u},{},{}\n",
-            r.ret, r.updates, r.rollbacks
+            "{i},{phase},{:.6},{u},{},{},{:.6},{ud}\n",
+            r.ret, r.updates, r.rollbacks, r.distance
         ));
     }
     fs::write(path, s).with_context(|| format!("write {}", path.display()))

@@ -75,6 +75,7 @@ impl BatchedSampler {
             flow: 0.0,
             index: 0,
             total_flow: 0.0,
+            mean: [0.0; A],
         };
         self.mean.clear();
         self.mean.resize(A, 0.0);
@@ -185,6 +186,7 @@ impl BatchedSampler {
             }
             done += n as u32;
         }
+        best.mean = self.last_mean();
         Ok(best)
     }
 
@@ -251,6 +253,9 @@ mod tests {
                 let m = 300 + 2000 * (trial % 2) as u32; // one chunk and several
                 let (a, b) = core_and_batched(&form, &mut bs, &net, &s, m, mode, trial);
                 assert!((a.total_flow - b.total_flow).abs() <= 1e-4 * a.total_flow);
+                for k in 0..2 {
+                    assert!((a.mean[k] - b.mean[k]).abs() < 1e-4, "{a:?} vs {b:?}");
+                }
                 // GEMM rounding can swap near-ties; the chosen flow is then equal within rounding.
                 assert!(
                     (a.flow - b.flow).abs() <= 1e-5 * a.flow.max(1.0),
@@ -308,6 +313,9 @@ mod tests {
                 let m = 300 + 2000 * (trial % 2) as u32;
                 let (a, b) = core_and_batched(&form, &mut bs, &net, &s, m, mode, trial);
                 assert!((a.total_flow - b.total_flow).abs() <= 1e-4 * a.total_flow.abs().max(1.0));
+                for k in 0..2 {
+                    assert!((a.mean[k] - b.mean[k]).abs() < 1e-3, "{a:?} vs {b:?}");
+                }
                 assert!(
                     (a.flow - b.flow).abs() <= 1e-4 * a.flow.abs().max(1.0),
                     "{a:?} vs {b:?}"

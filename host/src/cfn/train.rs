@@ -514,32 +514,22 @@ impl<const H: usize> Policy for FlowPolicy<'_, H> {
     }
 }
 
-/// What a checkpoint holds (between episodes).
+/// What a checkpoint holds (between episodes): the trainer's state and, when on, the
+/// average of the flow network.
 #[derive(Serialize, Deserialize)]
 #[serde(bound = "")]
 pub struct State<const H: usize> {
-    flow: Box<FlowNet<f32, 10, 2, H>>,
-    retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
-    flow_m: Box<FlowNet<f32, 10, 2, H>>,
-    flow_v: Box<FlowNet<f32, 10, 2, H>>,
-    flow_t: u32,
-    retrieval_m: Box<RetrievalNet<f32, 10, 2, H>>,
-    retrieval_v: Box<RetrievalNet<f32, 10, 2, H>>,
-    retrieval_t: u32,
-    store: Vec<Vec<f32>>,
-    episode: u64,
-    env_steps: u64,
-    updates: u64,
-    since_onset: u64,
-    last: Option<LastStats>,
+    base: Saved<H>,
     ema: Option<Box<FlowNet<f32, 10, 2, H>>>,
 }
 
-/// [`State`] as checkpoints wrote it before [`CfnConfig::ema`] existed (postcard has no
-/// optional trailing fields, so such a checkpoint is read with this layout).
-#[derive(Deserialize)]
+/// The trainer's state, all that checkpoints held before [`CfnConfig::ema`] existed. postcard
+/// lays a nested struct out as its fields in order, so a [`State`] checkpoint starts with
+/// this one, and an older checkpoint reads as a `Saved` (postcard has no optional trailing
+/// fields).
+#[derive(Serialize, Deserialize)]
 #[serde(bound = "")]
-struct StateV1<const H: usize> {
+struct Saved<const H: usize> {
     flow: Box<FlowNet<f32, 10, 2, H>>,
     retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
     flow_m: Box<FlowNet<f32, 10, 2, H>>,
@@ -556,25 +546,9 @@ struct StateV1<const H: usize> {
     last: Option<LastStats>,
 }
 
-impl<const H: usize> From<StateV1<H>> for State<H> {
-    fn from(o: StateV1<H>) -> Self {
-        Self {
-            flow: o.flow,
-            retrieval: o.retrieval,
-            flow_m: o.flow_m,
-            flow_v: o.flow_v,
-            flow_t: o.flow_t,
-            retrieval_m: o.retrieval_m,
-            retrieval_v: o.retrieval_v,
-            retrieval_t: o.retrieval_t,
-            store: o.store,
-            episode: o.episode,
-            env_steps: o.env_steps,
-            updates: o.updates,
-            since_onset: o.since_onset,
-            last: o.last,
-            ema: None,
-        }
+impl<const H: usize> From<Saved<H>> for State<H> {
+    fn from(base: Saved<H>) -> Self {
+        Self { base, ema: None }
     }
 }
 
@@ -591,7 +565,7 @@ pub struct LastStats {
 
 impl<const H: usize> State<H> {
     fn capture(agent: &Agent<H>, store: &EpisodeStore, c: Counters) -> Self {
-        Self {
+        let base = Saved {
             flow: agent.flow.clone(),
             retrieval: agent.retrieval.clone(),
             flow_m: Box::new(agent.tuner.flow_adam.m.clone()),
@@ -606,29 +580,33 @@ impl<const H: usize> State<H> {
             updates: c.updates,
             since_onset: c.since_onset,
             last: c.last,
+        };
+        Self {
+            base,
             ema: agent.ema.clone(),
         }
     }
 
     fn restore(self, agent: &mut Agent<H>, cap: usize) -> Result<(EpisodeStore, Counters)> {
-        agent.flow = self.flow;
-        agent.retrieval = self.retrieval;
         agent.ema = self.ema;
-        agent.tuner.flow_adam.m = *self.flow_m;
-        agent.tuner.flow_adam.v = *self.flow_v;
-        agent.tuner.flow_adam.set_steps(self.flow_t);
-        agent.tuner.retrieval_adam.m = *self.retrieval_m;
-        agent.tuner.retrieval_adam.v = *self.retrieval_v;
-        agent.tuner.retrieval_adam.set_steps(self.retrieval_t);
-        let store = EpisodeStore::from_flat(cap, &self.store)?;
+        let saved = self.base;
+        agent.flow = saved.flow;
+        agent.retrieval = saved.retrieval;
+        agent.tuner.flow_adam.m = *saved.flow_m;
+        agent.tuner.flow_adam.v = *saved.flow_v;
+        agent.tuner.flow_adam.set_steps(saved.flow_t);
+        agent.tuner.retrieval_adam.m = *saved.retrieval_m;
+        agent.tuner.retrieval_adam.v = *saved.retrieval_v;
+        agent.tuner.retrieval_adam.set_steps(saved.retrieval_t);
+        let store = EpisodeStore::from_flat(cap, &saved.store)?;
         Ok((
             store,
             Counters {
-                episode: self.episode,
-                env_steps: self.env_steps,
-                updates: self.updates,
-                since_onset: self.since_onset,
-                last: self.last,
+                episode: saved.episode,
+                env_steps: saved.env_steps,
+                updates: saved.updates,
+                since_onset: saved.since_onset,
+                last: saved.last,
             },
         ))
     }
@@ -684,7 +662,7 @@ fn load_from<const H: usize>(from: &Path) -> Result<State<H>> {
     let p = from.join("checkpoint.bin");
     let state = match crate::run::read_checkpoint::<State<H>>(&p) {
         Ok(ck) => ck.state,
-        Err(e) => match crate::run::read_checkpoint::<StateV1<H>>(&p) {
+        Err(e) => match crate::run::read_checkpoint::<Saved<H>>(&p) {
             Ok(ck) => ck.state.into(),
             Err(_) => return Err(e.context(format!("cannot transfer from {}", from.display()))),
         },
@@ -702,7 +680,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     let mut c = Counters::default();
     let saved = match run.load_checkpoint::<State<H>>() {
         Ok(st) => st,
-        Err(e) => match run.load_checkpoint::<StateV1<H>>() {
+        Err(e) => match run.load_checkpoint::<Saved<H>>() {
             Ok(st) => st.map(State::from),
             Err(_) => return Err(e),
         },
@@ -731,10 +709,10 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             }
             let st = load_from::<H>(Path::new(from))?;
             // The source's policy is its average when it kept one.
-            agent.flow = st.ema.unwrap_or(st.flow);
-            agent.retrieval = st.retrieval;
+            agent.flow = st.ema.unwrap_or(st.base.flow);
+            agent.retrieval = st.base.retrieval;
             if cfg.transfer == Transfer::ParamsBuffer {
-                store = EpisodeStore::from_flat(cfg.buffer_episodes, &st.store)?;
+                store = EpisodeStore::from_flat(cfg.buffer_episodes, &st.base.store)?;
             }
         } else if let Some(p) = &opts.retrieval {
             *agent.retrieval = super::pretrain::load::<H>(p)?;
@@ -911,8 +889,8 @@ pub fn export(run_dir: &Path, out: &Path) -> Result<usize> {
 fn export_h<const H: usize>(run_dir: &Path, cfg: &CfnConfig) -> Result<Vec<u8>> {
     let st = load_from::<H>(run_dir)?;
     let agent = Agent::<H> {
-        flow: st.flow,
-        retrieval: st.retrieval,
+        flow: st.base.flow,
+        retrieval: st.base.retrieval,
         tuner: BatchedTuner::new(),
         ema: st.ema,
     };
@@ -1010,4 +988,46 @@ pub fn parse_terminal(s: &str) -> Result<TerminalReward> {
         return Ok(TerminalReward::Exp { beta });
     }
     bail!("invalid --terminal-reward {s:?} (expected linear or exp:BETA)")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A checkpoint's state is the older layout followed by the average, so checkpoints
+    /// written before `--ema` existed read back (as a state without an average), and the
+    /// average survives a round trip.
+    #[test]
+    fn checkpoints_keep_the_older_layout_as_their_front() {
+        let mut agent = Agent::<16>::new(3);
+        let mut store = EpisodeStore::new(4);
+        let mut ep = Ep::zeroed();
+        ep.actions[3] = [0.5, -0.25];
+        store.push(ep);
+        let c = Counters {
+            episode: 7,
+            env_steps: 350,
+            ..Counters::default()
+        };
+        let old = State::capture(&agent, &store, c);
+        assert!(old.ema.is_none());
+        let old_bytes = postcard::to_stdvec(&old.base).unwrap();
+        // An older checkpoint: the trainer's state alone.
+        let back: Saved<16> = postcard::from_bytes(&old_bytes).unwrap();
+        let back = State::from(back);
+        assert!(back.ema.is_none());
+        assert_eq!(back.base.flow, agent.flow);
+        assert_eq!(back.base.episode, 7);
+        // A new one starts with the same bytes and adds the average.
+        let mut ema = agent.flow.clone();
+        ema.l3.b[0] = 1.5;
+        agent.ema = Some(ema);
+        let new = State::capture(&agent, &store, c);
+        let new_bytes = postcard::to_stdvec(&new).unwrap();
+        assert_eq!(&new_bytes[..old_bytes.len()], &old_bytes[..]);
+        let read: State<16> = postcard::from_bytes(&new_bytes).unwrap();
+        assert_eq!(read.ema.as_deref(), agent.ema.as_deref());
+        // An older checkpoint is not mistaken for a new one.
+        assert!(postcard::from_bytes::<State<16>>(&old_bytes).is_err());
+    }
 }
