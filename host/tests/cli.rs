@@ -159,3 +159,55 @@ fn bench_core_prints_the_documented_keys() {
     assert!(!o.status.success());
     assert_eq!(err.trim().lines().count(), 1, "{err}");
 }
+
+/// The device's shipped blob (H 56, no retrieval network) evaluates with each read-out; the
+/// refinement reads it better than the plain argmax over as many candidates; bad read-out
+/// flags are one-line errors.
+#[test]
+fn eval_reads_the_device_blob_with_each_read_out() {
+    let blob = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../firmware-sim/blobs/reacher-h56-log.ffpb")
+        .display()
+        .to_string();
+    let ret = |extra: &[&str]| -> f64 {
+        let mut args = vec!["eval", "--model", &blob, "--episodes", "20", "--json"];
+        args.extend_from_slice(extra);
+        let o = faultflow(&args);
+        let (out, err) = text(&o);
+        assert!(o.status.success(), "{extra:?}: {err}");
+        let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+        v["ret"]["mean"].as_f64().expect("mean return")
+    };
+    let plain = ret(&["--candidates", "96"]);
+    let refined = ret(&[
+        "--candidates",
+        "64",
+        "--refine",
+        "32",
+        "--refine-width",
+        "0.3",
+        "--readout",
+        "mean",
+    ]);
+    let argmax_refined = ret(&["--candidates", "64", "--refine", "32"]);
+    println!("argmax 96 {plain:.2}, mean-refined {refined:.2}, argmax-refined {argmax_refined:.2}");
+    // The device blob is better than doing nothing (about −11.4) with any of them.
+    for r in [plain, refined, argmax_refined] {
+        assert!(r > -8.0, "{r}");
+    }
+    assert!(
+        refined > plain,
+        "the mean refinement reads better: {refined} vs {plain}"
+    );
+    for bad in [
+        &["--candidates", "0"][..],
+        &["--refine", "8", "--refine-width", "0"][..],
+    ] {
+        let mut args = vec!["eval", "--model", &blob, "--episodes", "2"];
+        args.extend_from_slice(bad);
+        let o = faultflow(&args);
+        let (_, err) = text(&o);
+        assert!(!o.status.success(), "{bad:?} accepted");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+}
