@@ -72,6 +72,10 @@ pub struct FineTuneConfig<T, const A: usize> {
     pub train_retrieval: bool,
     /// The loss's flow form (the reference, or a log-flow extension; see [`crate::form`]).
     pub form: FlowForm,
+    /// Minibatches leave out the ring's this many oldest episodes, so that many can be
+    /// recorded while a step runs without evicting one it reads (0: sample them all, the
+    /// reference).
+    pub spare_oldest: u32,
 }
 
 impl<T: Float, const A: usize> FineTuneConfig<T, A> {
@@ -86,6 +90,7 @@ impl<T: Float, const A: usize> FineTuneConfig<T, A> {
             reward_shift: T::ONE,
             train_flow: true,
             train_retrieval: true,
+            spare_oldest: 0,
         }
     }
 }
@@ -373,6 +378,11 @@ impl<
         self.phase != Phase::Idle
     }
 
+    /// True when the step in progress reads episode `h`.
+    pub fn reads(&self, h: EpisodeHandle) -> bool {
+        self.in_progress() && self.batch.contains(&h)
+    }
+
     /// Starts a step: samples the `B` episodes and the step's seed from `rng`, zeroes the
     /// gradients.
     pub fn begin<R: Rng + ?Sized, const CAP: usize>(
@@ -392,7 +402,7 @@ impl<
         if HR == 0 && !cfg.form.observed_parent {
             return Err(FineTuneError::InvalidConfig);
         }
-        replay.sample_batch(rng, &mut self.batch)?;
+        replay.sample_batch_sparing(rng, &mut self.batch, cfg.spare_oldest as usize)?;
         self.seed = SplitMix64::new(rng.next_u64());
         self.flow_grad.fill(T::ZERO);
         self.retrieval_grad.fill(T::ZERO);

@@ -322,10 +322,40 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         rng: &mut R,
         out: &mut [EpisodeHandle],
     ) -> Result<(), ReplayError> {
+        self.sample_batch_sparing(rng, out, 0)
+    }
+
+    /// [`sample_batch`](Self::sample_batch) among all but the `spare` oldest episodes (all
+    /// of them when there are no more than `spare`): the next `spare` episodes recorded into
+    /// a full ring then evict none that the minibatch reads. With `spare = 0` the same draws
+    /// as `sample_batch`.
+    pub fn sample_batch_sparing<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+        out: &mut [EpisodeHandle],
+        spare: usize,
+    ) -> Result<(), ReplayError> {
+        if self.len == 0 {
+            return Err(ReplayError::Empty);
+        }
+        let skip = if self.len > spare { spare } else { 0 };
         for h in out.iter_mut() {
-            *h = self.sample(rng)?;
+            let slot = self.slot_of(skip + below(rng, (self.len - skip) as u64) as usize);
+            *h = EpisodeHandle {
+                slot,
+                generation: self.generation.get(slot).copied().unwrap_or(0),
+            };
         }
         Ok(())
+    }
+
+    /// The episode the next [`begin_episode`](Self::begin_episode) evicts (the oldest, when
+    /// the ring is full).
+    pub fn next_evicted(&self) -> Option<EpisodeHandle> {
+        (self.len == CAP && CAP > 0).then(|| EpisodeHandle {
+            slot: self.head,
+            generation: self.generation.get(self.head).copied().unwrap_or(0),
+        })
     }
 
     /// The episode `h` refers to, unless it has been overwritten since it was sampled.
@@ -391,6 +421,51 @@ mod tests {
         assert_eq!(tags, [2.0, 3.0, 4.0, 5.0]);
         assert!(r.get(4).is_none());
         assert_eq!(r.completed(), 6);
+    }
+
+    /// A sparing minibatch never holds the `spare` oldest episodes, so recording that many
+    /// more never evicts one it reads; `next_evicted` names the one that goes next; spare 0
+    /// draws exactly what `sample_batch` draws.
+    #[test]
+    fn sparing_batches_survive_the_next_recordings() {
+        let mut r = R::new();
+        r.push_episode(&ep(0.0)).unwrap();
+        assert_eq!(r.next_evicted(), None, "not full");
+        let mut one = [EpisodeHandle::NONE; 3];
+        // Fewer episodes than spared: all of them are sampled.
+        r.sample_batch_sparing(&mut SplitMix64::new(1), &mut one, 2)
+            .unwrap();
+        assert!(one.iter().all(|h| r.episode(*h).is_some()));
+        for k in 1..4 {
+            r.push_episode(&ep(k as f32)).unwrap();
+        }
+        let oldest = r.next_evicted().unwrap();
+        assert_eq!(r.episode(oldest).unwrap().first_obs[0], 0.0);
+        let (mut a, mut b) = ([EpisodeHandle::NONE; 8], [EpisodeHandle::NONE; 8]);
+        r.sample_batch(&mut SplitMix64::new(2), &mut a).unwrap();
+        r.sample_batch_sparing(&mut SplitMix64::new(2), &mut b, 0)
+            .unwrap();
+        assert_eq!(a, b);
+        let mut rng = SplitMix64::new(3);
+        let mut seen = [false; 4];
+        for _ in 0..50 {
+            let mut batch = [EpisodeHandle::NONE; 4];
+            r.sample_batch_sparing(&mut rng, &mut batch, 2).unwrap();
+            let tags = batch.map(|h| r.episode(h).unwrap().first_obs[0] as usize);
+            for t in tags {
+                assert!(t >= 2, "a spared episode was sampled: {tags:?}");
+                seen[t] = true;
+            }
+            // Two more episodes evict the two spared ones and nothing the batch reads.
+            let mut r2 = r.clone();
+            for k in 0..2 {
+                let ev = r2.next_evicted().unwrap();
+                assert!(!batch.contains(&ev));
+                r2.push_episode(&ep(10.0 + k as f32)).unwrap();
+            }
+            assert!(batch.iter().all(|h| r2.episode(*h).is_some()));
+        }
+        assert_eq!(seen, [false, false, true, true]);
     }
 
     #[test]

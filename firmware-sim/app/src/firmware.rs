@@ -36,12 +36,14 @@
 //!
 //! # Why the ring is not written while a step reads it
 //!
-//! A step reads `B` sampled episodes over many ticks (≈ 90 MFLOP in slices at H 56). Starting an
-//! episode in a full ring evicts the oldest, which a running step may be reading; the core
-//! then abandons the step (`ReplayChanged`) and the work is lost. So an episode that would
-//! evict while a step runs is not recorded (counted in [`Counters::episodes_skipped`]), and a
-//! new step only starts on an episode's first tick, so the episode boundary after a step
-//! finishes always records.
+//! A step reads `B` sampled episodes over many ticks (≈ 90 MFLOP in slices at H 56, about
+//! two episodes). Starting an episode in a full ring evicts the oldest, which a running step
+//! may be reading; the core would then abandon the step (`ReplayChanged`) and the work would
+//! be lost. So minibatches leave out the ring's oldest episodes
+//! ([`FineTuneConfig::spare_oldest`], 2 by default): the episodes recorded while a step runs
+//! evict only episodes it does not read. An episode that would evict one it does read is not
+//! recorded (counted in [`Counters::episodes_skipped`]; with the defaults it does not
+//! happen), and a new step only starts on an episode's first tick.
 //!
 //! # Divergence guard
 //!
@@ -67,9 +69,7 @@ use crate::event::Event;
 use crate::persist::{self, SlotWriter, WriteProgress};
 use core::fmt;
 use faultflow_core::bundle::ObsNorm;
-use faultflow_core::device::{
-    ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, REPLAY_EPISODES, STATE,
-};
+use faultflow_core::device::{ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, STATE};
 use faultflow_core::flow::FineTuneConfig;
 use faultflow_core::nn::AdamConfig;
 use faultflow_core::{
@@ -224,6 +224,8 @@ impl FirmwareConfig {
             train_flow: true,
             train_retrieval: true,
             form: FlowForm::REFERENCE,
+            // A step spans about two episodes at this budget (H 56: 99 slices).
+            spare_oldest: 2,
         },
         slice_flop: SLICE_FLOP_DEFAULT,
         slice_reserve_us: 1_000,
@@ -950,8 +952,8 @@ impl Firmware {
     fn begin_episode(&mut self, o: &[f32; STATE]) {
         self.ep_return = 0.0;
         let a = &mut self.adapter;
-        let evicts = a.replay.len() == REPLAY_EPISODES;
-        if evicts && a.tuner.in_progress() {
+        let evicts_read = a.replay.next_evicted().is_some_and(|h| a.tuner.reads(h));
+        if evicts_read {
             self.counters.episodes_skipped += 1;
             self.recording = false;
         } else {

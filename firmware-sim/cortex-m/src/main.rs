@@ -425,10 +425,9 @@ fn main() -> ! {
     let finite = fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite();
     let h = HEALTHY as usize;
     let n = EPISODES as usize;
-    // What adaptation should show (issue 13): the adapted policy's last episodes beat both
-    // the first episodes after the fault and the frozen policy on the same episodes. Reported
-    // as `recovers`, not yet required: with this blob and budget it does not hold here (see
-    // firmware-sim/README.md). Required: a correct run inside the tick budget.
+    // What adaptation must show (issue 13): the adapted policy's last episodes beat both the
+    // first episodes after the fault and the frozen policy on the same episodes. The run is
+    // deterministic (`-icount`, seeded), so a change that breaks on-device learning fails it.
     let after_fault = mean(returns, h, h + 10);
     let adapted = mean(returns, n - LAST, n);
     let frozen_last = mean(frozen, n - LAST, n);
@@ -437,7 +436,8 @@ fn main() -> ! {
         && ok_step
         && !matches!(fw.mode(), Mode::Safe(_))
         && sink.is_finite()
-        && c.overruns == 0;
+        && c.overruns == 0
+        && recovers;
     hprintln!(
         "RESULT \"episodes\": {}, \"fault\": \"{}\", \"fault_at_episode\": {}, \
          \"return_before_fault\": {:.3}, \"return_after_fault\": {:.3}, \
