@@ -471,45 +471,37 @@ impl<const H: usize> Policy for FlowPolicy<'_, H> {
             Readout::Sample => SampleMode::Proportional,
             _ => SampleMode::Argmax,
         };
-        match self
+        let first = match self
             .sampler
             .select(self.net, obs, &boxa, self.m, mode, &mut self.rng)
         {
-            Ok(s) if self.readout == Readout::Mean && self.refine > 0 => {
-                // The flow-weighted mean of the refinement candidates around the argmax.
-                let w = self.refine_width;
-                let near = ActionBox {
-                    lo: s.action.map(|a| (a - w).max(-1.0)),
-                    hi: s.action.map(|a| (a + w).min(1.0)),
-                };
-                match self
-                    .sampler
-                    .select(self.net, obs, &near, self.refine, mode, &mut self.rng)
-                {
-                    Ok(_) => self.sampler.last_mean(),
-                    _ => s.action,
-                }
-            }
-            Ok(_) if self.readout == Readout::Mean => self.sampler.last_mean(),
-            Ok(s) if self.readout == Readout::Argmax && self.refine > 0 => {
-                let w = self.refine_width;
-                let near = ActionBox {
-                    lo: s.action.map(|a| (a - w).max(-1.0)),
-                    hi: s.action.map(|a| (a + w).min(1.0)),
-                };
-                match self
-                    .sampler
-                    .select(self.net, obs, &near, self.refine, mode, &mut self.rng)
-                {
-                    Ok(r) if r.flow > s.flow => r.action,
-                    _ => s.action,
-                }
-            }
-            Ok(s) => s.action,
+            Ok(s) => s,
             Err(_) => {
                 self.failures += 1;
-                [0.0, 0.0]
+                return [0.0, 0.0];
             }
+        };
+        if self.refine > 0 && self.readout != Readout::Sample {
+            // The local refinement: more candidates around the argmax, and then their
+            // flow-weighted mean or the better of the two argmaxes (as the firmware does).
+            let w = self.refine_width;
+            let near = ActionBox {
+                lo: first.action.map(|a| (a - w).max(-1.0)),
+                hi: first.action.map(|a| (a + w).min(1.0)),
+            };
+            return match self
+                .sampler
+                .select(self.net, obs, &near, self.refine, mode, &mut self.rng)
+            {
+                Ok(r) if self.readout == Readout::Mean => r.mean,
+                Ok(r) if r.flow > first.flow => r.action,
+                _ => first.action,
+            };
+        }
+        if self.readout == Readout::Mean {
+            first.mean
+        } else {
+            first.action
         }
     }
 }
