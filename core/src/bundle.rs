@@ -349,7 +349,7 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
 
     /// Writes the blob into `buf`, returning its length.
     pub fn encode(&self, buf: &mut [u8]) -> Result<usize, BundleError> {
-        if HR == 0 && !self.form.observed_parent {
+        if !self.form.runs_with_retrieval_width(HR) {
             return Err(BundleError::NeedsRetrieval);
         }
         // The body is written first, after room for the largest header, because the header
@@ -449,7 +449,7 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
         {
             return Err(BundleError::Malformed);
         }
-        if HR == 0 && !header.form.observed_parent {
+        if !header.form.runs_with_retrieval_width(HR) {
             return Err(BundleError::NeedsRetrieval);
         }
         let (body, rest) =

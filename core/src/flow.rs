@@ -398,8 +398,7 @@ impl<
         if !cfg.actions.is_valid() || !cfg.reward_shift.is_finite() || cfg.form.check().is_err() {
             return Err(FineTuneError::InvalidConfig);
         }
-        // Without a retrieval network (`HR = 0`) only the observed parent can be the inflow.
-        if HR == 0 && !cfg.form.observed_parent {
+        if !cfg.form.runs_with_retrieval_width(HR) {
             return Err(FineTuneError::InvalidConfig);
         }
         replay.sample_batch_sparing(rng, &mut self.batch, cfg.spare_oldest as usize)?;

@@ -90,6 +90,12 @@ impl FlowForm {
         flow_scale: 1.0,
     };
 
+    /// True when a network read in this form can run beside a retrieval network of hidden
+    /// width `retrieval_hidden`: without one (0) only the observed parent can be the inflow.
+    pub fn runs_with_retrieval_width(&self, retrieval_hidden: usize) -> bool {
+        retrieval_hidden > 0 || self.observed_parent
+    }
+
     /// Checks the combination.
     pub fn check(&self) -> Result<(), FormError> {
         if (self.residual || self.observed_parent) && !self.log_flow {
@@ -225,6 +231,9 @@ mod tests {
         assert_eq!(FlowForm::LOG_RESIDUAL.check(), Ok(()));
         assert_eq!(FlowForm::LOG_RESIDUAL.log_scale(), 10.0);
         assert_eq!(FlowForm::LOG_RESIDUAL.residual_beta(), 10.0);
+        assert!(FlowForm::LOG_RESIDUAL.runs_with_retrieval_width(0));
+        assert!(!FlowForm::REFERENCE.runs_with_retrieval_width(0));
+        assert!(FlowForm::REFERENCE.runs_with_retrieval_width(32));
         let mut f = FlowForm::REFERENCE;
         f.residual = true;
         assert_eq!(f.check(), Err(FormError::NeedsLogFlow));

@@ -308,11 +308,15 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         if self.len == 0 {
             return Err(ReplayError::Empty);
         }
-        let slot = self.slot_of(below(rng, self.len as u64) as usize);
-        Ok(EpisodeHandle {
+        Ok(self.handle(self.slot_of(below(rng, self.len as u64) as usize)))
+    }
+
+    /// A handle to what slot `slot` holds now.
+    fn handle(&self, slot: usize) -> EpisodeHandle {
+        EpisodeHandle {
             slot,
             generation: self.generation.get(slot).copied().unwrap_or(0),
-        })
+        }
     }
 
     /// A minibatch of episodes, uniformly and independently (with replacement, as the
@@ -340,11 +344,7 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         }
         let skip = if self.len > spare { spare } else { 0 };
         for h in out.iter_mut() {
-            let slot = self.slot_of(skip + below(rng, (self.len - skip) as u64) as usize);
-            *h = EpisodeHandle {
-                slot,
-                generation: self.generation.get(slot).copied().unwrap_or(0),
-            };
+            *h = self.handle(self.slot_of(skip + below(rng, (self.len - skip) as u64) as usize));
         }
         Ok(())
     }
@@ -352,10 +352,7 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
     /// The episode the next [`begin_episode`](Self::begin_episode) evicts (the oldest, when
     /// the ring is full).
     pub fn next_evicted(&self) -> Option<EpisodeHandle> {
-        (self.len == CAP && CAP > 0).then(|| EpisodeHandle {
-            slot: self.head,
-            generation: self.generation.get(self.head).copied().unwrap_or(0),
-        })
+        (self.len == CAP && CAP > 0).then(|| self.handle(self.head))
     }
 
     /// The episode `h` refers to, unless it has been overwritten since it was sampled.

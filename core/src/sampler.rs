@@ -53,6 +53,15 @@ impl<T: Float, const A: usize> ActionBox<T, A> {
         }
     }
 
+    /// The box of half-width `w` around `center`, clipped to this one (the local refinement
+    /// of an argmax).
+    pub fn around(&self, center: &[T; A], w: T) -> Self {
+        Self {
+            lo: core::array::from_fn(|i| (center[i] - w).max(self.lo[i])),
+            hi: core::array::from_fn(|i| (center[i] + w).min(self.hi[i])),
+        }
+    }
+
     /// True when every bound is finite, `lo ≤ hi` and the width `hi − lo` is finite too
     /// ([`draw`](Self::draw) computes `lo + (hi − lo)·u`: `[−f32::MAX, f32::MAX]` would draw
     /// infinities).

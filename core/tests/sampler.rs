@@ -292,3 +292,16 @@ fn log_reservoir_samples_in_proportion() {
         }
     }
 }
+
+/// The refinement box: `w` either side of the centre, clipped to the box it comes from.
+#[test]
+fn the_box_around_an_action_stays_inside() {
+    let boxa = ActionBox {
+        lo: [-1.0f32, 0.0],
+        hi: [1.0, 2.0],
+    };
+    let near = boxa.around(&[0.9, 1.0], 0.25);
+    assert_eq!(near.lo, [0.65, 0.75]);
+    assert_eq!(near.hi, [1.0, 1.25]);
+    assert!(near.is_valid());
+}

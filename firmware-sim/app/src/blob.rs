@@ -115,8 +115,11 @@ fn verify(bytes: &[u8]) -> Result<(SamplerParams, FlowForm, usize), BlobError> {
     if body_len != DeviceBundle::BODY_LEN || !sampler_ok || header.form.check().is_err() {
         return Err(BundleError::Malformed.into());
     }
-    // Without a retrieval network (HR = 0) only an observed-parent form runs, as in `decode`.
-    if DeviceBundle::DIMS.retrieval_hidden == 0 && !header.form.observed_parent {
+    // As in `decode`: without a retrieval network only an observed-parent form runs.
+    if !header
+        .form
+        .runs_with_retrieval_width(DeviceBundle::DIMS.retrieval_hidden as usize)
+    {
         return Err(BundleError::NeedsRetrieval.into());
     }
     Ok((header.sampler, header.form, head_len))

@@ -581,10 +581,9 @@ impl Firmware {
 
     /// Overlays the newest valid flash slot's flow weights on the factory ones just loaded
     /// (when persistence is on and the board has flash). Invalid slots are logged and skipped;
-    /// nothing here can enter safe mode.
+    /// nothing here can enter safe mode. Runs in `boot`, after `reset_bookkeeping` (which
+    /// set the boot source to the factory blob and cleared the write schedule).
     fn restore<B: Board>(&mut self, board: &mut B) {
-        self.boot_source = BootSource::Factory;
-        self.last_persist_episode = None;
         let fingerprint = blob::fingerprint(board.model_blob()).unwrap_or(0);
         self.persist.reset(fingerprint, None);
         if !self.cfg.persist {
@@ -1063,12 +1062,7 @@ impl Firmware {
             ) {
                 Ok(first) => {
                     let sel = if self.cfg.refine > 0 && self.cfg.mode == SampleMode::Argmax {
-                        let w = self.cfg.refine_width;
-                        let mut near = self.actions;
-                        for i in 0..ACTION {
-                            near.lo[i] = (first.action[i] - w).max(self.actions.lo[i]);
-                            near.hi[i] = (first.action[i] + w).min(self.actions.hi[i]);
-                        }
+                        let near = self.actions.around(&first.action, self.cfg.refine_width);
                         match select_action_in(
                             &self.cfg.fine_tune.form,
                             &a.flow,

@@ -360,11 +360,7 @@ fn main() -> ! {
         ) {
             sink += s.action[0];
             if refine > 0 {
-                let mut near = abox;
-                for i in 0..2 {
-                    near.lo[i] = (s.action[i] - adapting.refine_width).max(abox.lo[i]);
-                    near.hi[i] = (s.action[i] + adapting.refine_width).min(abox.hi[i]);
-                }
+                let near = abox.around(&s.action, adapting.refine_width);
                 if let Ok(r) = select_action_in(
                     &form,
                     &a.flow,

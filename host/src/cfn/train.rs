@@ -484,11 +484,7 @@ impl<const H: usize> Policy for FlowPolicy<'_, H> {
         if self.refine > 0 && self.readout != Readout::Sample {
             // The local refinement: more candidates around the argmax, and then their
             // flow-weighted mean or the better of the two argmaxes (as the firmware does).
-            let w = self.refine_width;
-            let near = ActionBox {
-                lo: first.action.map(|a| (a - w).max(-1.0)),
-                hi: first.action.map(|a| (a + w).min(1.0)),
-            };
+            let near = boxa.around(&first.action, self.refine_width);
             return match self
                 .sampler
                 .select(self.net, obs, &near, self.refine, mode, &mut self.rng)
