@@ -288,15 +288,20 @@ fn device_power_cut_during_a_slot_write() {
     assert_eq!(cuts, 3 * 2 * (1 + 4 * DeviceFlowNet::PARAMS + HEADER_LEN));
 }
 
-#[test]
-fn adapted_weights_survive_a_reboot() {
-    let b = blob(4);
-    let cfg = FirmwareConfig {
+/// A firmware that refreshes last-good every 2 episodes and writes every refresh to flash.
+fn snapshot_often() -> FirmwareConfig {
+    FirmwareConfig {
         guard_window: 2,
         snapshot_every: 2,
         persist_every: 0,
         ..fast_cfg()
-    };
+    }
+}
+
+#[test]
+fn adapted_weights_survive_a_reboot() {
+    let b = blob(4);
+    let cfg = snapshot_often();
     let mut flash = new_flash();
     let mut written = Vec::new();
     {
@@ -363,12 +368,7 @@ fn adapted_weights_survive_a_reboot() {
 #[test]
 fn a_failed_write_never_stops_control() {
     let b = blob(4);
-    let cfg = FirmwareConfig {
-        guard_window: 2,
-        snapshot_every: 2,
-        persist_every: 0,
-        ..fast_cfg()
-    };
+    let cfg = snapshot_often();
     // Power "cut" 3,000 bytes into the first write: the flash refuses everything after.
     let mut cut = CutFlash::new(DeviceFlash::new(), 3_000, Cut::Clean, 1);
     let mut failed = Vec::new();
