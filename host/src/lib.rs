@@ -3,7 +3,8 @@
 //! - [`reference`], [`sim_check`]: MuJoCo reference files and `faultflow sim-check`;
 //! - [`env`]: envs by name (faults, severities, coupled and progressive);
 //! - [`kernels`]: batched GEMM forward/backward of the core's layers;
-//! - [`cfn`]: CFlowNet pre-training, training, adaptation, export and the demo;
+//! - [`cfn`]: CFlowNet pre-training, training, adaptation and export;
+//! - [`demo`]: `faultflow demo`, the device blob through the firmware on the desktop board;
 //! - [`rl`]: the TD3, DDPG, SAC and PPO baselines;
 //! - [`run`], [`atomic`]: the run folder every trainer writes, atomically;
 //! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals;
@@ -13,6 +14,7 @@
 pub mod atomic;
 pub mod bench;
 pub mod cfn;
+pub mod demo;
 pub mod env;
 pub mod eval;
 pub mod kernels;

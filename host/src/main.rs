@@ -167,38 +167,44 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// The main job on built-in defaults: CFlowNet Stage 1 on the healthy arm (device-log
-    /// preset: the device's sizes in the log-flow form), then each of the study's four faults
-    /// adapted with params+buffer; prints a
-    /// table and writes demo.png, demo.csv and demo.json. Rerunning continues where it stopped.
+    /// The main job on built-in defaults: the device blob on the firmware's own code path
+    /// (desktop board, the Cortex-M4F's per-tick budget), each fault at a severity that
+    /// hurts: adapted on the device vs the same blob frozen vs the healthy arm, with R* (the
+    /// host's best policy for that arm), zero and random action on the same episodes. Prints
+    /// the table (pre-fault, right after, frozen, adapted, R*, recovery y) and writes
+    /// demo.png, demo.csv (per seed), demo.json (means), episodes.csv.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "runs/demo")]
         out: PathBuf,
-        /// Seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Stage 1 env steps on the healthy arm.
-        #[arg(long, default_value_t = 20_000)]
-        stage1_steps: u64,
-        /// Stage 3 env steps per fault.
-        #[arg(long, default_value_t = 10_000)]
-        adapt_steps: u64,
-        /// Evaluate every this many env steps.
-        #[arg(long, default_value_t = 2_500)]
-        eval_every: u64,
-        /// Faults, comma-separated env names.
-        #[arg(
-            long,
-            value_delimiter = ',',
-            default_value = "rom,damping,actuator,structural"
-        )]
+        /// Device blob (default: the shipped firmware-sim/blobs/reacher-h56-log.ffpb, which
+        /// `faultflow train --algo cfn --preset device-log --seed 0 --steps 100000` made).
+        #[arg(long, value_name = "FILE", conflicts_with = "train_steps")]
+        blob: Option<PathBuf>,
+        /// Train Stage 1 on the host first for this many env steps (device-log preset unless
+        /// --preset says otherwise; H 56 takes ≈ 15 min per 100k steps here) and run its blob.
+        /// R* is only known for the shipped blob.
+        #[arg(long, default_value_t = 0, value_name = "STEPS")]
+        train_steps: u64,
+        /// Faults (FaultSpec syntax, comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = faultflow_host::demo::DEFAULT_FAULTS)]
         faults: Vec<String>,
-        /// Hidden width of the networks (default 32: the demo keeps the width of its
-        /// published table, docs/results/demo, which fits its time budget).
-        #[arg(long)]
-        hidden: Option<usize>,
-        /// No progress bars.
+        /// Seeds 0..N (env draws and the firmware's).
+        #[arg(long, default_value_t = 3, value_name = "N")]
+        seeds: u64,
+        /// Healthy episodes before the fault.
+        #[arg(long, default_value_t = 20, value_name = "N")]
+        healthy_episodes: u32,
+        /// Episodes after the fault (1 s of robot time each); y is read over episodes
+        /// 150–200 after it.
+        #[arg(long, default_value_t = 200, value_name = "N")]
+        episodes: u32,
+        /// Instead: find each kind's smallest severity where the frozen blob loses at least
+        /// this fraction of its healthy return (e.g. 0.3), print it and write
+        /// severities.json.
+        #[arg(long, value_name = "LOSS")]
+        find_severities: Option<f64>,
+        /// No progress output.
         #[arg(long)]
         quiet: bool,
         #[command(flatten)]
@@ -787,35 +793,35 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Demo {
             out,
-            seed,
-            stage1_steps,
-            adapt_steps,
-            eval_every,
+            blob,
+            train_steps,
             faults,
-            hidden,
+            seeds,
+            healthy_episodes,
+            episodes,
+            find_severities,
             quiet,
             cfn,
         } => {
-            let mut cfn = cfn;
-            cfn.hidden = Some(hidden.unwrap_or(32));
-            cfn.ema.get_or_insert(0.0);
-            cfn.preset.get_or_insert_with(|| "device-log".to_string());
-            for f in &faults {
-                parse_env(f)?;
-            }
-            if stage1_steps == 0 || adapt_steps == 0 || eval_every == 0 {
-                bail!("--stage1-steps, --adapt-steps and --eval-every must be positive");
-            }
-            faultflow_host::cfn::demo::run(&faultflow_host::cfn::demo::Demo {
+            let d = faultflow_host::demo::Demo {
                 out,
-                seed,
-                stage1_steps,
-                adapt_steps,
-                eval_every,
-                faults,
+                blob,
+                train_steps,
                 cfn,
+                faults,
+                seeds,
+                healthy: healthy_episodes,
+                after: episodes,
                 quiet,
-            })?;
+            };
+            match find_severities {
+                Some(loss) => {
+                    faultflow_host::demo::find_severities(&d, loss)?;
+                }
+                None => {
+                    faultflow_host::demo::run(&d)?;
+                }
+            }
             Ok(ExitCode::SUCCESS)
         }
         Cmd::PretrainRetrieval {

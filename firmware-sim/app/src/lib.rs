@@ -43,4 +43,4 @@ pub use firmware::{
     SafeReason, StoredReward, TickReport,
 };
 pub use persist::{Flash, FlashError, RamFlash, SlotError};
-pub use sim::{SimBoard, SimEpisode, SimSetup};
+pub use sim::{RunError, SimBoard, SimEpisode, SimSetup, run_episodes};

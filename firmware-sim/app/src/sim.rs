@@ -10,7 +10,10 @@
 
 use crate::board::{Board, MotorCommand, Rejection, SensorFrame};
 use crate::event::Event;
+use crate::firmware::{Counters, Firmware, Mode, SafeReason};
 use crate::persist::{Flash, FlashError};
+use core::fmt;
+use faultflow_core::device::EPISODE_LEN;
 use faultflow_core::env::{EnvConfig, EnvError};
 use faultflow_core::{FaultSpec, ReacherEnv};
 
@@ -163,6 +166,82 @@ impl<'b, L: FnMut(&Event), F: Flash> SimBoard<'b, L, F> {
     pub fn set_blob(&mut self, blob: &'b [u8]) {
         self.blob = blob;
     }
+
+    /// Plays `episodes` episodes with a fixed policy instead of the firmware (`act` maps the
+    /// readings to a command): the reference lines (zero action, random action) on exactly
+    /// the episodes, and at exactly the fault edge, the firmware sees. Each finished episode
+    /// goes to `each`.
+    pub fn run_open_loop(
+        &mut self,
+        episodes: u32,
+        mut act: impl FnMut(&SensorFrame) -> MotorCommand,
+        mut each: impl FnMut(SimEpisode),
+    ) {
+        for _ in 0..episodes {
+            for _ in 0..EPISODE_LEN {
+                // The plant's own state: never rejected (no NaN injection on this path).
+                let cmd = match self.read_sensors() {
+                    Ok(f) => act(&f),
+                    Err(_) => MotorCommand::ZERO,
+                };
+                self.write_motors(cmd);
+            }
+            self.new_episode();
+            if let Some(e) = self.take_finished() {
+                each(e);
+            }
+        }
+    }
+}
+
+/// Why [`run_episodes`] stopped early.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunError {
+    /// The firmware refused to boot or went to safe mode.
+    Safe(SafeReason),
+    /// The firmware ticked twice an episode's length without finishing one.
+    Stalled,
+}
+
+impl fmt::Display for RunError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Safe(r) => write!(f, "firmware in safe mode: {r}"),
+            Self::Stalled => f.write_str("firmware stopped finishing episodes"),
+        }
+    }
+}
+
+/// Boots `fw` on `board` and ticks it until `episodes` episodes have ended, handing each
+/// finished episode and the firmware's counters after it to `each`: the one loop the desktop
+/// board, the demo and the tests drive the firmware with.
+pub fn run_episodes<L: FnMut(&Event), F: Flash>(
+    fw: &mut Firmware,
+    board: &mut SimBoard<'_, L, F>,
+    episodes: u32,
+    mut each: impl FnMut(SimEpisode, &Counters),
+) -> Result<(), RunError> {
+    fw.boot(board).map_err(RunError::Safe)?;
+    let mut done = 0u32;
+    let mut idle = 0u64;
+    while done < episodes {
+        let r = fw.tick(board);
+        idle += 1;
+        if r.episode.is_some() {
+            if let Some(e) = board.take_finished() {
+                each(e, fw.counters());
+                done += 1;
+                idle = 0;
+            }
+        }
+        if let Mode::Safe(why) = fw.mode() {
+            return Err(RunError::Safe(why));
+        }
+        if idle > 2 * (EPISODE_LEN as u64 + 1) {
+            return Err(RunError::Stalled);
+        }
+    }
+    Ok(())
 }
 
 impl<L: FnMut(&Event), F: Flash> Board for SimBoard<'_, L, F> {

@@ -391,3 +391,65 @@ fn a_second_boot_starts_afresh() {
     assert_eq!(fw.counters(), once.counters());
     assert_eq!(fw.adapter().flow, once.adapter().flow);
 }
+
+/// `run_episodes` hands over every episode the board finished, in order, with the counters
+/// after it; the open-loop player sees the same episodes (zero action through the firmware's
+/// safe mode and through `run_open_loop` score the same).
+#[test]
+fn run_episodes_and_open_loop_see_the_same_episodes() {
+    use crate::sim::{RunError, run_episodes};
+    let b = blob(7);
+    let s = setup(Some(2));
+    let mut board = SimBoard::new(s, &b, |_: &Event| {}).expect("board");
+    let mut fw = firmware(FirmwareConfig {
+        adapt: AdaptWhen::Never,
+        ..fast_cfg()
+    });
+    let mut seen = Vec::new();
+    run_episodes(&mut fw, &mut board, 4, |e, c| seen.push((e, c.ticks))).expect("run");
+    assert_eq!(
+        seen.iter().map(|(e, _)| e.index).collect::<Vec<_>>(),
+        [0, 1, 2, 3]
+    );
+    assert_eq!(
+        seen.iter().map(|(e, _)| e.faulted).collect::<Vec<_>>(),
+        [false, false, true, true]
+    );
+    assert!(
+        seen.windows(2).all(|w| w[0].1 < w[1].1),
+        "counters after each episode"
+    );
+
+    // A corrupt blob: the run stops with the firmware's reason, no episode is reported.
+    let mut bad = b.clone();
+    bad[10] ^= 0xFF;
+    let mut board = SimBoard::new(s, &bad, |_: &Event| {}).expect("board");
+    let mut fw = firmware(fast_cfg());
+    let mut n = 0;
+    let r = run_episodes(&mut fw, &mut board, 3, |_, _| n += 1);
+    assert!(
+        matches!(r, Err(RunError::Safe(SafeReason::Blob(_)))),
+        "{r:?}"
+    );
+    assert_eq!(n, 0);
+
+    // Zero action open loop = the env stepped with zeros on the same reset draws.
+    let mut board = SimBoard::new(s, &b, |_: &Event| {}).expect("board");
+    let mut zero = Vec::new();
+    board.run_open_loop(3, |_| MotorCommand::ZERO, |e| zero.push(e));
+    let mut env = faultflow_core::ReacherEnv::<f32>::new(Default::default(), s.seed).expect("env");
+    for (i, e) in zero.iter().enumerate() {
+        if i == 2 {
+            env.inject(s.fault).expect("inject");
+        }
+        let mut ret = 0.0f32;
+        for _ in 0..EPISODE_LEN {
+            let o = env.step([0.0, 0.0]).expect("step");
+            ret += o.reward_dist + o.reward_ctrl;
+        }
+        env.reset();
+        assert_eq!(e.index, i as u32);
+        assert_eq!(e.dense_return, ret, "episode {i}");
+        assert_eq!(e.faulted, i >= 2);
+    }
+}

@@ -15,7 +15,7 @@ use faultflow_firmware::firmware::{CANDIDATES_DEFAULT, SLICE_FLOP_DEFAULT};
 use faultflow_firmware::persist::{DEVICE_SLOT_LEN, DeviceFlash, SLOTS};
 use faultflow_firmware::{
     AdaptWhen, BootSource, Event, Firmware, FirmwareConfig, Flash, Mode, RollbackCause, SimBoard,
-    SimSetup, SlotError, StoredReward,
+    SimSetup, SlotError, StoredReward, run_episodes,
 };
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -236,30 +236,16 @@ fn drive<L: FnMut(&Event), F: Flash>(
     fw_out: Option<&mut Option<Box<Firmware>>>,
 ) -> Result<RunOut> {
     let mut fw = Box::new(Firmware::new(cfg));
-    if let Err(why) = fw.boot(&mut board) {
-        bail!("firmware refused to boot (safe mode): {why}");
-    }
     let mut rows = Vec::with_capacity(episodes as usize);
-    let max_ticks = u64::from(episodes + 1) * (EPISODE_LEN as u64 + 1) * 2;
-    let mut ticks = 0u64;
-    while rows.len() < episodes as usize {
-        let r = fw.tick(&mut board);
-        if r.episode.is_some() {
-            let sim = board
-                .take_finished()
-                .ok_or_else(|| anyhow!("board lost an episode"))?;
-            rows.push(Row {
-                ret: sim.dense_return,
-                distance: sim.final_distance,
-                updates: fw.counters().updates,
-                rollbacks: fw.counters().rollbacks,
-            });
-        }
-        ticks += 1;
-        if ticks > max_ticks || matches!(fw.mode(), Mode::Safe(_)) {
-            bail!("firmware stopped controlling: {:?}", fw.mode());
-        }
-    }
+    run_episodes(&mut fw, &mut board, episodes, |sim, c| {
+        rows.push(Row {
+            ret: sim.dense_return,
+            distance: sim.final_distance,
+            updates: c.updates,
+            rollbacks: c.rollbacks,
+        })
+    })
+    .map_err(|e| anyhow!("{e}"))?;
     let out = RunOut {
         rows,
         final_mode: fw.mode(),

@@ -3,7 +3,6 @@
 //! evaluation and export.
 
 pub mod cli;
-pub mod demo;
 pub mod pretrain;
 pub mod select;
 pub mod step;
