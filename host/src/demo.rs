@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The device's shipped blob (`firmware-sim/blobs/README.md` says what made it).
-pub const SHIPPED_BLOB: &[u8] = include_bytes!("../../firmware-sim/blobs/reacher-h56-log.ffpb");
+pub const SHIPPED_BLOB: &[u8] = faultflow_firmware::blob::SHIPPED;
 
 /// R\* of the shipped blob: the blob's training run adapted on the host to each faulted arm
 /// (`docs/results/device/README.md` gives the commands), one blob per fault.

@@ -76,6 +76,22 @@ fn ok(o: &Output) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
+/// The device recipe's weight average is part of the checkpoint: a resumed `device-log` run
+/// with `--ema` exports the same blob as one run straight through.
+#[test]
+fn resume_with_the_weight_average_is_bit_identical() {
+    let log = ["--preset", "device-log", "--ema", "0.9"];
+    let whole = tmp("ema-whole");
+    ok(&train(&whole, "600", &log));
+    let parts = tmp("ema-parts");
+    ok(&train(&parts, "300", &log));
+    ok(&train(&parts, "600", &[&log[..], &["--resume"]].concat()));
+    assert_eq!(evals(&whole), evals(&parts));
+    let m1 = std::fs::read(whole.join("model.ffpb")).unwrap();
+    let m2 = std::fs::read(parts.join("model.ffpb")).unwrap();
+    assert_eq!(m1, m2, "resumed model differs");
+}
+
 #[test]
 fn resume_is_bit_identical() {
     let whole = tmp("whole");

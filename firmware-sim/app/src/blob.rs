@@ -18,6 +18,11 @@ use faultflow_core::{BundleError, DeviceBundle, FlowForm, Params};
 /// Largest blob the firmware accepts (the flash region reserved for it).
 pub const BLOB_MAX: usize = faultflow_core::device::BLOB_BUDGET;
 
+/// The device's shipped blob, `firmware-sim/blobs/reacher-h56-log.ffpb` (its README says
+/// what made it): the desktop board's default and the demo's. The Cortex-M4F binary embeds
+/// the same file.
+pub const SHIPPED: &[u8] = include_bytes!("../../blobs/reacher-h56-log.ffpb");
+
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
 
 /// Why a blob was refused.

@@ -71,9 +71,10 @@ fn flash_blob() -> &'static [u8] {
 const HEALTHY: u32 = 10;
 /// Episodes in the whole run (100 after the fault).
 const EPISODES: u32 = 110;
-/// The fault announced after the healthy episodes: one that costs the frozen device policy
-/// about half its healthy return on the desktop board (`docs/results/device/adapt-probe.csv`).
-const FAULT: &str = "structural@2";
+/// The fault announced after the healthy episodes: all four at the study's severity 1, which
+/// costs the frozen device policy half its healthy return on the desktop board (`faultflow
+/// demo`, `docs/results/device/`).
+const FAULT: &str = "rom+damping+actuator+structural";
 /// Episodes at the end of the run that measure the adapted (and the frozen) policy.
 const LAST: usize = 30;
 /// Seed of the run.

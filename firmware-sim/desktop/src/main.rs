@@ -146,8 +146,6 @@ enum RefineReadout {
     Argmax,
 }
 
-/// The device's shipped blob (the one the QEMU binary embeds).
-const SHIPPED_BLOB: &[u8] = include_bytes!("../../blobs/reacher-h56-log.ffpb");
 
 /// One run's per-episode record.
 #[derive(Clone, Copy, Debug, Default)]
@@ -431,7 +429,7 @@ fn real_main() -> Result<()> {
     let blob = match &cli.blob {
         Some(p) => fs::read(p).with_context(|| format!("read blob {}", p.display()))?,
         None if cli.pretrain => pretrain(&cli)?,
-        None => SHIPPED_BLOB.to_vec(),
+        None => faultflow_firmware::blob::SHIPPED.to_vec(),
     };
     // Check the blob up front so a bad file gives a clear one-line error.
     DeviceBundle::decode(&blob).map_err(|e| anyhow!("blob: {e}"))?;
