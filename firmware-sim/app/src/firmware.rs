@@ -53,6 +53,14 @@
 //! build), a retrieval network that ever holds a NaN or infinity gets its factory weights
 //! back from the blob in flash (in place, no extra RAM).
 //!
+//! **Acting average** ([`FirmwareConfig::act_average`], on by default). While adapting, the
+//! firmware acts with a Polyak average of the fine-tuned weights, and that average is what the
+//! last-good buffer holds: every update folds the new weights into it, a snapshot only
+//! schedules its flash write, and a rollback puts it back into the fine-tuned weights. When
+//! the average itself fails (its flows overflow, or the return guard fires) the factory flow
+//! weights are reloaded from the blob in flash into both. With the average off, last-good is
+//! the snapshot described next.
+//!
 //! Rollback (restore last-good flow weights, reset the optimiser, abandon the step) when a
 //! step's loss or gradient is non-finite, when the flow network produces a non-finite flow or
 //! holds a non-finite weight, or when the mean dense return of the last
@@ -124,6 +132,19 @@ pub struct FirmwareConfig {
     /// Act with the flow-weighted mean of the refinement's candidates (a soft argmax near
     /// the best action) instead of the better of the two argmaxes.
     pub refine_mean: bool,
+    /// Act, while adapting, with a Polyak average of the fine-tuned flow weights instead of
+    /// the weights themselves: after every update `last_good ← d·last_good + (1 − d)·flow`
+    /// with this decay `d`, and the selection reads `last_good` (0: off, act with `flow`).
+    ///
+    /// Why: flow matching on the device's greedy episodes (a ring of 8, minibatches of 4,
+    /// one update per two episodes) moves the raw weights off the host's Polyak-averaged blob
+    /// into a fit of the last few episodes; on the healthy arm that alone costs ≈ 0.4 of
+    /// return (final distance 4.2 → 5.7 cm) at lr 1e-4..1e-3, and the average of those
+    /// weights does not (desktop board, 3 seeds: −0.4 → ≈ 0 at 0.995). The host exports an
+    /// average for the same reason. It needs no new buffer: the average lives in the
+    /// last-good copy, which is then both the restore point of the guard and what is
+    /// persisted (module docs, "Divergence guard").
+    pub act_average: f32,
     /// When to fine-tune.
     pub adapt: AdaptWhen,
     /// Keep the ring's pre-fault episodes at the announcement (`params+buffer`) or clear it
@@ -185,6 +206,17 @@ pub const PERSIST_EVERY_DEFAULT: u32 = 500;
 pub const SLICE_FLOP_DEFAULT: u64 = 500_000;
 /// Candidates per action selection on the device.
 pub const CANDIDATES_DEFAULT: u32 = 64;
+/// Decay of the acting Polyak average ([`FirmwareConfig::act_average`]): at one update per
+/// two episodes, a time constant of 200 updates (400 episodes). Healthy arm, desktop board,
+/// 3 seeds, episodes 150–200 after the announcement: 0.98 −0.21/−0.02/−0.47 against the
+/// frozen blob, 0.99 −0.14/+0.06/−0.14, 0.995 −0.04/+0.13/+0.03 (raw weights:
+/// −0.40/−0.38/−0.46).
+pub const ACT_AVERAGE_DEFAULT: f32 = 0.995;
+/// Adam step size of on-device fine-tuning. With the acting average, the fine-tuned weights
+/// may move faster than PyTorch's 1e-3: at 0.995, 3e-3 wins back most of what 1e-3 loses on
+/// the four combined faults (+1.05 against +0.68; raw weights at 1e-3: +1.28) while the
+/// healthy arm stays at −0.01/+0.13/−0.08.
+pub const ADAPT_LR_DEFAULT: f32 = 3e-3;
 /// Candidates of the local refinement around the argmax on the device. On the shipped blob
 /// (100 episodes, `faultflow eval --refine`; `docs/results/device/readout-h56.csv`) the
 /// argmax of 64 refined by the argmax of 32 in ±0.15 scores −5.57, like the argmax of 4096;
@@ -193,7 +225,8 @@ pub const REFINE_DEFAULT: u32 = 32;
 
 impl FirmwareConfig {
     /// The default: `M = 64` proportional sampling, adapt after the fault keeping the ring,
-    /// PyTorch Adam (lr 1e-3, gradient clipped to norm 10),
+    /// PyTorch Adam at lr [`ADAPT_LR_DEFAULT`] (gradient clipped to norm 10), acting with the
+    /// [`ACT_AVERAGE_DEFAULT`] Polyak average of the fine-tuned weights,
     /// [`SLICE_FLOP_DEFAULT`] FLOPs per tick, floor −150 over 10 episodes (below what
     /// saturating both motors all episode scores, so it only fires on a real collapse).
     pub const DEFAULT: Self = Self {
@@ -204,15 +237,18 @@ impl FirmwareConfig {
         refine: REFINE_DEFAULT,
         refine_width: 0.3,
         refine_mean: true,
+        act_average: ACT_AVERAGE_DEFAULT,
         adapt: AdaptWhen::AfterFault,
         keep_replay_on_fault: true,
         stored_reward: StoredReward::SparseDist,
         fine_tune: FineTuneConfig {
             flow_adam: AdamConfig {
+                lr: ADAPT_LR_DEFAULT,
                 clip_norm: Some(10.0),
                 ..AdamConfig::DEFAULT
             },
             retrieval_adam: AdamConfig {
+                lr: ADAPT_LR_DEFAULT,
                 clip_norm: Some(10.0),
                 ..AdamConfig::DEFAULT
             },
@@ -264,6 +300,9 @@ impl FirmwareConfig {
         }
         if !self.fine_tune.reward_shift.is_finite() {
             return Err("reward_shift is not finite");
+        }
+        if !(0.0..1.0).contains(&self.act_average) {
+            return Err("act_average must be in [0, 1)");
         }
         if self.refine > 0 && !(self.refine_width.is_finite() && self.refine_width > 0.0) {
             return Err("refine_width must be positive");
@@ -1012,7 +1051,11 @@ impl Firmware {
         };
         if snapshot && self.adapter.flow.all_finite() {
             self.best_recent = self.best_recent.max(mean);
-            self.last_good.copy_from(&self.adapter.flow);
+            // With the acting average, last-good *is* the average (kept up to date by every
+            // update); a snapshot then only schedules its persistence.
+            if !self.averaging() {
+                self.last_good.copy_from(&self.adapter.flow);
+            }
             board.log(&Event::Snapshot {
                 episode: self.episode,
             });
@@ -1020,7 +1063,51 @@ impl Firmware {
         }
     }
 
+    /// True when the selection acts with the Polyak average in `last_good`.
+    fn averaging(&self) -> bool {
+        self.cfg.act_average > 0.0 && self.mode == Mode::Adapting
+    }
+
+    /// `last_good ← d·last_good + (1 − d)·flow` (the acting average), after an update.
+    fn update_average<B: Board>(&mut self, board: &mut B) {
+        let d = self.cfg.act_average;
+        for i in 0..DeviceFlowNet::BLOCKS {
+            let src = self.adapter.flow.block(i);
+            for (g, x) in self.last_good.block_mut(i).iter_mut().zip(src) {
+                *g = d * *g + (1.0 - d) * *x;
+            }
+        }
+        // A running flash write of the old average starts over with the new one.
+        self.last_good_changed(board, false);
+    }
+
+    /// The acting average itself failed (it scored badly, or its flows overflow): the factory
+    /// flow weights from the blob in flash go back into it (and into the fine-tuned ones).
+    fn reload_factory<B: Board>(&mut self, board: &mut B) {
+        let a = &mut self.adapter;
+        if blob::load_into(
+            board.model_blob(),
+            &mut a.flow,
+            &mut a.retrieval,
+            Target::Both,
+        )
+        .is_ok()
+        {
+            self.last_good.copy_from(&self.adapter.flow);
+            self.last_good_changed(board, false);
+        } else {
+            self.enter_safe(board, SafeReason::Policy);
+        }
+    }
+
     fn rollback<B: Board>(&mut self, board: &mut B, cause: RollbackCause) {
+        let returns = matches!(
+            cause,
+            RollbackCause::ReturnCollapse | RollbackCause::ReturnDrop
+        );
+        if returns && self.averaging() {
+            self.reload_factory(board);
+        }
         let a = &mut self.adapter;
         a.flow.copy_from(&self.last_good);
         a.tuner.reset();
@@ -1049,10 +1136,12 @@ impl Firmware {
     /// The action for `o`, retrying once after a rollback if the flow network is broken.
     fn select<B: Board>(&mut self, board: &mut B, o: &[f32; STATE]) -> Option<[f32; ACTION]> {
         for attempt in 0..2 {
+            let averaging = self.averaging();
             let a = &mut self.adapter;
+            let net = if averaging { &self.last_good } else { &a.flow };
             match select_action_in(
                 &self.cfg.fine_tune.form,
-                &a.flow,
+                net,
                 &mut a.sampler,
                 o,
                 &self.actions,
@@ -1065,7 +1154,7 @@ impl Firmware {
                         let near = self.actions.around(&first.action, self.cfg.refine_width);
                         match select_action_in(
                             &self.cfg.fine_tune.form,
-                            &a.flow,
+                            net,
                             &mut a.sampler,
                             o,
                             &near,
@@ -1090,6 +1179,9 @@ impl Firmware {
                     return None;
                 }
                 Err(faultflow_core::SamplerError::NonFiniteFlow) if attempt == 0 => {
+                    if averaging {
+                        self.reload_factory(board);
+                    }
                     self.rollback(board, RollbackCause::NonFiniteWeights);
                     if !self.last_good.all_finite() {
                         self.enter_safe(board, SafeReason::Policy);
@@ -1143,6 +1235,8 @@ impl Firmware {
                     // The acting network is fine; only the retrieval one needs its factory
                     // weights back.
                     self.rollback(board, RollbackCause::NonFiniteWeights);
+                } else if self.cfg.act_average > 0.0 {
+                    self.update_average(board);
                 }
             }
             Err(FineTuneError::NonFiniteLoss) => self.rollback(board, RollbackCause::NonFiniteLoss),

@@ -227,12 +227,12 @@ pub fn run_episodes<L: FnMut(&Event), F: Flash>(
     while done < episodes {
         let r = fw.tick(board);
         idle += 1;
-        if r.episode.is_some() {
-            if let Some(e) = board.take_finished() {
-                each(e, fw.counters());
-                done += 1;
-                idle = 0;
-            }
+        if r.episode.is_some()
+            && let Some(e) = board.take_finished()
+        {
+            each(e, fw.counters());
+            done += 1;
+            idle = 0;
         }
         if let Mode::Safe(why) = fw.mode() {
             return Err(RunError::Safe(why));

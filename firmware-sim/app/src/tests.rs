@@ -281,6 +281,42 @@ fn guard_catches_a_huge_learning_rate() {
     assert!(sel.is_ok(), "{sel:?}");
 }
 
+/// The adapting firmware acts with a Polyak average of the fine-tuned weights kept in the
+/// last-good copy: it moves from the blob's network by a fraction of what the fine-tuned
+/// weights moved, and the guard's return collapse puts the factory weights back into it.
+#[test]
+fn acting_average_lags_the_fine_tuned_weights() {
+    let b = blob(7);
+    let mut fresh = DeviceFlowNet::zeroed();
+    let mut retr = DeviceRetrievalNet::zeroed();
+    crate::blob::load_into(&b, &mut fresh, &mut retr, crate::blob::Target::Both).expect("load");
+    let dist = |x: &DeviceFlowNet| -> f64 {
+        (0..DeviceFlowNet::BLOCKS)
+            .flat_map(|i| x.block(i).iter().zip(fresh.block(i)))
+            .map(|(a, b)| f64::from(a - b).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let fw = run_adapting(fast_cfg(), &b, |_, _| {});
+    assert!(fw.counters().updates >= 2, "{:?}", fw.counters());
+    let (raw, avg) = (dist(&fw.adapter().flow), dist(fw.last_good()));
+    assert!(
+        avg > 0.0 && avg < 0.1 * raw,
+        "average {avg}, fine-tuned {raw}"
+    );
+
+    // With an unreachable floor every full window is a collapse; the average is reset to the
+    // factory net each time, so it stays within one update's share of it.
+    let cfg = FirmwareConfig {
+        return_floor: 1.0,
+        guard_window: 1,
+        ..fast_cfg()
+    };
+    let fw = run_adapting(cfg, &b, |_, _| {});
+    assert!(fw.counters().collapse_rollbacks >= 1, "{:?}", fw.counters());
+    assert!(dist(fw.last_good()) <= dist(&fw.adapter().flow) + 1e-12);
+}
+
 #[test]
 fn guard_rolls_back_when_the_return_collapses() {
     let b = blob(7);
@@ -288,6 +324,8 @@ fn guard_rolls_back_when_the_return_collapses() {
         // Unreachable floor: every full window counts as a collapse.
         return_floor: 1.0,
         guard_window: 2,
+        // The guard of the raw weights (with the acting average, last-good moves every update).
+        act_average: 0.0,
         ..fast_cfg()
     };
     let fw = run_adapting(cfg, &b, |_, _| {});
@@ -309,6 +347,8 @@ fn relative_guard_keeps_the_best_window() {
         // first (which sets the best and snapshots) must roll back.
         return_drop: -1.0e9,
         guard_window: 2,
+        // The guard of the raw weights (with the acting average, last-good moves every update).
+        act_average: 0.0,
         ..fast_cfg()
     };
     let mut board = SimBoard::new(setup(Some(4)), &b, |_: &Event| {}).expect("board");

@@ -105,8 +105,12 @@ struct Cli {
     #[arg(long, value_enum, default_value_t = Reward::SparseDist)]
     reward: Reward,
     /// Adam learning rate of both networks during adaptation.
-    #[arg(long, default_value_t = 1e-3, value_name = "LR")]
+    #[arg(long, default_value_t = FirmwareConfig::DEFAULT.fine_tune.flow_adam.lr, value_name = "LR")]
     lr: f32,
+    /// Decay of the Polyak average of the fine-tuned weights the adapting firmware acts with
+    /// (0: act with the fine-tuned weights themselves).
+    #[arg(long, default_value_t = FirmwareConfig::DEFAULT.act_average, value_name = "D")]
+    act_average: f32,
     /// Divergence guard: roll back when the mean return of the last 10 episodes is below.
     #[arg(long, default_value_t = FirmwareConfig::DEFAULT.return_floor, allow_negative_numbers = true)]
     return_floor: f32,
@@ -177,6 +181,7 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
         refine: cli.refine,
         refine_width: cli.refine_width,
         refine_mean: cli.refine_readout == RefineReadout::Mean,
+        act_average: cli.act_average,
         adapt,
         keep_replay_on_fault: cli.replay == ReplayOnFault::Keep,
         stored_reward: match cli.reward {
@@ -307,6 +312,8 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
         slice_flop: per_tick,
         step_interval_ticks: interval,
         adapt: AdaptWhen::Always,
+        // Pre-training acts with the weights it trains (the exported blob is those weights).
+        act_average: 0.0,
         ..config(cli, AdaptWhen::Always)
     };
     let setup = SimSetup {
