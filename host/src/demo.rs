@@ -95,6 +95,8 @@ pub struct Demo {
     pub healthy: u32,
     /// Episodes after the fault.
     pub after: u32,
+    /// R\* blobs by fault spec, beside (and before) the built-in ones of the shipped blob.
+    pub rstar: Vec<(String, PathBuf)>,
     /// No progress output.
     pub quiet: bool,
 }
@@ -535,6 +537,21 @@ pub fn run(d: &Demo) -> Result<Report> {
             d.after
         );
     }
+    let mut rstar_given = Vec::new();
+    for (f, p) in &d.rstar {
+        let b = std::fs::read(p).with_context(|| format!("read R* blob {}", p.display()))?;
+        check_blob(&b, &format!("R* blob {}", p.display()))?;
+        rstar_given.push((f.clone(), b));
+    }
+    let rstar_for = |name: &str| -> Option<&[u8]> {
+        let given = rstar_given.iter().find(|(f, _)| f == name);
+        let built_in = || {
+            shipped
+                .then(|| RSTAR.iter().find(|(f, _)| *f == name).map(|(_, b)| *b))
+                .flatten()
+        };
+        given.map(|(_, b)| b.as_slice()).or_else(built_in)
+    };
     let jobs: Vec<(usize, u64)> = (0..faults.len())
         .flat_map(|i| (0..d.seeds).map(move |s| (i, s)))
         .collect();
@@ -542,10 +559,7 @@ pub fn run(d: &Demo) -> Result<Report> {
         .par_iter()
         .map(|&(i, seed)| {
             let (name, spec) = &faults[i];
-            let rstar = shipped
-                .then(|| RSTAR.iter().find(|(f, _)| f == name).map(|(_, b)| *b))
-                .flatten();
-            traces(&blob, rstar, *spec, seed, d.healthy, d.after)
+            traces(&blob, rstar_for(name), *spec, seed, d.healthy, d.after)
         })
         .collect::<Result<_>>()?;
     let mut seed_rows = Vec::new();

@@ -199,6 +199,11 @@ enum Cmd {
         /// 150–200 after it.
         #[arg(long, default_value_t = 200, value_name = "N")]
         episodes: u32,
+        /// R* blob of a fault, as FAULT=FILE (repeatable): the run of the blob adapted on the
+        /// host to that arm (`faultflow adapt --from RUN --env FAULT --transfer params+buffer`,
+        /// its model.ffpb). Built in for the shipped blob at the default faults.
+        #[arg(long, value_name = "FAULT=FILE", value_parser = parse_rstar)]
+        rstar: Vec<(String, PathBuf)>,
         /// Instead: find each kind's smallest severity where the frozen blob loses at least
         /// this fraction of its healthy return (e.g. 0.3), print it and write
         /// severities.json.
@@ -800,10 +805,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             healthy_episodes,
             episodes,
             find_severities,
+            rstar,
             quiet,
             cfn,
         } => {
             let d = faultflow_host::demo::Demo {
+                rstar,
                 out,
                 blob,
                 train_steps,
@@ -1095,4 +1102,13 @@ fn print_sim_bench(r: &serde_json::Value) {
         busy.map(|b| format!("{:.0}%", 100.0 * b))
             .unwrap_or("unknown".into())
     );
+}
+
+/// `FAULT=FILE` of `demo --rstar`; the fault must parse.
+fn parse_rstar(s: &str) -> std::result::Result<(String, PathBuf), String> {
+    let (f, p) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?}: expected FAULT=FILE"))?;
+    faultflow_core::FaultSpec::parse(f).map_err(|e| format!("{f:?}: {e}"))?;
+    Ok((f.to_string(), PathBuf::from(p)))
 }

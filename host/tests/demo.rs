@@ -33,6 +33,7 @@ fn demo_adapts_on_the_firmware_and_writes_its_files() {
         seeds: 1,
         healthy: 5,
         after: 80,
+        rstar: Vec::new(),
         quiet: true,
     };
     let report = run(&d).expect("demo");
@@ -79,6 +80,7 @@ fn demo_refuses_a_bad_blob_and_an_unknown_fault() {
         seeds: 1,
         healthy: 2,
         after: 4,
+        rstar: Vec::new(),
         quiet: true,
     };
     let e = run(&d).expect_err("truncated blob").to_string();

@@ -150,7 +150,6 @@ enum RefineReadout {
     Argmax,
 }
 
-
 /// One run's per-episode record.
 #[derive(Clone, Copy, Debug, Default)]
 struct Row {
