@@ -26,24 +26,26 @@ use std::time::Instant;
 /// The device's shipped blob (`firmware-sim/blobs/README.md` says what made it).
 pub const SHIPPED_BLOB: &[u8] = faultflow_firmware::blob::SHIPPED;
 
-/// R\* of the shipped blob: the blob's training run adapted on the host to each faulted arm
-/// (`docs/results/device/README.md` gives the commands), one blob per fault.
+/// R\* of the shipped blob at the default faults: the blob's training run adapted on the host
+/// to each faulted arm for 100k steps (`faultflow adapt --from RUN --env FAULT --transfer
+/// params+buffer --steps 100000 --seed 0`; configs and curves beside the blobs in
+/// `docs/results/device/rstar/`).
 pub const RSTAR: [(&str, &[u8]); 5] = [
     (
-        "rom@1.4",
-        include_bytes!("../../docs/results/device/rstar/rom1.4.ffpb"),
+        "rom@1",
+        include_bytes!("../../docs/results/device/rstar/rom1.ffpb"),
     ),
     (
-        "damping@4",
-        include_bytes!("../../docs/results/device/rstar/damping4.ffpb"),
+        "damping@2",
+        include_bytes!("../../docs/results/device/rstar/damping2.ffpb"),
     ),
     (
-        "actuator@1.6",
-        include_bytes!("../../docs/results/device/rstar/actuator1.6.ffpb"),
+        "actuator@1",
+        include_bytes!("../../docs/results/device/rstar/actuator1.ffpb"),
     ),
     (
-        "structural@2",
-        include_bytes!("../../docs/results/device/rstar/str2.ffpb"),
+        "structural@0.9",
+        include_bytes!("../../docs/results/device/rstar/structural0.9.ffpb"),
     ),
     (
         "rom+damping+actuator+structural",
@@ -51,12 +53,12 @@ pub const RSTAR: [(&str, &[u8]); 5] = [
     ),
 ];
 
-/// Each kind at the smallest severity (of a 0.1-step grid; damping 0.5) where the shipped
-/// blob, frozen, loses ≥ 30 % of its healthy return (`faultflow demo --find-severities`;
-/// damping never does within its range's first half and is taken where it costs ≈ 30 %),
-/// and all four at the study's severity 1.
+/// Each kind at the smallest severity (a 0.1-step grid; damping 0.5) where the shipped blob,
+/// frozen, loses ≥ 30 % of its healthy return over the 200 episodes after the fault, 3 seeds
+/// (`faultflow demo --find-severities 0.3`: rom 32 %, damping 36 %, actuator 31 %,
+/// structural 35 %), and all four at the study's severity 1.
 pub const DEFAULT_FAULTS: &str =
-    "rom@1.4,damping@4,actuator@1.6,structural@2,rom+damping+actuator+structural";
+    "rom@1,damping@2,actuator@1,structural@0.9,rom+damping+actuator+structural";
 
 /// The study's CFlowNet asymptotic returns after adaptation (peers.md, from its text).
 pub const STUDY_CFN: [(&str, f64); 4] = [
@@ -590,20 +592,22 @@ pub fn run(d: &Demo) -> Result<Report> {
     let w = window(d.healthy, d.after);
     let (w0, w1) = (w.start - d.healthy as usize, w.end - d.healthy as usize);
     println!(
-        "device blob: {source}. Means over {} seeds; frozen, adapted, R*, zero and random over \
-         episodes {w0}–{w1} after the fault, on the same episodes.",
+        "device blob: {source}. Means over {} seeds; healthy arm, frozen, adapted, R*, zero and \
+         random over episodes {w0}–{w1} after the fault, on the same episodes; pre-fault: the \
+         episodes before it; right after: frozen, the first 10 after it.",
         d.seeds
     );
     println!(
-        "| fault | pre-fault | right after | frozen | adapted | R* | y | adapted (params) | y (params) | better than frozen | final distance (m) | zero | random | study CFN |"
+        "| fault | pre-fault | right after | healthy arm | frozen | adapted | R* | y | adapted (params) | y (params) | better than frozen | final distance (m) | zero | random | study CFN |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for r in &mean_rows {
         println!(
-            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.2} | {} | {}/{} | {:.3} | {:.2} | {:.2} | {} |",
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.2} | {} | {}/{} | {:.3} | {:.2} | {:.2} | {} |",
             r.fault,
             r.pre_fault,
             r.right_after,
+            r.healthy,
             r.frozen,
             r.adapted,
             fmt_opt(r.rstar),
