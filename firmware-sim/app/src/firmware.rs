@@ -219,8 +219,8 @@ pub const ACT_AVERAGE_DEFAULT: f32 = 0.995;
 pub const ADAPT_LR_DEFAULT: f32 = 3e-3;
 /// Candidates of the local refinement around the argmax on the device. On the shipped blob
 /// (100 episodes, `faultflow eval --refine`; `docs/results/device/readout-h56.csv`) the
-/// argmax of 64 refined by the argmax of 32 in ±0.15 scores −5.57, like the argmax of 4096;
-/// the flow-weighted mean of 32 in ±0.3 (the default) −5.38.
+/// argmax of 64 refined by the argmax of 32 in ±0.15 scores −5.03, the argmax of 4096 −4.96;
+/// the flow-weighted mean of 32 in ±0.3 (the default) −4.84.
 pub const REFINE_DEFAULT: u32 = 32;
 
 impl FirmwareConfig {
