@@ -38,6 +38,7 @@ const BLOB_BYTES: &[u8; BLOB_LEN] = include_bytes!("../../blobs/reacher-h56-log.
 /// Its length: the size of a `DeviceBundle` blob (postcard header + 4 bytes per weight +
 /// CRC) — a blob of any other size is a compile error here.
 const BLOB_LEN: usize = 16_077;
+#[cfg(not(feature = "corrupt-blob"))]
 static BLOB: &[u8] = BLOB_BYTES;
 
 /// The blob with one byte flipped in the middle of the weights (CRC must catch it).
