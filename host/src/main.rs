@@ -178,12 +178,12 @@ enum Cmd {
         #[arg(long, default_value = "runs/demo")]
         out: PathBuf,
         /// Device blob (default: the shipped firmware-sim/blobs/reacher-h56-log.ffpb, which
-        /// `faultflow train --algo cfn --preset device-log --seed 0 --steps 100000` made).
+        /// `faultflow train --algo cfn --preset device-log --seed 0 --steps 200000` made).
         #[arg(long, value_name = "FILE", conflicts_with = "train_steps")]
         blob: Option<PathBuf>,
         /// Train Stage 1 on the host first for this many env steps (device-log preset unless
-        /// --preset says otherwise; H 56 takes ≈ 15 min per 100k steps here) and run its blob.
-        /// R* is only known for the shipped blob.
+        /// --preset says otherwise; H 56 takes ≈ 10–20 min per 100k steps here) and run its blob.
+        /// R* is built in only for the shipped blob (see --rstar).
         #[arg(long, default_value_t = 0, value_name = "STEPS")]
         train_steps: u64,
         /// Faults (FaultSpec syntax, comma-separated).
