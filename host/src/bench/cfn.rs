@@ -229,3 +229,40 @@ pub fn run(o: &CfnBench) -> Result<Value> {
         "matmul_threads": std::env::var("MATMUL_NUM_THREADS").ok(),
     }))
 }
+
+/// Prints a summary of a [`run`] report.
+pub fn print(r: &Value) {
+    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "paper update     {:>10.1} ms  ({:.2}x PyTorch, {:.0} GFLOP/s)",
+        f("update_ms_paper"),
+        f("update_speedup_vs_pytorch_paper"),
+        f("update_gflop_per_s_paper")
+    );
+    println!(
+        "paper select     {:>10.2} ms  ({:.2}x PyTorch)",
+        f("select_ms_paper"),
+        f("select_speedup_vs_pytorch_paper")
+    );
+    println!(
+        "reduced update   {:>10.2} ms  ({:.2}x PyTorch)",
+        f("update_ms_reduced"),
+        f("update_speedup_vs_pytorch_reduced")
+    );
+    println!(
+        "reduced select   {:>10.1} us  ({:.2}x PyTorch, sampled)",
+        f("select_us_reduced_sampled"),
+        f("select_speedup_vs_pytorch_reduced_sampled")
+    );
+    println!("device update    {:>10.2} ms", f("update_ms_device"));
+    println!("device select    {:>10.1} us", f("select_us_device"));
+    println!(
+        "device training  {:>10.0} env steps/s",
+        f("train_env_steps_per_s_device")
+    );
+    println!("device-log update {:>9.2} ms", f("update_ms_device_log"));
+    println!(
+        "device-log train {:>10.0} env steps/s (one update per step)",
+        f("train_env_steps_per_s_device_log")
+    );
+}

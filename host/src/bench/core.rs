@@ -134,3 +134,22 @@ pub fn run(o: &CoreBench) -> Result<Value> {
         "timing_finetune": step,
     }))
 }
+
+/// Prints a summary of a [`run`] report (`candidates`: the run's candidates per selection).
+pub fn print(r: &Value, candidates: u32) {
+    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "select ({} candidates): {:.1} us median, {:.1} us best, {:.2} GFLOP/s",
+        candidates,
+        f("select_us"),
+        f("select_us_best"),
+        f("select_gflop_per_s")
+    );
+    println!(
+        "fine-tuning step: {:.2} ms median, {:.2} ms best, {:.2} GFLOP/s ({:.1} MFLOP)",
+        f("finetune_step_ms"),
+        f("finetune_step_ms_best"),
+        f("finetune_gflop_per_s"),
+        f("finetune_flop") / 1e6
+    );
+}

@@ -158,3 +158,39 @@ pub fn run(o: &SimBench) -> Result<Value> {
         "ratio_basis": yardstick,
     }))
 }
+
+/// Prints a table of a [`run`] report.
+pub fn print(r: &Value) {
+    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    let busy = r["timing_f64"]["other_cores_busy_fraction"].as_f64();
+    println!("simulator            env steps/s (median)   best");
+    println!(
+        "faultflow f64        {:>20.0} {:>10.0}",
+        f("env_steps_per_s"),
+        f("env_steps_per_s_best")
+    );
+    println!(
+        "faultflow f32        {:>20.0} {:>10.0}",
+        f("env_steps_per_s_f32"),
+        f("env_steps_per_s_f32_best")
+    );
+    let g = &r["gymnasium"];
+    println!(
+        "gymnasium Reacher-v5 {:>20.0} {}",
+        g["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+        if g["measured_in_this_run"].as_bool() == Some(true) {
+            "(this run)"
+        } else {
+            "(peers.md)"
+        }
+    );
+    if let Some(raw) = g["raw_mj_step_x2_per_s"].as_f64() {
+        println!("raw mj_step x2       {raw:>20.0} (this run)");
+    }
+    println!(
+        "ratio faultflow f64 / gymnasium: {:.1}x; other cores busy during ours: {}",
+        f("ratio_vs_gymnasium"),
+        busy.map(|b| format!("{:.0}%", 100.0 * b))
+            .unwrap_or("unknown".into())
+    );
+}

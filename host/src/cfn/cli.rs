@@ -2,7 +2,7 @@
 //! the preset's value, and the resolved values are written to the run's `config.json`.
 
 use super::step::TerminalReward;
-use super::train::{CfnConfig, Transfer, parse_terminal};
+use super::train::{CfnConfig, RunOptions, Transfer, parse_terminal, train};
 use anyhow::Result;
 
 /// CFlowNet hyperparameters (`faultflow train --algo cfn`, `faultflow adapt`).
@@ -181,4 +181,51 @@ pub fn config(
         }
     }
     Ok(c)
+}
+
+/// `--hidden` of `faultflow train` for a CFlowNet run (the flag the baselines share as a
+/// list): one width for both networks.
+pub fn hidden_flag(h: Option<&str>) -> Result<Option<usize>> {
+    h.map(|h| {
+        h.trim()
+            .parse::<usize>()
+            .map_err(|_| anyhow::anyhow!("--hidden for cfn is one width, e.g. 32 (got {h:?})"))
+    })
+    .transpose()
+}
+
+/// A CFlowNet run of `faultflow train` or `faultflow adapt` from its flags, into `out`;
+/// prints a line with the last evaluation.
+pub fn run(
+    common: &Common,
+    a: &CfnArgs,
+    transfer: Transfer,
+    from: Option<String>,
+    out: &std::path::Path,
+    resume: bool,
+    quiet: bool,
+) -> Result<()> {
+    let cfg = config(common, a, transfer, from)?;
+    let summary = train(
+        &cfg,
+        &RunOptions {
+            out: out.to_path_buf(),
+            resume,
+            quiet,
+            retrieval: a.retrieval.clone(),
+        },
+    )?;
+    if let Some(last) = summary.evals.last() {
+        println!(
+            "{}: {} env steps, {} updates, {:.1} s; last eval return {:.2} ± {:.2}, final distance {:.3} m",
+            summary.out.display(),
+            summary.env_steps,
+            summary.updates,
+            summary.wall_s,
+            last.return_mean,
+            last.return_std,
+            last.distance_mean
+        );
+    }
+    Ok(())
 }

@@ -570,6 +570,23 @@ pub struct RunSummary {
     pub model: PathBuf,
 }
 
+impl RunSummary {
+    /// Prints every evaluation and where the run and its model are (`faultflow train`/`adapt`).
+    pub fn print(&self) {
+        for r in &self.evals {
+            println!(
+                "{:>9} env steps  return {:>8.3} ± {:.3}  distance {:.4} m  ({:.0} s)",
+                r.env_steps, r.return_mean, r.return_std, r.distance_mean, r.wall_s
+            );
+        }
+        println!(
+            "run {} done; model {}",
+            self.dir.display(),
+            self.model.display()
+        );
+    }
+}
+
 /// Where a run starts from: nothing (fresh), or a Stage-1 checkpoint and a transfer.
 struct Start<'a> {
     from: Option<(&'a Path, Transfer)>,

@@ -1,0 +1,99 @@
+//! `faultflow adapt`.
+
+use anyhow::Result;
+use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
+use faultflow_host::env::parse_env;
+use faultflow_host::rl::{self, Transfer};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Adapt a Stage-1 run to a (faulted) env (Stage 3), into a new run folder.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The Stage-1 run folder.
+    #[arg(long)]
+    from: PathBuf,
+    /// Env name of the faulted arm, e.g. rom.
+    #[arg(long)]
+    env: String,
+    /// What to carry over from the Stage-1 run.
+    #[arg(long, value_enum, default_value_t = Transfer::Params)]
+    transfer: Transfer,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Env steps.
+    #[arg(long, default_value_t = 100_000)]
+    steps: u64,
+    /// Random-action warm-up steps (default: 0 with a transfer, the algorithm's without).
+    #[arg(long)]
+    start_steps: Option<u64>,
+    /// Run folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out.
+    #[arg(long)]
+    resume: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Hidden width of a CFlowNet run (must match the Stage-1 run).
+    #[arg(long)]
+    hidden: Option<usize>,
+    #[command(flatten)]
+    cfn: CfnArgs,
+}
+
+pub fn run(args: Args) -> Result<ExitCode> {
+    let Args {
+        from,
+        env,
+        transfer,
+        seed,
+        steps,
+        start_steps,
+        out,
+        resume,
+        quiet,
+        hidden,
+        mut cfn,
+    } = args;
+    parse_env(&env)?;
+    let from_cfg = faultflow_host::run::read_config(&from)
+        .map_err(|e| anyhow::anyhow!("--from {}: not a run folder ({e:#})", from.display()))?;
+    if from_cfg["algo"] == "cfn" {
+        cfn.hidden = hidden.or(from_cfg["hidden"].as_u64().map(|h| h as usize));
+        if cfn.preset.is_none() {
+            cfn.preset = from_cfg["preset"].as_str().map(str::to_string);
+        }
+        let t = match transfer {
+            Transfer::None => faultflow_host::cfn::train::Transfer::None,
+            Transfer::Params => faultflow_host::cfn::train::Transfer::Params,
+            Transfer::ParamsBuffer => faultflow_host::cfn::train::Transfer::ParamsBuffer,
+        };
+        let common = Common {
+            env: env.clone(),
+            seed,
+            steps: Some(steps),
+            eval_every: from_cfg["eval_every"].as_u64(),
+            eval_episodes: from_cfg["eval_episodes"].as_u64().map(|n| n as usize),
+            eval_seed: from_cfg["eval_seed"].as_u64(),
+        };
+        let from = Some(from.display().to_string());
+        cfn_cli::run(&common, &cfn, t, from, &out, resume, quiet)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    rl::adapt(
+        &from,
+        &env,
+        seed,
+        steps,
+        transfer,
+        start_steps,
+        &out,
+        resume,
+        quiet,
+    )?
+    .print();
+    Ok(ExitCode::SUCCESS)
+}

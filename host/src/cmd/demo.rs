@@ -1,0 +1,90 @@
+//! `faultflow demo`: its flags; the demo itself is `faultflow_host::demo`.
+
+use anyhow::Result;
+use faultflow_host::cfn::cli::CfnArgs;
+use faultflow_host::demo::{self, DEFAULT_FAULTS, Demo};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The main job on built-in defaults: the device blob on the firmware's own code path
+/// (desktop board, the Cortex-M4F's per-tick budget), each fault at a severity that
+/// hurts: adapted on the device vs the same blob frozen vs the healthy arm, with R* (the
+/// host's best policy for that arm), zero and random action on the same episodes. Prints
+/// the table (pre-fault, right after, frozen, adapted, R*, recovery y) and writes
+/// demo.png, demo.csv (per seed), demo.json (means), episodes.csv.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Output folder.
+    #[arg(long, default_value = "runs/demo")]
+    out: PathBuf,
+    /// Device blob (default: the shipped firmware-sim/blobs/reacher-h56-log.ffpb, which
+    /// `faultflow train --algo cfn --preset device-log --seed 0 --steps 200000` made).
+    #[arg(long, value_name = "FILE", conflicts_with = "train_steps")]
+    blob: Option<PathBuf>,
+    /// Train Stage 1 on the host first for this many env steps (device-log preset unless
+    /// --preset says otherwise; H 56 takes ≈ 10–20 min per 100k steps here) and run its blob.
+    /// R* is built in only for the shipped blob (see --rstar).
+    #[arg(long, default_value_t = 0, value_name = "STEPS")]
+    train_steps: u64,
+    /// Faults (FaultSpec syntax, comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = DEFAULT_FAULTS)]
+    faults: Vec<String>,
+    /// Seeds 0..N (env draws and the firmware's).
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    seeds: u64,
+    /// Healthy episodes before the fault.
+    #[arg(long, default_value_t = 20, value_name = "N")]
+    healthy_episodes: u32,
+    /// Episodes after the fault (1 s of robot time each); y is read over episodes
+    /// 150–200 after it.
+    #[arg(long, default_value_t = 200, value_name = "N")]
+    episodes: u32,
+    /// R* blob of a fault, as FAULT=FILE (repeatable): the run of the blob adapted on the
+    /// host to that arm (`faultflow adapt --from RUN --env FAULT --transfer params+buffer`,
+    /// its model.ffpb). Built in for the shipped blob at the default faults.
+    #[arg(long, value_name = "FAULT=FILE", value_parser = parse_rstar)]
+    rstar: Vec<(String, PathBuf)>,
+    /// Instead: find each kind's smallest severity where the frozen blob loses at least
+    /// this fraction of its healthy return (e.g. 0.3), print it and write
+    /// severities.json.
+    #[arg(long, value_name = "LOSS")]
+    find_severities: Option<f64>,
+    /// No progress output.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    cfn: CfnArgs,
+}
+
+pub fn run(args: Args) -> Result<ExitCode> {
+    let d = Demo {
+        rstar: args.rstar,
+        out: args.out,
+        blob: args.blob,
+        train_steps: args.train_steps,
+        cfn: args.cfn,
+        faults: args.faults,
+        seeds: args.seeds,
+        healthy: args.healthy_episodes,
+        after: args.episodes,
+        quiet: args.quiet,
+    };
+    match args.find_severities {
+        Some(loss) => {
+            demo::find_severities(&d, loss)?;
+        }
+        None => {
+            demo::run(&d)?;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `FAULT=FILE` of `demo --rstar`; the fault must parse.
+fn parse_rstar(s: &str) -> std::result::Result<(String, PathBuf), String> {
+    let (f, p) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?}: expected FAULT=FILE"))?;
+    faultflow_core::FaultSpec::parse(f).map_err(|e| format!("{f:?}: {e}"))?;
+    Ok((f.to_string(), PathBuf::from(p)))
+}

@@ -1,0 +1,114 @@
+//! `faultflow train`.
+
+use anyhow::{Result, bail};
+use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
+use faultflow_host::cfn::train::Transfer;
+use faultflow_host::env::{RewardArg, parse_env};
+use faultflow_host::rl::{self, Algo, HyperArgs, RunSpec};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Train a policy on an env (Stage 1) into a run folder.
+///
+/// The folder gets config.json, evals.csv (a greedy evaluation every --eval-every env
+/// steps), checkpoint.bin (resume with --resume) and the exported actor model.json.
+/// Defaults and their sources: docs/baselines.md.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Algorithm (cfn: CFlowNets, the default).
+    #[arg(long, value_enum, default_value = "cfn")]
+    algo: Algo,
+    /// Env name (see below).
+    #[arg(long, default_value = "normal")]
+    env: String,
+    /// Seed (networks, exploration, episodes).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Env steps.
+    #[arg(long, default_value_t = 100_000)]
+    steps: u64,
+    /// Run folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out from its checkpoint (same config required).
+    #[arg(long)]
+    resume: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    eval: EvalArgs,
+    #[command(flatten)]
+    hyper: HyperArgs,
+    #[command(flatten)]
+    cfn: CfnArgs,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Evaluate every this many env steps.
+    #[arg(long, default_value_t = 5000)]
+    eval_every: u64,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: usize,
+    /// Seed of the evaluation episodes, the same episodes at every evaluation (default 1000;
+    /// cfn: 12345)
+    #[arg(long)]
+    eval_seed: Option<u64>,
+    /// Reward convention (v2: the study's).
+    #[arg(long, value_enum, default_value_t = RewardArg::V2)]
+    reward: RewardArg,
+}
+
+pub fn run(args: Args) -> Result<ExitCode> {
+    let Args {
+        algo,
+        env,
+        seed,
+        steps,
+        out,
+        resume,
+        quiet,
+        eval,
+        hyper,
+        mut cfn,
+    } = args;
+    let spec = match algo {
+        Algo::Cfn => {
+            cfn.hidden = cfn_cli::hidden_flag(hyper.hidden.as_deref())?;
+            let common = Common {
+                env: parse_env(&env).map(|_| env.clone())?,
+                seed,
+                steps: Some(steps),
+                eval_every: Some(eval.eval_every),
+                eval_episodes: Some(eval.eval_episodes),
+                eval_seed: eval.eval_seed,
+            };
+            if !matches!(eval.reward, RewardArg::V2) {
+                bail!(
+                    "--reward v5 is not available for cfn: its flow-form extensions read \
+                     the v2 pre-step reward from the observation"
+                );
+            }
+            cfn_cli::run(&common, &cfn, Transfer::None, None, &out, resume, quiet)?;
+            return Ok(ExitCode::SUCCESS);
+        }
+        Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => RunSpec {
+            algo,
+            env: parse_env(&env).map(|_| env.clone())?,
+            reward: eval.reward,
+            seed,
+            steps,
+            eval_every: eval.eval_every,
+            eval_episodes: eval.eval_episodes,
+            eval_seed: eval.eval_seed.unwrap_or(1000),
+            hyper: hyper.resolve(algo)?,
+            from: None,
+            transfer: None,
+            faultflow_version: env!("CARGO_PKG_VERSION").into(),
+        },
+    };
+    rl::train(&spec, &out, resume, quiet)?.print();
+    Ok(ExitCode::SUCCESS)
+}
