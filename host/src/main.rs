@@ -1,5 +1,5 @@
 //! The `faultflow` command line: parses the arguments and hands them to the subcommand's
-//! module in [`cmd`], which holds its flags and runs it.
+//! module in `cmd`, which holds its flags and runs it.
 
 mod cmd;
 
