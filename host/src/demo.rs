@@ -104,7 +104,7 @@ pub struct Demo {
 }
 
 /// Per-episode dense returns of every run of one fault and seed, all on the same episodes.
-#[derive(Clone, Debug, Default)]
+#[derive(Debug)]
 struct Traces {
     adapted: Vec<f32>,
     adapted_params: Vec<f32>,
@@ -219,25 +219,34 @@ fn returns(eps: &[SimEpisode]) -> Vec<f32> {
     eps.iter().map(|e| e.dense_return).collect()
 }
 
-/// Every run of one fault and seed.
+/// The blob, frozen, on the healthy arm: the same episodes every fault of `seed` runs.
+fn healthy_trace(blob: &[u8], seed: u64, episodes: u32) -> Result<Vec<f32>> {
+    let setup = SimSetup {
+        seed,
+        fault: FaultSpec::HEALTHY,
+        fault_at_episode: None,
+        nan_at_tick: None,
+    };
+    let cfg = firmware_config(seed, AdaptWhen::Never, true);
+    Ok(returns(&firmware_run(blob, setup, cfg, episodes)?.0))
+}
+
+/// Every run of one fault and seed (`healthy`: that seed's [`healthy_trace`]).
 fn traces(
     blob: &[u8],
     rstar: Option<&[u8]>,
     fault: FaultSpec,
     seed: u64,
-    healthy: u32,
+    healthy: (u32, &[f32]),
     after: u32,
 ) -> Result<Traces> {
+    let (healthy, healthy_run) = healthy;
     let n = healthy + after;
     let setup = SimSetup {
         seed,
         fault,
         fault_at_episode: Some(healthy),
         nan_at_tick: None,
-    };
-    let healthy_setup = SimSetup {
-        fault: FaultSpec::HEALTHY,
-        ..setup
     };
     let (adapted, updates) = firmware_run(
         blob,
@@ -258,13 +267,6 @@ fn traces(
         n,
     )?
     .0;
-    let healthy_run = firmware_run(
-        blob,
-        healthy_setup,
-        firmware_config(seed, AdaptWhen::Never, true),
-        n,
-    )?
-    .0;
     let rstar = rstar
         .map(|b| {
             firmware_run(b, setup, firmware_config(seed, AdaptWhen::Never, true), n)
@@ -281,7 +283,7 @@ fn traces(
         adapted: returns(&adapted),
         adapted_params: returns(&adapted_params),
         frozen: returns(&frozen),
-        healthy: returns(&healthy_run),
+        healthy: healthy_run.to_vec(),
         rstar,
         zero,
         random,
@@ -500,6 +502,24 @@ fn stage1(d: &Demo) -> Result<Vec<u8>> {
     std::fs::read(&path).with_context(|| format!("read {}", path.display()))
 }
 
+/// The blob the demo runs (`--blob`, Stage 1 when `--train-steps` asks for it, else the
+/// shipped one), checked, and where it came from.
+fn device_blob(d: &Demo) -> Result<(Vec<u8>, String)> {
+    let (blob, source) = match (&d.blob, d.train_steps) {
+        (Some(p), _) => (
+            std::fs::read(p).with_context(|| format!("read blob {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        (None, 0) => (
+            SHIPPED_BLOB.to_vec(),
+            "the shipped blob, firmware-sim/blobs/reacher-h56-log.ffpb".into(),
+        ),
+        (None, n) => (stage1(d)?, format!("Stage 1, {n} env steps")),
+    };
+    check_blob(&blob, &source)?;
+    Ok((blob, source))
+}
+
 /// Runs the demo: prints the table, writes the files, returns what `demo.json` holds.
 pub fn run(d: &Demo) -> Result<Report> {
     let t0 = Instant::now();
@@ -516,18 +536,7 @@ pub fn run(d: &Demo) -> Result<Report> {
         })
         .collect::<Result<_>>()?;
     std::fs::create_dir_all(&d.out).with_context(|| format!("create {}", d.out.display()))?;
-    let (blob, source) = match (&d.blob, d.train_steps) {
-        (Some(p), _) => (
-            std::fs::read(p).with_context(|| format!("read blob {}", p.display()))?,
-            p.display().to_string(),
-        ),
-        (None, 0) => (
-            SHIPPED_BLOB.to_vec(),
-            "the shipped blob, firmware-sim/blobs/reacher-h56-log.ffpb".into(),
-        ),
-        (None, n) => (stage1(d)?, format!("Stage 1, {n} env steps")),
-    };
-    check_blob(&blob, &source)?;
+    let (blob, source) = device_blob(d)?;
     let shipped = blob == SHIPPED_BLOB;
     if !d.quiet {
         eprintln!(
@@ -557,30 +566,31 @@ pub fn run(d: &Demo) -> Result<Report> {
     let jobs: Vec<(usize, u64)> = (0..faults.len())
         .flat_map(|i| (0..d.seeds).map(move |s| (i, s)))
         .collect();
+    let n = d.healthy + d.after;
+    let healthy: Vec<Vec<f32>> = (0..d.seeds)
+        .into_par_iter()
+        .map(|seed| healthy_trace(&blob, seed, n))
+        .collect::<Result<_>>()?;
     let results: Vec<Traces> = jobs
         .par_iter()
         .map(|&(i, seed)| {
             let (name, spec) = &faults[i];
-            traces(&blob, rstar_for(name), *spec, seed, d.healthy, d.after)
+            let h = (d.healthy, healthy[seed as usize].as_slice());
+            traces(&blob, rstar_for(name), *spec, seed, h, d.after)
         })
         .collect::<Result<_>>()?;
     let mut seed_rows = Vec::new();
     let mut mean_rows = Vec::new();
     let mut charts = Vec::new();
-    for (i, (name, _)) in faults.iter().enumerate() {
-        let ts: Vec<Traces> = jobs
-            .iter()
-            .zip(&results)
-            .filter(|((j, _), _)| *j == i)
-            .map(|(_, t)| t.clone())
-            .collect();
+    // `jobs` is fault-major: each fault's seeds are one chunk.
+    for ((name, _), ts) in faults.iter().zip(results.chunks(d.seeds as usize)) {
         let rows: Vec<Row> = ts
             .iter()
             .enumerate()
             .map(|(s, t)| row(name, s as u64, t, d.healthy, d.after))
             .collect();
         mean_rows.push(mean_row(&rows));
-        charts.push(chart(name, &ts, d.healthy));
+        charts.push(chart(name, ts, d.healthy));
         seed_rows.extend(rows);
     }
     let quality = healthy_quality(&blob)?;
@@ -716,11 +726,7 @@ pub struct Severity {
 /// the blob, frozen, loses at least `threshold` of its healthy return over all episodes
 /// after the fault, mean over seeds.
 pub fn find_severities(d: &Demo, threshold: f64) -> Result<Vec<Severity>> {
-    let blob = match &d.blob {
-        Some(p) => std::fs::read(p).with_context(|| format!("read blob {}", p.display()))?,
-        None => SHIPPED_BLOB.to_vec(),
-    };
-    check_blob(&blob, "blob")?;
+    let (blob, _) = device_blob(d)?;
     let n = d.healthy + d.after;
     let h = d.healthy as usize;
     let frozen_mean = |spec: FaultSpec| -> Result<f64> {
