@@ -10,7 +10,8 @@ use anyhow::Result;
 use faultflow_core::SplitMix64;
 use faultflow_core::nn::{FlowNet, RetrievalNet};
 use faultflow_core::sampler::{ActionBox, SampleMode};
-use serde_json::{Value, json};
+use serde::Serialize;
+use std::fmt;
 use std::time::Instant;
 
 /// Reference PyTorch (CPU, 2 threads) figures from peers.md, seconds.
@@ -111,21 +112,15 @@ fn select<const H: usize>(repeats: usize, m: u32, mode: SampleMode, seed: u64) -
             let _ = std::hint::black_box(s.select(&flow, &state, &boxa, m, mode, &mut rng));
         }
     });
-    let k = 1.0 / per as f64;
-    Timing {
-        median_s: t.median_s * k,
-        min_s: t.min_s * k,
-        samples_s: t.samples_s.iter().map(|x| x * k).collect(),
-        ..t
-    }
+    t.per(per)
 }
 
 fn ratio(reference: f64, ours: f64) -> f64 {
     reference / ours
 }
 
-/// Runs the benchmark and returns its JSON report.
-pub fn run(o: &CfnBench) -> Result<Value> {
+/// Runs the benchmark.
+pub fn run(o: &CfnBench) -> Result<CfnReport> {
     let r = o.repeats.max(1);
     let sel_paper = select::<256>(r, 10_000, SampleMode::Proportional, o.seed);
     let sel_paper_arg = select::<256>(r, 10_000, SampleMode::Argmax, o.seed);
@@ -185,84 +180,178 @@ pub fn run(o: &CfnBench) -> Result<Value> {
     let (train_sps_log, busy_log) = train_loop(CfnConfig::device_log())?;
 
     let gflops = |flop: u64, t: &Timing| flop as f64 / t.median_s / 1e9;
-    Ok(json!({
-        "update_ms_paper": paper.as_ref().map(|m| m.update.median_s * 1e3),
-        "update_ms_paper_best": paper.as_ref().map(|m| m.update.min_s * 1e3),
-        "update_flop_paper": paper.as_ref().map(|m| m.update_flop),
-        "update_gflop_per_s_paper": paper.as_ref().map(|m| gflops(m.update_flop, &m.update)),
-        "update_speedup_vs_pytorch_paper": paper.as_ref().map(|m| ratio(reference::UPDATE_PAPER_S, m.update.median_s)),
-        "select_ms_paper": sel_paper.median_s * 1e3,
-        "select_ms_paper_best": sel_paper.min_s * 1e3,
-        "select_ms_paper_argmax": sel_paper_arg.median_s * 1e3,
-        "select_gflop_per_s_paper": sel_flop_paper / sel_paper.median_s / 1e9,
-        "select_speedup_vs_pytorch_paper": ratio(reference::SELECT_PAPER_S, sel_paper.median_s),
-        "update_ms_reduced": reduced.update.median_s * 1e3,
-        "update_speedup_vs_pytorch_reduced": ratio(reference::UPDATE_REDUCED_S, reduced.update.median_s),
-        "select_us_reduced_argmax": sel_red_arg.median_s * 1e6,
-        "select_us_reduced_sampled": sel_red_prop.median_s * 1e6,
-        "select_speedup_vs_pytorch_reduced_argmax": ratio(reference::SELECT_REDUCED_ARGMAX_S, sel_red_arg.median_s),
-        "select_speedup_vs_pytorch_reduced_sampled": ratio(reference::SELECT_REDUCED_SAMPLED_S, sel_red_prop.median_s),
-        "update_ms_device": device.update.median_s * 1e3,
-        "update_ms_device_best": device.update.min_s * 1e3,
-        "update_gflop_per_s_device": gflops(device.update_flop, &device.update),
-        "select_us_device": sel_dev.median_s * 1e6,
-        "train_env_steps_per_s_device": train_sps,
-        "train_cpu_busy_fraction": busy,
-        "update_ms_device_log": device_log.update.median_s * 1e3,
-        "update_ms_device_log_best": device_log.update.min_s * 1e3,
-        "update_gflop_per_s_device_log": gflops(device_log.update_flop, &device_log.update),
-        "train_env_steps_per_s_device_log": train_sps_log,
-        "train_cpu_busy_fraction_device_log": busy_log,
-        "peak_rss_mb": peak_rss_mb(),
-        "reference_pytorch_s": {
-            "update_paper": reference::UPDATE_PAPER_S, "select_paper": reference::SELECT_PAPER_S,
-            "update_reduced": reference::UPDATE_REDUCED_S,
-            "select_reduced_argmax": reference::SELECT_REDUCED_ARGMAX_S,
-            "select_reduced_sampled": reference::SELECT_REDUCED_SAMPLED_S,
+    Ok(CfnReport {
+        update_ms_paper: paper.as_ref().map(|m| m.update.median_s * 1e3),
+        update_ms_paper_best: paper.as_ref().map(|m| m.update.min_s * 1e3),
+        update_flop_paper: paper.as_ref().map(|m| m.update_flop),
+        update_gflop_per_s_paper: paper.as_ref().map(|m| gflops(m.update_flop, &m.update)),
+        update_speedup_vs_pytorch_paper: paper
+            .as_ref()
+            .map(|m| ratio(reference::UPDATE_PAPER_S, m.update.median_s)),
+        select_ms_paper: sel_paper.median_s * 1e3,
+        select_ms_paper_best: sel_paper.min_s * 1e3,
+        select_ms_paper_argmax: sel_paper_arg.median_s * 1e3,
+        select_gflop_per_s_paper: sel_flop_paper / sel_paper.median_s / 1e9,
+        select_speedup_vs_pytorch_paper: ratio(reference::SELECT_PAPER_S, sel_paper.median_s),
+        update_ms_reduced: reduced.update.median_s * 1e3,
+        update_speedup_vs_pytorch_reduced: ratio(
+            reference::UPDATE_REDUCED_S,
+            reduced.update.median_s,
+        ),
+        select_us_reduced_argmax: sel_red_arg.median_s * 1e6,
+        select_us_reduced_sampled: sel_red_prop.median_s * 1e6,
+        select_speedup_vs_pytorch_reduced_argmax: ratio(
+            reference::SELECT_REDUCED_ARGMAX_S,
+            sel_red_arg.median_s,
+        ),
+        select_speedup_vs_pytorch_reduced_sampled: ratio(
+            reference::SELECT_REDUCED_SAMPLED_S,
+            sel_red_prop.median_s,
+        ),
+        update_ms_device: device.update.median_s * 1e3,
+        update_ms_device_best: device.update.min_s * 1e3,
+        update_gflop_per_s_device: gflops(device.update_flop, &device.update),
+        select_us_device: sel_dev.median_s * 1e6,
+        train_env_steps_per_s_device: train_sps,
+        train_cpu_busy_fraction: busy,
+        update_ms_device_log: device_log.update.median_s * 1e3,
+        update_ms_device_log_best: device_log.update.min_s * 1e3,
+        update_gflop_per_s_device_log: gflops(device_log.update_flop, &device_log.update),
+        train_env_steps_per_s_device_log: train_sps_log,
+        train_cpu_busy_fraction_device_log: busy_log,
+        peak_rss_mb: peak_rss_mb(),
+        reference_pytorch_s: ReferenceSeconds {
+            update_paper: reference::UPDATE_PAPER_S,
+            select_paper: reference::SELECT_PAPER_S,
+            update_reduced: reference::UPDATE_REDUCED_S,
+            select_reduced_argmax: reference::SELECT_REDUCED_ARGMAX_S,
+            select_reduced_sampled: reference::SELECT_REDUCED_SAMPLED_S,
         },
-        "timing": {
-            "update_paper": paper.as_ref().map(|m| &m.update), "select_paper": sel_paper,
-            "update_reduced": reduced.update, "select_reduced_argmax": sel_red_arg,
-            "update_device": device.update, "select_device": sel_dev,
-            "update_device_log": device_log.update,
+        timing: CfnTimings {
+            update_paper: paper.map(|m| m.update),
+            select_paper: sel_paper,
+            update_reduced: reduced.update,
+            select_reduced_argmax: sel_red_arg,
+            update_device: device.update,
+            select_device: sel_dev,
+            update_device_log: device_log.update,
         },
-        "matmul_threads": std::env::var("MATMUL_NUM_THREADS").ok(),
-    }))
+        matmul_threads: std::env::var("MATMUL_NUM_THREADS").ok(),
+    })
 }
 
-/// Prints a summary of a [`run`] report.
-pub fn print(r: &Value) {
-    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
-    println!(
-        "paper update     {:>10.1} ms  ({:.2}x PyTorch, {:.0} GFLOP/s)",
-        f("update_ms_paper"),
-        f("update_speedup_vs_pytorch_paper"),
-        f("update_gflop_per_s_paper")
-    );
-    println!(
-        "paper select     {:>10.2} ms  ({:.2}x PyTorch)",
-        f("select_ms_paper"),
-        f("select_speedup_vs_pytorch_paper")
-    );
-    println!(
-        "reduced update   {:>10.2} ms  ({:.2}x PyTorch)",
-        f("update_ms_reduced"),
-        f("update_speedup_vs_pytorch_reduced")
-    );
-    println!(
-        "reduced select   {:>10.1} us  ({:.2}x PyTorch, sampled)",
-        f("select_us_reduced_sampled"),
-        f("select_speedup_vs_pytorch_reduced_sampled")
-    );
-    println!("device update    {:>10.2} ms", f("update_ms_device"));
-    println!("device select    {:>10.1} us", f("select_us_device"));
-    println!(
-        "device training  {:>10.0} env steps/s",
-        f("train_env_steps_per_s_device")
-    );
-    println!("device-log update {:>9.2} ms", f("update_ms_device_log"));
-    println!(
-        "device-log train {:>10.0} env steps/s (one update per step)",
-        f("train_env_steps_per_s_device_log")
-    );
+/// The reference PyTorch figures the ratios divide by (seconds, [`reference`]).
+#[derive(Clone, Debug, Serialize)]
+pub struct ReferenceSeconds {
+    /// Paper-preset update.
+    pub update_paper: f64,
+    /// Paper-preset selection.
+    pub select_paper: f64,
+    /// Reduced update.
+    pub update_reduced: f64,
+    /// Reduced selection, argmax.
+    pub select_reduced_argmax: f64,
+    /// Reduced selection, sampled.
+    pub select_reduced_sampled: f64,
+}
+
+/// Every timing behind [`CfnReport`] (median, minimum, samples, load).
+#[derive(Clone, Debug, Serialize)]
+pub struct CfnTimings {
+    /// Paper-preset update (absent with `--skip-paper-update`).
+    pub update_paper: Option<Timing>,
+    /// Paper-preset selection (sampled).
+    pub select_paper: Timing,
+    /// Reduced update.
+    pub update_reduced: Timing,
+    /// Reduced selection, argmax.
+    pub select_reduced_argmax: Timing,
+    /// Device-preset update.
+    pub update_device: Timing,
+    /// Device-preset selection.
+    pub select_device: Timing,
+    /// Device-log-preset update.
+    pub update_device_log: Timing,
+}
+
+/// What `bench cfn` measured (`--json` prints it; `Display` prints the summary). Times are
+/// medians unless `_best`; `_speedup_vs_pytorch_` ratios are the reference's time over ours.
+#[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)] // the field names are the documented JSON keys
+pub struct CfnReport {
+    pub update_ms_paper: Option<f64>,
+    pub update_ms_paper_best: Option<f64>,
+    pub update_flop_paper: Option<u64>,
+    pub update_gflop_per_s_paper: Option<f64>,
+    pub update_speedup_vs_pytorch_paper: Option<f64>,
+    pub select_ms_paper: f64,
+    pub select_ms_paper_best: f64,
+    pub select_ms_paper_argmax: f64,
+    pub select_gflop_per_s_paper: f64,
+    pub select_speedup_vs_pytorch_paper: f64,
+    pub update_ms_reduced: f64,
+    pub update_speedup_vs_pytorch_reduced: f64,
+    pub select_us_reduced_argmax: f64,
+    pub select_us_reduced_sampled: f64,
+    pub select_speedup_vs_pytorch_reduced_argmax: f64,
+    pub select_speedup_vs_pytorch_reduced_sampled: f64,
+    pub update_ms_device: f64,
+    pub update_ms_device_best: f64,
+    pub update_gflop_per_s_device: f64,
+    pub select_us_device: f64,
+    pub train_env_steps_per_s_device: f64,
+    /// Busy fraction of all cores during the device training loop.
+    pub train_cpu_busy_fraction: Option<f64>,
+    pub update_ms_device_log: f64,
+    pub update_ms_device_log_best: f64,
+    pub update_gflop_per_s_device_log: f64,
+    pub train_env_steps_per_s_device_log: f64,
+    pub train_cpu_busy_fraction_device_log: Option<f64>,
+    /// Peak resident memory of the bench process (MiB).
+    pub peak_rss_mb: Option<f64>,
+    pub reference_pytorch_s: ReferenceSeconds,
+    pub timing: CfnTimings,
+    /// `MATMUL_NUM_THREADS` as set for the run.
+    pub matmul_threads: Option<String>,
+}
+
+impl fmt::Display for CfnReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let opt = |x: Option<f64>| x.unwrap_or(f64::NAN);
+        writeln!(
+            f,
+            "paper update     {:>10.1} ms  ({:.2}x PyTorch, {:.0} GFLOP/s)",
+            opt(self.update_ms_paper),
+            opt(self.update_speedup_vs_pytorch_paper),
+            opt(self.update_gflop_per_s_paper)
+        )?;
+        writeln!(
+            f,
+            "paper select     {:>10.2} ms  ({:.2}x PyTorch)",
+            self.select_ms_paper, self.select_speedup_vs_pytorch_paper
+        )?;
+        writeln!(
+            f,
+            "reduced update   {:>10.2} ms  ({:.2}x PyTorch)",
+            self.update_ms_reduced, self.update_speedup_vs_pytorch_reduced
+        )?;
+        writeln!(
+            f,
+            "reduced select   {:>10.1} us  ({:.2}x PyTorch, sampled)",
+            self.select_us_reduced_sampled, self.select_speedup_vs_pytorch_reduced_sampled
+        )?;
+        writeln!(f, "device update    {:>10.2} ms", self.update_ms_device)?;
+        writeln!(f, "device select    {:>10.1} us", self.select_us_device)?;
+        writeln!(
+            f,
+            "device training  {:>10.0} env steps/s",
+            self.train_env_steps_per_s_device
+        )?;
+        writeln!(f, "device-log update {:>9.2} ms", self.update_ms_device_log)?;
+        writeln!(
+            f,
+            "device-log train {:>10.0} env steps/s (one update per step)",
+            self.train_env_steps_per_s_device_log
+        )
+    }
 }

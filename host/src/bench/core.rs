@@ -11,7 +11,8 @@ use faultflow_core::device::{
 use faultflow_core::flow::FineTuneConfig;
 use faultflow_core::sampler::{ActionBox, SampleMode, select_action, select_flop};
 use faultflow_core::{ReacherEnv, SplitMix64};
-use serde_json::{Value, json};
+use serde::Serialize;
+use std::fmt;
 use std::hint::black_box;
 
 /// What to measure.
@@ -54,8 +55,8 @@ fn rate(flop: u64, t: &Timing) -> (f64, f64) {
     (flop as f64 / t.median_s / 1e9, flop as f64 / t.min_s / 1e9)
 }
 
-/// Runs the benchmark and returns its JSON report.
-pub fn run(o: &CoreBench) -> Result<Value> {
+/// Runs the benchmark.
+pub fn run(o: &CoreBench) -> Result<CoreReport> {
     if o.candidates == 0 {
         return Err(anyhow!("--candidates must be positive"));
     }
@@ -80,13 +81,7 @@ pub fn run(o: &CoreBench) -> Result<Value> {
                 black_box(s.ok());
             }
         });
-        let scale = |x: f64| x / per as f64;
-        Timing {
-            median_s: scale(t.median_s),
-            min_s: scale(t.min_s),
-            samples_s: t.samples_s.iter().map(|x| scale(*x)).collect(),
-            ..t
-        }
+        t.per(per)
     };
     let sel_arg = time_select(SampleMode::Argmax);
     let sel_prop = time_select(SampleMode::Proportional);
@@ -111,45 +106,94 @@ pub fn run(o: &CoreBench) -> Result<Value> {
     let fflop = DeviceFineTuner::step_flop_in(cfg.form.observed_parent, true, true);
     let (sel_g, sel_g_best) = rate(sflop, &sel_arg);
     let (ft_g, ft_g_best) = rate(fflop, &step);
-    Ok(json!({
-        "config": {
-            "hidden": HIDDEN, "state": 10, "action": 2, "episode_len": EPISODE_LEN,
-            "batch_episodes": BATCH, "flow_actions": FLOW_ACTIONS, "candidates": o.candidates,
-            "default_candidates": SELECT_CANDIDATES, "replay_episodes": device::REPLAY_EPISODES,
-            "threads": 1, "seed": o.seed,
+    Ok(CoreReport {
+        config: CoreConfig {
+            hidden: HIDDEN,
+            state: 10,
+            action: 2,
+            episode_len: EPISODE_LEN,
+            batch_episodes: BATCH,
+            flow_actions: FLOW_ACTIONS,
+            candidates: o.candidates,
+            default_candidates: SELECT_CANDIDATES,
+            replay_episodes: device::REPLAY_EPISODES,
+            threads: 1,
+            seed: o.seed,
         },
-        "select_us": sel_arg.median_s * 1e6,
-        "select_us_best": sel_arg.min_s * 1e6,
-        "select_us_proportional": sel_prop.median_s * 1e6,
-        "select_flop": sflop,
-        "select_gflop_per_s": sel_g,
-        "select_gflop_per_s_best": sel_g_best,
-        "finetune_step_ms": step.median_s * 1e3,
-        "finetune_step_ms_best": step.min_s * 1e3,
-        "finetune_flop": fflop,
-        "finetune_gflop_per_s": ft_g,
-        "finetune_gflop_per_s_best": ft_g_best,
-        "timing_select": sel_arg,
-        "timing_select_proportional": sel_prop,
-        "timing_finetune": step,
-    }))
+        select_us: sel_arg.median_s * 1e6,
+        select_us_best: sel_arg.min_s * 1e6,
+        select_us_proportional: sel_prop.median_s * 1e6,
+        select_flop: sflop,
+        select_gflop_per_s: sel_g,
+        select_gflop_per_s_best: sel_g_best,
+        finetune_step_ms: step.median_s * 1e3,
+        finetune_step_ms_best: step.min_s * 1e3,
+        finetune_flop: fflop,
+        finetune_gflop_per_s: ft_g,
+        finetune_gflop_per_s_best: ft_g_best,
+        timing_select: sel_arg,
+        timing_select_proportional: sel_prop,
+        timing_finetune: step,
+    })
 }
 
-/// Prints a summary of a [`run`] report (`candidates`: the run's candidates per selection).
-pub fn print(r: &Value, candidates: u32) {
-    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
-    println!(
-        "select ({} candidates): {:.1} us median, {:.1} us best, {:.2} GFLOP/s",
-        candidates,
-        f("select_us"),
-        f("select_us_best"),
-        f("select_gflop_per_s")
-    );
-    println!(
-        "fine-tuning step: {:.2} ms median, {:.2} ms best, {:.2} GFLOP/s ({:.1} MFLOP)",
-        f("finetune_step_ms"),
-        f("finetune_step_ms_best"),
-        f("finetune_gflop_per_s"),
-        f("finetune_flop") / 1e6
-    );
+/// The device configuration `bench core` measured.
+#[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)] // the device constants of the same names
+pub struct CoreConfig {
+    pub hidden: usize,
+    pub state: usize,
+    pub action: usize,
+    pub episode_len: usize,
+    pub batch_episodes: usize,
+    pub flow_actions: usize,
+    /// Candidates per selection in this run.
+    pub candidates: u32,
+    /// The firmware's default candidates.
+    pub default_candidates: u32,
+    pub replay_episodes: usize,
+    pub threads: usize,
+    pub seed: u64,
+}
+
+/// What `bench core` measured (`--json` prints it; `Display` prints the summary): one
+/// argmax selection (`select_*`) and one fine-tuning step (`finetune_*`), medians unless
+/// `_best`, with their FLOP counts and the rates they imply.
+#[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)] // the field names are the documented JSON keys
+pub struct CoreReport {
+    pub config: CoreConfig,
+    pub select_us: f64,
+    pub select_us_best: f64,
+    /// Proportional sampling instead of argmax.
+    pub select_us_proportional: f64,
+    pub select_flop: u64,
+    pub select_gflop_per_s: f64,
+    pub select_gflop_per_s_best: f64,
+    pub finetune_step_ms: f64,
+    pub finetune_step_ms_best: f64,
+    pub finetune_flop: u64,
+    pub finetune_gflop_per_s: f64,
+    pub finetune_gflop_per_s_best: f64,
+    pub timing_select: Timing,
+    pub timing_select_proportional: Timing,
+    pub timing_finetune: Timing,
+}
+
+impl fmt::Display for CoreReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "select ({} candidates): {:.1} us median, {:.1} us best, {:.2} GFLOP/s",
+            self.config.candidates, self.select_us, self.select_us_best, self.select_gflop_per_s
+        )?;
+        writeln!(
+            f,
+            "fine-tuning step: {:.2} ms median, {:.2} ms best, {:.2} GFLOP/s ({:.1} MFLOP)",
+            self.finetune_step_ms,
+            self.finetune_step_ms_best,
+            self.finetune_gflop_per_s,
+            self.finetune_flop as f64 / 1e6
+        )
+    }
 }

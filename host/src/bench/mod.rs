@@ -64,6 +64,24 @@ pub struct Timing {
     pub cores: usize,
 }
 
+impl Timing {
+    /// The timing of one of `n` operations each repeat did (every time divided by `n`).
+    pub fn per(self, n: usize) -> Timing {
+        let k = 1.0 / n as f64;
+        Timing {
+            median_s: self.median_s * k,
+            min_s: self.min_s * k,
+            samples_s: self.samples_s.iter().map(|x| x * k).collect(),
+            ..self
+        }
+    }
+}
+
+/// `"37%"`, or `"unknown"` where `/proc/stat` was not readable.
+pub fn busy(fraction: Option<f64>) -> String {
+    fraction.map_or("unknown".into(), |b| format!("{:.0}%", 100.0 * b))
+}
+
 /// Runs `f` (which uses `threads` threads) once to warm up, then `repeats` times, timing each.
 pub fn time_repeats(repeats: usize, threads: usize, mut f: impl FnMut()) -> Timing {
     f();

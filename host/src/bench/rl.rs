@@ -2,7 +2,7 @@
 //! replay, one gradient update per env step for the off-policy learners), with the FLOP rate
 //! that implies, against Stable-Baselines3's figures measured on this machine (peers.md).
 
-use super::time_repeats;
+use super::{Timing, time_repeats};
 use crate::rl::buffer::Buffer;
 use crate::rl::noise::{Stream, stream};
 use crate::rl::offpolicy::OffPolicyAgent;
@@ -13,7 +13,10 @@ use crate::rl::{Algo, LoopConfig, Progress, ddpg, sac_defaults, td3_defaults};
 use crate::run::RunDir;
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv};
-use serde_json::{Value, json};
+use serde::Serialize;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::fmt;
 
 /// Stable-Baselines3 training env steps per second here (peers.md): TD3 (400-300) and SAC
 /// (256-256) 126, DDPG (400-300) 137, PPO (64-64) 1,598.
@@ -56,7 +59,7 @@ fn time_off<A: OffPolicyAgent>(
     batch: usize,
     steps: u64,
     repeats: usize,
-) -> Result<(super::Timing, Option<f64>)> {
+) -> Result<(Timing, Option<f64>)> {
     let mut env = ReacherEnv::<f64>::new(EnvConfig::default(), 0).map_err(|e| anyhow!("{e}"))?;
     let mut buf = Buffer::new(1_000_000);
     let mut obs = env.plant().observation().map(|x| x as f32);
@@ -117,7 +120,7 @@ pub fn process_cpu_s() -> Option<f64> {
 /// `time_repeats` plus the CPU seconds per repeat this process used (warm-up included in
 /// the average): on a loaded machine, env steps per CPU second estimate the uncontended
 /// rate of the same threads.
-fn timed(repeats: usize, threads: usize, f: impl FnMut()) -> (super::Timing, Option<f64>) {
+fn timed(repeats: usize, threads: usize, f: impl FnMut()) -> (Timing, Option<f64>) {
     let c0 = process_cpu_s();
     let t = time_repeats(repeats, threads, f);
     let c1 = process_cpu_s();
@@ -134,38 +137,107 @@ fn matmul_threads() -> usize {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-fn entry(
-    name: &str,
-    algo: Algo,
-    hidden: [usize; 2],
-    steps: u64,
-    (t, cpu): &(super::Timing, Option<f64>),
-    flop_per_step: f64,
-) -> Value {
-    let sps = steps as f64 / t.median_s;
-    let best = steps as f64 / t.min_s;
-    let sb3 = sb3_steps_per_s(algo);
-    json!({
-        "config": name,
-        "algo": algo.name(),
-        "hidden": hidden,
-        "train_env_steps_per_s": sps,
-        "train_env_steps_per_s_best": best,
-        "gflop_per_s": sps * flop_per_step / 1e9,
-        "flop_per_env_step": flop_per_step,
-        "train_env_steps_per_cpu_s": cpu.map(|c| steps as f64 / c),
-        "gflop_per_cpu_s": cpu.map(|c| steps as f64 * flop_per_step / c / 1e9),
-        "cpu_s_per_repeat": cpu,
-        "sb3_env_steps_per_s": sb3,
-        "ratio_vs_sb3": sps / sb3,
-        "ratio_vs_sb3_best": best / sb3,
-        "timing": t,
-    })
+/// One timed training loop of `bench rl`.
+#[derive(Clone, Debug, Serialize)]
+pub struct RlEntry {
+    /// What was timed.
+    pub config: String,
+    /// The algorithm's name.
+    pub algo: &'static str,
+    /// Hidden widths.
+    pub hidden: [usize; 2],
+    /// Env steps per second of the whole loop (median repeat).
+    pub train_env_steps_per_s: f64,
+    /// Fastest repeat.
+    pub train_env_steps_per_s_best: f64,
+    /// Network FLOP rate the median implies.
+    pub gflop_per_s: f64,
+    /// Network FLOP per env step (forward and backward of the update, acting).
+    pub flop_per_env_step: f64,
+    /// Env steps per CPU second of this process (the uncontended estimate).
+    pub train_env_steps_per_cpu_s: Option<f64>,
+    /// FLOP rate per CPU second.
+    pub gflop_per_cpu_s: Option<f64>,
+    /// CPU seconds per repeat.
+    pub cpu_s_per_repeat: Option<f64>,
+    /// Stable-Baselines3's rate from peers.md.
+    pub sb3_env_steps_per_s: f64,
+    /// Ours over SB3's (median).
+    pub ratio_vs_sb3: f64,
+    /// Ours over SB3's (best).
+    pub ratio_vs_sb3_best: f64,
+    /// The timing.
+    pub timing: Timing,
 }
 
-/// Times the requested algorithms; returns the JSON report.
-pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<Value> {
-    let mut out = serde_json::Map::new();
+impl RlEntry {
+    fn new(
+        name: &str,
+        algo: Algo,
+        hidden: [usize; 2],
+        steps: u64,
+        (t, cpu): (Timing, Option<f64>),
+        flop_per_step: f64,
+    ) -> Self {
+        let sps = steps as f64 / t.median_s;
+        let best = steps as f64 / t.min_s;
+        let sb3 = sb3_steps_per_s(algo);
+        Self {
+            config: name.into(),
+            algo: algo.name(),
+            hidden,
+            train_env_steps_per_s: sps,
+            train_env_steps_per_s_best: best,
+            gflop_per_s: sps * flop_per_step / 1e9,
+            flop_per_env_step: flop_per_step,
+            train_env_steps_per_cpu_s: cpu.map(|c| steps as f64 / c),
+            gflop_per_cpu_s: cpu.map(|c| steps as f64 * flop_per_step / c / 1e9),
+            cpu_s_per_repeat: cpu,
+            sb3_env_steps_per_s: sb3,
+            ratio_vs_sb3: sps / sb3,
+            ratio_vs_sb3_best: best / sb3,
+            timing: t,
+        }
+    }
+}
+
+/// What `bench rl` measured: one entry per timed configuration, keyed `td3`,
+/// `td3_400_300`, `ddpg`, `sac`, `ppo` (`--json` prints it; `Display` prints the table).
+#[derive(Clone, Debug, Serialize)]
+pub struct RlReport {
+    /// The timed configurations.
+    #[serde(flatten)]
+    pub entries: BTreeMap<&'static str, RlEntry>,
+    /// What the rates mean.
+    pub note: &'static str,
+}
+
+impl fmt::Display for RlReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "config                                      env steps/s  (best)   GFLOP/s  SB3   ratio"
+        )?;
+        for v in self.entries.values() {
+            writeln!(
+                f,
+                "{:<42} {:>11.0} {:>8.0} {:>9.1} {:>5.0} {:>6.2}x  (other cores busy {})",
+                v.config,
+                v.train_env_steps_per_s,
+                v.train_env_steps_per_s_best,
+                v.gflop_per_s,
+                v.sb3_env_steps_per_s,
+                v.ratio_vs_sb3,
+                super::busy(v.timing.other_cores_busy_fraction)
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Times the requested algorithms.
+pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<RlReport> {
+    let mut out = BTreeMap::new();
     let mut g = stream(0, Stream::Init, 0);
     for &algo in algos {
         match algo {
@@ -175,20 +247,20 @@ pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<
                 let t = time_off(Td3::<256, 256>::new(hp, &mut g), 256, steps, repeats)?;
                 let f = update_flop(algo, 256, 256, 256, 2);
                 out.insert(
-                    "td3".into(),
-                    entry("td3 256-256 (Fujimoto)", algo, [256, 256], steps, &t, f),
+                    "td3",
+                    RlEntry::new("td3 256-256 (Fujimoto)", algo, [256, 256], steps, t, f),
                 );
                 if sb3_td3 {
                     let t = time_off(Td3::<400, 300>::new(hp, &mut g), 256, steps, repeats)?;
                     let f = update_flop(algo, 400, 300, 256, 2);
                     out.insert(
-                        "td3_400_300".into(),
-                        entry(
+                        "td3_400_300",
+                        RlEntry::new(
                             "td3 400-300 (SB3 default nets), batch 256",
                             algo,
                             [400, 300],
                             steps,
-                            &t,
+                            t,
                             f,
                         ),
                     );
@@ -199,8 +271,8 @@ pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<
                 let t = time_off(Td3::<400, 300>::new(hp, &mut g), 256, steps, repeats)?;
                 let f = update_flop(algo, 400, 300, 256, 1);
                 out.insert(
-                    "ddpg".into(),
-                    entry("ddpg 400-300", algo, [400, 300], steps, &t, f),
+                    "ddpg",
+                    RlEntry::new("ddpg 400-300", algo, [400, 300], steps, t, f),
                 );
             }
             Algo::Sac => {
@@ -212,8 +284,8 @@ pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<
                 )?;
                 let f = update_flop(algo, 256, 256, 256, 1);
                 out.insert(
-                    "sac".into(),
-                    entry("sac 256-256", algo, [256, 256], steps, &t, f),
+                    "sac",
+                    RlEntry::new("sac 256-256", algo, [256, 256], steps, t, f),
                 );
             }
             Algo::Ppo => {
@@ -249,47 +321,21 @@ pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<
                 let f = (mlp_flop(10, 64, 64, 2) + mlp_flop(10, 64, 64, 1))
                     * (1.0 + hp.n_epochs as f64 * 3.0);
                 out.insert(
-                    "ppo".into(),
-                    entry(
+                    "ppo",
+                    RlEntry::new(
                         "ppo 64-64 tanh, 2048-step rollouts",
                         algo,
                         [64, 64],
                         n,
-                        &t,
+                        t,
                         f,
                     ),
                 );
             }
         }
     }
-    out.insert(
-        "note".into(),
-        json!("env steps/s of the whole training loop (one update per env step, batch 256; PPO: rollouts of 2048 + 10 epochs of minibatch 64, final checkpoint included); SB3 figures from peers.md (TD3 with its default 400-300 nets)"),
-    );
-    Ok(Value::Object(out))
-}
-
-/// Prints a table of a [`run`] report.
-pub fn print(r: &Value) {
-    println!(
-        "config                                      env steps/s  (best)   GFLOP/s  SB3   ratio"
-    );
-    if let Some(o) = r.as_object() {
-        for v in o.values().filter(|v| v.is_object()) {
-            let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-            println!(
-                "{:<42} {:>11.0} {:>8.0} {:>9.1} {:>5.0} {:>6.2}x  (other cores busy {:.0}%)",
-                v["config"].as_str().unwrap_or(""),
-                f("train_env_steps_per_s"),
-                f("train_env_steps_per_s_best"),
-                f("gflop_per_s"),
-                f("sb3_env_steps_per_s"),
-                f("ratio_vs_sb3"),
-                100.0
-                    * v["timing"]["other_cores_busy_fraction"]
-                        .as_f64()
-                        .unwrap_or(f64::NAN)
-            );
-        }
-    }
+    Ok(RlReport {
+        entries: out,
+        note: "env steps/s of the whole training loop (one update per env step, batch 256; PPO: rollouts of 2048 + 10 epochs of minibatch 64, final checkpoint included); SB3 figures from peers.md (TD3 with its default 400-300 nets)",
+    })
 }

@@ -5,7 +5,8 @@ use super::{Timing, time_repeats};
 use anyhow::Result;
 use faultflow_core::env::{EnvConfig, ReacherEnv};
 use faultflow_core::{Real, SplitMix64};
-use serde_json::{Value, json};
+use serde::Serialize;
+use std::fmt;
 use std::process::Command;
 
 /// gymnasium `Reacher-v5` `env.step` rate on this kind of machine, from
@@ -107,8 +108,63 @@ pub struct SimBench {
     pub gymnasium_steps: u64,
 }
 
-/// Runs the benchmark; returns the JSON report.
-pub fn run(o: &SimBench) -> Result<Value> {
+/// gymnasium + MuJoCo's rates: measured in this run, or the peers.md yardstick.
+#[derive(Clone, Debug, Serialize)]
+pub struct GymnasiumRate {
+    /// `env.step` rate of `Reacher-v5` (median of repeats).
+    pub env_steps_per_s: f64,
+    /// Fastest repeat (measured runs only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub best_env_steps_per_s: Option<f64>,
+    /// Two raw `mj_step`s (one env step's physics) without the Python env around them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub raw_mj_step_x2_per_s: Option<f64>,
+    /// `mujoco.__version__`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mujoco_version: Option<String>,
+    /// `gymnasium.__version__`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gymnasium_version: Option<String>,
+    /// Env steps per repeat.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub steps: Option<u64>,
+    /// Whether the figure was measured here (else it is [`PEERS_GYMNASIUM_STEPS_PER_S`]).
+    pub measured_in_this_run: bool,
+}
+
+/// What `bench sim` measured (`--json` prints it; `Display` prints the table).
+#[derive(Clone, Debug, Serialize)]
+pub struct SimReport {
+    /// `"sim"`.
+    pub bench: &'static str,
+    /// Threads of the simulator runs.
+    pub threads: usize,
+    /// Env steps per repeat.
+    pub steps_per_repeat: u64,
+    /// Repeats.
+    pub repeats: usize,
+    /// f64 env steps per second (median repeat).
+    pub env_steps_per_s: f64,
+    /// f64, fastest repeat.
+    pub env_steps_per_s_best: f64,
+    /// f32, median repeat.
+    pub env_steps_per_s_f32: f64,
+    /// f32, fastest repeat.
+    pub env_steps_per_s_f32_best: f64,
+    /// The f64 timings.
+    pub timing_f64: Timing,
+    /// The f32 timings.
+    pub timing_f32: Timing,
+    /// The yardstick.
+    pub gymnasium: GymnasiumRate,
+    /// Our f64 median over gymnasium's median.
+    pub ratio_vs_gymnasium: f64,
+    /// Where gymnasium's figure comes from.
+    pub ratio_basis: &'static str,
+}
+
+/// Runs the benchmark.
+pub fn run(o: &SimBench) -> Result<SimReport> {
     let t64 = bench_env::<f64>(o.steps, o.repeats)?;
     let t32 = bench_env::<f32>(o.steps, o.repeats)?;
     let rate = |t: &Timing| o.steps as f64 / t.median_s;
@@ -119,78 +175,81 @@ pub fn run(o: &SimBench) -> Result<Value> {
     } else {
         None
     };
-    let (gym_json, ratio, yardstick) = match &gym {
+    let (gymnasium, ratio_basis) = match gym {
         Some((median, max, raw, mj, gv)) => (
-            json!({
-                "env_steps_per_s": median,
-                "best_env_steps_per_s": max,
-                "raw_mj_step_x2_per_s": raw,
-                "mujoco_version": mj,
-                "gymnasium_version": gv,
-                "steps": o.gymnasium_steps,
-                "measured_in_this_run": true,
-            }),
-            ours / median,
+            GymnasiumRate {
+                env_steps_per_s: median,
+                best_env_steps_per_s: Some(max),
+                raw_mj_step_x2_per_s: Some(raw),
+                mujoco_version: Some(mj),
+                gymnasium_version: Some(gv),
+                steps: Some(o.gymnasium_steps),
+                measured_in_this_run: true,
+            },
             "gymnasium measured in this run",
         ),
         None => (
-            json!({
-                "env_steps_per_s": PEERS_GYMNASIUM_STEPS_PER_S,
-                "measured_in_this_run": false,
-            }),
-            ours / PEERS_GYMNASIUM_STEPS_PER_S,
+            GymnasiumRate {
+                env_steps_per_s: PEERS_GYMNASIUM_STEPS_PER_S,
+                best_env_steps_per_s: None,
+                raw_mj_step_x2_per_s: None,
+                mujoco_version: None,
+                gymnasium_version: None,
+                steps: None,
+                measured_in_this_run: false,
+            },
             "gymnasium figure from peers.md",
         ),
     };
-    Ok(json!({
-        "bench": "sim",
-        "threads": 1,
-        "steps_per_repeat": o.steps,
-        "repeats": o.repeats,
-        "env_steps_per_s": ours,
-        "env_steps_per_s_best": best(&t64),
-        "env_steps_per_s_f32": rate(&t32),
-        "env_steps_per_s_f32_best": best(&t32),
-        "timing_f64": t64,
-        "timing_f32": t32,
-        "gymnasium": gym_json,
-        "ratio_vs_gymnasium": ratio,
-        "ratio_basis": yardstick,
-    }))
+    Ok(SimReport {
+        bench: "sim",
+        threads: 1,
+        steps_per_repeat: o.steps,
+        repeats: o.repeats,
+        env_steps_per_s: ours,
+        env_steps_per_s_best: best(&t64),
+        env_steps_per_s_f32: rate(&t32),
+        env_steps_per_s_f32_best: best(&t32),
+        ratio_vs_gymnasium: ours / gymnasium.env_steps_per_s,
+        timing_f64: t64,
+        timing_f32: t32,
+        gymnasium,
+        ratio_basis,
+    })
 }
 
-/// Prints a table of a [`run`] report.
-pub fn print(r: &Value) {
-    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
-    let busy = r["timing_f64"]["other_cores_busy_fraction"].as_f64();
-    println!("simulator            env steps/s (median)   best");
-    println!(
-        "faultflow f64        {:>20.0} {:>10.0}",
-        f("env_steps_per_s"),
-        f("env_steps_per_s_best")
-    );
-    println!(
-        "faultflow f32        {:>20.0} {:>10.0}",
-        f("env_steps_per_s_f32"),
-        f("env_steps_per_s_f32_best")
-    );
-    let g = &r["gymnasium"];
-    println!(
-        "gymnasium Reacher-v5 {:>20.0} {}",
-        g["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
-        if g["measured_in_this_run"].as_bool() == Some(true) {
-            "(this run)"
-        } else {
-            "(peers.md)"
+impl fmt::Display for SimReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "simulator            env steps/s (median)   best")?;
+        writeln!(
+            f,
+            "faultflow f64        {:>20.0} {:>10.0}",
+            self.env_steps_per_s, self.env_steps_per_s_best
+        )?;
+        writeln!(
+            f,
+            "faultflow f32        {:>20.0} {:>10.0}",
+            self.env_steps_per_s_f32, self.env_steps_per_s_f32_best
+        )?;
+        let g = &self.gymnasium;
+        writeln!(
+            f,
+            "gymnasium Reacher-v5 {:>20.0} {}",
+            g.env_steps_per_s,
+            if g.measured_in_this_run {
+                "(this run)"
+            } else {
+                "(peers.md)"
+            }
+        )?;
+        if let Some(raw) = g.raw_mj_step_x2_per_s {
+            writeln!(f, "raw mj_step x2       {raw:>20.0} (this run)")?;
         }
-    );
-    if let Some(raw) = g["raw_mj_step_x2_per_s"].as_f64() {
-        println!("raw mj_step x2       {raw:>20.0} (this run)");
+        writeln!(
+            f,
+            "ratio faultflow f64 / gymnasium: {:.1}x; other cores busy during ours: {}",
+            self.ratio_vs_gymnasium,
+            super::busy(self.timing_f64.other_cores_busy_fraction)
+        )
     }
-    println!(
-        "ratio faultflow f64 / gymnasium: {:.1}x; other cores busy during ours: {}",
-        f("ratio_vs_gymnasium"),
-        busy.map(|b| format!("{:.0}%", 100.0 * b))
-            .unwrap_or("unknown".into())
-    );
 }

@@ -1,5 +1,5 @@
-//! `faultflow bench ...`: the flags of each benchmark; the benchmarks and their printers are
-//! in `faultflow_host::bench`.
+//! `faultflow bench ...`: the flags of each benchmark; the benchmarks and their typed
+//! reports (which print themselves) are in `faultflow_host::bench`.
 
 use anyhow::{Result, bail};
 use clap::Subcommand;
@@ -94,6 +94,16 @@ enum BenchCmd {
     },
 }
 
+/// Prints a bench report: its JSON with `--json`, else its own summary.
+fn emit<R: serde::Serialize + std::fmt::Display>(json: bool, report: &R) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        print!("{report}");
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> Result<ExitCode> {
     match args.what {
         BenchCmd::Rl {
@@ -107,11 +117,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 bail!("--steps must be positive");
             }
             let report = bench::rl::run(&algos, steps, repeats, sb3_td3)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                bench::rl::print(&report);
-            }
+            emit(json, &report)?;
         }
         BenchCmd::Cfn {
             json,
@@ -126,11 +132,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 train_steps,
                 seed,
             })?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                bench::cfn::print(&r);
-            }
+            emit(json, &r)?;
         }
         BenchCmd::Core {
             json,
@@ -143,11 +145,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 repeats,
                 seed,
             })?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                bench::core::print(&r, candidates);
-            }
+            emit(json, &r)?;
         }
         BenchCmd::Sim {
             json,
@@ -165,11 +163,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 gymnasium: !no_gymnasium,
                 gymnasium_steps,
             })?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                bench::sim::print(&report);
-            }
+            emit(json, &report)?;
         }
     }
     Ok(ExitCode::SUCCESS)
