@@ -142,8 +142,14 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
         o.seed,
     );
 
+    // The shipped device blob's width (the device-log preset), not the reference preset's 32.
     let log_cfg = CfnConfig::device_log();
-    let device_log = update_in::<32>(r, log_cfg.batch_episodes, log_cfg.step, o.seed)?;
+    let device_log = update_in::<{ faultflow_core::device::HIDDEN }>(
+        r,
+        log_cfg.batch_episodes,
+        log_cfg.step,
+        o.seed,
+    )?;
 
     // The whole training loop (updates from the first episodes on), env steps per second.
     let train_loop = |mut cfg: CfnConfig| -> Result<(f64, Option<f64>)> {
