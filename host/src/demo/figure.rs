@@ -1,7 +1,7 @@
 //! The demo's figure: one panel per fault, the seeds' mean return per episode.
 
 use super::runs::Traces;
-use super::table::mean;
+use super::runs::mean;
 use crate::plot::{Chart, Curve};
 
 /// A 10-episode moving mean of the per-episode mean over seeds.

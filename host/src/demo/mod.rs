@@ -9,115 +9,31 @@
 //! Recovery y = (adapted − frozen) / (R\* − frozen) over episodes 150–200 after the fault
 //! (issue 13); left out where R\* − frozen < [`MIN_GAP`], where it would only measure noise.
 //!
-//! - [`runs`]: the firmware runs behind every number; [`table`]: rows, y, the CSV files;
-//! - [`figure`]: `demo.png`; [`severity`]: `--find-severities`.
+//! - `settings`: [`Demo`]; `blob`: the blob it runs and the built-in R\* blobs;
+//! - `runs`: the firmware runs behind every number; `table`: rows, y, the CSV files;
+//! - `figure`: `demo.png`; `severity`: `--find-severities`.
 
+mod blob;
 mod figure;
 mod runs;
+mod settings;
 mod severity;
 mod table;
 
-pub use runs::{Quality, healthy_quality};
+pub use blob::{RSTAR, SHIPPED_BLOB};
+pub use runs::{QUALITY_EPISODES, QUALITY_SEED, Quality, healthy_quality};
+pub use settings::{DEFAULT_FAULTS, Demo};
 pub use severity::{Severity, find_severities};
-pub use table::Row;
+pub use table::{MIN_GAP, Row, STUDY_CFN};
 
-use crate::cfn::cli::{CfnArgs, Common, config};
-use crate::cfn::train::{RunOptions, Transfer, train};
 use crate::plot::write_grid_png;
 use anyhow::{Context, Result, anyhow, bail};
-use faultflow_core::{DeviceBundle, FaultSpec};
+use blob::{check_blob, device_blob};
+use faultflow_core::FaultSpec;
 use rayon::prelude::*;
 use serde::Serialize;
-use std::path::PathBuf;
 use std::time::Instant;
 use table::{mean_row, row, window};
-
-/// The device's shipped blob (`firmware-sim/blobs/README.md` says what made it).
-pub const SHIPPED_BLOB: &[u8] = faultflow_firmware::blob::SHIPPED;
-
-/// R\* of the shipped blob at the default faults: the blob's training run adapted on the host
-/// to each faulted arm for 100k steps (`faultflow adapt --from RUN --env FAULT --transfer
-/// params+buffer --steps 100000 --seed 0`; configs and curves beside the blobs in
-/// `docs/results/device/rstar/`).
-pub const RSTAR: [(&str, &[u8]); 5] = [
-    (
-        "rom@1",
-        include_bytes!("../../../docs/results/device/rstar/rom1.ffpb"),
-    ),
-    (
-        "damping@2",
-        include_bytes!("../../../docs/results/device/rstar/damping2.ffpb"),
-    ),
-    (
-        "actuator@1",
-        include_bytes!("../../../docs/results/device/rstar/actuator1.ffpb"),
-    ),
-    (
-        "structural@0.9",
-        include_bytes!("../../../docs/results/device/rstar/structural0.9.ffpb"),
-    ),
-    (
-        "rom+damping+actuator+structural",
-        include_bytes!("../../../docs/results/device/rstar/all1.ffpb"),
-    ),
-];
-
-/// Each kind at the smallest severity (a 0.1-step grid; damping 0.5) where the shipped blob,
-/// frozen, loses ≥ 30 % of its healthy return over the 200 episodes after the fault, 3 seeds
-/// (`faultflow demo --find-severities 0.3`: rom 32 %, damping 36 %, actuator 31 %,
-/// structural 35 %), and all four at the study's severity 1.
-pub const DEFAULT_FAULTS: &str =
-    "rom@1,damping@2,actuator@1,structural@0.9,rom+damping+actuator+structural";
-
-/// The study's CFlowNet asymptotic returns after adaptation (peers.md, from its text).
-pub const STUDY_CFN: [(&str, f64); 4] = [
-    ("rom", -4.6),
-    ("damping", -4.9),
-    ("actuator", -6.8),
-    ("structural", -3.9),
-];
-
-/// The fixed healthy episodes every device blob is judged on (issue 13: 100 episodes, seed
-/// 1000, the firmware's defaults).
-pub const QUALITY_EPISODES: u32 = 100;
-/// Their seed.
-pub const QUALITY_SEED: u64 = 1000;
-
-/// R\* − frozen below this leaves y out.
-pub const MIN_GAP: f64 = 0.2;
-
-/// Demo settings.
-#[derive(Clone, Debug)]
-pub struct Demo {
-    /// Output folder.
-    pub out: PathBuf,
-    /// The device blob; `None`: the shipped one (or Stage 1's when `train_steps > 0`).
-    pub blob: Option<PathBuf>,
-    /// Stage 1 on the host first (`device-log` preset unless `cfn` says otherwise), this
-    /// many env steps; 0: no training.
-    pub train_steps: u64,
-    /// Hyperparameters of that training.
-    pub cfn: CfnArgs,
-    /// Faults (FaultSpec syntax).
-    pub faults: Vec<String>,
-    /// Seeds 0..seeds (env draws and the firmware's).
-    pub seeds: u64,
-    /// Healthy episodes before the fault.
-    pub healthy: u32,
-    /// Episodes after the fault.
-    pub after: u32,
-    /// R\* blobs by fault spec, beside (and before) the built-in ones of the shipped blob.
-    pub rstar: Vec<(String, PathBuf)>,
-    /// No progress output.
-    pub quiet: bool,
-}
-
-/// Loads and checks a device blob.
-fn check_blob(bytes: &[u8], what: &str) -> Result<()> {
-    DeviceBundle::decode(bytes)
-        .map(|_| ())
-        .map_err(|e| anyhow!("{what}: not a device blob: {e}"))
-}
 
 /// What `demo.json` holds.
 #[derive(Clone, Debug, Serialize)]
@@ -128,58 +44,6 @@ pub struct Report {
     pub healthy: Quality,
     /// One row per fault, means over seeds.
     pub faults: Vec<Row>,
-}
-
-/// Trains Stage 1 on the host and returns the blob its run exported.
-fn stage1(d: &Demo) -> Result<Vec<u8>> {
-    let dir = d.out.join("stage1-normal");
-    let common = Common {
-        env: "normal".into(),
-        seed: 0,
-        steps: Some(d.train_steps),
-        eval_every: None,
-        eval_episodes: None,
-        eval_seed: None,
-    };
-    let mut cfn = d.cfn.clone();
-    cfn.preset.get_or_insert_with(|| "device-log".to_string());
-    let cfg = config(&common, &cfn, Transfer::None, None)?;
-    if !d.quiet {
-        eprintln!(
-            "Stage 1: {} env steps on the healthy arm -> {}",
-            d.train_steps,
-            dir.display()
-        );
-    }
-    train(
-        &cfg,
-        &RunOptions {
-            out: dir.clone(),
-            resume: true,
-            quiet: d.quiet,
-            retrieval: cfn.retrieval.clone(),
-        },
-    )?;
-    let path = dir.join("model.ffpb");
-    std::fs::read(&path).with_context(|| format!("read {}", path.display()))
-}
-
-/// The blob the demo runs (`--blob`, Stage 1 when `--train-steps` asks for it, else the
-/// shipped one), checked, and where it came from.
-pub(super) fn device_blob(d: &Demo) -> Result<(Vec<u8>, String)> {
-    let (blob, source) = match (&d.blob, d.train_steps) {
-        (Some(p), _) => (
-            std::fs::read(p).with_context(|| format!("read blob {}", p.display()))?,
-            p.display().to_string(),
-        ),
-        (None, 0) => (
-            SHIPPED_BLOB.to_vec(),
-            "the shipped blob, firmware-sim/blobs/reacher-h56-log.ffpb".into(),
-        ),
-        (None, n) => (stage1(d)?, format!("Stage 1, {n} env steps")),
-    };
-    check_blob(&blob, &source)?;
-    Ok((blob, source))
 }
 
 /// Runs the demo: prints the table, writes the files, returns what `demo.json` holds.

@@ -2,7 +2,6 @@
 //! adapting after the fault, frozen, on the healthy arm, R\* frozen, and the open-loop
 //! zero and random references, all on the same episodes.
 
-use super::{QUALITY_EPISODES, QUALITY_SEED};
 use anyhow::{Result, anyhow};
 use faultflow_core::{FaultSpec, SplitMix64};
 use faultflow_firmware::board::MotorCommand;
@@ -10,6 +9,12 @@ use faultflow_firmware::{
     AdaptWhen, Event, Firmware, FirmwareConfig, SimBoard, SimEpisode, SimSetup, run_episodes,
 };
 use serde::Serialize;
+
+/// The fixed healthy episodes every device blob is judged on (issue 13: 100 episodes, seed
+/// 1000, the firmware's defaults).
+pub const QUALITY_EPISODES: u32 = 100;
+/// Their seed.
+pub const QUALITY_SEED: u64 = 1000;
 
 /// Per-episode dense returns of every run of one fault and seed, all on the same episodes.
 #[derive(Debug)]
@@ -153,10 +158,8 @@ pub fn healthy_quality(blob: &[u8]) -> Result<Quality> {
     Ok(Quality {
         episodes: QUALITY_EPISODES,
         seed: QUALITY_SEED,
-        return_mean: super::table::mean(&returns(&eps)),
-        distance_mean: super::table::mean(
-            &eps.iter().map(|e| e.final_distance).collect::<Vec<_>>(),
-        ),
+        return_mean: mean(&returns(&eps)),
+        distance_mean: mean(&eps.iter().map(|e| e.final_distance).collect::<Vec<_>>()),
     })
 }
 
@@ -171,4 +174,12 @@ pub struct Quality {
     pub return_mean: f64,
     /// Mean final fingertip distance (m).
     pub distance_mean: f64,
+}
+
+/// The mean of `xs` in f64 (NaN for none).
+pub(super) fn mean(xs: &[f32]) -> f64 {
+    if xs.is_empty() {
+        return f64::NAN;
+    }
+    xs.iter().map(|&x| f64::from(x)).sum::<f64>() / xs.len() as f64
 }

@@ -1,9 +1,10 @@
 //! `faultflow demo --find-severities`: the smallest severity of each kind that costs the
 //! frozen blob a given share of its healthy return.
 
+use super::blob::device_blob;
+use super::runs::mean;
 use super::runs::{firmware_config, firmware_run, returns};
-use super::table::mean;
-use super::{Demo, device_blob};
+use super::settings::Demo;
 use anyhow::{Result, anyhow};
 use faultflow_core::FaultSpec;
 use faultflow_firmware::{AdaptWhen, SimSetup};

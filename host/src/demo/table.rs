@@ -1,12 +1,22 @@
 //! The demo's table: one row per fault and seed and their means, recovery y over the
 //! window of episodes 150–200 after the fault, the printed table and the CSV files.
 
-use super::runs::Traces;
-use super::{MIN_GAP, STUDY_CFN};
+use super::runs::{Traces, mean};
 use anyhow::Result;
 use faultflow_core::FaultSpec;
 use serde::Serialize;
 use std::path::Path;
+
+/// The study's CFlowNet asymptotic returns after adaptation (peers.md, from its text).
+pub const STUDY_CFN: [(&str, f64); 4] = [
+    ("rom", -4.6),
+    ("damping", -4.9),
+    ("actuator", -6.8),
+    ("structural", -3.9),
+];
+
+/// R\* − frozen below this leaves y out.
+pub const MIN_GAP: f64 = 0.2;
 
 /// One row of the table (one fault and seed, or the mean over seeds).
 #[derive(Clone, Debug, Serialize)]
@@ -47,13 +57,6 @@ pub struct Row {
     pub better_seeds: Option<usize>,
     /// The study's CFlowNet figure for this kind (single faults).
     pub study: Option<f64>,
-}
-
-pub(super) fn mean(xs: &[f32]) -> f64 {
-    if xs.is_empty() {
-        return f64::NAN;
-    }
-    xs.iter().map(|&x| f64::from(x)).sum::<f64>() / xs.len() as f64
 }
 
 fn recovery(adapted: f64, frozen: f64, rstar: Option<f64>) -> Option<f64> {
