@@ -6,7 +6,10 @@
 //! - [`cfn`]: CFlowNet pre-training, training, adaptation and export;
 //! - [`demo`]: `faultflow demo`, the device blob through the firmware on the desktop board;
 //! - [`rl`]: the TD3, DDPG, SAC and PPO baselines;
-//! - [`run`], [`atomic`]: the run folder every trainer writes, atomically;
+//! - [`train_loop`]: what the CFlowNet and baseline loops share (algorithms, transfers,
+//!   evaluation rows, progress, the run summary); [`width`]: the built-in network widths;
+//! - [`run`], [`atomic`]: the run folder every trainer writes, atomically; [`run_config`]:
+//!   its typed `config.json` (a CFlowNet or a baseline run);
 //! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals;
 //! - [`sweep`], [`metrics`], [`report`]: experiment files, the study's metrics and tables;
 //! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`.
@@ -24,6 +27,9 @@ pub mod reference;
 pub mod report;
 pub mod rl;
 pub mod run;
+pub mod run_config;
 pub mod sim_check;
 pub mod stats;
 pub mod sweep;
+pub mod train_loop;
+pub mod width;

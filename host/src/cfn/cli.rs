@@ -2,7 +2,8 @@
 //! the preset's value, and the resolved values are written to the run's `config.json`.
 
 use super::step::TerminalReward;
-use super::train::{CfnConfig, RunOptions, Transfer, parse_terminal, train};
+use super::train::{CfnConfig, RunOptions, parse_terminal, train};
+use crate::train_loop::Transfer;
 use anyhow::Result;
 
 /// CFlowNet hyperparameters (`faultflow train --algo cfn`, `faultflow adapt`).
@@ -195,7 +196,7 @@ pub fn hidden_flag(h: Option<&str>) -> Result<Option<usize>> {
 }
 
 /// A CFlowNet run of `faultflow train` or `faultflow adapt` from its flags, into `out`;
-/// prints a line with the last evaluation.
+/// prints its summary.
 pub fn run(
     common: &Common,
     a: &CfnArgs,
@@ -206,7 +207,7 @@ pub fn run(
     quiet: bool,
 ) -> Result<()> {
     let cfg = config(common, a, transfer, from)?;
-    let summary = train(
+    train(
         &cfg,
         &RunOptions {
             out: out.to_path_buf(),
@@ -214,18 +215,7 @@ pub fn run(
             quiet,
             retrieval: a.retrieval.clone(),
         },
-    )?;
-    if let Some(last) = summary.evals.last() {
-        println!(
-            "{}: {} env steps, {} updates, {:.1} s; last eval return {:.2} ± {:.2}, final distance {:.3} m",
-            summary.out.display(),
-            summary.env_steps,
-            summary.updates,
-            summary.wall_s,
-            last.return_mean,
-            last.return_std,
-            last.distance_mean
-        );
-    }
+    )?
+    .print();
     Ok(())
 }

@@ -3,6 +3,7 @@
 
 use super::step::{BatchedTuner, StepConfig};
 use super::train::{Ep, EpisodeStore, LEN};
+use crate::width::with_width;
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
 use faultflow_core::nn::{FlowNet, RetrievalNet};
@@ -107,6 +108,30 @@ pub fn pretrain<const H: usize>(
         train_mse,
         steps,
     })
+}
+
+/// `faultflow pretrain-retrieval`: [`pretrain`] at the run-time width `hidden` (one of
+/// [`crate::width::CFN`]), [`save`]d to `out`; returns the validation and training MSE.
+pub fn pretrain_to(
+    out: &Path,
+    hidden: usize,
+    env: &str,
+    steps: u64,
+    seed: u64,
+    lr: f32,
+) -> Result<(f64, f64)> {
+    fn go<const H: usize>(
+        out: &Path,
+        env: &str,
+        steps: u64,
+        seed: u64,
+        lr: f32,
+    ) -> Result<(f64, f64)> {
+        let p = pretrain::<H>(env, steps, seed, lr)?;
+        save(&p, out)?;
+        Ok((p.val_mse, p.train_mse))
+    }
+    with_width!(CFN, hidden, go(out, env, steps, seed, lr))
 }
 
 /// Saves a pre-trained network.

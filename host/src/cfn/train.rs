@@ -11,7 +11,10 @@
 use super::select::BatchedSampler;
 use super::step::{BatchStats, BatchedTuner, StepConfig, TerminalReward, observe};
 use crate::eval::{Policy, evaluate};
-use crate::run::{EvalRow, RunDir};
+use crate::run::RunDir;
+pub use crate::train_loop::Transfer;
+use crate::train_loop::{Progress, RunSummary, record_eval};
+use crate::width::{self, with_width};
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::SplitMix64;
 use faultflow_core::bundle::{BundleError, ObsNorm, PolicyBundle, SamplerParams};
@@ -20,7 +23,6 @@ use faultflow_core::nn::{FlowNet, Params, RetrievalNet};
 use faultflow_core::replay::Episode;
 use faultflow_core::sampler::{ActionBox, SampleMode};
 use faultflow_core::{FaultSpec, FlowForm, ReacherParams};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand_core::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -29,23 +31,6 @@ use std::path::{Path, PathBuf};
 pub const LEN: usize = 50;
 /// A stored episode.
 pub type Ep = Episode<f32, 10, 2, LEN>;
-
-/// What a Stage 3 run takes over from Stage 1.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-pub enum Transfer {
-    /// Nothing: train from scratch on the faulty arm.
-    #[value(name = "none")]
-    #[serde(rename = "none")]
-    None,
-    /// Network parameters only (fresh optimisers, empty buffer).
-    #[value(name = "params")]
-    #[serde(rename = "params")]
-    Params,
-    /// Parameters and the Stage 1 replay contents.
-    #[value(name = "params+buffer")]
-    #[serde(rename = "params+buffer")]
-    ParamsBuffer,
-}
 
 /// Every hyperparameter of a CFlowNet run (written to `config.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -172,6 +157,12 @@ impl CfnConfig {
         c
     }
 
+    /// The config in the `config.json` of the run folder `dir` (read as JSON `v`).
+    pub fn from_json(dir: &Path, v: serde_json::Value) -> Result<Self> {
+        serde_json::from_value(v)
+            .with_context(|| format!("{} is not a CFlowNet run", dir.display()))
+    }
+
     /// A preset by name.
     pub fn preset(name: &str) -> Result<Self> {
         match name {
@@ -183,13 +174,7 @@ impl CfnConfig {
     }
 
     fn check(&self) -> Result<()> {
-        if !super::WIDTHS.contains(&self.hidden) {
-            bail!(
-                "--hidden must be one of {:?} (got {})",
-                super::WIDTHS,
-                self.hidden
-            );
-        }
+        width::CFN.check([self.hidden])?;
         if self.batch_episodes == 0 || self.buffer_episodes == 0 || self.update_every == 0 {
             bail!("--batch-episodes, --buffer-episodes and --update-every must be positive");
         }
@@ -622,27 +607,10 @@ pub struct RunOptions {
     pub retrieval: Option<PathBuf>,
 }
 
-/// The result of a run.
-#[derive(Clone, Debug, Serialize)]
-pub struct RunSummary {
-    /// Run folder.
-    pub out: PathBuf,
-    /// Evaluations.
-    pub evals: Vec<EvalRow>,
-    /// Env steps trained.
-    pub env_steps: u64,
-    /// Updates done.
-    pub updates: u64,
-    /// Wall seconds.
-    pub wall_s: f64,
-    /// Path of the exported model.
-    pub model: PathBuf,
-}
-
 /// Trains (Stage 1, or Stage 3 when `cfg.from` is set) and returns the summary.
 pub fn train(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSummary> {
     cfg.check()?;
-    super::with_width!(cfg.hidden, train_h(cfg, opts))
+    with_width!(CFN, cfg.hidden, train_h(cfg, opts))
 }
 
 /// Loads a Stage 1 checkpoint for transfer.
@@ -724,45 +692,24 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     let boxa = ActionBox::<f32, 2>::uniform(-1.0, 1.0);
     let mut sampler = BatchedSampler::for_form(&cfg.step.flow_form());
 
-    let bar = if opts.quiet {
-        ProgressBar::hidden()
-    } else {
-        let b = ProgressBar::new(cfg.steps);
-        b.set_style(
-            ProgressStyle::with_template(
-                "{bar:30} {pos}/{len} env steps  {per_sec}  eta {eta}  {msg}",
-            )
-            .map_err(|e| anyhow!("{e}"))?,
-        );
-        b
-    };
-    bar.set_position(c.env_steps);
+    let progress = Progress::new(cfg.steps, opts.quiet);
+    progress.set(c.env_steps, run.rows().last());
 
-    let eval_now =
-        |run: &mut RunDir, agent: &Agent<H>, steps: u64, bar: &ProgressBar| -> Result<()> {
-            let mut pol = FlowPolicy::new(
-                agent.policy_flow(),
-                cfg.eval_candidates,
-                cfg.eval_seed ^ 0x5eed,
-            )
-            .flow_form(&cfg.step.flow_form());
-            let ev = evaluate(&mut pol, &eval_cfg, cfg.eval_episodes, cfg.eval_seed)?;
-            let row = EvalRow {
-                env_steps: steps,
-                wall_s: run.wall_s(),
-                return_mean: ev.ret.mean,
-                return_std: ev.ret.std,
-                distance_mean: ev.distance.mean,
-            };
-            bar.set_message(format!(
-                "return {:.2}  distance {:.3} m",
-                row.return_mean, row.distance_mean
-            ));
-            run.push_eval(row)
-        };
+    let eval_now = |run: &mut RunDir, agent: &Agent<H>, steps: u64| -> Result<()> {
+        let mut pol = FlowPolicy::new(
+            agent.policy_flow(),
+            cfg.eval_candidates,
+            cfg.eval_seed ^ 0x5eed,
+        )
+        .flow_form(&cfg.step.flow_form());
+        let (n, seed) = (cfg.eval_episodes, cfg.eval_seed);
+        let row = record_eval(run, &mut pol, &eval_cfg, n, seed, steps)?;
+        progress.set(steps, Some(&row));
+        Ok(())
+    };
 
     if c.env_steps == 0 && run.rows().is_empty() {
-        eval_now(&mut run, &agent, 0, &bar)?;
+        eval_now(&mut run, &agent, 0)?;
     }
 
     while c.env_steps < cfg.steps {
@@ -821,7 +768,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             }
             complete = t + 1 == LEN;
             if c.env_steps % cfg.eval_every == 0 {
-                eval_now(&mut run, &agent, c.env_steps, &bar)?;
+                eval_now(&mut run, &agent, c.env_steps)?;
             }
             if c.env_steps >= cfg.steps {
                 break;
@@ -832,12 +779,12 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             store.push(ep);
         }
         c.episode += 1;
-        bar.set_position(c.env_steps);
+        progress.set(c.env_steps, None);
         if c.episode % cfg.checkpoint_episodes == 0 || c.env_steps >= cfg.steps {
             run.save_checkpoint(&State::capture(&agent, &store, c))?;
         }
     }
-    bar.finish_and_clear();
+    progress.finish();
     let model = run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?;
     run.finish(c.env_steps)?;
     if let Some(l) = c.last {
@@ -850,26 +797,17 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             }),
         )?;
     }
-    Ok(RunSummary {
-        out: opts.out.clone(),
-        evals: run.rows().to_vec(),
-        env_steps: c.env_steps,
-        updates: c.updates,
-        wall_s: run.wall_s(),
-        model,
-    })
+    Ok(RunSummary::of(&run, c.env_steps, c.updates, model))
 }
 
 /// The config of a CFlowNet run folder.
 fn run_config(run_dir: &Path) -> Result<CfnConfig> {
-    serde_json::from_value(crate::run::read_config(run_dir)?)
-        .with_context(|| format!("{} is not a CFlowNet run", run_dir.display()))
+    CfnConfig::from_json(run_dir, crate::run::read_config(run_dir)?)
 }
 
-/// Writes the model blob of a run's latest checkpoint to `out`.
-pub fn export(run_dir: &Path, out: &Path) -> Result<usize> {
-    let cfg = run_config(run_dir)?;
-    let bytes = super::with_width!(cfg.hidden, export_h(run_dir, &cfg))?;
+/// Writes the model blob of the latest checkpoint of the run `cfg` in `run_dir` to `out`.
+pub fn export(cfg: &CfnConfig, run_dir: &Path, out: &Path) -> Result<usize> {
+    let bytes = with_width!(CFN, cfg.hidden, export_h(run_dir, cfg))?;
     crate::atomic::write(out, &bytes)?;
     Ok(bytes.len())
 }
@@ -924,7 +862,7 @@ pub fn eval_model(
         ..EnvConfig::default()
     };
     let h = header.dims.hidden as usize;
-    super::with_width!(h, eval_h(&bytes, model, &cfg, episodes, seed, opts))
+    with_width!(CFN, h, eval_h(&bytes, model, &cfg, episodes, seed, opts))
         .with_context(|| format!("cannot evaluate {}", model.display()))
 }
 

@@ -3,7 +3,9 @@
 use anyhow::Result;
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use faultflow_host::env::parse_env;
-use faultflow_host::rl::{self, Transfer};
+use faultflow_host::rl;
+use faultflow_host::run_config::RunConfig;
+use faultflow_host::train_loop::Transfer;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -61,39 +63,36 @@ pub fn run(args: Args) -> Result<ExitCode> {
     parse_env(&env)?;
     let from_cfg = faultflow_host::run::read_config(&from)
         .map_err(|e| anyhow::anyhow!("--from {}: not a run folder ({e:#})", from.display()))?;
-    if from_cfg["algo"] == "cfn" {
-        cfn.hidden = hidden.or(from_cfg["hidden"].as_u64().map(|h| h as usize));
-        if cfn.preset.is_none() {
-            cfn.preset = from_cfg["preset"].as_str().map(str::to_string);
+    match RunConfig::from_json(&from, from_cfg)? {
+        RunConfig::Cfn(src) => {
+            cfn.hidden = hidden.or(Some(src.hidden));
+            if cfn.preset.is_none() {
+                cfn.preset = Some(src.preset);
+            }
+            let common = Common {
+                env: env.clone(),
+                seed,
+                steps: Some(steps),
+                eval_every: Some(src.eval_every),
+                eval_episodes: Some(src.eval_episodes),
+                eval_seed: Some(src.eval_seed),
+            };
+            let from = Some(from.display().to_string());
+            cfn_cli::run(&common, &cfn, transfer, from, &out, resume, quiet)?;
         }
-        let t = match transfer {
-            Transfer::None => faultflow_host::cfn::train::Transfer::None,
-            Transfer::Params => faultflow_host::cfn::train::Transfer::Params,
-            Transfer::ParamsBuffer => faultflow_host::cfn::train::Transfer::ParamsBuffer,
-        };
-        let common = Common {
-            env: env.clone(),
+        RunConfig::Rl(src) => rl::adapt(
+            src,
+            &from,
+            &env,
             seed,
-            steps: Some(steps),
-            eval_every: from_cfg["eval_every"].as_u64(),
-            eval_episodes: from_cfg["eval_episodes"].as_u64().map(|n| n as usize),
-            eval_seed: from_cfg["eval_seed"].as_u64(),
-        };
-        let from = Some(from.display().to_string());
-        cfn_cli::run(&common, &cfn, t, from, &out, resume, quiet)?;
-        return Ok(ExitCode::SUCCESS);
+            steps,
+            transfer,
+            start_steps,
+            &out,
+            resume,
+            quiet,
+        )?
+        .print(),
     }
-    rl::adapt(
-        &from,
-        &env,
-        seed,
-        steps,
-        transfer,
-        start_steps,
-        &out,
-        resume,
-        quiet,
-    )?
-    .print();
     Ok(ExitCode::SUCCESS)
 }

@@ -1,7 +1,8 @@
 //! `faultflow export`.
 
 use anyhow::Result;
-use faultflow_host::rl;
+use faultflow_host::run_config::RunConfig;
+use faultflow_host::{cfn, rl};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -18,15 +19,17 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<ExitCode> {
     let Args { run, out } = args;
-    let cfg = faultflow_host::run::read_config(&run)?;
-    if cfg["algo"] == "cfn" {
-        let out = out.unwrap_or_else(|| run.join("model.ffpb"));
-        let n = faultflow_host::cfn::train::export(&run, &out)?;
-        println!("wrote {} ({n} bytes)", out.display());
-        return Ok(ExitCode::SUCCESS);
+    match RunConfig::read(&run)? {
+        RunConfig::Cfn(cfg) => {
+            let out = out.unwrap_or_else(|| run.join("model.ffpb"));
+            let n = cfn::train::export(&cfg, &run, &out)?;
+            println!("wrote {} ({n} bytes)", out.display());
+        }
+        RunConfig::Rl(spec) => {
+            let out = out.unwrap_or_else(|| run.join("model.json"));
+            rl::export(&spec, &run, &out)?;
+            println!("wrote {}", out.display());
+        }
     }
-    let out = out.unwrap_or_else(|| run.join("model.json"));
-    rl::export(&run, &out)?;
-    println!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
 }

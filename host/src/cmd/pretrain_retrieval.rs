@@ -1,6 +1,6 @@
 //! `faultflow pretrain-retrieval`.
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use faultflow_host::cfn::pretrain;
 use faultflow_host::env::parse_env;
 use std::path::PathBuf;
@@ -39,27 +39,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
         out,
     } = args;
     parse_env(&env)?;
-    macro_rules! go {
-        ($h:literal) => {{
-            let p = pretrain::pretrain::<$h>(&env, steps, seed, lr)?;
-            pretrain::save(&p, &out)?;
-            println!(
-                "{}: H {}, {} random steps, validation MSE {:.4e}, training MSE {:.4e}",
-                out.display(),
-                $h,
-                steps,
-                p.val_mse,
-                p.train_mse
-            );
-        }};
-    }
-    match hidden {
-        16 => go!(16),
-        32 => go!(32),
-        64 => go!(64),
-        128 => go!(128),
-        256 => go!(256),
-        h => bail!("--hidden must be one of 16, 32, 64, 128, 256 (got {h})"),
-    }
+    let (val_mse, train_mse) = pretrain::pretrain_to(&out, hidden, &env, steps, seed, lr)?;
+    println!(
+        "{}: H {hidden}, {steps} random steps, validation MSE {val_mse:.4e}, training MSE {train_mse:.4e}",
+        out.display(),
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -2,9 +2,9 @@
 
 use anyhow::{Result, bail};
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
-use faultflow_host::cfn::train::Transfer;
 use faultflow_host::env::{RewardArg, parse_env};
-use faultflow_host::rl::{self, Algo, HyperArgs, RunSpec};
+use faultflow_host::rl::{self, HyperArgs, RunSpec};
+use faultflow_host::train_loop::{Algo, Transfer};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

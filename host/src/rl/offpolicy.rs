@@ -5,10 +5,11 @@
 //! evaluation, so a resume continues exactly where the run stopped.
 
 use super::buffer::{ACT, Buffer, OBS};
+use super::loop_config::{LoopConfig, fast_forward_env};
 use super::noise::{Stream, stream};
-use super::{LoopConfig, Progress, evaluate_row, fast_forward_env};
 use crate::eval::Policy;
 use crate::run::RunDir;
+use crate::train_loop::{Progress, record_eval};
 use anyhow::{Result, anyhow};
 use faultflow_core::SplitMix64;
 use faultflow_core::env::ReacherEnv;
@@ -65,7 +66,7 @@ pub fn train<A: OffPolicyAgent>(
     let ep_seed = |k: u64| stream(cfg.seed, Stream::Episode, k).next();
     let mut obs = env.reset_with_seed(ep_seed(st.episodes)).map(|x| x as f32);
     let mut pending_checkpoint = false;
-    progress.set(st.env_steps, run.rows().last().map(|r| r.return_mean));
+    progress.set(st.env_steps, run.rows().last());
     while st.env_steps < cfg.steps {
         let t = st.env_steps;
         let mut rng = stream(cfg.seed, Stream::Explore, t);
@@ -96,9 +97,10 @@ pub fn train<A: OffPolicyAgent>(
             }
         }
         if st.env_steps.is_multiple_of(cfg.eval_every) || st.env_steps == cfg.steps {
-            let row = evaluate_row(&mut Greedy(&st.agent), cfg, st.env_steps, run.wall_s())?;
-            run.push_eval(row)?;
-            progress.set(st.env_steps, Some(row.return_mean));
+            let mut policy = Greedy(&st.agent);
+            let (env, n, seed) = (&cfg.env, cfg.eval_episodes, cfg.eval_seed);
+            let row = record_eval(run, &mut policy, env, n, seed, st.env_steps)?;
+            progress.set(st.env_steps, Some(&row));
             pending_checkpoint = true;
         } else if st.env_steps.is_multiple_of(256) {
             progress.set(st.env_steps, None);

@@ -7,15 +7,15 @@
 //! Initialisation: PyTorch's default for every layer (SB3 uses orthogonal), with the
 //! policy's output layer scaled by 0.01 as SB3's gain does.
 
+use super::actor::{ACTOR_FORMAT, ActorExport, ObsNormExport};
 use super::buffer::{ACT, OBS};
 use super::gaussian::{normal_entropy, normal_log_prob, normal_log_prob_grad};
+use super::loop_config::{LoopConfig, fast_forward_env};
 use super::mlp::{Act, AdamState, Mlp, Opt, Trace};
 use super::noise::{Stream, normal, stream};
-use super::{
-    ACTOR_FORMAT, ActorExport, Algo, LoopConfig, Progress, evaluate_row, fast_forward_env,
-};
 use crate::eval::Policy;
 use crate::run::RunDir;
+use crate::train_loop::{Algo, Progress, record_eval};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::ReacherEnv;
 use faultflow_core::{AdamConfig, Params, SplitMix64};
@@ -86,28 +86,6 @@ pub struct ObsNorm {
     pub var: [f64; OBS],
     /// Sample count.
     pub count: f64,
-}
-
-/// Exported normalisation.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ObsNormExport {
-    /// Mean.
-    pub mean: [f32; OBS],
-    /// Variance.
-    pub var: [f32; OBS],
-    /// Clip of the normalised values.
-    pub clip: f32,
-    /// Variance guard.
-    pub eps: f32,
-}
-
-impl ObsNormExport {
-    /// `clip((o − mean)/√(var + eps), ±clip)`.
-    pub fn apply(&self, o: &[f32; OBS]) -> [f32; OBS] {
-        std::array::from_fn(|i| {
-            ((o[i] - self.mean[i]) / (self.var[i] + self.eps).sqrt()).clamp(-self.clip, self.clip)
-        })
-    }
 }
 
 impl Default for ObsNorm {
@@ -361,7 +339,7 @@ pub fn train<const H1: usize, const H2: usize>(
     let mut obs = env.reset_with_seed(ep_seed(st.episodes));
     let hp = st.agent.hp;
     let mut pending = false;
-    progress.set(st.env_steps, run.rows().last().map(|r| r.return_mean));
+    progress.set(st.env_steps, run.rows().last());
     let mut work = Work::default();
     while st.env_steps < cfg.steps {
         let a = &st.agent;
@@ -427,9 +405,10 @@ pub fn train<const H1: usize, const H2: usize>(
             st.rollouts += 1;
         }
         if st.env_steps.is_multiple_of(cfg.eval_every) || st.env_steps == cfg.steps {
-            let row = evaluate_row(&mut Greedy(&st.agent), cfg, st.env_steps, run.wall_s())?;
-            run.push_eval(row)?;
-            progress.set(st.env_steps, Some(row.return_mean));
+            let mut policy = Greedy(&st.agent);
+            let (env, n, seed) = (&cfg.env, cfg.eval_episodes, cfg.eval_seed);
+            let row = record_eval(run, &mut policy, env, n, seed, st.env_steps)?;
+            progress.set(st.env_steps, Some(&row));
             pending = true;
         } else if st.env_steps.is_multiple_of(512) {
             progress.set(st.env_steps, None);

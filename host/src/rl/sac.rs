@@ -34,6 +34,18 @@ pub struct SacHyper {
     pub target_entropy: f32,
 }
 
+/// SAC's defaults (the study: α₀ = 0.1, lr 1e-4; Stable-Baselines3 otherwise).
+pub fn sac_defaults() -> SacHyper {
+    SacHyper {
+        lr: 1e-4,
+        gamma: 0.99,
+        tau: 0.005,
+        batch: 256,
+        alpha_init: 0.1,
+        target_entropy: -2.0,
+    }
+}
+
 #[derive(Default)]
 struct Work {
     batch: Batch,
@@ -263,7 +275,7 @@ mod tests {
         let mut g = SplitMix64::new(21);
         let hp = SacHyper {
             batch: 12,
-            ..super::super::sac_defaults()
+            ..sac_defaults()
         };
         let mut s = Sac::<8, 8>::new(hp, &mut g);
         let b = 12;
@@ -335,7 +347,7 @@ mod tests {
         let mut g = SplitMix64::new(3);
         let hp = SacHyper {
             batch: 4,
-            ..super::super::sac_defaults()
+            ..sac_defaults()
         };
         let mut s = Sac::<8, 8>::new(hp, &mut g);
         let mut buf = Buffer::new(4);

@@ -38,6 +38,22 @@ pub struct Td3Hyper {
     pub twin: bool,
 }
 
+/// TD3's defaults (Fujimoto et al.'s `TD3.py` and `main.py`).
+pub fn td3_defaults() -> Td3Hyper {
+    Td3Hyper {
+        lr_actor: 3e-4,
+        lr_critic: 3e-4,
+        gamma: 0.99,
+        tau: 0.005,
+        batch: 256,
+        expl_noise: 0.1,
+        policy_noise: 0.2,
+        noise_clip: 0.5,
+        policy_delay: 2,
+        twin: true,
+    }
+}
+
 /// Work arrays (not saved).
 #[derive(Default)]
 struct Work {
@@ -212,7 +228,7 @@ mod tests {
     use super::*;
 
     fn hp() -> Td3Hyper {
-        super::super::td3_defaults()
+        td3_defaults()
     }
 
     fn filled_buffer(n: usize, g: &mut SplitMix64) -> Buffer {
@@ -250,8 +266,16 @@ mod tests {
             let want = t.work.batch.r[i] + 0.99 * q1.min(q2);
             assert!((t.work.y[i] - want).abs() < 1e-5, "{} {want}", t.work.y[i]);
         }
-        // DDPG: one critic, no noise.
-        let mut d = Td3::<16, 16>::new(super::super::ddpg::defaults_with(8), &mut g);
+        // DDPG's settings (`ddpg::defaults_with`): one critic, no noise.
+        let ddpg = Td3Hyper {
+            batch: 8,
+            policy_noise: 0.0,
+            noise_clip: 0.0,
+            policy_delay: 1,
+            twin: false,
+            ..td3_defaults()
+        };
+        let mut d = Td3::<16, 16>::new(ddpg, &mut g);
         buf.sample(8, &mut g, &mut d.work.batch);
         d.targets(&mut || panic!("DDPG draws no target noise"));
         let s2: [f32; OBS] = d.work.batch.s2[..OBS].try_into().unwrap();

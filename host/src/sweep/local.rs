@@ -3,8 +3,8 @@
 //! `--resume`, so a cell that was cut off continues from its last checkpoint.
 
 use super::plan::{Cell, Plan, command_line};
+use crate::train_loop::Progress;
 use anyhow::{Context, Result, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -82,24 +82,10 @@ pub fn run(plan: &Plan, opts: &LocalOptions) -> Result<Outcome> {
         })
         .collect();
     let skipped = status.iter().filter(|s| **s == Status::AlreadyDone).count();
-    let bar = if opts.quiet {
-        ProgressBar::hidden()
-    } else {
-        let b = ProgressBar::new(plan.cells.len() as u64);
-        b.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} cells  {msg}")
-                .map_err(|e| anyhow::anyhow!("progress template: {e}"))?
-                .progress_chars("=> "),
-        );
-        b
-    };
-    bar.set_position(skipped as u64);
+    let bar = Progress::counting(plan.cells.len() as u64, "cells", opts.quiet);
+    bar.set(skipped as u64, None);
     // Per-cell lines: above the bar on a terminal, plain lines on stderr in a log.
-    let say = |line: String| match (opts.quiet, bar.is_hidden()) {
-        (true, _) => {}
-        (false, true) => eprintln!("{line}"),
-        (false, false) => bar.println(line),
-    };
+    let say = |line: String| bar.line(&line);
     if skipped > 0 {
         say(format!(
             "{skipped} of {} cells already finished; skipping them",
@@ -179,7 +165,7 @@ pub fn run(plan: &Plan, opts: &LocalOptions) -> Result<Outcome> {
                         Status::Failed(e) => say(format!("FAILED {}: {e}", cell.id)),
                         _ => {}
                     }
-                    bar.inc(1);
+                    bar.inc();
                     let (m, cv) = &state;
                     m.lock().unwrap_or_else(|p| p.into_inner())[i] = new;
                     cv.notify_all();
@@ -187,7 +173,7 @@ pub fn run(plan: &Plan, opts: &LocalOptions) -> Result<Outcome> {
             });
         }
     });
-    bar.finish_and_clear();
+    bar.finish();
     drop(lock);
 
     let st = state.0.into_inner().unwrap_or_else(|p| p.into_inner());

@@ -3,7 +3,7 @@
 
 use crate::env::parse_env;
 use crate::metrics::MetricConfig;
-use crate::rl::Algo;
+use crate::train_loop::{Algo, Transfer};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -144,9 +144,6 @@ const OWNED_FLAGS: &[&str] = &[
     "--eval-episodes",
 ];
 
-/// The transfers a sweep accepts.
-pub const TRANSFERS: &[&str] = &["none", "params", "params+buffer"];
-
 impl SweepFile {
     /// Reads and checks `path`.
     pub fn load(path: &Path) -> Result<SweepFile> {
@@ -181,7 +178,7 @@ impl SweepFile {
 
     /// The algorithms, parsed.
     pub fn algos(&self) -> Result<Vec<Algo>> {
-        self.algos.iter().map(|a| parse_algo(a)).collect()
+        self.algos.iter().map(|a| Algo::parse(a)).collect()
     }
 
     /// Algorithm `a`'s overrides (empty when it has none).
@@ -252,7 +249,7 @@ impl SweepFile {
                 bail!("[algo.{key}] is not one of algos = {:?}", self.algos);
             }
         }
-        for a in &self.algos {
+        for (a, &algo) in self.algos.iter().zip(&algos) {
             let s = self.spec_of(a);
             if s.stage1_steps == Some(0) || s.stage3_steps == Some(0) {
                 bail!("[algo.{a}] step budgets must be positive");
@@ -262,18 +259,18 @@ impl SweepFile {
                 bail!("{a}: no transfers for Stage 3");
             }
             for (i, t) in transfers.iter().enumerate() {
-                if !TRANSFERS.contains(&t.as_str()) {
+                let Some(transfer) = Transfer::parse(t) else {
                     bail!(
                         "{a}: unknown transfer {t:?} (one of {})",
-                        TRANSFERS.join(", ")
+                        Transfer::names().join(", ")
                     );
-                }
+                };
                 if transfers[..i].contains(t) {
                     bail!("{a}: transfer {t} listed twice");
                 }
-                if a == "ppo" && t == "params+buffer" {
+                if transfer == Transfer::ParamsBuffer && !algo.has_buffer() {
                     bail!(
-                        "ppo keeps no replay buffer: give it transfers = [\"params\"] in [algo.ppo]"
+                        "{a} keeps no replay buffer: give it transfers = [\"params\"] in [algo.{a}]"
                     );
                 }
             }
@@ -286,12 +283,6 @@ impl SweepFile {
         }
         Ok(())
     }
-}
-
-/// Parses an algorithm name.
-pub fn parse_algo(a: &str) -> Result<Algo> {
-    <Algo as clap::ValueEnum>::from_str(a, true)
-        .map_err(|_| anyhow::anyhow!("unknown algo {a:?} (one of cfn, td3, ddpg, sac, ppo)"))
 }
 
 /// A folder name for an env name: `damping@0.5+actuator` → `damping_0.5_actuator`.

@@ -1,0 +1,144 @@
+//! The exported actor (`model.json`, format [`ACTOR_FORMAT`]): what each learner writes
+//! ([`Exportable`]; PPO's [`Ppo::export`](super::ppo::Ppo::export)) and how `faultflow eval`
+//! loads it back as a policy ([`load_model`]).
+
+use super::buffer::OBS;
+use super::mlp::{Act, Mlp};
+use super::sac::Sac;
+use super::td3::Td3;
+use crate::eval::Policy;
+use crate::train_loop::Algo;
+use crate::width::with_width;
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The exported actor (`model.json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ActorExport<N> {
+    /// `faultflow-actor/1`.
+    pub format: String,
+    /// Algorithm that trained it.
+    pub algo: Algo,
+    /// Hidden sizes.
+    pub hidden: [usize; 2],
+    /// Hidden activation.
+    pub activation: Act,
+    /// `tanh` (TD3/DDPG: tanh of the output), `tanh_mean` (SAC: tanh of the first two
+    /// outputs, the mean), `clip_mean` (PPO: the mean clipped to [−1, 1]).
+    pub head: String,
+    /// Observation normalisation `clip((o − mean)/√(var + eps), ±clip)` (PPO).
+    pub obs_norm: Option<ObsNormExport>,
+    /// The network (core `Dense` layers).
+    pub net: N,
+}
+
+/// The export format name.
+pub const ACTOR_FORMAT: &str = "faultflow-actor/1";
+
+/// An exported actor as a policy.
+pub struct ExportedPolicy<const H1: usize, const H2: usize, const O: usize> {
+    e: ActorExport<Mlp<10, H1, H2, O>>,
+}
+
+impl<const H1: usize, const H2: usize, const O: usize> Policy for ExportedPolicy<H1, H2, O> {
+    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
+        let o = match &self.e.obs_norm {
+            Some(n) => n.apply(obs),
+            None => *obs,
+        };
+        let y = self.e.net.forward_one(self.e.activation, &o);
+        match self.e.head.as_str() {
+            "clip_mean" => [y[0].clamp(-1.0, 1.0), y[1].clamp(-1.0, 1.0)],
+            _ => [y[0].tanh(), y[1].tanh()],
+        }
+    }
+}
+
+/// Exported normalisation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObsNormExport {
+    /// Mean.
+    pub mean: [f32; OBS],
+    /// Variance.
+    pub var: [f32; OBS],
+    /// Clip of the normalised values.
+    pub clip: f32,
+    /// Variance guard.
+    pub eps: f32,
+}
+
+impl ObsNormExport {
+    /// `clip((o − mean)/√(var + eps), ±clip)`.
+    pub fn apply(&self, o: &[f32; OBS]) -> [f32; OBS] {
+        std::array::from_fn(|i| {
+            ((o[i] - self.mean[i]) / (self.var[i] + self.eps).sqrt()).clamp(-self.clip, self.clip)
+        })
+    }
+}
+
+fn load_exported<const H1: usize, const H2: usize>(
+    v: serde_json::Value,
+    head: &str,
+) -> Result<Box<dyn Policy>> {
+    Ok(if head == "tanh_mean" {
+        let e: ActorExport<Mlp<10, H1, H2, 4>> =
+            serde_json::from_value(v).context("model file does not match its header")?;
+        Box::new(ExportedPolicy { e })
+    } else {
+        let e: ActorExport<Mlp<10, H1, H2, 2>> =
+            serde_json::from_value(v).context("model file does not match its header")?;
+        Box::new(ExportedPolicy { e })
+    })
+}
+
+/// Loads an exported actor (`model.json`) as a policy.
+pub fn load_model(path: &Path) -> Result<Box<dyn Policy>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    if v["format"].as_str() != Some(ACTOR_FORMAT) {
+        bail!("{} is not a {ACTOR_FORMAT} model", path.display());
+    }
+    let hidden: [usize; 2] = serde_json::from_value(v["hidden"].clone())
+        .with_context(|| format!("{}: bad \"hidden\"", path.display()))?;
+    let head = v["head"].as_str().unwrap_or("tanh").to_string();
+    with_width!(RL, hidden, load_exported(v, &head))
+}
+
+/// An actor that can be exported.
+pub trait Exportable {
+    /// The export as JSON.
+    fn export(&self, algo: Algo) -> serde_json::Value;
+}
+
+impl<const H1: usize, const H2: usize> Exportable for Td3<H1, H2> {
+    fn export(&self, algo: Algo) -> serde_json::Value {
+        serde_json::to_value(ActorExport {
+            format: ACTOR_FORMAT.into(),
+            algo,
+            hidden: [H1, H2],
+            activation: Act::Relu,
+            head: "tanh".into(),
+            obs_norm: None,
+            net: &self.actor,
+        })
+        .unwrap_or_default()
+    }
+}
+
+impl<const H1: usize, const H2: usize> Exportable for Sac<H1, H2> {
+    fn export(&self, algo: Algo) -> serde_json::Value {
+        serde_json::to_value(ActorExport {
+            format: ACTOR_FORMAT.into(),
+            algo,
+            hidden: [H1, H2],
+            activation: Act::Relu,
+            head: "tanh_mean".into(),
+            obs_norm: None,
+            net: &self.actor,
+        })
+        .unwrap_or_default()
+    }
+}

@@ -1,0 +1,73 @@
+//! The run spec of a baseline run: everything its `config.json` records.
+
+use super::hyper::Hyper;
+use super::loop_config::LoopConfig;
+use crate::train_loop::{Algo, Transfer};
+use anyhow::{Context, Result, bail};
+use faultflow_core::env::EnvConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Everything `config.json` records about a baseline run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    /// Algorithm.
+    pub algo: Algo,
+    /// Env name.
+    pub env: String,
+    /// Reward convention (`v2` or `v5`).
+    pub reward: crate::env::RewardArg,
+    /// Seed.
+    pub seed: u64,
+    /// Env steps in all.
+    pub steps: u64,
+    /// Evaluate every this many env steps.
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Seed of the evaluation episodes (the same for every evaluation).
+    pub eval_seed: u64,
+    /// Hyperparameters.
+    pub hyper: Hyper,
+    /// Stage-1 run adapted from (`adapt`), if any.
+    pub from: Option<PathBuf>,
+    /// Transfer from `from`.
+    pub transfer: Option<Transfer>,
+    /// faultflow version.
+    pub faultflow_version: String,
+}
+
+impl RunSpec {
+    /// The spec in the `config.json` of the run folder `dir` (read as JSON `v`).
+    pub fn from_json(dir: &Path, v: serde_json::Value) -> Result<RunSpec> {
+        serde_json::from_value(v)
+            .with_context(|| format!("{} is not a td3/ddpg/sac/ppo run", dir.display()))
+    }
+
+    /// The env configuration (dense reward).
+    pub fn env_config(&self) -> Result<EnvConfig> {
+        Ok(EnvConfig {
+            faults: crate::env::parse_env(&self.env)?,
+            convention: self.reward.into(),
+            ..EnvConfig::default()
+        })
+    }
+
+    /// What the training loops need (the evaluation settings checked).
+    pub fn loop_config(&self) -> Result<LoopConfig> {
+        if self.eval_every == 0 {
+            bail!("--eval-every must be positive");
+        }
+        if self.eval_episodes == 0 {
+            bail!("--eval-episodes must be positive");
+        }
+        Ok(LoopConfig {
+            env: self.env_config()?,
+            seed: self.seed,
+            steps: self.steps,
+            eval_every: self.eval_every,
+            eval_episodes: self.eval_episodes,
+            eval_seed: self.eval_seed,
+        })
+    }
+}

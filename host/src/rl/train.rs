@@ -1,0 +1,261 @@
+//! Runs of the baselines in a run folder ([`crate::run`]): `faultflow train` ([`train`]),
+//! `faultflow adapt` from a Stage-1 run with a transfer ([`adapt`]) and `faultflow export`
+//! ([`export`]), each dispatched to the learner and its networks' widths.
+
+use super::actor::Exportable;
+use super::buffer::Buffer;
+use super::hyper::{Hyper, OffCommon};
+use super::noise::{Stream, stream};
+use super::offpolicy::{self, OffPolicyAgent, OffState};
+use super::ppo::{self, Ppo, PpoState};
+use super::sac::Sac;
+use super::spec::RunSpec;
+use super::td3::Td3;
+use crate::run::{RunDir, read_checkpoint};
+use crate::train_loop::{Algo, Progress, RunSummary, Transfer};
+use crate::width::with_width;
+use anyhow::{Result, bail};
+use faultflow_core::SplitMix64;
+use std::path::Path;
+
+/// Where a run starts from: nothing (fresh), or a Stage-1 checkpoint and a transfer.
+struct Start<'a> {
+    from: Option<(&'a Path, Transfer)>,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn off_run<A: OffPolicyAgent + Exportable>(
+    spec: &RunSpec,
+    out: &Path,
+    resume: bool,
+    quiet: bool,
+    start: Start,
+    common: OffCommon,
+    batch: usize,
+    fresh: impl FnOnce(&mut SplitMix64) -> A,
+) -> Result<RunSummary> {
+    let lc = spec.loop_config()?;
+    let mut run = RunDir::create(out, &serde_json::to_value(spec)?, resume)?;
+    let mut st = match run.load_checkpoint::<OffState<A>>()? {
+        Some(st) => st,
+        None => {
+            let mut rng = stream(spec.seed, Stream::Init, 0);
+            let mut st = OffState {
+                agent: fresh(&mut rng),
+                buffer: Buffer::new(common.buffer_size),
+                env_steps: 0,
+                episodes: 0,
+                updates: 0,
+            };
+            if let Some((src, transfer)) = start.from
+                && transfer != Transfer::None
+            {
+                let ck = read_checkpoint::<OffState<A>>(&src.join("checkpoint.bin"))?;
+                st.agent = ck.state.agent;
+                st.agent.reset_optimisers();
+                if transfer == Transfer::ParamsBuffer {
+                    st.buffer = ck.state.buffer;
+                }
+            }
+            st
+        }
+    };
+    let mut progress = Progress::new(spec.steps, quiet);
+    offpolicy::train(
+        &mut run,
+        &lc,
+        common.start_steps,
+        batch,
+        &mut st,
+        &mut progress,
+    )?;
+    progress.finish();
+    let model = run.write_model(
+        "model.json",
+        serde_json::to_string(&st.agent.export(spec.algo))?.as_bytes(),
+    )?;
+    run.finish(st.env_steps)?;
+    Ok(RunSummary::of(&run, st.env_steps, st.updates, model))
+}
+
+fn td3_run<const H1: usize, const H2: usize>(
+    spec: &RunSpec,
+    out: &Path,
+    resume: bool,
+    quiet: bool,
+    start: Start,
+) -> Result<RunSummary> {
+    let Hyper::Td3 { common, hp } = spec.hyper else {
+        bail!("internal: not a TD3 config");
+    };
+    off_run(spec, out, resume, quiet, start, common, hp.batch, |r| {
+        Td3::<H1, H2>::new(hp, r)
+    })
+}
+
+fn sac_run<const H1: usize, const H2: usize>(
+    spec: &RunSpec,
+    out: &Path,
+    resume: bool,
+    quiet: bool,
+    start: Start,
+) -> Result<RunSummary> {
+    let Hyper::Sac { common, hp } = spec.hyper else {
+        bail!("internal: not a SAC config");
+    };
+    off_run(spec, out, resume, quiet, start, common, hp.batch, |r| {
+        Sac::<H1, H2>::new(hp, r)
+    })
+}
+
+fn ppo_run<const H1: usize, const H2: usize>(
+    spec: &RunSpec,
+    out: &Path,
+    resume: bool,
+    quiet: bool,
+    start: Start,
+) -> Result<RunSummary> {
+    let Hyper::Ppo { hp, .. } = spec.hyper else {
+        bail!("internal: not a PPO config");
+    };
+    let lc = spec.loop_config()?;
+    let mut run = RunDir::create(out, &serde_json::to_value(spec)?, resume)?;
+    let mut st = match run.load_checkpoint::<PpoState<H1, H2>>()? {
+        Some(st) => st,
+        None => {
+            let mut rng = stream(spec.seed, Stream::Init, 0);
+            let mut st = PpoState::new(Ppo::<H1, H2>::new(hp, &mut rng));
+            if let Some((src, transfer)) = start.from {
+                match transfer {
+                    Transfer::None => {}
+                    Transfer::Params => {
+                        let ck = read_checkpoint::<PpoState<H1, H2>>(&src.join("checkpoint.bin"))?;
+                        st.agent.take_params(ck.state.agent);
+                    }
+                    Transfer::ParamsBuffer => {
+                        bail!(
+                            "--transfer params+buffer is for the off-policy algorithms; PPO keeps no buffer"
+                        )
+                    }
+                }
+            }
+            st
+        }
+    };
+    let mut progress = Progress::new(spec.steps, quiet);
+    ppo::train(&mut run, &lc, &mut st, &mut progress)?;
+    progress.finish();
+    let model = run.write_model(
+        "model.json",
+        serde_json::to_string(&st.agent.export())?.as_bytes(),
+    )?;
+    run.finish(st.env_steps)?;
+    // Gradient steps: every rollout (exactly `n_steps` long) trains `n_epochs` epochs of
+    // minibatches of `batch`.
+    let updates = st.rollouts * (hp.n_epochs * hp.n_steps.div_ceil(hp.batch)) as u64;
+    Ok(RunSummary::of(&run, st.env_steps, updates, model))
+}
+
+fn dispatch(
+    spec: &RunSpec,
+    out: &Path,
+    resume: bool,
+    quiet: bool,
+    start: Start,
+) -> Result<RunSummary> {
+    match spec.hyper {
+        Hyper::Td3 { common, .. } => {
+            with_width!(RL, common.hidden, td3_run(spec, out, resume, quiet, start))
+        }
+        Hyper::Sac { common, .. } => {
+            with_width!(RL, common.hidden, sac_run(spec, out, resume, quiet, start))
+        }
+        Hyper::Ppo { hidden, .. } => {
+            with_width!(RL, hidden, ppo_run(spec, out, resume, quiet, start))
+        }
+    }
+}
+
+/// `faultflow train --algo td3|ddpg|sac|ppo`.
+pub fn train(spec: &RunSpec, out: &Path, resume: bool, quiet: bool) -> Result<RunSummary> {
+    dispatch(spec, out, resume, quiet, Start { from: None })
+}
+
+/// `faultflow adapt --from RUN`: the Stage-1 run `src` (read from `from`) with its algorithm
+/// and hyperparameters on a new env, starting from its final state as `transfer` says.
+/// `start_steps` overrides the random warm-up (default: none when transferring, the
+/// algorithm's otherwise).
+#[allow(clippy::too_many_arguments)]
+pub fn adapt(
+    src: RunSpec,
+    from: &Path,
+    env: &str,
+    seed: u64,
+    steps: u64,
+    transfer: Transfer,
+    start_steps: Option<u64>,
+    out: &Path,
+    resume: bool,
+    quiet: bool,
+) -> Result<RunSummary> {
+    if !from.join("checkpoint.bin").exists() {
+        bail!("{} has no checkpoint.bin to adapt from", from.display());
+    }
+    let mut hyper = src.hyper;
+    let warm = |c: &mut OffCommon| {
+        c.start_steps = start_steps.unwrap_or(if transfer == Transfer::None {
+            c.start_steps
+        } else {
+            0
+        })
+    };
+    match &mut hyper {
+        Hyper::Td3 { common, .. } | Hyper::Sac { common, .. } => warm(common),
+        Hyper::Ppo { .. } => {}
+    }
+    let spec = RunSpec {
+        env: env.to_string(),
+        seed,
+        steps,
+        hyper,
+        from: Some(from.to_path_buf()),
+        transfer: Some(transfer),
+        ..src
+    };
+    dispatch(
+        &spec,
+        out,
+        resume,
+        quiet,
+        Start {
+            from: Some((from, transfer)),
+        },
+    )
+}
+
+/// `faultflow export`: writes `out` (an actor `model.json`) from the latest checkpoint of the
+/// run `spec` in `run_dir`.
+pub fn export(spec: &RunSpec, run_dir: &Path, out: &Path) -> Result<()> {
+    let ck = run_dir.join("checkpoint.bin");
+    fn off<A: OffPolicyAgent + Exportable>(ck: &Path, algo: Algo) -> Result<serde_json::Value> {
+        Ok(read_checkpoint::<OffState<A>>(ck)?.state.agent.export(algo))
+    }
+    fn td3e<const H1: usize, const H2: usize>(ck: &Path, a: Algo) -> Result<serde_json::Value> {
+        off::<Td3<H1, H2>>(ck, a)
+    }
+    fn sace<const H1: usize, const H2: usize>(ck: &Path, a: Algo) -> Result<serde_json::Value> {
+        off::<Sac<H1, H2>>(ck, a)
+    }
+    fn ppoe<const H1: usize, const H2: usize>(ck: &Path) -> Result<serde_json::Value> {
+        Ok(read_checkpoint::<PpoState<H1, H2>>(ck)?
+            .state
+            .agent
+            .export())
+    }
+    let v = match spec.hyper {
+        Hyper::Td3 { common, .. } => with_width!(RL, common.hidden, td3e(&ck, spec.algo))?,
+        Hyper::Sac { common, .. } => with_width!(RL, common.hidden, sace(&ck, spec.algo))?,
+        Hyper::Ppo { hidden, .. } => with_width!(RL, hidden, ppoe(&ck))?,
+    };
+    crate::atomic::write(out, serde_json::to_string(&v)?.as_bytes())
+}
