@@ -6,7 +6,7 @@
 //! - [`RL`]: a baseline's two hidden layers (TD3/SAC 256-256, DDPG 400-300, PPO 64-64, and
 //!   smaller ones for tests and sweeps).
 //!
-//! [`with_width!`] turns a run-time width into the const arguments of a call, with one error
+//! `with_width!` turns a run-time width into the const arguments of a call, with one error
 //! for a width that is not built in ([`Family::not_built_in`]).
 
 /// `$f::<W…>(args…)` for the run-time width `$h` of family `CFN` (a `usize`) or `RL` (a

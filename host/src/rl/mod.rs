@@ -10,7 +10,7 @@
 //! - [`td3`] (with [`twin`] critics), [`ddpg`], [`sac`] with the loop in [`offpolicy`];
 //!   [`ppo`]; [`loop_config`]: what both loops need;
 //! - [`actor`]: the exported actor (`model.json`) and loading it as a policy;
-//! - [`train`]: `train`, `adapt` and `export` of a run folder.
+//! - [`train`](mod@train): `train`, `adapt` and `export` of a run folder.
 
 // Per-dimension math over small fixed arrays reads clearest with index loops.
 #![allow(clippy::needless_range_loop)]
