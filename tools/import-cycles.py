@@ -5,7 +5,7 @@
 
 A node is a module (one file: `a/b.rs` or `a/b/mod.rs` is `a::b`). Module A depends on module B
 when A's code (outside its `#[cfg(test)]` tail) names an item of B by path: `use crate::b::X`,
-`use super::X`, `crate::b::f(...)`, brace groups included. A child naming an item of its parent
+`use super::X`, `crate::b::f(...)`, `child::f(...)`, brace groups included. A child naming an item of its parent
 is a dependency like any other, so `rl/ppo.rs` using `super::Transfer` defined in `rl/mod.rs`
 while `rl/mod.rs` uses `ppo::Ppo` is a circle. `pub use` re-exports are followed to the module
 that defines the item, so `crate::Board` (re-exported by lib.rs from `board`) counts as `board`.
@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 USE = re.compile(r"^\s*(pub(\([^)]*\))?\s+)?use\s+([^;]+);", re.M)
-INLINE = re.compile(r"\b((?:crate|super|self)(?:::[A-Za-z_][A-Za-z0-9_]*)+)")
+INLINE = re.compile(r"(?<![A-Za-z0-9_:])([A-Za-z_][A-Za-z0-9_]*(?:::[A-Za-z_][A-Za-z0-9_]*)+)")
 
 
 def module_of(src: Path, f: Path) -> tuple:
@@ -122,8 +122,8 @@ def resolve(path: str, here: tuple, modules: set, reexports: dict) -> tuple:
     return mod
 
 
-def crate_graph(src: Path):
-    files = sorted(src.rglob("*.rs"))
+def crate_graph(src: Path, files=None):
+    files = sorted(files if files is not None else src.rglob("*.rs"))
     mods = {module_of(src, f): f for f in files}
     modules = set(mods)
     texts = {m: strip(f.read_text()) for m, f in mods.items()}
@@ -215,14 +215,22 @@ def main():
     )
     bad = 0
     for src in srcs:
-        modules, edges = crate_graph(src)
-        found = circles(modules, edges)
-        n_edges = sum(len(e) for e in edges.values())
-        rel = src.resolve().relative_to(root) if src.resolve().is_relative_to(root) else src
-        print(f"{rel}: {len(modules)} modules, {n_edges} edges, {len(found)} circles")
-        for comp in found:
-            bad += 1
-            print("  circle: " + " -> ".join(name(m) for m in one_cycle(comp, edges)), f"({len(comp)} modules)")
+        every = sorted(src.rglob("*.rs"))
+        crates = [(src, every)]
+        if (src / "lib.rs").exists() and (src / "main.rs").exists():
+            # The binary is its own crate: main.rs and the module trees it declares.
+            decl = re.findall(r"^\s*(?:pub\s+)?mod\s+(\w+)\s*;", strip((src / "main.rs").read_text()), re.M)
+            in_bin = lambda f: f.name == "main.rs" and f.parent == src or module_of(src, f)[:1] in [(d,) for d in decl]
+            crates = [(src, [f for f in every if not in_bin(f)]), (src / "main.rs", [f for f in every if in_bin(f)])]
+        for label, files in crates:
+            modules, edges = crate_graph(src, files)
+            found = circles(modules, edges)
+            n_edges = sum(len(e) for e in edges.values())
+            rel = label.resolve().relative_to(root) if label.resolve().is_relative_to(root) else label
+            print(f"{rel}: {len(modules)} modules, {n_edges} edges, {len(found)} circles")
+            for comp in found:
+                bad += 1
+                print("  circle: " + " -> ".join(name(m) for m in one_cycle(comp, edges)), f"({len(comp)} modules)")
     sys.exit(1 if bad else 0)
 
 

@@ -1,13 +1,27 @@
 //! What a report is made from: the plan's cells with their folders' curves and metrics,
 //! the comparison arms, convergence summaries and the number formats of the tables.
 
-use super::CellResult;
 use crate::metrics;
+use crate::metrics::CurveMetrics;
 use crate::run::read_evals;
+use crate::run::{Done, EvalRow};
 use crate::stats::summarize;
 use crate::sweep::{Cell, Plan, read_plan};
 use anyhow::Result;
 use std::path::Path;
+
+/// One cell with what its folder holds.
+#[derive(Clone, Debug)]
+pub struct CellResult {
+    /// The cell.
+    pub cell: Cell,
+    /// Its evaluations so far.
+    pub rows: Vec<EvalRow>,
+    /// Its done record (`None`: unfinished).
+    pub done: Option<Done>,
+    /// The curve metrics of `rows`.
+    pub metrics: CurveMetrics,
+}
 
 /// A row of the comparison tables: an algorithm with one of its transfers.
 #[derive(Clone, Debug, PartialEq)]

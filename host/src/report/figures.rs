@@ -1,7 +1,8 @@
 //! The report's PNG figures.
 
+use super::data::CellResult;
 use super::data::{Arm, Converged, Data};
-use super::{CellResult, study};
+use super::study;
 use crate::plot::{self, Bars, Chart, Curve};
 use crate::stats::summarize;
 use anyhow::Result;

@@ -12,72 +12,9 @@ mod figures;
 pub mod study;
 mod tables;
 
-use crate::metrics::CurveMetrics;
-use crate::run::{Done, EvalRow};
-use crate::sweep::Cell;
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-
-/// One cell with what its folder holds.
-#[derive(Clone, Debug)]
-pub struct CellResult {
-    /// The cell.
-    pub cell: Cell,
-    /// Its evaluations so far.
-    pub rows: Vec<EvalRow>,
-    /// Its done record (`None`: unfinished).
-    pub done: Option<Done>,
-    /// The curve metrics of `rows`.
-    pub metrics: CurveMetrics,
-}
-
-/// A table for `report.md` and its CSV.
-#[derive(Clone, Debug)]
-pub struct Table {
-    /// File stem of the CSV.
-    pub name: String,
-    /// Heading.
-    pub title: String,
-    /// What the numbers are.
-    pub note: String,
-    /// Column names.
-    pub header: Vec<String>,
-    /// Rows.
-    pub rows: Vec<Vec<String>>,
-}
-
-impl Table {
-    fn markdown(&self) -> String {
-        let mut s = format!("## {}\n\n{}\n\n", self.title, self.note);
-        let _ = writeln!(s, "| {} |", self.header.join(" | "));
-        let _ = writeln!(s, "|{}", "---|".repeat(self.header.len()));
-        for r in &self.rows {
-            let _ = writeln!(s, "| {} |", r.join(" | "));
-        }
-        s.push('\n');
-        s
-    }
-
-    fn csv(&self) -> String {
-        let q = |f: &str| {
-            if f.contains([',', '"', '\n']) {
-                format!("\"{}\"", f.replace('"', "\"\""))
-            } else {
-                f.to_string()
-            }
-        };
-        let mut s = String::new();
-        for r in std::iter::once(&self.header).chain(&self.rows) {
-            let _ = writeln!(
-                s,
-                "{}",
-                r.iter().map(|f| q(f)).collect::<Vec<_>>().join(",")
-            );
-        }
-        s
-    }
-}
 
 /// What `faultflow report` wrote.
 #[derive(Clone, Debug)]

@@ -3,9 +3,57 @@
 use super::data::{
     Arm, Converged, Data, asymptotes, fmt_duration, fmt_steps, fmt_summary, mean, opt,
 };
-use super::{Table, study};
+use super::study;
 use crate::metrics;
 use crate::stats::summarize;
+use std::fmt::Write as _;
+
+/// A table for `report.md` and its CSV.
+#[derive(Clone, Debug)]
+pub struct Table {
+    /// File stem of the CSV.
+    pub name: String,
+    /// Heading.
+    pub title: String,
+    /// What the numbers are.
+    pub note: String,
+    /// Column names.
+    pub header: Vec<String>,
+    /// Rows.
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    pub(super) fn markdown(&self) -> String {
+        let mut s = format!("## {}\n\n{}\n\n", self.title, self.note);
+        let _ = writeln!(s, "| {} |", self.header.join(" | "));
+        let _ = writeln!(s, "|{}", "---|".repeat(self.header.len()));
+        for r in &self.rows {
+            let _ = writeln!(s, "| {} |", r.join(" | "));
+        }
+        s.push('\n');
+        s
+    }
+
+    pub(super) fn csv(&self) -> String {
+        let q = |f: &str| {
+            if f.contains([',', '"', '\n']) {
+                format!("\"{}\"", f.replace('"', "\"\""))
+            } else {
+                f.to_string()
+            }
+        };
+        let mut s = String::new();
+        for r in std::iter::once(&self.header).chain(&self.rows) {
+            let _ = writeln!(
+                s,
+                "{}",
+                r.iter().map(|f| q(f)).collect::<Vec<_>>().join(",")
+            );
+        }
+        s
+    }
+}
 
 pub(super) fn tables(d: &Data) -> Vec<Table> {
     let faults = &d.plan.faults;
