@@ -12,6 +12,9 @@ mod figures;
 pub mod study;
 mod tables;
 
+pub use data::CellResult;
+pub use tables::Table;
+
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
