@@ -12,7 +12,8 @@
 //!   its typed `config.json` (a CFlowNet or a baseline run);
 //! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals;
 //! - [`sweep`], [`metrics`], [`report`]: experiment files, the study's metrics and tables;
-//! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`.
+//! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`; [`usage`]: CPU load and
+//!   memory from `/proc`.
 
 pub mod atomic;
 pub mod bench;
@@ -32,4 +33,5 @@ pub mod sim_check;
 pub mod stats;
 pub mod sweep;
 pub mod train_loop;
+pub mod usage;
 pub mod width;

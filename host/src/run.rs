@@ -258,7 +258,7 @@ impl RunDir {
         let done = Done {
             env_steps,
             wall_s: self.wall_s(),
-            peak_rss_mb: crate::bench::peak_rss_mb(),
+            peak_rss_mb: crate::usage::peak_rss_mb(),
         };
         atomic::write_json(&self.dir.join("done.json"), &serde_json::to_value(done)?)?;
         Ok(done)

@@ -2,7 +2,8 @@
 //! a small learning regression (TD3 must improve on its starting policy).
 
 use faultflow_host::env::RewardArg;
-use faultflow_host::rl::{self, Algo, HyperArgs, RunSpec};
+use faultflow_host::rl::{self, HyperArgs, RunSpec};
+use faultflow_host::train_loop::{Algo, RunSummary};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -179,7 +180,7 @@ fn resume_is_bit_identical(spec: RunSpec, mid: u64, name: &str) {
     );
     std::fs::write(split.join("config.json"), cfg).unwrap();
     let resumed = rl::train(&spec, &split, true, true).unwrap();
-    let key = |s: &rl::RunSummary| {
+    let key = |s: &RunSummary| {
         s.evals
             .iter()
             .map(|r| (r.env_steps, r.return_mean, r.distance_mean))

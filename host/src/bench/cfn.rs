@@ -2,10 +2,11 @@
 //! (reference and log-flow form) and the reduced setting of `../shared/reference/peers.md`, beside the reference PyTorch
 //! figures measured on this machine (peers.md), as ratios.
 
-use super::{Timing, peak_rss_mb, time_repeats};
+use super::{Timing, time_repeats};
 use crate::cfn::select::BatchedSampler;
 use crate::cfn::step::{BatchedTuner, StepConfig};
 use crate::cfn::train::{CfnConfig, EpisodeStore, RunOptions, train};
+use crate::usage::{CpuSample, peak_rss_mb};
 use anyhow::Result;
 use faultflow_core::SplitMix64;
 use faultflow_core::nn::{FlowNet, RetrievalNet};
@@ -165,7 +166,7 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
         cfg.eval_every = u64::MAX / 2;
         cfg.checkpoint_episodes = u64::MAX / 2;
         let t0 = Instant::now();
-        let before = super::CpuSample::now();
+        let before = CpuSample::now();
         train(
             &cfg,
             &RunOptions {
@@ -177,7 +178,7 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
         )?;
         let train_s = t0.elapsed().as_secs_f64();
         let busy = before
-            .zip(super::CpuSample::now())
+            .zip(CpuSample::now())
             .and_then(|(a, b)| a.busy_fraction(&b));
         let _ = std::fs::remove_dir_all(&dir);
         Ok((o.train_steps as f64 / train_s, busy))

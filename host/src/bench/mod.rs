@@ -6,44 +6,8 @@ pub mod core;
 pub mod rl;
 pub mod sim;
 
+use crate::usage::CpuSample;
 use std::time::Instant;
-
-/// Aggregate CPU counters from `/proc/stat` (all cores).
-#[derive(Clone, Copy, Debug)]
-pub struct CpuSample {
-    busy: u64,
-    total: u64,
-}
-
-impl CpuSample {
-    /// Reads `/proc/stat`; `None` where it does not exist.
-    pub fn now() -> Option<Self> {
-        let text = std::fs::read_to_string("/proc/stat").ok()?;
-        let line = text.lines().find(|l| l.starts_with("cpu "))?;
-        let v: Vec<u64> = line
-            .split_whitespace()
-            .skip(1)
-            .filter_map(|x| x.parse().ok())
-            .collect();
-        if v.len() < 4 {
-            return None;
-        }
-        // idle + iowait are the idle columns.
-        let idle = v[3] + v.get(4).copied().unwrap_or(0);
-        let total: u64 = v.iter().take(8).sum();
-        Some(Self {
-            busy: total - idle,
-            total,
-        })
-    }
-
-    /// Fraction of all cores' time that was busy between `self` and `later`.
-    pub fn busy_fraction(&self, later: &CpuSample) -> Option<f64> {
-        let dt = later.total.checked_sub(self.total)?;
-        let db = later.busy.checked_sub(self.busy)?;
-        (dt > 0).then(|| db as f64 / dt as f64)
-    }
-}
 
 /// Median and minimum of repeated timings, in seconds, plus the machine's load meanwhile.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -118,14 +82,6 @@ pub fn time_repeats(repeats: usize, threads: usize, mut f: impl FnMut()) -> Timi
         threads,
         cores,
     }
-}
-
-/// Peak resident memory of this process so far (MiB), from `/proc/self/status`.
-pub fn peak_rss_mb() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
 }
 
 #[cfg(test)]

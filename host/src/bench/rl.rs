@@ -9,8 +9,10 @@ use crate::rl::offpolicy::OffPolicyAgent;
 use crate::rl::ppo::{Ppo, PpoState};
 use crate::rl::sac::Sac;
 use crate::rl::td3::Td3;
-use crate::rl::{Algo, LoopConfig, Progress, ddpg, sac_defaults, td3_defaults};
+use crate::rl::{LoopConfig, ddpg, sac_defaults, td3_defaults};
 use crate::run::RunDir;
+use crate::train_loop::{Algo, Progress};
+use crate::usage::process_cpu_s;
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv};
 use serde::Serialize;
@@ -105,16 +107,6 @@ fn time_off<A: OffPolicyAgent>(
         Some(e) => Err(e),
         None => Ok(timing),
     }
-}
-
-/// CPU seconds this process has used (user + system), from `/proc/self/stat`.
-pub fn process_cpu_s() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let rest = text.rsplit_once(')')?.1;
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    // Fields 14 and 15 of stat(5) are the 12th and 13th after the command name.
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
 }
 
 /// `time_repeats` plus the CPU seconds per repeat this process used (warm-up included in
@@ -307,7 +299,7 @@ pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<
                             eval_episodes: 1,
                             eval_seed: 0,
                         };
-                        crate::rl::ppo::train(&mut run, &lc, &mut st, &mut Progress::new(n, true))
+                        crate::rl::ppo::train(&mut run, &lc, &mut st, &Progress::new(n, true))
                     })();
                     if let Err(e) = r {
                         err = Some(e);

@@ -4,7 +4,7 @@
 use anyhow::{Result, bail};
 use clap::Subcommand;
 use faultflow_host::bench;
-use faultflow_host::rl::Algo;
+use faultflow_host::train_loop::Algo;
 use std::process::ExitCode;
 
 /// Throughput benchmarks.

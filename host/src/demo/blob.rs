@@ -2,7 +2,8 @@
 
 use super::settings::Demo;
 use crate::cfn::cli::{Common, config};
-use crate::cfn::train::{RunOptions, Transfer, train};
+use crate::cfn::train::{RunOptions, train};
+use crate::train_loop::Transfer;
 use anyhow::{Context, Result, anyhow};
 use faultflow_core::DeviceBundle;
 

@@ -31,7 +31,6 @@ pub mod td3;
 pub mod train;
 pub mod twin;
 
-pub use crate::train_loop::{Algo, Progress, RunSummary, Transfer};
 pub use actor::{ACTOR_FORMAT, ActorExport, Exportable, ExportedPolicy, load_model};
 pub use hyper::{Hyper, HyperArgs, OffCommon};
 pub use loop_config::{LoopConfig, fast_forward_env};

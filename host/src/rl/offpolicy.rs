@@ -59,7 +59,7 @@ pub fn train<A: OffPolicyAgent>(
     start_steps: u64,
     batch: usize,
     st: &mut OffState<A>,
-    progress: &mut Progress,
+    progress: &Progress,
 ) -> Result<()> {
     let mut env = ReacherEnv::<f64>::new(cfg.env, 0).map_err(|e| anyhow!("env: {e}"))?;
     fast_forward_env(&mut env, st.env_steps)?;

@@ -331,7 +331,7 @@ pub fn train<const H1: usize, const H2: usize>(
     run: &mut RunDir,
     cfg: &LoopConfig,
     st: &mut PpoState<H1, H2>,
-    progress: &mut Progress,
+    progress: &Progress,
 ) -> Result<()> {
     let mut env = ReacherEnv::<f64>::new(cfg.env, 0).map_err(|e| anyhow!("env: {e}"))?;
     fast_forward_env(&mut env, st.env_steps)?;

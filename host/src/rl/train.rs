@@ -60,15 +60,8 @@ fn off_run<A: OffPolicyAgent + Exportable>(
             st
         }
     };
-    let mut progress = Progress::new(spec.steps, quiet);
-    offpolicy::train(
-        &mut run,
-        &lc,
-        common.start_steps,
-        batch,
-        &mut st,
-        &mut progress,
-    )?;
+    let progress = Progress::new(spec.steps, quiet);
+    offpolicy::train(&mut run, &lc, common.start_steps, batch, &mut st, &progress)?;
     progress.finish();
     let model = run.write_model(
         "model.json",
@@ -142,8 +135,8 @@ fn ppo_run<const H1: usize, const H2: usize>(
             st
         }
     };
-    let mut progress = Progress::new(spec.steps, quiet);
-    ppo::train(&mut run, &lc, &mut st, &mut progress)?;
+    let progress = Progress::new(spec.steps, quiet);
+    ppo::train(&mut run, &lc, &mut st, &progress)?;
     progress.finish();
     let model = run.write_model(
         "model.json",
