@@ -3,9 +3,9 @@
 //! fine-tuning step (whole and sliced) run on the default device configuration.
 
 use faultflow_core::device::{BATCH, DeviceAdapter, EPISODE_LEN, SELECT_CANDIDATES};
-use faultflow_core::flow::FineTuneConfig;
+use faultflow_core::finetune::FineTuneConfig;
 use faultflow_core::sampler::{ActionBox, SampleMode, select_action};
-use faultflow_core::{Progress, SplitMix64};
+use faultflow_core::{SliceOutcome, SplitMix64};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -90,7 +90,7 @@ fn acting_and_fine_tuning_do_not_allocate() {
         .unwrap();
     d.tuner.begin(&cfg, &d.replay, &mut rng).unwrap();
     let mut slices = 0;
-    while let Progress::Running { .. } = d
+    while let SliceOutcome::Running { .. } = d
         .tuner
         .run_slice(&cfg, &mut d.flow, &mut d.retrieval, &d.replay, 2_000_000)
         .unwrap()

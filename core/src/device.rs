@@ -28,7 +28,7 @@
 //! (`tests/memory_budget.rs`) for the table, computed with `size_of` of these very types.
 
 use crate::bundle::PolicyBundle;
-use crate::flow::FineTuner;
+use crate::finetune::FineTuner;
 use crate::math::Float;
 use crate::nn::{Adam, FlowNet, RetrievalNet};
 use crate::replay::Replay;

@@ -18,7 +18,7 @@
 //! | [`form`]    | how a flow network is read and trained (reference, log-flow forms)  |
 //! | [`sampler`] | streamed CFlowNet action selection                                  |
 //! | [`replay`]  | ring of whole episodes                                              |
-//! | [`flow`]    | flow-matching fine-tuning step, sliced                              |
+//! | [`finetune`] | the on-device fine-tuner: the flow-matching step, sliced           |
 //! | [`bundle`]  | model blob: header, networks, CRC                                   |
 //! | [`device`]  | default device configuration and its memory table                   |
 #![no_std]
@@ -32,7 +32,7 @@ pub mod bundle;
 pub mod device;
 pub mod env;
 pub mod fault;
-pub mod flow;
+pub mod finetune;
 pub mod form;
 pub mod math;
 pub mod nn;
@@ -46,7 +46,7 @@ pub use bundle::{BundleError, PolicyBundle};
 pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};
 pub use fault::{Fault, FaultKind, FaultSpec};
-pub use flow::{FineTuneConfig, FineTuneError, FineTuner, Progress, StepStats};
+pub use finetune::{FineTuneConfig, FineTuneError, FineTuner, SliceOutcome, StepStats};
 pub use form::{FlowForm, FormError, dense_reward};
 pub use math::Float;
 pub use nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};

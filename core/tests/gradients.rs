@@ -7,7 +7,7 @@
 //! disagreement; with random inputs and this step they are essentially never crossed.
 
 use faultflow_core::FlowForm;
-use faultflow_core::flow::{FineTuneConfig, FineTuner};
+use faultflow_core::finetune::{FineTuneConfig, FineTuner};
 use faultflow_core::nn::{
     Dense, FlowNet, FlowTrace, Params, RetrievalNet, RetrievalTrace, SplitDense,
 };
@@ -409,8 +409,8 @@ fn slicing_does_not_change_the_result() {
     let s2 = loop {
         slices += 1;
         match sliced.run_slice(&cfg, &mut f2, &mut r2, &ring, 1).unwrap() {
-            faultflow_core::Progress::Done(s) => break s,
-            faultflow_core::Progress::Running { done, total } => assert!(done < total),
+            faultflow_core::SliceOutcome::Done(s) => break s,
+            faultflow_core::SliceOutcome::Running { done, total } => assert!(done < total),
         }
     };
     assert_eq!(

@@ -78,11 +78,11 @@ use crate::persist::{self, SlotWriter, WriteProgress};
 use core::fmt;
 use faultflow_core::bundle::ObsNorm;
 use faultflow_core::device::{ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, STATE};
-use faultflow_core::flow::FineTuneConfig;
+use faultflow_core::finetune::FineTuneConfig;
 use faultflow_core::nn::AdamConfig;
 use faultflow_core::{
-    ActionBox, DeviceAdapter, DeviceBundle, FineTuneError, FlowForm, Params, Progress, SampleMode,
-    SplitMix64, select_action_in,
+    ActionBox, DeviceAdapter, DeviceBundle, FineTuneError, FlowForm, Params, SampleMode,
+    SliceOutcome, SplitMix64, select_action_in,
 };
 
 /// Largest [`FirmwareConfig::guard_window`].
@@ -1221,8 +1221,8 @@ impl Firmware {
             self.cfg.slice_flop,
         );
         match result {
-            Ok(Progress::Running { .. }) => {}
-            Ok(Progress::Done(stats)) => {
+            Ok(SliceOutcome::Running { .. }) => {}
+            Ok(SliceOutcome::Done(stats)) => {
                 self.counters.updates += 1;
                 board.log(&Event::Update {
                     count: self.counters.updates,

@@ -25,7 +25,7 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use faultflow_core::device::{EPISODE_LEN, HIDDEN};
 use faultflow_core::sampler::select_flop;
-use faultflow_core::{FaultSpec, Params, Progress, SampleMode, SplitMix64, select_action_in};
+use faultflow_core::{FaultSpec, Params, SliceOutcome, SampleMode, SplitMix64, select_action_in};
 use faultflow_firmware::board::{Board, MotorCommand, Rejection, SensorFrame};
 use faultflow_firmware::{
     AdaptWhen, Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup,
@@ -405,8 +405,8 @@ fn main() -> ! {
             max_slice = max_slice.max(dt);
             slices += 1;
             match r {
-                Ok(Progress::Running { .. }) => {}
-                Ok(Progress::Done(_)) => {
+                Ok(SliceOutcome::Running { .. }) => {}
+                Ok(SliceOutcome::Done(_)) => {
                     ok_step = true;
                     break;
                 }

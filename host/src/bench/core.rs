@@ -8,7 +8,7 @@ use faultflow_core::device::{
     self, BATCH, DeviceAdapter, DeviceFineTuner, EPISODE_LEN, FLOW_ACTIONS, HIDDEN,
     SELECT_CANDIDATES,
 };
-use faultflow_core::flow::FineTuneConfig;
+use faultflow_core::finetune::FineTuneConfig;
 use faultflow_core::sampler::{ActionBox, SampleMode, select_action, select_flop};
 use faultflow_core::{ReacherEnv, SplitMix64};
 use serde_json::{Value, json};

@@ -1,6 +1,6 @@
 //! The flow-matching step, batched for the host: the same loss, the same random draws and
 //! the same weights (`faultflow_core`'s network types) as the core's per-sample
-//! [`FineTuner`](faultflow_core::flow::FineTuner), with every layer run as one GEMM over all
+//! [`FineTuner`](faultflow_core::finetune::FineTuner), with every layer run as one GEMM over all
 //! the state-action pairs of a chunk of episodes.
 //!
 //! Differences from the core path are in *how*, not *what*: activations are stored instead
@@ -696,7 +696,7 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faultflow_core::flow::{FineTuneConfig, FineTuner};
+    use faultflow_core::finetune::{FineTuneConfig, FineTuner};
     use faultflow_core::replay::{EpisodeHandle, Replay};
     use rand_core::Rng;
 
