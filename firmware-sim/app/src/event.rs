@@ -1,9 +1,9 @@
 //! Log records. Small `Copy` values so a sink can print or drop them inside a tick without
 //! allocating; `Display` gives one human-readable line each.
 
-use crate::board::Rejection;
-use crate::firmware::{BootSource, EpisodeReport, RollbackCause, SafeReason};
 use crate::persist::{FlashError, SlotError, StartError};
+use crate::sensor::Rejection;
+use crate::status::{BootSource, RollbackCause, SafeReason};
 use core::fmt;
 use faultflow_core::FineTuneError;
 
@@ -177,4 +177,21 @@ impl fmt::Display for Event {
             Self::TuneError(e) => write!(f, "fine-tuning step abandoned: {e}"),
         }
     }
+}
+
+/// The end of one episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeReport {
+    /// Episode number since boot (0-based).
+    pub index: u32,
+    /// Dense return `Σ (−d(s_t) − |a_t|²)` of the commands sent.
+    pub dense_return: f32,
+    /// Fingertip-target distance at the end.
+    pub final_distance: f32,
+    /// Fine-tuning updates so far.
+    pub updates: u32,
+    /// Rollbacks so far.
+    pub rollbacks: u32,
+    /// True when the fault had been announced before this episode ended.
+    pub after_fault: bool,
 }

@@ -10,9 +10,11 @@
 //! Everything here is `no_std`, allocation-free and `unsafe`-free, and runs unchanged on the
 //! desktop (with [`sim::SimBoard`]) and on the Cortex-M4F (`firmware-sim/cortex-m`).
 //!
-//! - [`board`]: what the firmware needs from the hardware ([`Board`]), sensor checks.
-//! - [`blob`]: verifying the blob and loading it into the networks in place.
+//! - [`board`]: what the firmware needs from the hardware ([`Board`]) and its log sink.
+//! - [`sensor`]: a sensor reading and its checks.
+//! - [`blob`]: the model blob in flash, loaded into the networks in place.
 //! - [`firmware`]: the control loop, fault state machine, adaptation, guard, safe mode.
+//! - [`status`]: the firmware's mode, counters and reasons (boot source, rollback, safe mode).
 //! - [`event`]: log records.
 //! - [`persist`]: adapted weights in two CRC-checked flash slots (survive a reboot).
 //! - [`sim`]: a board that plays the robot with the Reacher simulator.
@@ -28,7 +30,9 @@ pub mod board;
 pub mod event;
 pub mod firmware;
 pub mod persist;
+pub mod sensor;
 pub mod sim;
+pub mod status;
 
 #[cfg(test)]
 mod tests;
@@ -36,11 +40,10 @@ mod tests;
 mod tests_persist;
 
 pub use blob::BlobError;
-pub use board::{Board, Field, LogSink, MotorCommand, Rejection, SensorFrame, SensorLimits};
-pub use event::Event;
-pub use firmware::{
-    AdaptWhen, BootSource, Counters, EpisodeReport, Firmware, FirmwareConfig, Mode, RollbackCause,
-    SafeReason, StoredReward, TickReport,
-};
+pub use board::{Board, LogSink, MotorCommand};
+pub use event::{EpisodeReport, Event};
+pub use firmware::{AdaptWhen, Firmware, FirmwareConfig, StoredReward, TickReport};
 pub use persist::{Flash, FlashError, RamFlash, SlotError};
+pub use sensor::{Field, Rejection, SensorFrame, SensorLimits};
 pub use sim::{RunError, SimBoard, SimEpisode, SimSetup, run_episodes};
+pub use status::{BootSource, Counters, Mode, RollbackCause, SafeReason};

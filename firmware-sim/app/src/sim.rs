@@ -8,10 +8,12 @@
 //! tick comes from [`FirmwareConfig::slice_flop`](crate::FirmwareConfig::slice_flop), derived
 //! from instruction counts measured on the emulated chip (see the README).
 
-use crate::board::{Board, MotorCommand, Rejection, SensorFrame};
+use crate::board::{Board, MotorCommand};
 use crate::event::Event;
-use crate::firmware::{Counters, Firmware, Mode, SafeReason};
+use crate::firmware::Firmware;
 use crate::persist::{Flash, FlashError};
+use crate::sensor::{Rejection, SensorFrame};
+use crate::status::{Counters, Mode, SafeReason};
 use core::fmt;
 use faultflow_core::device::EPISODE_LEN;
 use faultflow_core::env::{EnvConfig, EnvError};

@@ -2,10 +2,12 @@
 //! rejection, the divergence guard, and the adaptation loop doing real updates.
 
 use crate::blob::BlobError;
-use crate::board::{Board, MotorCommand, Rejection};
+use crate::board::{Board, MotorCommand};
 use crate::event::Event;
-use crate::firmware::{AdaptWhen, Firmware, FirmwareConfig, Mode, SafeReason};
+use crate::firmware::{AdaptWhen, Firmware, FirmwareConfig};
+use crate::sensor::Rejection;
 use crate::sim::{SimBoard, SimSetup};
+use crate::status::{Mode, SafeReason};
 use faultflow_core::bundle::{ObsNorm, SamplerParams};
 use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
 use faultflow_core::{BundleError, DeviceBundle, FaultSpec, Params, SplitMix64};
@@ -138,7 +140,7 @@ fn nan_sensor_reading_is_rejected_and_counted() {
     assert_eq!(c.episodes_recorded, 1);
     assert_eq!(
         rejections,
-        [Rejection::NonFinite(crate::board::Field::Angle)]
+        [Rejection::NonFinite(crate::sensor::Field::Angle)]
     );
 }
 

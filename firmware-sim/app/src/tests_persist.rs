@@ -4,12 +4,13 @@
 
 use crate::blob;
 use crate::event::Event;
-use crate::firmware::{BootSource, Firmware, FirmwareConfig, Mode, SafeReason};
+use crate::firmware::{Firmware, FirmwareConfig};
 use crate::persist::{
     self, COMMIT, Cut, CutFlash, DeviceFlash, Flash, FlashError, HEADER_LEN, RamFlash, SlotError,
     SlotHeader, SlotWriter, WriteProgress,
 };
 use crate::sim::SimBoard;
+use crate::status::{BootSource, Mode, SafeReason};
 use crate::tests::{blob, fast_cfg, setup};
 use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
 use faultflow_core::nn::FlowNet;
