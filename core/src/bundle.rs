@@ -5,15 +5,16 @@
 //! # Layout
 //!
 //! ```text
-//! postcard(BundleHeader) | postcard(body: flow, retrieval, obs_norm) | CRC-32/ISCSI, 4 bytes LE
+//! postcard(BundleHeader) | body: flow, retrieval, obs_norm as f32 LE | CRC-32/ISCSI, 4 bytes LE
 //! ```
 //!
 //! The header starts with the 4 raw magic bytes and records the format version, the network
 //! dimensions, the body length, the sampler's hyperparameters and (from version 2) the
 //! [`FlowForm`] the networks were trained in, so a loader can reject a blob for the wrong
-//! firmware *before* decoding any weights. The CRC covers header and body. postcard writes
-//! `f32` as 4 little-endian bytes and fixed arrays without length prefixes, so the body is
-//! exactly `4 × (flow params + retrieval params + 2·S)` bytes.
+//! firmware *before* decoding any weights. The CRC covers header and body. The body is every
+//! weight as 4 little-endian bytes, each network's parameter blocks in order, then the
+//! normalisation's mean and scale (the layout postcard gives these structs, which wrote it
+//! before), so it is exactly `4 × (flow params + retrieval params + 2·S)` bytes.
 //!
 //! | version | what changed | read by this build as |
 //! |---|---|---|
@@ -26,9 +27,12 @@
 //! weights, gradient and moments are better spent on a wider flow network. Such a bundle must
 //! carry an observed-parent form ([`BundleError::NeedsRetrieval`] otherwise).
 //!
-//! [`PolicyBundle::decode`] never panics: every byte string yields a bundle or a
-//! [`BundleError`], checked in this order: truncated/bad magic, header decoding, version,
-//! length (truncated/trailing bytes), CRC, dimensions, body decoding, finiteness.
+//! One decoder: [`PolicyBundle::decode_into`] checks a blob and reads its weights into the
+//! caller's networks in place (a device's static ones); [`PolicyBundle::decode`] is it into
+//! a new bundle. Neither panics: every byte string yields a bundle or a [`BundleError`],
+//! checked in this order: truncated/bad magic, header decoding, version, length
+//! (truncated/trailing bytes), CRC, dimensions, hyperparameters and form, finiteness of
+//! every weight. The body's layout is defined once, for the encoder and the decoder.
 
 use crate::form::FlowForm;
 use crate::nn::{FlowNet, Params, RetrievalNet};
@@ -303,6 +307,39 @@ impl core::error::Error for BundleError {}
 
 /// Everything a device needs to act and to keep learning: a flow network `H` wide and a
 /// retrieval network `HR` wide (`HR = 0`: none, for observed-parent forms).
+///
+/// # Example
+///
+/// ```
+/// use faultflow_core::bundle::{BundleError, ObsNorm, PolicyBundle, SamplerParams, Target};
+/// use faultflow_core::nn::{FlowNet, RetrievalNet};
+/// use faultflow_core::{FlowForm, SplitMix64};
+///
+/// // No retrieval network (HR = 0), so an observed-parent form.
+/// type Bundle = PolicyBundle<10, 2, 16, 0>;
+/// let mut b = Bundle {
+///     sampler: SamplerParams::DEFAULT,
+///     form: FlowForm::LOG_RESIDUAL,
+///     flow: FlowNet::zeroed(),
+///     retrieval: RetrievalNet::zeroed(),
+///     obs_norm: ObsNorm::IDENTITY,
+/// };
+/// b.flow.init(&mut SplitMix64::new(7));
+/// let mut blob = [0u8; Bundle::MAX_ENCODED_LEN];
+/// let n = b.encode(&mut blob)?;
+/// assert_eq!(Bundle::decode(&blob[..n])?, b);
+///
+/// // In place, into networks the caller owns (a device's statics): no bundle on the stack.
+/// let (mut flow, mut retrieval) = (FlowNet::zeroed(), RetrievalNet::zeroed());
+/// let meta = Bundle::decode_into(&blob[..n], &mut flow, &mut retrieval, Target::Both)?;
+/// assert_eq!((&flow, meta.form, meta.sampler), (&b.flow, b.form, b.sampler));
+///
+/// // A corrupt blob is a typed error, never a panic.
+/// blob[n / 2] ^= 1;
+/// let err = Bundle::decode_into(&blob[..n], &mut flow, &mut retrieval, Target::Both);
+/// assert!(matches!(err, Err(BundleError::CrcMismatch { .. })));
+/// # Ok::<(), BundleError>(())
+/// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicyBundle<const S: usize, const A: usize, const H: usize, const HR: usize> {
     /// Sampler hyperparameters.
@@ -317,20 +354,78 @@ pub struct PolicyBundle<const S: usize, const A: usize, const H: usize, const HR
     pub obs_norm: ObsNorm<S>,
 }
 
-#[derive(Serialize)]
-#[serde(bound = "")]
-struct BodyRef<'a, const S: usize, const A: usize, const H: usize, const HR: usize> {
-    flow: &'a FlowNet<f32, S, A, H>,
-    retrieval: &'a RetrievalNet<f32, S, A, HR>,
-    obs_norm: &'a ObsNorm<S>,
+/// What a bundle carries besides the weights: what [`PolicyBundle::decode_into`] returns.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BundleMeta<const S: usize> {
+    /// Sampler hyperparameters.
+    pub sampler: SamplerParams,
+    /// The flow form the networks are read and fine-tuned in.
+    pub form: FlowForm,
+    /// Observation normalisation.
+    pub obs_norm: ObsNorm<S>,
 }
 
-#[derive(Deserialize)]
-#[serde(bound = "")]
-struct Body<const S: usize, const A: usize, const H: usize, const HR: usize> {
-    flow: FlowNet<f32, S, A, H>,
-    retrieval: RetrievalNet<f32, S, A, HR>,
-    obs_norm: ObsNorm<S>,
+/// Which networks [`PolicyBundle::decode_into`] writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Target {
+    /// Both (a device's boot).
+    Both,
+    /// Only the retrieval network; the flow network's weights are skipped unread (a device
+    /// restoring its factory retrieval network after a divergence, its flow network kept).
+    RetrievalOnly,
+}
+
+/// One run of `f32`s of the body, in [`body_layout`] order.
+#[derive(Clone, Copy)]
+enum Part {
+    Flow(usize),
+    Retrieval(usize),
+    Mean,
+    Scale,
+}
+
+/// The body's layout, the one definition the encoder and the decoder share: the flow
+/// network's parameter blocks ([`Params::block`] order), the retrieval network's, then the
+/// normalisation's mean and scale, every scalar a little-endian `f32`. It is the layout
+/// postcard gave these structs' fields (fixed arrays, no length prefixes), which the blobs
+/// written before it pin (`firmware-sim/app/tests/checked_in_blobs.rs`).
+fn body_layout<const S: usize, const A: usize, const H: usize, const HR: usize>()
+-> impl Iterator<Item = Part> {
+    let flow = <FlowNet<f32, S, A, H> as Params<f32>>::BLOCKS;
+    let retrieval = <RetrievalNet<f32, S, A, HR> as Params<f32>>::BLOCKS;
+    (0..flow)
+        .map(Part::Flow)
+        .chain((0..retrieval).map(Part::Retrieval))
+        .chain([Part::Mean, Part::Scale])
+}
+
+/// Reads consecutive little-endian `f32`s, refusing non-finite ones.
+struct F32Reader<'a> {
+    bytes: &'a [u8],
+}
+
+impl F32Reader<'_> {
+    fn fill(&mut self, out: &mut [f32]) -> Result<(), BundleError> {
+        for x in out.iter_mut() {
+            let (head, rest) = self
+                .bytes
+                .split_first_chunk::<4>()
+                .ok_or(BundleError::Truncated)?;
+            let v = f32::from_le_bytes(*head);
+            if !v.is_finite() {
+                return Err(BundleError::NonFinite);
+            }
+            *x = v;
+            self.bytes = rest;
+        }
+        Ok(())
+    }
+
+    fn skip(&mut self, n: usize) -> Result<(), BundleError> {
+        let n = n.checked_mul(4).ok_or(BundleError::Truncated)?;
+        self.bytes = self.bytes.get(n..).ok_or(BundleError::Truncated)?;
+        Ok(())
+    }
 }
 
 impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBundle<S, A, H, HR> {
@@ -352,39 +447,40 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
         if !self.form.runs_with_retrieval_width(HR) {
             return Err(BundleError::NeedsRetrieval);
         }
-        // The body is written first, after room for the largest header, because the header
-        // records the body's length; then the body is moved up behind the real header.
-        let body_room = buf
-            .get_mut(HEADER_MAX..)
-            .ok_or(BundleError::BufferTooSmall)?;
-        let body = BodyRef {
-            flow: &self.flow,
-            retrieval: &self.retrieval,
-            obs_norm: &self.obs_norm,
-        };
-        let body_len = postcard::to_slice(&body, body_room)
-            .map_err(|_| BundleError::BufferTooSmall)?
-            .len();
         let header = BundleHeader {
             magic: MAGIC,
             version: FORMAT_VERSION,
             dims: Self::DIMS,
-            body_len: u32::try_from(body_len).map_err(|_| BundleError::BufferTooSmall)?,
+            body_len: u32::try_from(Self::BODY_LEN).map_err(|_| BundleError::BufferTooSmall)?,
             sampler: self.sampler,
             form: self.form,
         };
-        let mut head_buf = [0u8; HEADER_MAX];
-        let head_len = postcard::to_slice(&header, &mut head_buf)
+        let head_len = postcard::to_slice(&header, buf)
             .map_err(|_| BundleError::BufferTooSmall)?
             .len();
-        let content = head_len + body_len;
-        if buf.len() < content + 4 {
-            return Err(BundleError::BufferTooSmall);
+        let content = head_len + Self::BODY_LEN;
+        let mut body = buf
+            .get_mut(head_len..content)
+            .ok_or(BundleError::BufferTooSmall)?;
+        for part in body_layout::<S, A, H, HR>() {
+            let xs: &[f32] = match part {
+                Part::Flow(i) => self.flow.block(i),
+                Part::Retrieval(i) => self.retrieval.block(i),
+                Part::Mean => &self.obs_norm.mean,
+                Part::Scale => &self.obs_norm.scale,
+            };
+            for x in xs {
+                let (head, rest) = body
+                    .split_first_chunk_mut::<4>()
+                    .ok_or(BundleError::BufferTooSmall)?;
+                *head = x.to_le_bytes();
+                body = rest;
+            }
         }
-        buf.copy_within(HEADER_MAX..HEADER_MAX + body_len, head_len);
-        buf[..head_len].copy_from_slice(&head_buf[..head_len]);
         let crc = CRC.checksum(&buf[..content]);
-        buf[content..content + 4].copy_from_slice(&crc.to_le_bytes());
+        buf.get_mut(content..content + 4)
+            .ok_or(BundleError::BufferTooSmall)?
+            .copy_from_slice(&crc.to_le_bytes());
         Ok(content + 4)
     }
 
@@ -417,8 +513,10 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
         Ok((header, bytes.len() - rest.len()))
     }
 
-    /// Decodes and validates a blob written by [`encode`](Self::encode).
-    pub fn decode(bytes: &[u8]) -> Result<Self, BundleError> {
+    /// The checks of every decoder, in order: the header ([`peek_header`](Self::peek_header)),
+    /// the length, the CRC, the dimensions, the hyperparameters and the form; returns the
+    /// header and the body, whose length is then [`BODY_LEN`](Self::BODY_LEN).
+    fn check_frame(bytes: &[u8]) -> Result<(BundleHeader, &[u8]), BundleError> {
         let (header, head_len) = Self::peek_header(bytes)?;
         let body_len = header.body_len as usize;
         let content = head_len
@@ -452,27 +550,50 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
         if !header.form.runs_with_retrieval_width(HR) {
             return Err(BundleError::NeedsRetrieval);
         }
-        let (body, rest) =
-            postcard::take_from_bytes::<Body<S, A, H, HR>>(&bytes[head_len..content])
-                .map_err(|_| BundleError::Malformed)?;
-        if !rest.is_empty() {
-            return Err(BundleError::Malformed);
-        }
-        let norm_finite = body
-            .obs_norm
-            .mean
-            .iter()
-            .chain(&body.obs_norm.scale)
-            .all(|x| x.is_finite());
-        if !body.flow.all_finite() || !body.retrieval.all_finite() || !norm_finite {
-            return Err(BundleError::NonFinite);
-        }
+        Ok((header, &bytes[head_len..content]))
+    }
+
+    /// Decodes and validates a blob written by [`encode`](Self::encode).
+    pub fn decode(bytes: &[u8]) -> Result<Self, BundleError> {
+        let mut flow = FlowNet::zeroed();
+        let mut retrieval = RetrievalNet::zeroed();
+        let meta = Self::decode_into(bytes, &mut flow, &mut retrieval, Target::Both)?;
         Ok(Self {
+            sampler: meta.sampler,
+            form: meta.form,
+            flow,
+            retrieval,
+            obs_norm: meta.obs_norm,
+        })
+    }
+
+    /// [`decode`](Self::decode) into the caller's networks, in place (no copy of the weights
+    /// on the stack: a device loads into its static networks), writing the networks `target`
+    /// names; returns the rest of the bundle. Same checks and errors as `decode`, except that
+    /// [`Target::RetrievalOnly`] does not read the flow network's weights (so a non-finite
+    /// one there passes). On an error the networks may be partly written.
+    pub fn decode_into(
+        bytes: &[u8],
+        flow: &mut FlowNet<f32, S, A, H>,
+        retrieval: &mut RetrievalNet<f32, S, A, HR>,
+        target: Target,
+    ) -> Result<BundleMeta<S>, BundleError> {
+        let (header, body) = Self::check_frame(bytes)?;
+        let mut r = F32Reader { bytes: body };
+        let mut obs_norm = ObsNorm::IDENTITY;
+        for part in body_layout::<S, A, H, HR>() {
+            match (part, target) {
+                (Part::Flow(i), Target::Both) => r.fill(flow.block_mut(i))?,
+                (Part::Flow(i), Target::RetrievalOnly) => r.skip(flow.block(i).len())?,
+                (Part::Retrieval(i), _) => r.fill(retrieval.block_mut(i))?,
+                (Part::Mean, _) => r.fill(&mut obs_norm.mean)?,
+                (Part::Scale, _) => r.fill(&mut obs_norm.scale)?,
+            }
+        }
+        Ok(BundleMeta {
             sampler: header.sampler,
             form: header.form,
-            flow: body.flow,
-            retrieval: body.retrieval,
-            obs_norm: body.obs_norm,
+            obs_norm,
         })
     }
 }

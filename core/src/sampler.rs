@@ -163,6 +163,31 @@ pub const fn select_flop<const S: usize, const A: usize, const H: usize>(m: u32)
 
 /// Chooses an action at `state` from `m` uniform candidates (see the module docs), reading
 /// the network in the reference form. Deterministic in `rng`.
+///
+/// # Example
+///
+/// ```
+/// use faultflow_core::SplitMix64;
+/// use faultflow_core::nn::FlowNet;
+/// use faultflow_core::sampler::{ActionBox, SampleMode, SamplerScratch, select_action};
+///
+/// let mut net = FlowNet::<f32, 10, 2, 16>::zeroed();
+/// net.init(&mut SplitMix64::new(1));
+/// let mut scratch = SamplerScratch::new();
+/// let state = [0.1; 10];
+/// let actions = ActionBox::uniform(-1.0, 1.0);
+/// let mut rng = SplitMix64::new(2);
+/// let argmax = SampleMode::Argmax;
+/// let best = select_action(&net, &mut scratch, &state, &actions, 64, argmax, &mut rng)?;
+/// assert!(best.action.iter().all(|a| (-1.0..=1.0).contains(a)));
+/// assert!(best.index < 64 && best.flow > 0.0 && best.flow <= best.total_flow);
+///
+/// // The same generator state draws the same candidates: the same choice.
+/// let mut rng = SplitMix64::new(2);
+/// let again = select_action(&net, &mut scratch, &state, &actions, 64, argmax, &mut rng)?;
+/// assert_eq!(again, best);
+/// # Ok::<(), faultflow_core::SamplerError>(())
+/// ```
 pub fn select_action<T: Float, R: Rng + ?Sized, const S: usize, const A: usize, const H: usize>(
     net: &FlowNet<T, S, A, H>,
     scratch: &mut SamplerScratch<T, A, H>,

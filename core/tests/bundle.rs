@@ -378,3 +378,42 @@ fn an_action_box_of_infinite_width_is_refused() {
     b.sampler.action_high = f32::MAX / 2.0;
     assert_eq!(DeviceBundle::decode(&encode(&b)).unwrap(), *b);
 }
+
+/// The body the encoder writes and the decoders read is the layout postcard gives the
+/// networks and the normalisation (the serde structs' fields in order), in which every blob
+/// before the shared layout was written; with a retrieval network too.
+#[test]
+fn the_body_is_postcards_layout_of_the_networks() {
+    fn check<const H: usize, const HR: usize>(seed: u64) {
+        let mut rng = SplitMix64::new(seed);
+        let mut b = Box::new(PolicyBundle::<10, 2, H, HR> {
+            sampler: SamplerParams::DEFAULT,
+            form: faultflow_core::FlowForm::LOG_RESIDUAL,
+            flow: faultflow_core::nn::FlowNet::zeroed(),
+            retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
+            obs_norm: ObsNorm::IDENTITY,
+        });
+        b.flow.init(&mut rng);
+        b.retrieval.init(&mut rng);
+        b.obs_norm.mean[1] = -0.5;
+        b.obs_norm.scale[8] = 3.0;
+        let mut buf = vec![0u8; PolicyBundle::<10, 2, H, HR>::MAX_ENCODED_LEN];
+        let n = b.encode(&mut buf).unwrap();
+        let (_, head_len) = PolicyBundle::<10, 2, H, HR>::peek_header(&buf[..n]).unwrap();
+        let mut want = vec![0u8; PolicyBundle::<10, 2, H, HR>::BODY_LEN];
+        let len = postcard::to_slice(&(&b.flow, &b.retrieval, &b.obs_norm), &mut want)
+            .unwrap()
+            .len();
+        assert_eq!(len, want.len());
+        assert_eq!(&buf[head_len..n - 4], &want[..]);
+        // An exact-size buffer suffices; one byte less does not.
+        assert_eq!(b.encode(&mut vec![0u8; n]), Ok(n));
+        assert_eq!(
+            b.encode(&mut vec![0u8; n - 1]),
+            Err(BundleError::BufferTooSmall)
+        );
+    }
+    check::<8, 8>(1);
+    check::<8, 5>(2);
+    check::<12, 0>(3);
+}

@@ -202,6 +202,47 @@ enum Phase {
 
 /// Optimiser state, gradients and scratch of the fine-tuning step (everything it needs
 /// besides the networks and the replay ring).
+///
+/// # Example
+///
+/// ```
+/// use faultflow_core::nn::{FlowNet, RetrievalNet};
+/// use faultflow_core::{FineTuneConfig, FineTuner, Replay, SliceOutcome, SplitMix64};
+///
+/// // 10-value states, 2-value actions, both networks 8 wide, 5-step episodes, minibatches of
+/// // 2 episodes, 3 uniform actions per state; a ring of 4 episodes.
+/// type Tuner = FineTuner<f32, 10, 2, 8, 8, 5, 2, 3>;
+/// let mut rng = SplitMix64::new(3);
+/// let mut flow = FlowNet::<f32, 10, 2, 8>::zeroed();
+/// let mut retrieval = RetrievalNet::<f32, 10, 2, 8>::zeroed();
+/// flow.init(&mut rng);
+/// retrieval.init(&mut rng);
+/// let mut replay = Replay::<f32, 10, 2, 5, 4>::new();
+/// for _ in 0..2 {
+///     replay.begin_episode(&[0.0; 10])?;
+///     for t in 1..=5 {
+///         let reward = if t == 5 { -0.1 } else { 0.0 }; // sparse: the last step's alone
+///         replay.record(&[0.5, -0.5], reward, &[0.1 * t as f32; 10])?;
+///     }
+/// }
+/// let cfg = FineTuneConfig::new();
+/// let mut tuner = Tuner::new();
+///
+/// // A whole step...
+/// let stats = tuner.step(&cfg, &mut flow, &mut retrieval, &replay, &mut rng)?;
+/// assert!(stats.flow_loss.is_finite());
+///
+/// // ...or the same work in slices of a FLOP budget, between control ticks.
+/// tuner.begin(&cfg, &replay, &mut rng)?;
+/// let sliced = loop {
+///     match tuner.run_slice(&cfg, &mut flow, &mut retrieval, &replay, 20_000)? {
+///         SliceOutcome::Running { done, total } => assert!(done < total),
+///         SliceOutcome::Done(stats) => break stats,
+///     }
+/// };
+/// assert_eq!(sliced.flop, Tuner::step_flop(true, true));
+/// # Ok::<(), faultflow_core::FineTuneError>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct FineTuner<
     T,
