@@ -83,8 +83,8 @@ pub fn load_into(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faultflow_core::bundle::{ObsNorm, PolicyBundle, SamplerParams};
     use faultflow_core::SplitMix64;
+    use faultflow_core::bundle::{ObsNorm, PolicyBundle, SamplerParams};
     use std::vec;
 
     fn bundle(seed: u64) -> DeviceBundle {

@@ -2,26 +2,67 @@
 //! (module docs of [`super`], "Divergence guard"): the return window, rollbacks, the acting
 //! average and the factory reload.
 
-use super::Firmware;
+use super::{Firmware, GUARD_MAX};
 use crate::blob::{self, Target};
 use crate::board::Board;
 use crate::event::Event;
 use crate::status::{Mode, RollbackCause, SafeReason};
 use faultflow_core::device::DeviceFlowNet;
 use faultflow_core::{FineTuneError, Params, SliceOutcome};
+use heapless::HistoryBuf;
+
+/// The divergence guard's window: the returns of the episodes since the fault or the last
+/// rollback (the newest [`GUARD_MAX`]), and how many were written since boot.
+pub(super) struct ReturnWindow {
+    returns: HistoryBuf<f32, GUARD_MAX>,
+    written: u32,
+}
+
+impl ReturnWindow {
+    /// Empty, as at boot.
+    pub(super) const fn new() -> Self {
+        Self {
+            returns: HistoryBuf::new(),
+            written: 0,
+        }
+    }
+
+    /// Judges afresh: the next mean needs new returns (the count since boot stays).
+    pub(super) fn clear(&mut self) {
+        self.returns.clear();
+    }
+
+    /// The return of the episode that just ended.
+    pub(super) fn push(&mut self, ret: f32) {
+        self.returns.write(ret);
+        self.written = self.written.wrapping_add(1);
+    }
+
+    /// The mean of the newest `w` returns (`w` in `1..=GUARD_MAX`), once there are `w`.
+    ///
+    /// They are summed in the order of the `w`-slot ring this window replaced (the return
+    /// written `n`-th since boot in slot `n mod w`, slots in order), so the means, and what
+    /// the guard decides from them, are bit for bit the same.
+    pub(super) fn mean(&self, w: usize) -> Option<f32> {
+        let len = self.returns.len();
+        if w == 0 || len < w {
+            return None;
+        }
+        let (older, newer) = self.returns.as_slices();
+        let last = older.iter().chain(newer).skip(len - w);
+        // Position of slot 0 among the last `w`, oldest first.
+        let s = (w - self.written as usize % w) % w;
+        let sum = last.clone().skip(s).chain(last.take(s)).sum::<f32>();
+        Some(sum / w as f32)
+    }
+}
 
 impl Firmware {
     pub(super) fn guard_return<B: Board>(&mut self, board: &mut B, ret: f32) {
-        let w = self.cfg.guard_window as usize;
-        if let Some(slot) = self.recent.get_mut(self.recent_head) {
-            *slot = ret;
-        }
-        self.recent_head = (self.recent_head + 1) % w;
-        self.recent_len = (self.recent_len + 1).min(w);
-        if self.recent_len < w {
+        self.recent.push(ret);
+        let Some(mean) = self.recent.mean(self.cfg.guard_window as usize) else {
             return;
-        }
-        let mean = self.recent.iter().take(w).sum::<f32>() / w as f32;
+        };
         let relative = self.cfg.return_drop.is_finite();
         // NaN mean (a NaN return) counts as a collapse too.
         let cause = if mean.is_nan() || mean < self.cfg.return_floor {
@@ -117,7 +158,7 @@ impl Firmware {
             }
         }
         // Judge the restored weights on fresh episodes only.
-        self.recent_len = 0;
+        self.recent.clear();
         self.counters.rollbacks += 1;
         board.log(&Event::RolledBack {
             cause,
@@ -177,6 +218,57 @@ impl Firmware {
             Err(e) => {
                 self.counters.tune_errors += 1;
                 board.log(&Event::TuneError(e));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faultflow_core::SplitMix64;
+
+    /// The ring the window replaced, as it was: `w` slots, a head that only a boot resets.
+    struct OldRing {
+        recent: [f32; GUARD_MAX],
+        len: usize,
+        head: usize,
+    }
+
+    impl OldRing {
+        fn push(&mut self, ret: f32, w: usize) -> Option<f32> {
+            self.recent[self.head] = ret;
+            self.head = (self.head + 1) % w;
+            self.len = (self.len + 1).min(w);
+            (self.len == w).then(|| self.recent.iter().take(w).sum::<f32>() / w as f32)
+        }
+    }
+
+    #[test]
+    fn means_are_the_old_rings_bit_for_bit() {
+        let mut rng = SplitMix64::new(16);
+        for w in 1..=GUARD_MAX {
+            let mut old = OldRing {
+                recent: [0.0; GUARD_MAX],
+                len: 0,
+                head: 0,
+            };
+            let mut new = ReturnWindow::new();
+            for i in 0..400 {
+                // Returns of very different sizes, so the summation order shows in the bits.
+                let r = (rng.unit_f32() - 0.5) * [1e-3, 1.0, 1e4][i % 3];
+                new.push(r);
+                let (a, b) = (old.push(r, w), new.mean(w));
+                assert_eq!(
+                    a.map(f32::to_bits),
+                    b.map(f32::to_bits),
+                    "w {w}, return {i}"
+                );
+                if rng.below(23) == 0 {
+                    // A rollback or the fault: judge afresh.
+                    old.len = 0;
+                    new.clear();
+                }
             }
         }
     }

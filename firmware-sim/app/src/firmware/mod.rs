@@ -88,6 +88,8 @@ mod slots;
 
 pub use config::*;
 
+use adapt::ReturnWindow;
+
 use crate::blob::{self, Target};
 use crate::board::{Board, MotorCommand};
 use crate::event::{EpisodeReport, Event};
@@ -130,9 +132,8 @@ pub struct Firmware {
     prev_distance: f32,
     have_prev: bool,
     ep_return: f32,
-    recent: [f32; GUARD_MAX],
-    recent_len: usize,
-    recent_head: usize,
+    /// Returns of the episodes the guard judges.
+    recent: ReturnWindow,
     /// Best recent mean return since the fault (the relative guard's reference).
     best_recent: f32,
     rejections_in_row: u32,
@@ -168,9 +169,7 @@ impl Firmware {
             prev_distance: 0.0,
             have_prev: false,
             ep_return: 0.0,
-            recent: [0.0; GUARD_MAX],
-            recent_len: 0,
-            recent_head: 0,
+            recent: ReturnWindow::new(),
             best_recent: f32::NEG_INFINITY,
             rejections_in_row: 0,
             deadline_us: 0,
@@ -270,8 +269,7 @@ impl Firmware {
         self.recording = false;
         self.have_prev = false;
         self.ep_return = 0.0;
-        self.recent_len = 0;
-        self.recent_head = 0;
+        self.recent = ReturnWindow::new();
         self.best_recent = f32::NEG_INFINITY;
         self.rejections_in_row = 0;
         self.persist = SlotWriter::new();
@@ -418,7 +416,7 @@ impl Firmware {
             self.last_good_changed(board, false);
         }
         let a = &mut self.adapter;
-        self.recent_len = 0;
+        self.recent.clear();
         self.best_recent = f32::NEG_INFINITY;
         if self.cfg.adapt != AdaptWhen::Never {
             self.mode = Mode::Adapting;
