@@ -25,7 +25,7 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use faultflow_core::device::{EPISODE_LEN, HIDDEN};
 use faultflow_core::sampler::select_flop;
-use faultflow_core::{FaultSpec, Params, SliceOutcome, SampleMode, SplitMix64, select_action_in};
+use faultflow_core::{FaultSpec, Params, SampleMode, SliceOutcome, SplitMix64, select_action_in};
 use faultflow_firmware::board::{Board, MotorCommand};
 use faultflow_firmware::sensor::{Rejection, SensorFrame};
 use faultflow_firmware::{
