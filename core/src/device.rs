@@ -35,17 +35,17 @@ use crate::replay::Replay;
 use crate::sampler::SamplerScratch;
 use core::mem::size_of;
 
-/// State size (gymnasium Reacher observation).
-pub const STATE: usize = 10;
-/// Action size.
-pub const ACTION: usize = 2;
+/// State size (the Reacher observation's).
+pub const STATE: usize = crate::OBS;
+/// Action size (the Reacher action's).
+pub const ACTION: usize = crate::ACT;
 /// Hidden width of the flow network on the device.
 pub const HIDDEN: usize = 56;
 /// Hidden width of the retrieval network on the device (0: none; the observed-parent form
 /// does not read one).
 pub const RETRIEVAL_HIDDEN: usize = 0;
-/// Steps per episode.
-pub const EPISODE_LEN: usize = 50;
+/// Steps per episode (the env's).
+pub const EPISODE_LEN: usize = crate::env::EPISODE_LEN;
 /// Episodes in the replay ring.
 pub const REPLAY_EPISODES: usize = 8;
 /// Episodes per fine-tuning minibatch.

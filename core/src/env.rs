@@ -2,13 +2,18 @@
 //! dense and sparse rewards, and faults that can be injected (and can develop) mid-run.
 
 use crate::fault::FaultSpec;
-use crate::reacher::{ParamError, Plant, PlantError, PlantState, ReacherModel, ReacherParams};
+use crate::reacher::{
+    ACT, OBS, ParamError, Plant, PlantError, PlantState, ReacherModel, ReacherParams,
+};
 use crate::real::Real;
 use crate::rng::SplitMix64;
 use core::fmt;
 
-/// gymnasium `Reacher-v5` observation (10 values, see [`Plant::observation`]).
-pub type Observation<R> = [R; 10];
+/// gymnasium `Reacher-v5` observation ([`OBS`] values, see [`Plant::observation`]).
+pub type Observation<R> = [R; OBS];
+
+/// Steps per episode by default (gymnasium's Reacher time limit, the study's).
+pub const EPISODE_LEN: usize = 50;
 
 /// Which fingertip positions `reward_dist` is computed from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -55,7 +60,7 @@ impl Default for EnvConfig {
             faults: FaultSpec::HEALTHY,
             convention: RewardConvention::V2Prestep,
             kind: RewardKind::Dense,
-            episode_len: 50,
+            episode_len: EPISODE_LEN as u32,
         }
     }
 }
@@ -218,7 +223,7 @@ impl<R: Real> ReacherEnv<R> {
     }
 
     /// Applies `action` for one env step (20 ms).
-    pub fn step(&mut self, action: [R; 2]) -> Result<StepOutcome<R>, EnvError> {
+    pub fn step(&mut self, action: [R; ACT]) -> Result<StepOutcome<R>, EnvError> {
         if self.t >= self.cfg.episode_len {
             return Err(EnvError::EpisodeOver);
         }

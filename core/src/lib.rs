@@ -50,7 +50,7 @@ pub use flow::{FineTuneConfig, FineTuneError, FineTuner, Progress, StepStats};
 pub use form::{FlowForm, FormError, dense_reward};
 pub use math::Float;
 pub use nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
-pub use reacher::{Plant, PlantError, ReacherModel, ReacherParams};
+pub use reacher::{ACT, OBS, Plant, PlantError, ReacherModel, ReacherParams};
 pub use real::Real;
 pub use replay::{Episode, Replay, ReplayError};
 pub use rng::SplitMix64;

@@ -1,9 +1,9 @@
 //! The model blob: round trip, every typed error, and a fuzz-style run of random, truncated
 //! and bit-flipped blobs through the loader (no panic, always a typed error).
 
-use faultflow_core::SplitMix64;
 use faultflow_core::bundle::{BundleError, ObsNorm, PolicyBundle, SamplerParams};
 use faultflow_core::device::{BLOB_BUDGET, DeviceBundle};
+use faultflow_core::{ACT, OBS, SplitMix64};
 
 fn bundle(seed: u64) -> Box<DeviceBundle> {
     let mut rng = SplitMix64::new(seed);
@@ -88,7 +88,7 @@ fn each_error_is_typed() {
         Err(BundleError::CrcMismatch { .. })
     ));
     // A valid blob of other dimensions.
-    let mut other = PolicyBundle::<10, 2, 16, 16> {
+    let mut other = PolicyBundle::<OBS, ACT, 16, 16> {
         sampler: SamplerParams::DEFAULT,
         form: faultflow_core::FlowForm::REFERENCE,
         flow: faultflow_core::nn::FlowNet::zeroed(),
@@ -96,7 +96,7 @@ fn each_error_is_typed() {
         obs_norm: ObsNorm::IDENTITY,
     };
     other.flow.init(&mut SplitMix64::new(3));
-    let mut buf = vec![0u8; PolicyBundle::<10, 2, 16, 16>::MAX_ENCODED_LEN];
+    let mut buf = vec![0u8; PolicyBundle::<OBS, ACT, 16, 16>::MAX_ENCODED_LEN];
     let n = other.encode(&mut buf).unwrap();
     match DeviceBundle::decode(&buf[..n]) {
         Err(BundleError::DimensionMismatch { expected, found }) => {
@@ -225,7 +225,7 @@ fn reframe(header: &impl serde::Serialize, blob: &[u8]) -> Vec<u8> {
 fn version_1_and_2_blobs_load() {
     use faultflow_core::FlowForm;
     // Versions 1 and 2 had one width for both networks: a bundle with HR = H.
-    type Both = PolicyBundle<10, 2, 16, 16>;
+    type Both = PolicyBundle<OBS, ACT, 16, 16>;
     let make = |seed, form| {
         let mut rng = SplitMix64::new(seed);
         let mut b = Box::new(Both {
@@ -281,7 +281,7 @@ fn version_1_and_2_blobs_load() {
     assert_eq!(Both::peek_header(&v2).unwrap().0.version, 2);
     // An old blob never fits a type without a retrieval network: a dimension error.
     assert!(matches!(
-        PolicyBundle::<10, 2, 16, 0>::decode(&v2),
+        PolicyBundle::<OBS, ACT, 16, 0>::decode(&v2),
         Err(BundleError::DimensionMismatch { .. })
     ));
 }
@@ -293,7 +293,7 @@ fn version_1_and_2_blobs_load() {
 fn bundles_without_a_retrieval_network() {
     use faultflow_core::FlowForm;
     use faultflow_core::bundle::BundleHeader;
-    type NoRetrieval = PolicyBundle<10, 2, 24, 0>;
+    type NoRetrieval = PolicyBundle<OBS, ACT, 24, 0>;
     let mut b = Box::new(NoRetrieval {
         sampler: SamplerParams::DEFAULT,
         form: FlowForm::LOG_RESIDUAL,
@@ -307,12 +307,12 @@ fn bundles_without_a_retrieval_network() {
     let n = b.encode(&mut buf).unwrap();
     // The body: the flow network, the retrieval network's constant output (S floats) and
     // the normalisation.
-    let flow_params = faultflow_core::nn::FlowNet::<f32, 10, 2, 24>::PARAMS;
-    assert_eq!(NoRetrieval::BODY_LEN, 4 * (flow_params + 10 + 20));
+    let flow_params = faultflow_core::nn::FlowNet::<f32, OBS, ACT, 24>::PARAMS;
+    assert_eq!(NoRetrieval::BODY_LEN, 4 * (flow_params + OBS + 2 * OBS));
     assert_eq!(*b, NoRetrieval::decode(&buf[..n]).unwrap());
     let (h, _) = NoRetrieval::peek_header(&buf[..n]).unwrap();
     assert_eq!((h.dims.hidden, h.dims.retrieval_hidden), (24, 0));
-    match PolicyBundle::<10, 2, 24, 24>::decode(&buf[..n]) {
+    match PolicyBundle::<OBS, ACT, 24, 24>::decode(&buf[..n]) {
         Err(BundleError::DimensionMismatch { found, .. }) => assert_eq!(found.retrieval_hidden, 0),
         r => panic!("expected a dimension mismatch, got {r:?}"),
     }
@@ -359,15 +359,15 @@ fn an_action_box_of_infinite_width_is_refused() {
         DeviceBundle::decode(&encode(&b)),
         Err(BundleError::Malformed)
     );
-    let wide = ActionBox::<f32, 2>::uniform(-f32::MAX, f32::MAX);
+    let wide = ActionBox::<f32, ACT>::uniform(-f32::MAX, f32::MAX);
     assert!(!wide.is_valid());
-    assert!(ActionBox::<f32, 2>::uniform(-f32::MAX / 2.0, f32::MAX / 2.0).is_valid());
+    assert!(ActionBox::<f32, ACT>::uniform(-f32::MAX / 2.0, f32::MAX / 2.0).is_valid());
     let mut scratch = SamplerScratch::new();
     let r = select_action_in(
         &b.form,
         &b.flow,
         &mut scratch,
-        &[0.0; 10],
+        &[0.0; OBS],
         &wide,
         8,
         faultflow_core::SampleMode::Argmax,

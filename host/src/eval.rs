@@ -2,21 +2,21 @@
 
 use crate::stats::{Summary, summarize};
 use anyhow::{Result, anyhow};
-use faultflow_core::SplitMix64;
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
+use faultflow_core::{ACT, OBS, SplitMix64};
 
 /// Anything that maps an observation to an action in `[-1, 1]²`.
 pub trait Policy {
     /// The action for `obs` (the policy may keep state, e.g. a random generator).
-    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2];
+    fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT];
 }
 
 /// Zero torque: the study's weakest reference point.
 pub struct ZeroPolicy;
 
 impl Policy for ZeroPolicy {
-    fn act(&mut self, _obs: &[f32; 10]) -> [f32; 2] {
-        [0.0, 0.0]
+    fn act(&mut self, _obs: &[f32; OBS]) -> [f32; ACT] {
+        [0.0; ACT]
     }
 }
 
@@ -24,7 +24,7 @@ impl Policy for ZeroPolicy {
 pub struct RandomPolicy(pub SplitMix64);
 
 impl Policy for RandomPolicy {
-    fn act(&mut self, _obs: &[f32; 10]) -> [f32; 2] {
+    fn act(&mut self, _obs: &[f32; OBS]) -> [f32; ACT] {
         [
             self.0.uniform(-1.0, 1.0) as f32,
             self.0.uniform(-1.0, 1.0) as f32,
@@ -71,7 +71,7 @@ pub fn evaluate(
             let o32 = obs.map(|x| x as f32);
             let a = policy.act(&o32);
             let out = env
-                .step([a[0] as f64, a[1] as f64])
+                .step(a.map(f64::from))
                 .map_err(|e| anyhow!("eval episode {ep}: {e}"))?;
             ret += out.reward;
             obs = out.obs;

@@ -12,4 +12,4 @@ mod plant;
 
 pub use model::{ReacherModel, inertia_of_capsule};
 pub use params::{ParamError, ReacherParams};
-pub use plant::{Plant, PlantError, PlantState};
+pub use plant::{ACT, OBS, Plant, PlantError, PlantState};

@@ -4,6 +4,11 @@ use super::model::ReacherModel;
 use crate::real::Real;
 use core::fmt;
 
+/// Length of an observation ([`Plant::observation`], gymnasium's Reacher layout).
+pub const OBS: usize = 10;
+/// Length of an action: the two joint torques [`Plant::step`] takes.
+pub const ACT: usize = 2;
+
 /// The full MuJoCo state: `qpos`, `qvel` in MuJoCo's order (joint0, joint1, target_x, target_y).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -146,7 +151,7 @@ impl<R: Real> Plant<R> {
 
     /// gymnasium `Reacher-v5` observation: `[cos q0, cos q1, sin q0, sin q1, target_x,
     /// target_y, v0, v1, tip_x − target_x, tip_y − target_y]`.
-    pub fn observation(&self) -> [R; 10] {
+    pub fn observation(&self) -> [R; OBS] {
         let (s0, c0) = self.q[0].sin_cos();
         let (s1, c1) = self.q[1].sin_cos();
         [
@@ -287,7 +292,7 @@ impl<R: Real> Plant<R> {
     ///
     /// A NaN or infinite control is refused with [`PlantError::NonFiniteControl`]; if the
     /// integration ever produced a non-finite state the step is undone ([`PlantError::Diverged`]).
-    pub fn step(&mut self, ctrl: [R; 2]) -> Result<(), PlantError> {
+    pub fn step(&mut self, ctrl: [R; ACT]) -> Result<(), PlantError> {
         if !all_finite(&ctrl) {
             return Err(PlantError::NonFiniteControl);
         }

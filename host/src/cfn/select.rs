@@ -209,18 +209,19 @@ impl BatchedSampler {
 mod tests {
     use super::*;
     use faultflow_core::sampler::{SamplerScratch, select_action_in};
+    use faultflow_core::{ACT, OBS};
 
     /// The core sampler's selection and `bs`'s (reused across calls, as in training) at `s`,
     /// from generators with the same seed.
     fn core_and_batched<const H: usize>(
         form: &FlowForm,
         bs: &mut BatchedSampler,
-        net: &FlowNet<f32, 10, 2, H>,
-        s: &[f32; 10],
+        net: &FlowNet<f32, OBS, ACT, H>,
+        s: &[f32; OBS],
         m: u32,
         mode: SampleMode,
         seed: u64,
-    ) -> (Selection<f32, 2>, Selection<f32, 2>) {
+    ) -> (Selection<f32, ACT>, Selection<f32, ACT>) {
         let boxa = ActionBox::uniform(-1.0, 1.0);
         let a = select_action_in(
             form,
@@ -241,19 +242,19 @@ mod tests {
 
     #[test]
     fn matches_the_core_sampler() {
-        let mut net = Box::new(FlowNet::<f32, 10, 2, 32>::zeroed());
+        let mut net = Box::new(FlowNet::<f32, OBS, ACT, 32>::zeroed());
         net.init(&mut SplitMix64::new(1));
         let form = FlowForm::REFERENCE;
         let mut bs = BatchedSampler::for_form(&form);
         let mut same = 0;
         for trial in 0..40u64 {
-            let s: [f32; 10] =
+            let s: [f32; OBS] =
                 core::array::from_fn(|i| ((trial as f32) * 0.1 + i as f32 * 0.05).sin());
             for mode in [SampleMode::Argmax, SampleMode::Proportional] {
                 let m = 300 + 2000 * (trial % 2) as u32; // one chunk and several
                 let (a, b) = core_and_batched(&form, &mut bs, &net, &s, m, mode, trial);
                 assert!((a.total_flow - b.total_flow).abs() <= 1e-4 * a.total_flow);
-                for k in 0..2 {
+                for k in 0..ACT {
                     assert!((a.mean[k] - b.mean[k]).abs() < 1e-4, "{a:?} vs {b:?}");
                 }
                 // GEMM rounding can swap near-ties; the chosen flow is then equal within rounding.
@@ -273,14 +274,14 @@ mod tests {
     #[test]
     fn log_flow_reads_the_residual_form_as_the_core_does() {
         use faultflow_core::nn::FlowTrace;
-        let mut net = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
+        let mut net = Box::new(FlowNet::<f32, OBS, ACT, 16>::zeroed());
         net.init(&mut SplitMix64::new(3));
         let boxa = ActionBox::uniform(-1.0, 1.0);
         let form = FlowForm::LOG_RESIDUAL;
         let mut bs = BatchedSampler::for_form(&form);
         let mut same = 0;
         for trial in 0..20u64 {
-            let s: [f32; 10] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.3).cos());
+            let s: [f32; OBS] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.3).cos());
             let m = 50;
             let sel = bs
                 .select(
@@ -299,7 +300,7 @@ mod tests {
             let (mut best, mut best_i) = (f32::MIN, 0);
             let d = (s[8] * s[8] + s[9] * s[9]).sqrt();
             for i in 0..m {
-                let mut a = [0.0; 2];
+                let mut a = [0.0; ACT];
                 boxa.draw(&mut cand, &mut a);
                 net.forward(&s, &a, &mut tr);
                 let v = 10.0 * tr.z - 10.0 * (d + a[0] * a[0] + a[1] * a[1]);
@@ -313,7 +314,7 @@ mod tests {
                 let m = 300 + 2000 * (trial % 2) as u32;
                 let (a, b) = core_and_batched(&form, &mut bs, &net, &s, m, mode, trial);
                 assert!((a.total_flow - b.total_flow).abs() <= 1e-4 * a.total_flow.abs().max(1.0));
-                for k in 0..2 {
+                for k in 0..ACT {
                     assert!((a.mean[k] - b.mean[k]).abs() < 1e-3, "{a:?} vs {b:?}");
                 }
                 assert!(
@@ -330,7 +331,7 @@ mod tests {
     /// a sharp flow it is the argmax candidate.
     #[test]
     fn mean_read_out_of_sharp_log_flows() {
-        let mut net = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
+        let mut net = Box::new(FlowNet::<f32, OBS, ACT, 16>::zeroed());
         net.init(&mut SplitMix64::new(5));
         let mut form = FlowForm::LOG_RESIDUAL;
         form.residual = false;
@@ -338,7 +339,7 @@ mod tests {
         let mut bs = BatchedSampler::for_form(&form);
         let boxa = ActionBox::uniform(-1.0, 1.0);
         for trial in 0..10u64 {
-            let s: [f32; 10] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.7).sin());
+            let s: [f32; OBS] = core::array::from_fn(|i| ((trial + i as u64) as f32 * 0.7).sin());
             let sel = bs
                 .select(
                     &net,
@@ -349,7 +350,7 @@ mod tests {
                     &mut SplitMix64::new(trial),
                 )
                 .unwrap();
-            let mean: [f32; 2] = bs.last_mean();
+            let mean: [f32; ACT] = bs.last_mean();
             for (m, a) in mean.iter().zip(&sel.action) {
                 assert!(
                     m.is_finite() && (m - a).abs() < 0.1,
