@@ -1,4 +1,4 @@
-//! A fixed-capacity ring of whole episodes, overwriting the oldest, sampled uniformly.
+//! A ring of whole episodes, overwriting the oldest, sampled uniformly.
 //!
 //! # Indexing
 //!
@@ -8,14 +8,19 @@
 //! (`s'_t = s_{t+1}`), which halves the ring compared with storing `(s, a, r, s', done)`
 //! tuples; `done` is implicit because Reacher episodes always run their full length.
 //!
-//! Episodes are written in place one step at a time ([`Replay::begin_episode`], then
-//! [`Replay::record`] `LEN` times), so the device needs no separate episode buffer. Starting
+//! Episodes are written in place one step at a time ([`Ring::begin_episode`], then
+//! [`Ring::record`] `LEN` times), so the device needs no separate episode buffer. Starting
 //! an episode when the ring is full evicts the oldest one at once; a slot being written is
 //! never sampled. Every slot carries a generation counter so a sampled [`EpisodeHandle`]
 //! detects that its episode was overwritten since.
+//!
+//! One implementation for any storage ([`Storage`]): [`Replay`] is the device's ring over a
+//! fixed array, and a host passes a `Vec` of run-time length ([`Ring::from_storage`]).
 
 use crate::math::Float;
+use crate::rng::below;
 use core::fmt;
+use core::marker::PhantomData;
 use rand_core::Rng;
 
 /// One stored episode.
@@ -114,7 +119,7 @@ impl EpisodeHandle {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ReplayError {
-    /// [`Replay::record`] without [`Replay::begin_episode`] (or after the episode ended).
+    /// [`Ring::record`] without [`Ring::begin_episode`] (or after the episode ended).
     NotRecording,
     /// An observation, action or reward is NaN or infinite; nothing was stored.
     NonFinite,
@@ -137,11 +142,61 @@ impl fmt::Display for ReplayError {
 
 impl core::error::Error for ReplayError {}
 
-/// Ring of `CAP` episodes of `LEN` steps.
+/// A ring slot: an episode and the generation that tells a handle whether the slot still
+/// holds the episode it sampled.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Slot<T, const S: usize, const A: usize, const LEN: usize> {
+    episode: Episode<T, S, A, LEN>,
+    generation: u32,
+}
+
+impl<T: Float, const S: usize, const A: usize, const LEN: usize> Slot<T, S, A, LEN> {
+    /// A slot never written (what a ring's storage starts as).
+    pub const EMPTY: Self = Self {
+        episode: Episode::zeroed(),
+        generation: 0,
+    };
+}
+
+/// What a [`Ring`] can keep its slots in: anything that lends them as a slice (a fixed array
+/// on the device, a `Vec` or `&mut [_]` on a host). Implemented for all such types.
+pub trait Storage<T, const S: usize, const A: usize, const LEN: usize>:
+    AsRef<[Slot<T, S, A, LEN>]> + AsMut<[Slot<T, S, A, LEN>]>
+{
+}
+
+impl<T, const S: usize, const A: usize, const LEN: usize, B> Storage<T, S, A, LEN> for B where
+    B: AsRef<[Slot<T, S, A, LEN>]> + AsMut<[Slot<T, S, A, LEN>]>
+{
+}
+
+/// A ring of episodes of `LEN` steps in the storage `B`, as many as it has slots.
+///
+/// ```
+/// use faultflow_core::SplitMix64;
+/// use faultflow_core::replay::{Episode, Replay, ReplayError, Ring, Slot};
+///
+/// // The device's ring: 4 episodes of 3 steps (observations of 2, actions of 1) in an array.
+/// let mut ring = Replay::<f32, 2, 1, 3, 4>::new();
+/// let mut ep = Episode::zeroed();
+/// for k in 0..6 {
+///     ep.first_obs[0] = k as f32;
+///     ring.push_episode(&ep)?; // a full ring overwrites its oldest
+/// }
+/// let kept: Vec<f32> = ring.iter().map(|e| e.first_obs[0]).collect();
+/// assert_eq!(kept, [2.0, 3.0, 4.0, 5.0]);
+/// let h = ring.sample(&mut SplitMix64::new(1))?;
+/// assert!(ring.episode(h).is_some_and(|e| e.first_obs[0] >= 2.0));
+///
+/// // The same ring over a heap storage of run-time capacity (a host).
+/// let mut heap = Ring::from_storage(vec![Slot::<f32, 2, 1, 3>::EMPTY; 100]);
+/// heap.push_episode(&ep)?;
+/// assert_eq!((heap.len(), heap.capacity()), (1, 100));
+/// # Ok::<(), ReplayError>(())
+/// ```
 #[derive(Clone, Debug)]
-pub struct Replay<T, const S: usize, const A: usize, const LEN: usize, const CAP: usize> {
-    slots: [Episode<T, S, A, LEN>; CAP],
-    generation: [u32; CAP],
+pub struct Ring<T, const S: usize, const A: usize, const LEN: usize, B> {
+    slots: B,
     /// Slot the next episode is (or is being) written to.
     head: usize,
     /// Complete episodes stored.
@@ -149,24 +204,15 @@ pub struct Replay<T, const S: usize, const A: usize, const LEN: usize, const CAP
     /// Steps recorded into slot `head`, when an episode is being recorded.
     recording: Option<usize>,
     completed: u64,
+    _scalar: PhantomData<T>,
 }
+
+/// The device's ring: `CAP` episodes in a fixed array.
+pub type Replay<T, const S: usize, const A: usize, const LEN: usize, const CAP: usize> =
+    Ring<T, S, A, LEN, [Slot<T, S, A, LEN>; CAP]>;
 
 fn all_finite<T: Float>(xs: &[T]) -> bool {
     xs.iter().all(|x| x.is_finite())
-}
-
-/// Uniform integer in `0..n` (`n > 0`), Lemire's multiply-shift with rejection.
-pub(crate) fn below<R: Rng + ?Sized>(rng: &mut R, n: u64) -> u64 {
-    if n == 0 {
-        return 0;
-    }
-    let threshold = n.wrapping_neg() % n;
-    loop {
-        let m = (rng.next_u64() as u128) * (n as u128);
-        if (m as u64) >= threshold {
-            return (m >> 64) as u64;
-        }
-    }
 }
 
 impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usize>
@@ -175,19 +221,36 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
     /// An empty ring.
     pub const fn new() -> Self {
         Self {
-            slots: [const { Episode::zeroed() }; CAP],
-            generation: [0; CAP],
+            slots: [const { Slot::EMPTY }; CAP],
             head: 0,
             len: 0,
             recording: None,
             completed: 0,
+            _scalar: PhantomData,
+        }
+    }
+}
+
+impl<T: Float, const S: usize, const A: usize, const LEN: usize, B: Storage<T, S, A, LEN>>
+    Ring<T, S, A, LEN, B>
+{
+    /// An empty ring over `slots` (filled with [`Slot::EMPTY`]; what they hold is
+    /// overwritten as episodes come).
+    pub fn from_storage(slots: B) -> Self {
+        Self {
+            slots,
+            head: 0,
+            len: 0,
+            recording: None,
+            completed: 0,
+            _scalar: PhantomData,
         }
     }
 
     /// Empties the ring in place (no large temporary on the stack).
     pub fn clear(&mut self) {
-        for g in self.generation.iter_mut() {
-            *g = g.wrapping_add(1);
+        for s in self.slots.as_mut() {
+            s.generation = s.generation.wrapping_add(1);
         }
         self.head = 0;
         self.len = 0;
@@ -195,8 +258,8 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
     }
 
     /// Capacity in episodes.
-    pub const fn capacity(&self) -> usize {
-        CAP
+    pub fn capacity(&self) -> usize {
+        self.slots.as_ref().len()
     }
 
     /// Complete episodes stored.
@@ -219,9 +282,14 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         self.completed
     }
 
+    /// `i` modulo the capacity (0 for a ring without slots, where no slot is read).
+    fn wrap(&self, i: usize) -> usize {
+        i.checked_rem(self.capacity()).unwrap_or(0)
+    }
+
     fn slot_of(&self, i: usize) -> usize {
         // Complete episodes occupy the `len` slots just before `head` (oldest first).
-        (self.head + CAP - self.len + i) % CAP
+        self.wrap(self.head + self.capacity() - self.len + i)
     }
 
     /// Complete episode `i`, 0 being the oldest.
@@ -229,27 +297,29 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         if i >= self.len {
             return None;
         }
-        self.slots.get(self.slot_of(i))
+        self.slots.as_ref().get(self.slot_of(i)).map(|s| &s.episode)
+    }
+
+    /// The complete episodes, oldest first.
+    pub fn iter(&self) -> impl Iterator<Item = &Episode<T, S, A, LEN>> {
+        (0..self.len).filter_map(|i| self.get(i))
     }
 
     /// Starts recording an episode at observation `s_0`, evicting the oldest episode if the
     /// ring is full. A partially recorded episode is discarded.
     pub fn begin_episode(&mut self, s0: &[T; S]) -> Result<(), ReplayError> {
-        if CAP == 0 {
+        if self.capacity() == 0 {
             return Err(ReplayError::NoCapacity);
         }
         if !all_finite(s0) {
             return Err(ReplayError::NonFinite);
         }
-        if self.recording.is_none() && self.len == CAP {
+        if self.recording.is_none() && self.len == self.capacity() {
             self.len -= 1; // the oldest lives in `head`
         }
-        let head = self.head;
-        if let Some(g) = self.generation.get_mut(head) {
-            *g = g.wrapping_add(1);
-        }
-        if let Some(ep) = self.slots.get_mut(head) {
-            ep.first_obs = *s0;
+        if let Some(slot) = self.slots.as_mut().get_mut(self.head) {
+            slot.generation = slot.generation.wrapping_add(1);
+            slot.episode.first_obs = *s0;
         }
         self.recording = Some(0);
         Ok(())
@@ -262,10 +332,12 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         if !all_finite(a) || !r.is_finite() || !all_finite(s_next) {
             return Err(ReplayError::NonFinite);
         }
-        let ep = self
+        let ep = &mut self
             .slots
+            .as_mut()
             .get_mut(self.head)
-            .ok_or(ReplayError::NoCapacity)?;
+            .ok_or(ReplayError::NoCapacity)?
+            .episode;
         if let (Some(aa), Some(rr), Some(ss)) = (
             ep.actions.get_mut(t),
             ep.rewards.get_mut(t),
@@ -277,8 +349,8 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         }
         if t + 1 >= LEN {
             self.recording = None;
-            self.head = (self.head + 1) % CAP;
-            self.len = (self.len + 1).min(CAP);
+            self.head = self.wrap(self.head + 1);
+            self.len = (self.len + 1).min(self.capacity());
             self.completed = self.completed.wrapping_add(1);
             Ok(true)
         } else {
@@ -287,7 +359,8 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         }
     }
 
-    /// Stores a whole episode (begin + `LEN` records).
+    /// Stores a whole episode (begin + `LEN` records). Nothing is stored when it is refused,
+    /// and the caller keeps `ep` either way.
     pub fn push_episode(&mut self, ep: &Episode<T, S, A, LEN>) -> Result<(), ReplayError> {
         let finite = all_finite(&ep.first_obs)
             && all_finite(ep.next_obs.as_flattened())
@@ -311,11 +384,39 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
         Ok(self.handle(self.slot_of(below(rng, self.len as u64) as usize)))
     }
 
+    /// One complete episode, uniformly, the draw `j` naming the `j`-th complete slot in
+    /// storage order rather than the `j`-th oldest episode as in [`sample`](Self::sample):
+    /// the same distribution and random numbers, another episode per draw once the ring has
+    /// wrapped. The host trainer samples this way, as it did before it shared this ring.
+    pub fn sample_by_slot<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+    ) -> Result<&Episode<T, S, A, LEN>, ReplayError> {
+        if self.len == 0 {
+            return Err(ReplayError::Empty);
+        }
+        let j = below(rng, self.len as u64) as usize;
+        // The complete slots are `oldest..oldest + len` modulo the capacity.
+        let oldest = self.slot_of(0);
+        let slot = if oldest + self.len <= self.capacity() {
+            oldest + j
+        } else if j < self.head {
+            j
+        } else {
+            j + self.capacity() - self.len
+        };
+        self.slots
+            .as_ref()
+            .get(slot)
+            .map(|s| &s.episode)
+            .ok_or(ReplayError::Empty)
+    }
+
     /// A handle to what slot `slot` holds now.
     fn handle(&self, slot: usize) -> EpisodeHandle {
         EpisodeHandle {
             slot,
-            generation: self.generation.get(slot).copied().unwrap_or(0),
+            generation: self.slots.as_ref().get(slot).map_or(0, |s| s.generation),
         }
     }
 
@@ -352,16 +453,14 @@ impl<T: Float, const S: usize, const A: usize, const LEN: usize, const CAP: usiz
     /// The episode the next [`begin_episode`](Self::begin_episode) evicts (the oldest, when
     /// the ring is full).
     pub fn next_evicted(&self) -> Option<EpisodeHandle> {
-        (self.len == CAP && CAP > 0).then(|| self.handle(self.head))
+        (self.len == self.capacity() && self.capacity() > 0).then(|| self.handle(self.head))
     }
 
     /// The episode `h` refers to, unless it has been overwritten since it was sampled.
     pub fn episode(&self, h: EpisodeHandle) -> Option<&Episode<T, S, A, LEN>> {
-        if self.generation.get(h.slot).copied() != Some(h.generation) {
-            return None;
-        }
         // A slot being recorded has a fresh generation, so it never matches an old handle.
-        self.slots.get(h.slot)
+        let slot = self.slots.as_ref().get(h.slot)?;
+        (slot.generation == h.generation).then_some(&slot.episode)
     }
 }
 
@@ -500,6 +599,46 @@ mod tests {
         );
         assert_eq!(r.get(3).unwrap().first_obs[0], 9.0);
         assert_eq!(r.get(3).unwrap().terminal_reward(), -1.0);
+    }
+
+    /// A ring over a borrowed slice stores and samples as the array ring does; a draw by
+    /// slot names the `j`-th complete slot in storage order, also while one is recorded.
+    #[test]
+    fn storages_agree_and_draws_by_slot_name_slots() {
+        let mut storage: [Slot<f32, 2, 1, 3>; 4] = [const { Slot::EMPTY }; 4];
+        let mut view = Ring::from_storage(&mut storage[..]);
+        let mut r = R::new();
+        for k in 0..6 {
+            r.push_episode(&ep(k as f32)).unwrap();
+            view.push_episode(&ep(k as f32)).unwrap();
+        }
+        assert!(view.iter().eq(r.iter()));
+        let mut a = [EpisodeHandle::NONE; 16];
+        let mut b = [EpisodeHandle::NONE; 16];
+        r.sample_batch(&mut SplitMix64::new(8), &mut a).unwrap();
+        view.sample_batch(&mut SplitMix64::new(8), &mut b).unwrap();
+        assert_eq!(a, b);
+        // Six episodes in four slots: slots 0..4 hold episodes 4, 5, 2, 3.
+        let check = |r: &R, in_slots: &[f32]| {
+            let mut rng = SplitMix64::new(9);
+            let mut draws = rng.clone();
+            for _ in 0..40 {
+                let e = r.sample_by_slot(&mut rng).unwrap();
+                let j = draws.below(in_slots.len() as u64) as usize;
+                assert_eq!(e.first_obs[0], in_slots[j]);
+            }
+        };
+        check(&r, &[4.0, 5.0, 2.0, 3.0]);
+        // Recording into slot 2 evicts episode 2; the complete slots are 0, 1 and 3.
+        r.begin_episode(&[9.0, 0.0]).unwrap();
+        check(&r, &[4.0, 5.0, 3.0]);
+        let mut fresh = R::new();
+        assert_eq!(
+            fresh.sample_by_slot(&mut SplitMix64::new(0)),
+            Err(ReplayError::Empty)
+        );
+        fresh.push_episode(&ep(7.0)).unwrap();
+        check(&fresh, &[7.0]);
     }
 
     #[test]

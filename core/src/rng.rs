@@ -5,6 +5,7 @@
 //! `rand_core` consumer can use it; the helpers below are what the crate itself needs.
 
 use core::convert::Infallible;
+use rand_core::Rng;
 
 /// Seeded 64-bit generator (SplitMix64).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -54,17 +55,23 @@ impl SplitMix64 {
         lo + (hi - lo) * self.unit_f64()
     }
 
-    /// Uniform integer in `0..n` (`n > 0`), by Lemire's multiply-shift with rejection.
+    /// Uniform integer in `0..n` (`n > 0`; 0 for `n = 0`), see [`below`].
     pub fn below(&mut self, n: u64) -> u64 {
-        if n == 0 {
-            return 0;
-        }
-        let threshold = n.wrapping_neg() % n;
-        loop {
-            let m = (self.next() as u128) * (n as u128);
-            if (m as u64) >= threshold {
-                return (m >> 64) as u64;
-            }
+        below(self, n)
+    }
+}
+
+/// Uniform integer in `0..n` (`n > 0`; 0 for `n = 0`) from any generator, by Lemire's
+/// multiply-shift with rejection: one `next_u64` per try.
+pub fn below<R: Rng + ?Sized>(rng: &mut R, n: u64) -> u64 {
+    if n == 0 {
+        return 0;
+    }
+    let threshold = n.wrapping_neg() % n;
+    loop {
+        let m = (rng.next_u64() as u128) * (n as u128);
+        if (m as u64) >= threshold {
+            return (m >> 64) as u64;
         }
     }
 }
