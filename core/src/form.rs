@@ -134,6 +134,18 @@ impl FlowForm {
     /// log form (formed in the log domain, so a sharp `R` neither overflows nor underflows),
     /// with `R = exp(β·r_last)` or `max(0, reward_shift + r_last)`.
     pub fn terminal_target<T: Float>(&self, lambda: T, reward_shift: T, r_last: T) -> T {
+        self.terminal_target_in::<T, CoreMath>(lambda, reward_shift, r_last)
+    }
+
+    /// [`terminal_target`](Self::terminal_target) with the exponential and logarithms of
+    /// `M`. The host trainer forms it in std's arithmetic, which rounds differently from
+    /// libm's, so that its seeded runs stay bit-identical.
+    pub fn terminal_target_in<T: Float, M: ExpLn<T>>(
+        &self,
+        lambda: T,
+        reward_shift: T,
+        r_last: T,
+    ) -> T {
         let lz = lambda * T::from_f32(self.flow_scale);
         let tb = T::from_f32(self.terminal_beta);
         let exp_r = tb > T::ZERO;
@@ -141,16 +153,16 @@ impl FlowForm {
             let ln_r = if exp_r {
                 tb * r_last
             } else {
-                (reward_shift + r_last).max(T::from_f64(1e-30)).ln()
+                M::ln((reward_shift + r_last).max(T::from_f64(1e-30)))
             };
-            lz.ln() + ln_r
+            M::ln(lz) + ln_r
         } else {
             let big_r = if exp_r {
-                (tb * r_last).exp()
+                M::exp(tb * r_last)
             } else {
                 (reward_shift + r_last).max(T::ZERO)
             };
-            (lz * big_r).ln_1p()
+            M::ln_1p(lz * big_r)
         }
     }
 
@@ -174,6 +186,36 @@ impl FlowForm {
             && self.log_scale() == other.log_scale()
             && self.residual_beta() == other.residual_beta()
             && self.time_feature == other.time_feature
+    }
+}
+
+/// The exponential and logarithms a terminal target is formed with
+/// ([`FlowForm::terminal_target_in`]).
+pub trait ExpLn<T> {
+    /// `e^x`.
+    fn exp(x: T) -> T;
+    /// `ln x`.
+    fn ln(x: T) -> T;
+    /// `ln(1 + x)`.
+    fn ln_1p(x: T) -> T;
+}
+
+/// The core's arithmetic: [`Float`]'s (libm, or `micromath` with that feature).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CoreMath;
+
+impl<T: Float> ExpLn<T> for CoreMath {
+    #[inline]
+    fn exp(x: T) -> T {
+        x.exp()
+    }
+    #[inline]
+    fn ln(x: T) -> T {
+        x.ln()
+    }
+    #[inline]
+    fn ln_1p(x: T) -> T {
+        x.ln_1p()
     }
 }
 
@@ -224,6 +266,7 @@ pub fn dense_reward<T: Float, const S: usize, const A: usize>(s: &[T; S], a: &[T
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::OBS;
 
     #[test]
     fn checks_and_reads_the_form() {
@@ -250,11 +293,50 @@ mod tests {
         assert_eq!(f.check(), Err(FormError::BadParameter));
     }
 
+    /// The terminal targets of both forms, and the same in any arithmetic that rounds as the
+    /// core's does.
+    #[test]
+    fn terminal_targets() {
+        struct Libm;
+        impl ExpLn<f64> for Libm {
+            fn exp(x: f64) -> f64 {
+                libm::exp(x)
+            }
+            fn ln(x: f64) -> f64 {
+                libm::log(x)
+            }
+            fn ln_1p(x: f64) -> f64 {
+                libm::log1p(x)
+            }
+        }
+        let r = FlowForm::REFERENCE.terminal_target(16.0f64, 1.0, -0.25);
+        assert!((r - 13.0f64.ln()).abs() < 1e-12);
+        let mut f = FlowForm::REFERENCE;
+        f.terminal_beta = 2.0;
+        let r = f.terminal_target(16.0f64, 1.0, -0.25);
+        assert!((r - (16.0 * (-0.5f64).exp()).ln_1p()).abs() < 1e-12);
+        let l = FlowForm::LOG_RESIDUAL.terminal_target(16.0f64, 0.0, -0.25);
+        assert!((l - (16.0f64.ln() - 2.5)).abs() < 1e-12);
+        f.log_flow = true;
+        f.terminal_beta = 0.0;
+        let l = f.terminal_target(16.0f64, 1.0, -1.5);
+        assert!(
+            (l - (16.0f64.ln() + 1e-30f64.ln())).abs() < 1e-9,
+            "R floored at 1e-30"
+        );
+        for form in [FlowForm::REFERENCE, FlowForm::LOG_RESIDUAL, f] {
+            assert_eq!(
+                form.terminal_target_in::<f64, Libm>(16.0, 1.0, -0.25),
+                form.terminal_target(16.0, 1.0, -0.25)
+            );
+        }
+    }
+
     #[test]
     fn observe_replaces_the_target_by_the_time() {
-        let mut o = [7.0f32; 10];
+        let mut o = [7.0f32; OBS];
         FlowForm::REFERENCE.observe(&mut o, 3, 50);
-        assert_eq!(o, [7.0; 10]);
+        assert_eq!(o, [7.0; OBS]);
         FlowForm::LOG_RESIDUAL.observe(&mut o, 25, 50);
         assert_eq!(o[4], 0.0);
         assert_eq!(o[5], 0.0);
@@ -265,7 +347,7 @@ mod tests {
 
     #[test]
     fn dense_reward_is_distance_plus_effort() {
-        let mut s = [0.0f64; 10];
+        let mut s = [0.0f64; OBS];
         s[8] = 0.3;
         s[9] = -0.4;
         let r = dense_reward(&s, &[0.5, -1.0]);

@@ -47,7 +47,7 @@ pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};
 pub use fault::{Fault, FaultKind, FaultSpec};
 pub use flow::{FineTuneConfig, FineTuneError, FineTuner, Progress, StepStats};
-pub use form::{FlowForm, FormError, dense_reward};
+pub use form::{CoreMath, ExpLn, FlowForm, FormError, dense_reward};
 pub use math::Float;
 pub use nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
 pub use reacher::{ACT, OBS, Plant, PlantError, ReacherModel, ReacherParams};

@@ -3,9 +3,10 @@
 //! figures measured on this machine (peers.md), as ratios.
 
 use super::{Timing, peak_rss_mb, time_repeats};
+use crate::cfn::episodes::{EpisodeRing, episode_ring, minibatch};
 use crate::cfn::select::BatchedSampler;
 use crate::cfn::step::{BatchedTuner, StepConfig};
-use crate::cfn::train::{CfnConfig, EpisodeStore, RunOptions, train};
+use crate::cfn::train::{CfnConfig, RunOptions, train};
 use anyhow::Result;
 use faultflow_core::SplitMix64;
 use faultflow_core::nn::{FlowNet, RetrievalNet};
@@ -40,10 +41,10 @@ pub struct CfnBench {
     pub seed: u64,
 }
 
-fn random_store(n: usize, seed: u64) -> Result<EpisodeStore> {
-    let mut s = EpisodeStore::new(n);
+fn random_store(n: usize, seed: u64) -> Result<EpisodeRing> {
+    let mut s = episode_ring(n);
     for ep in crate::cfn::pretrain::random_episodes("normal", n, seed)? {
-        s.push(ep);
+        s.push_episode(&ep)?;
     }
     Ok(s)
 }
@@ -76,7 +77,7 @@ fn update_in<const H: usize>(
     let mut flop = 0;
     let mut err = None;
     let t = time_repeats(repeats, 2, || {
-        let batch = store.sample(&mut rng, b);
+        let batch = minibatch(&store, &mut rng, b);
         match tuner.step(
             &cfg,
             &mut flow,

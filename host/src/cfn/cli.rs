@@ -1,7 +1,6 @@
 //! Command-line flags of the CFlowNet runs. Every hyperparameter is a flag; unset flags take
 //! the preset's value, and the resolved values are written to the run's `config.json`.
 
-use super::step::TerminalReward;
 use super::train::{CfnConfig, RunOptions, Transfer, parse_terminal, train};
 use anyhow::Result;
 
@@ -149,21 +148,21 @@ pub fn config(
     set!(step.flow_adam.lr = a.flow_lr);
     set!(step.retrieval_adam.lr = a.retrieval_lr);
     set!(pretrain_steps = a.pretrain_steps);
-    set!(step.step_beta = a.step_beta);
-    set!(step.flow_scale = a.flow_scale);
+    set!(step.form.step_beta = a.step_beta);
+    set!(step.form.flow_scale = a.flow_scale);
     set!(checkpoint_episodes = a.checkpoint_episodes);
     set!(ema = a.ema);
-    c.step.log_flow |= a.log_flow;
-    c.step.residual |= a.residual;
-    c.step.observed_parent |= a.observed_parent;
-    c.step.time_feature |= a.time_feature;
+    c.step.form.log_flow |= a.log_flow;
+    c.step.form.residual |= a.residual;
+    c.step.form.observed_parent |= a.observed_parent;
+    c.step.form.time_feature |= a.time_feature;
     if a.clip_norm.is_some() {
         c.step.flow_adam.clip_norm = a.clip_norm;
     }
     if let Some(t) = &a.terminal_reward {
-        c.step.terminal = parse_terminal(t)?;
+        c.step.form.terminal_beta = parse_terminal(t)?;
     }
-    if let TerminalReward::Exp { .. } = c.step.terminal {
+    if c.step.form.terminal_beta > 0.0 {
         // R = exp(β·r) needs no shift.
         c.step.reward_shift = 0.0;
     }

@@ -3,6 +3,7 @@
 //! evaluation and export.
 
 pub mod cli;
+pub mod episodes;
 pub mod pretrain;
 pub mod select;
 pub mod step;

@@ -1,12 +1,12 @@
 //! Retrieval pre-training, as the reference does it: random-action transitions from the
 //! env, MSE of `G(s', a)` against `s`, saved with its validation error.
 
+use super::episodes::{Ep, episode_ring, minibatch};
 use super::step::{BatchedTuner, StepConfig};
-use super::train::{Ep, EpisodeStore, LEN};
 use anyhow::{Context, Result, anyhow, bail};
-use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
+use faultflow_core::env::{EPISODE_LEN, EnvConfig, ReacherEnv, RewardKind};
 use faultflow_core::nn::{FlowNet, RetrievalNet};
-use faultflow_core::{FaultSpec, SplitMix64};
+use faultflow_core::{ACT, FaultSpec, OBS, SplitMix64};
 use rand_core::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -18,7 +18,7 @@ const MAGIC: &[u8; 16] = b"faultflow-retr/1";
 #[serde(bound = "")]
 pub struct Pretrained<const H: usize> {
     /// The network.
-    pub net: Box<RetrievalNet<f32, 10, 2, H>>,
+    pub net: Box<RetrievalNet<f32, OBS, ACT, H>>,
     /// Hidden width (checked on load).
     pub hidden: usize,
     /// MSE on held-out random episodes (per state component).
@@ -42,7 +42,7 @@ pub fn random_episodes(env: &str, n: usize, seed: u64) -> Result<Vec<Ep>> {
     for _ in 0..n {
         let mut ep = Ep::zeroed();
         ep.first_obs = e.reset().map(|x| x as f32);
-        for t in 0..LEN {
+        for t in 0..EPISODE_LEN {
             let a = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
             let o = e.step(a).map_err(|e| anyhow!("env: {e}"))?;
             ep.actions[t] = a.map(|x| x as f32);
@@ -63,18 +63,20 @@ pub fn pretrain<const H: usize>(
     seed: u64,
     lr: f32,
 ) -> Result<Pretrained<H>> {
-    let n_eps = (steps as usize / LEN).max(10);
+    let n_eps = (steps as usize / EPISODE_LEN).max(10);
     let val_n = (n_eps / 10).max(2);
     let train = random_episodes(env, n_eps, seed ^ 0x11)?;
     let val = random_episodes(env, val_n, seed ^ 0x22)?;
-    let mut store = EpisodeStore::new(n_eps);
-    for e in train {
-        store.push(e);
+    let mut store = episode_ring(n_eps);
+    for e in &train {
+        store
+            .push_episode(e)
+            .map_err(|e| anyhow!("random episode: {e}"))?;
     }
-    let mut net = Box::new(RetrievalNet::<f32, 10, 2, H>::zeroed());
+    let mut net = Box::new(RetrievalNet::<f32, OBS, ACT, H>::zeroed());
     net.init(&mut SplitMix64::new(seed ^ 0x33));
-    let mut dummy = Box::new(FlowNet::<f32, 10, 2, H>::zeroed());
-    let mut tuner = BatchedTuner::<10, 2, H>::new();
+    let mut dummy = Box::new(FlowNet::<f32, OBS, ACT, H>::zeroed());
+    let mut tuner = BatchedTuner::<OBS, ACT, H>::new();
     let mut cfg = StepConfig::reference(0, 0.0, lr);
     cfg.train_flow = false;
     // The reference: one update of 256 transitions per env step after 1,000 steps.
@@ -82,7 +84,7 @@ pub fn pretrain<const H: usize>(
     let mut rng = SplitMix64::new(seed ^ 0x44);
     let mut train_mse = 0.0;
     for _ in 0..updates {
-        let batch = store.sample(&mut rng, 5);
+        let batch = minibatch(&store, &mut rng, 5);
         let s = tuner.step(
             &cfg,
             &mut dummy,
@@ -92,7 +94,7 @@ pub fn pretrain<const H: usize>(
         )?;
         train_mse = s.retrieval_loss;
     }
-    let mut ev = BatchedTuner::<10, 2, H>::new();
+    let mut ev = BatchedTuner::<OBS, ACT, H>::new();
     let mut eval_cfg = cfg;
     eval_cfg.retrieval_adam.lr = 0.0;
     let refs: Vec<&Ep> = val.iter().collect();
@@ -117,7 +119,7 @@ pub fn save<const H: usize>(p: &Pretrained<H>, path: &Path) -> Result<()> {
 }
 
 /// Loads a network saved by [`save`], checking its width.
-pub fn load<const H: usize>(path: &Path) -> Result<RetrievalNet<f32, 10, 2, H>> {
+pub fn load<const H: usize>(path: &Path) -> Result<RetrievalNet<f32, OBS, ACT, H>> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let body = bytes
         .strip_prefix(MAGIC.as_slice())

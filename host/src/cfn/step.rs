@@ -4,41 +4,16 @@
 //! the state-action pairs of a chunk of episodes.
 //!
 //! Differences from the core path are in *how*, not *what*: activations are stored instead
-//! of recomputed (the host has memory), the minibatch is given as episodes instead of a
-//! ring, and two optional, documented extensions of the loss exist (both off by default,
-//! where the loss is exactly the reference's):
+//! of recomputed (the host has memory), and the minibatch is given as episodes instead of a
+//! ring. The loss is the one of the run's [`FlowForm`](faultflow_core::FlowForm) (the
+//! core's, so a model blob records it and the device reads and fine-tunes it the same way):
+//! the reference's by default, or one of the documented extensions that make the flow learn
+//! Reacher (step rewards, log flows, the residual, the observed parent, the time step; see
+//! [`faultflow_core::form`] and README, "Does the CFlowNet learn"). Its terminal targets are
+//! the core's ([`faultflow_core::FlowForm::terminal_target_in`]) in std's arithmetic.
 //!
-//! - `terminal = exp(β)`: terminal reward `R = exp(β·r_last)` instead of `1 + r_last`, a
-//!   sharper target (peers.md tried β = 10, 30);
-//! - `step_beta = β_s > 0`: forward-looking intermediate rewards. Each inflow term of `s'` is
-//!   weighted by `exp(−β_s·r(p, a))`, `r` the dense reward of the transition `(p, a) → s'`
-//!   (`−‖fingertip − target‖(p) − ‖a‖²`, read from the Reacher observation layout). At a fixed
-//!   point `F(s, a) = e^{β_s r(s,a)} · mean F(s', ·)`, so `ln F` becomes a soft action value
-//!   of the dense reward (control effort included) and sampling ∝ F a soft-optimal policy —
-//!   still a flow network, with the reward entering multiplicatively along each edge as in
-//!   forward-looking GFlowNets (Pan et al., 2023).
-//! - `flow_scale = Z`: terminal target `ln(1 + λ·Z·R)`; lets flows that the step rewards
-//!   shrink stay above the `1 +` of the log.
-//!
-//! The *log-flow form* (`log_flow`; the core's [`FlowForm`], so model blobs record it and the
-//! device reads and fine-tunes it the same way) and its options, which together make the flow learn Reacher (README, "Does the CFlowNet learn"):
-//!
-//! - `log_flow`: the output is `ln F = β_s·z` (`log_scale`; `β_s` when step rewards are on)
-//!   and both sides of flow matching are log-sum-exps, `(ln Σ_in e^{ln F} − ln Σ_out
-//!   e^{ln F})²`. With step rewards, `ln F` spans `β_s` times the return (hundreds), which
-//!   softplus flows and `ln(1 + ·)` cannot follow; in reward units the network's output
-//!   stays of the size of a return.
-//! - `residual`: forward-looking parametrisation. The network gives the residual
-//!   `z = (ln F(s, a) − β_s·r(s, a)) / β_s`, the edge's known dense reward is added
-//!   analytically (as forward-looking GFlowNets add the known energy), so the network need not
-//!   learn `−β_s‖a‖²`, a term that otherwise swamps the direction to the target.
-//! - `observed_parent`: a state's inflow is its observed parent edge alone. The retrieval
-//!   network's parents are too far off (validation MSE ≈ 0.06) to carry the flow of a sharp
-//!   reward; with the observed edge alone, the fixed point is `ln F(s, a) = β_s·r(s, a) +
-//!   ln Σ_a' F(s', a')`, a soft value of the dense return at temperature `1/β_s`.
-//! - `time_feature` ([`observe`]): the flow sees the time step. Without it the same arm state
-//!   recurs at different times with different remaining flow, so the state graph is not the
-//!   DAG flow matching assumes.
+//! [`StepConfig`] (in `step/config.rs`) holds the hyperparameters; the tests, in
+//! `step/tests.rs`, check the step against the core's fine-tuner and finite differences.
 
 use crate::kernels::{
     dense_backward, dense_backward_1, dense_forward, dense_forward_1, narrow_accumulate,
@@ -46,137 +21,26 @@ use crate::kernels::{
 };
 use anyhow::{Result, bail};
 use faultflow_core::math::Float;
-use faultflow_core::nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
+use faultflow_core::nn::{Adam, FlowNet, Params, RetrievalNet};
 use faultflow_core::replay::Episode;
 use faultflow_core::sampler::ActionBox;
-use faultflow_core::{FlowForm, SplitMix64};
+use faultflow_core::{ACT, OBS, SplitMix64};
 use serde::{Deserialize, Serialize};
 
-/// How the terminal reward `R` is formed from the last stored reward `r` (`reward_dist`).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TerminalReward {
-    /// `R = max(0, shift + r)` — the reference (shift 1).
-    Linear,
-    /// `R = exp(β·r)`.
-    Exp {
-        /// Sharpness.
-        beta: f32,
-    },
-}
+mod config;
+pub use config::StepConfig;
 
-/// Hyperparameters of one step.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct StepConfig {
-    /// `K`, uniform actions per state (λ = K + 1).
-    pub flow_actions: usize,
-    /// `shift` of [`TerminalReward::Linear`].
-    pub reward_shift: f32,
-    /// Terminal reward form.
-    pub terminal: TerminalReward,
-    /// Intermediate-reward weight `β_s` (0: the reference).
-    pub step_beta: f32,
-    /// Terminal target scale `Z` (1: the reference).
-    pub flow_scale: f32,
-    /// Extension: the output is `ln F` and the loss compares log-sum-exps (off: the
-    /// reference's `softplus` flows and `ln(1 + Σ F)`).
-    #[serde(default)]
-    pub log_flow: bool,
-    /// Extension (with `log_flow`): the network outputs only the forward-looking residual
-    /// `ln F(s, a) − β_s·r(s, a)`; the known dense reward of the edge is added analytically.
-    #[serde(default)]
-    pub residual: bool,
-    /// Extension (with `log_flow`): the inflow of a state is the observed parent edge
-    /// alone, not the observed edge plus `K` retrieved parents.
-    #[serde(default)]
-    pub observed_parent: bool,
-    /// Extension: the flow sees the time step (`observe`), which makes the state graph
-    /// acyclic as flow matching assumes.
-    #[serde(default)]
-    pub time_feature: bool,
-    /// Adam of the flow network.
-    pub flow_adam: AdamConfig,
-    /// Adam of the retrieval network.
-    pub retrieval_adam: AdamConfig,
-    /// Update the flow network.
-    pub train_flow: bool,
-    /// Update the retrieval network.
-    pub train_retrieval: bool,
-}
-
-impl StepConfig {
-    /// The reference's loss with `K` actions and the given learning rates.
-    pub fn reference(k: usize, flow_lr: f32, retrieval_lr: f32) -> Self {
-        Self {
-            flow_actions: k,
-            reward_shift: 1.0,
-            terminal: TerminalReward::Linear,
-            step_beta: 0.0,
-            flow_scale: 1.0,
-            log_flow: false,
-            residual: false,
-            observed_parent: false,
-            time_feature: false,
-            flow_adam: AdamConfig {
-                lr: flow_lr,
-                ..AdamConfig::DEFAULT
-            },
-            retrieval_adam: AdamConfig {
-                lr: retrieval_lr,
-                ..AdamConfig::DEFAULT
-            },
-            train_flow: true,
-            train_retrieval: true,
-        }
-    }
-
-    fn terminal_target(&self, r_last: f32) -> f32 {
-        let big_r = match self.terminal {
-            TerminalReward::Linear => (self.reward_shift + r_last).max(0.0),
-            TerminalReward::Exp { beta } => (beta * r_last).exp(),
-        };
-        ((self.flow_actions + 1) as f32 * self.flow_scale * big_r).ln_1p()
-    }
-
-    /// The core's description of this form (what a model blob records).
-    pub fn flow_form(&self) -> FlowForm {
-        FlowForm {
-            log_flow: self.log_flow,
-            residual: self.residual,
-            observed_parent: self.observed_parent,
-            time_feature: self.time_feature,
-            step_beta: self.step_beta,
-            terminal_beta: match self.terminal {
-                TerminalReward::Linear => 0.0,
-                TerminalReward::Exp { beta } => beta,
-            },
-            flow_scale: self.flow_scale,
-        }
-    }
-
-    /// [`terminal_target`](Self::terminal_target) of the log-flow loss: `ln(λ·Z·R)`, formed
-    /// in the log domain so a sharp `R` neither overflows nor underflows. (The core's
-    /// [`FlowForm::terminal_target`] is the same formula in libm's arithmetic; this one uses
-    /// std's, which rounds differently, and trained host runs are kept bit-identical.)
-    fn log_terminal_target(&self, r_last: f32) -> f32 {
-        let ln_r = match self.terminal {
-            TerminalReward::Linear => (self.reward_shift + r_last).max(1e-30).ln(),
-            TerminalReward::Exp { beta } => beta * r_last,
-        };
-        ((self.flow_actions + 1) as f32 * self.flow_scale).ln() + ln_r
-    }
-}
-
-/// What the flow network sees at step `t` of a `len`-step episode ([`FlowForm::observe`]).
-pub fn observe(cfg: &StepConfig, mut obs: [f32; 10], t: usize, len: usize) -> [f32; 10] {
-    cfg.flow_form().observe(&mut obs, t, len);
+/// What the flow network sees at step `t` of a `len`-step episode
+/// ([`FlowForm::observe`](faultflow_core::FlowForm::observe)).
+pub fn observe(cfg: &StepConfig, mut obs: [f32; OBS], t: usize, len: usize) -> [f32; OBS] {
+    cfg.form.observe(&mut obs, t, len);
     obs
 }
 
 /// Dense reward of the transition `(p, a)` ([`faultflow_core::dense_reward`]; slices of
 /// other lengths than the Reacher layout's give no distance term).
 pub fn transition_reward(p: &[f32], a: &[f32]) -> f32 {
-    match (<&[f32; 10]>::try_from(p), <&[f32; 2]>::try_from(a)) {
+    match (<&[f32; OBS]>::try_from(p), <&[f32; ACT]>::try_from(a)) {
         (Ok(p), Ok(a)) => faultflow_core::dense_reward(p, a),
         _ => -a.iter().map(|x| x * x).sum::<f32>(),
     }
@@ -358,7 +222,7 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
         let k = cfg.flow_actions;
         let kk = k + 1;
         // In-rows per state: the observed parent edge, then `kr` retrieved ones.
-        let kin = if cfg.observed_parent { 1 } else { kk };
+        let kin = if cfg.form.observed_parent { 1 } else { kk };
         let kr = kin - 1;
         let boxa = ActionBox::<f32, A>::uniform(-1.0, 1.0);
         let n_states = eps.len() * LEN;
@@ -467,16 +331,16 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
         // `residual` `+β_s·r(s', a')` on an out-edge (an in-edge's residual is its weighted
         // log-flow already).
         let wt = sized(&mut w.wt, rows);
-        let log_residual = cfg.log_flow && cfg.residual;
+        let log_residual = cfg.form.log_flow && cfg.form.residual;
         for (j, wj) in wt[..n_in].iter_mut().enumerate() {
-            let lw = if cfg.step_beta != 0.0 && !log_residual {
+            let lw = if cfg.form.step_beta != 0.0 && !log_residual {
                 let p = &xs[j * S..(j + 1) * S];
                 let a = &xa[j * A..(j + 1) * A];
-                -cfg.step_beta * transition_reward(p, a)
+                -cfg.form.step_beta * transition_reward(p, a)
             } else {
                 0.0
             };
-            *wj = if cfg.log_flow { lw } else { lw.exp() };
+            *wj = if cfg.form.log_flow { lw } else { lw.exp() };
         }
         wt[n_in..].fill(0.0);
         if log_residual {
@@ -484,19 +348,19 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
             for (q, i) in non_terminal.enumerate() {
                 let sn = &st[i * S..(i + 1) * S];
                 for j in n_in + q * kk..n_in + (q + 1) * kk {
-                    wt[j] = cfg.step_beta * transition_reward(sn, &xa[j * A..(j + 1) * A]);
+                    wt[j] = cfg.form.step_beta * transition_reward(sn, &xa[j * A..(j + 1) * A]);
                 }
             }
         }
         let dz = sized(&mut w.dz, rows);
-        let sc = cfg.flow_form().log_scale();
+        let sc = cfg.form.log_scale();
         let mut q = 0;
         for i in 0..n_states {
             let terminal = i % LEN == LEN - 1;
             let ins = i * kin..(i + 1) * kin;
             let outs = n_in + q * kk..n_in + (q + 1) * kk;
             let ep = eps[i / LEN];
-            let diff = if cfg.log_flow {
+            let diff = if cfg.form.log_flow {
                 // ln Σ e^{scale·z_j + wt_j}: the softmax weights are the gradient.
                 let u = |j: usize| sc * z[j] + wt[j];
                 let lse = |r: core::ops::Range<usize>| {
@@ -505,7 +369,7 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
                 };
                 let inflow = lse(ins.clone());
                 let other = if terminal {
-                    cfg.log_terminal_target(ep.terminal_reward())
+                    cfg.terminal_target(ep.terminal_reward())
                 } else {
                     lse(outs.clone())
                 };
@@ -694,240 +558,4 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use faultflow_core::flow::{FineTuneConfig, FineTuner};
-    use faultflow_core::replay::{EpisodeHandle, Replay};
-    use rand_core::Rng;
-
-    const LEN: usize = 6;
-    type Ring = Replay<f32, 10, 2, LEN, 6>;
-
-    fn ring(rng: &mut SplitMix64) -> Box<Ring> {
-        let mut r = Box::new(Ring::new());
-        for _ in 0..6 {
-            let mut ep = Episode::<f32, 10, 2, LEN>::zeroed();
-            ep.first_obs = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
-            for t in 0..LEN {
-                ep.next_obs[t] = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
-                ep.actions[t] = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
-                ep.rewards[t] = -rng.uniform(0.0, 0.4) as f32;
-            }
-            r.push_episode(&ep).unwrap();
-        }
-        r
-    }
-
-    /// The batched step computes the core's per-sample step: same loss, same gradients,
-    /// same updated weights, within f32 rounding, in the reference form and in every
-    /// extension (the core's `FlowForm` is the host's `StepConfig::flow_form`).
-    #[test]
-    fn matches_the_core_fine_tuner() {
-        let reference = StepConfig::reference(5, 1e-3, 1e-3);
-        let mut softplus_ext = reference;
-        softplus_ext.step_beta = 2.0;
-        softplus_ext.terminal = TerminalReward::Exp { beta: 3.0 };
-        softplus_ext.flow_scale = 2.0;
-        let mut log = reference;
-        log.log_flow = true;
-        let mut log_steps = log;
-        log_steps.step_beta = 5.0;
-        log_steps.terminal = TerminalReward::Exp { beta: 10.0 };
-        let mut log_residual = log_steps;
-        log_residual.residual = true;
-        log_residual.observed_parent = true;
-        log_residual.time_feature = true;
-        let mut log_residual_retrieved = log_residual;
-        log_residual_retrieved.observed_parent = false;
-        for cfg in [
-            reference,
-            softplus_ext,
-            log,
-            log_steps,
-            log_residual,
-            log_residual_retrieved,
-        ] {
-            matches_the_core_in(cfg);
-        }
-    }
-
-    fn matches_the_core_in(cfg: StepConfig) {
-        let form = cfg.flow_form();
-        let mut rng = SplitMix64::new(1);
-        let ring = ring(&mut rng);
-        let mut flow = Box::new(FlowNet::<f32, 10, 2, 16>::zeroed());
-        let mut retr = Box::new(RetrievalNet::<f32, 10, 2, 16>::zeroed());
-        flow.init(&mut rng);
-        retr.init(&mut rng);
-
-        let mut core_cfg = FineTuneConfig::<f32, 2>::new();
-        core_cfg.form = form;
-        core_cfg.flow_adam.lr = 1e-3;
-        core_cfg.retrieval_adam.lr = 1e-3;
-        let mut tuner = Box::new(FineTuner::<f32, 10, 2, 16, 16, LEN, 3, 5>::new());
-        let (mut f1, mut r1) = (flow.clone(), retr.clone());
-        let s1 = tuner
-            .step(&core_cfg, &mut f1, &mut r1, &ring, &mut SplitMix64::new(9))
-            .unwrap();
-
-        // Same minibatch and seed as FineTuner::begin draws them.
-        let mut step_rng = SplitMix64::new(9);
-        let mut handles = [EpisodeHandle::NONE; 3];
-        ring.sample_batch(&mut step_rng, &mut handles).unwrap();
-        let seed = SplitMix64::new(step_rng.next_u64());
-        let batch: Vec<_> = handles.iter().map(|h| ring.episode(*h).unwrap()).collect();
-        let mut bt = BatchedTuner::<10, 2, 16>::new();
-        let (mut f2, mut r2) = (flow.clone(), retr.clone());
-        let s2 = bt.step(&cfg, &mut f2, &mut r2, &batch, seed).unwrap();
-
-        let close =
-            |a: f64, b: f64, tol: f64| (a - b).abs() <= tol * a.abs().max(b.abs()).max(1e-30);
-        assert!(
-            close(s1.flow_loss as f64, s2.flow_loss, 1e-4),
-            "{form}: {} vs {}",
-            s1.flow_loss,
-            s2.flow_loss
-        );
-        assert!(close(s1.retrieval_loss as f64, s2.retrieval_loss, 1e-4));
-        let cmp = |a: &dyn Fn(usize) -> Option<f32>,
-                   b: &dyn Fn(usize) -> Option<f32>,
-                   n: usize,
-                   what: &str| {
-            let mut num = 0.0f64;
-            let mut den = 0.0f64;
-            for i in 0..n {
-                let (x, y) = (a(i).unwrap() as f64, b(i).unwrap() as f64);
-                num += (x - y).powi(2);
-                den += x * x;
-            }
-            let rel = (num / den).sqrt();
-            assert!(rel < 1e-4, "{form}: {what}: relative difference {rel:e}");
-        };
-        let n = tuner.flow_grad().param_count();
-        cmp(
-            &|i| tuner.flow_grad().get(i),
-            &|i| bt.flow_grad().get(i),
-            n,
-            "flow gradient",
-        );
-        let n = tuner.retrieval_grad().param_count();
-        cmp(
-            &|i| tuner.retrieval_grad().get(i),
-            &|i| bt.retrieval_grad().get(i),
-            n,
-            "retrieval gradient",
-        );
-        let n = f1.param_count();
-        cmp(&|i| f1.get(i), &|i| f2.get(i), n, "updated flow weights");
-        assert_ne!(f1, flow);
-    }
-
-    #[test]
-    fn step_reward_weights_change_the_loss_only_when_enabled() {
-        let mut rng = SplitMix64::new(2);
-        let ring = ring(&mut rng);
-        let mut flow = Box::new(FlowNet::<f32, 10, 2, 8>::zeroed());
-        let mut retr = Box::new(RetrievalNet::<f32, 10, 2, 8>::zeroed());
-        flow.init(&mut rng);
-        retr.init(&mut rng);
-        let batch: Vec<_> = (0..2).map(|i| ring.get(i).unwrap()).collect();
-        let mut cfg = StepConfig::reference(3, 0.0, 0.0);
-        let mut bt = BatchedTuner::<10, 2, 8>::new();
-        let (mut f, mut r) = (flow.clone(), retr.clone());
-        let a = bt
-            .step(&cfg, &mut f, &mut r, &batch, SplitMix64::new(3))
-            .unwrap();
-        cfg.step_beta = 1.0;
-        let b = bt
-            .step(&cfg, &mut f, &mut r, &batch, SplitMix64::new(3))
-            .unwrap();
-        assert_ne!(a.flow_loss, b.flow_loss);
-        assert!(transition_reward(&[0.0; 10], &[0.0, 0.0]) == 0.0);
-        let mut p = [0.0; 10];
-        p[8] = 0.3;
-        p[9] = 0.4;
-        assert!((transition_reward(&p, &[1.0, 0.0]) + 1.5).abs() < 1e-6);
-    }
-
-    /// Loss and flow gradient of one step, weights unchanged (learning rates 0).
-    fn loss_and_grad(
-        cfg: &StepConfig,
-        flow: &FlowNet<f32, 10, 2, 8>,
-        retr: &RetrievalNet<f32, 10, 2, 8>,
-        batch: &[&Episode<f32, 10, 2, LEN>],
-    ) -> (f64, FlowNet<f32, 10, 2, 8>) {
-        let mut bt = BatchedTuner::<10, 2, 8>::new();
-        let (mut f, mut r) = (flow.clone(), retr.clone());
-        let s = bt
-            .step(cfg, &mut f, &mut r, batch, SplitMix64::new(5))
-            .unwrap();
-        (s.flow_loss, bt.flow_grad().clone())
-    }
-
-    /// The extensions' gradients (step rewards, log flows, residual form, observed parent)
-    /// against central finite differences of their loss, in every combination.
-    #[test]
-    fn log_flow_gradients_match_finite_differences() {
-        let mut rng = SplitMix64::new(4);
-        let ring = ring(&mut rng);
-        let mut flow = Box::new(FlowNet::<f32, 10, 2, 8>::zeroed());
-        let mut retr = Box::new(RetrievalNet::<f32, 10, 2, 8>::zeroed());
-        flow.init(&mut rng);
-        retr.init(&mut rng);
-        // Nonzero biases: with zero ones, a row whose ReLUs are all off puts the next layer
-        // exactly on its kink, where a central difference sees half the derivative.
-        for i in 0..flow.param_count() {
-            let w = flow.get(i).unwrap();
-            flow.set(i, w + 0.1 * rng.uniform(-1.0, 1.0) as f32);
-        }
-        let batch: Vec<_> = (0..2).map(|i| ring.get(i).unwrap()).collect();
-        for (log, residual, observed, beta) in [
-            (false, false, false, 2.0),
-            (true, false, false, 0.0),
-            (true, false, false, 2.0),
-            (true, true, false, 2.0),
-            (true, true, true, 2.0),
-            (true, false, true, 0.0),
-        ] {
-            let mut cfg = StepConfig::reference(3, 0.0, 0.0);
-            cfg.log_flow = log;
-            cfg.residual = residual;
-            cfg.observed_parent = observed;
-            cfg.step_beta = beta;
-            cfg.terminal = TerminalReward::Exp { beta: 2.0 };
-            cfg.train_retrieval = false;
-            let (loss, grad) = loss_and_grad(&cfg, &flow, &retr, &batch);
-            assert!(loss > 0.0);
-            // Directional derivatives (along the gradient and three random unit directions):
-            // a whole-vector step moves the loss far above its f32 rounding, which
-            // per-coordinate differences of small entries do not.
-            let n = grad.param_count();
-            let gv: Vec<f64> = (0..n).map(|i| grad.get(i).unwrap() as f64).collect();
-            let gnorm = gv.iter().map(|x| x * x).sum::<f64>().sqrt();
-            assert!(gnorm > 0.0);
-            let mut dirs = vec![gv.iter().map(|x| x / gnorm).collect::<Vec<_>>()];
-            for _ in 0..3 {
-                let d: Vec<f64> = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
-                let dn = d.iter().map(|x| x * x).sum::<f64>().sqrt();
-                dirs.push(d.iter().map(|x| x / dn).collect());
-            }
-            for (k, d) in dirs.iter().enumerate() {
-                let h = 1e-2;
-                let shifted = |sign: f64| {
-                    let mut f = flow.clone();
-                    for (i, di) in d.iter().enumerate() {
-                        f.set(i, (flow.get(i).unwrap() as f64 + sign * h * di) as f32);
-                    }
-                    loss_and_grad(&cfg, &f, &retr, &batch).0
-                };
-                let fd = (shifted(1.0) - shifted(-1.0)) / (2.0 * h);
-                let g: f64 = gv.iter().zip(d).map(|(a, b)| a * b).sum();
-                assert!(
-                    (fd - g).abs() <= 1e-2 * gnorm,
-                    "log {log} residual {residual} observed {observed} β {beta}, direction {k}: \
-                     analytic {g}, finite difference {fd} (|∇| {gnorm})"
-                );
-            }
-        }
-    }
-}
+mod tests;

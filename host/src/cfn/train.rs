@@ -8,27 +8,23 @@
 //! checkpoints are taken between episodes, so a resumed run is bit-identical to an
 //! uninterrupted one.
 
+use super::episodes::{Ep, EpisodeRing, episode_ring, from_flat, minibatch, to_flat};
 use super::select::BatchedSampler;
-use super::step::{BatchStats, BatchedTuner, StepConfig, TerminalReward, observe};
+use super::step::{BatchStats, BatchedTuner, StepConfig, observe};
 use crate::eval::{Policy, evaluate};
 use crate::run::{EvalRow, RunDir};
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::SplitMix64;
 use faultflow_core::bundle::{BundleError, ObsNorm, PolicyBundle, SamplerParams};
+use faultflow_core::env::EPISODE_LEN as LEN;
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardConvention, RewardKind};
 use faultflow_core::nn::{FlowNet, Params, RetrievalNet};
-use faultflow_core::replay::Episode;
 use faultflow_core::sampler::{ActionBox, SampleMode};
-use faultflow_core::{FaultSpec, FlowForm, ReacherParams};
+use faultflow_core::{ACT, FaultSpec, FlowForm, OBS, ReacherParams};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand_core::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-
-/// Steps per episode.
-pub const LEN: usize = 50;
-/// A stored episode.
-pub type Ep = Episode<f32, 10, 2, LEN>;
 
 /// What a Stage 3 run takes over from Stage 1.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -161,12 +157,11 @@ impl CfnConfig {
         c.preset = "device-log".into();
         c.hidden = faultflow_core::device::HIDDEN;
         c.ema = 0.999;
-        c.step.log_flow = true;
-        c.step.residual = true;
-        c.step.observed_parent = true;
-        c.step.time_feature = true;
-        c.step.step_beta = 30.0;
-        c.step.terminal = TerminalReward::Exp { beta: 30.0 };
+        c.step.form = FlowForm {
+            step_beta: 30.0,
+            terminal_beta: 30.0,
+            ..FlowForm::LOG_RESIDUAL
+        };
         c.step.reward_shift = 0.0;
         c.update_every = 1;
         c
@@ -206,7 +201,8 @@ impl CfnConfig {
         if !(0.0..1.0).contains(&self.ema) {
             bail!("--ema must be in [0, 1) (got {})", self.ema);
         }
-        if (self.step.residual || self.step.observed_parent) && !self.step.log_flow {
+        let form = &self.step.form;
+        if (form.residual || form.observed_parent) && !form.log_flow {
             bail!("--residual and --observed-parent need --log-flow");
         }
         Ok(())
@@ -223,102 +219,16 @@ impl CfnConfig {
     }
 }
 
-/// The ring of whole episodes on the host (run-time capacity, on the heap); sampling as
-/// the core's [`Replay`](faultflow_core::replay::Replay): uniform with replacement.
-#[derive(Clone, Debug, Default)]
-pub struct EpisodeStore {
-    eps: Vec<Ep>,
-    head: usize,
-    cap: usize,
-}
-
-impl EpisodeStore {
-    /// An empty ring of `cap` episodes.
-    pub fn new(cap: usize) -> Self {
-        Self {
-            eps: Vec::new(),
-            head: 0,
-            cap: cap.max(1),
-        }
-    }
-
-    /// Episodes stored.
-    pub fn len(&self) -> usize {
-        self.eps.len()
-    }
-
-    /// True when empty.
-    pub fn is_empty(&self) -> bool {
-        self.eps.is_empty()
-    }
-
-    /// Stores an episode, overwriting the oldest when full.
-    pub fn push(&mut self, ep: Ep) {
-        if self.eps.len() < self.cap {
-            self.eps.push(ep);
-        } else {
-            self.eps[self.head] = ep;
-            self.head = (self.head + 1) % self.cap;
-        }
-    }
-
-    /// Episodes oldest first.
-    pub fn iter(&self) -> impl Iterator<Item = &Ep> {
-        let (a, b) = self.eps.split_at(self.head.min(self.eps.len()));
-        b.iter().chain(a.iter())
-    }
-
-    /// `n` episodes uniformly with replacement.
-    pub fn sample<'a>(&'a self, rng: &mut SplitMix64, n: usize) -> Vec<&'a Ep> {
-        (0..n)
-            .map(|_| &self.eps[rng.below(self.eps.len() as u64) as usize])
-            .collect()
-    }
-
-    fn to_flat(&self) -> Vec<Vec<f32>> {
-        self.iter()
-            .map(|e| {
-                let mut v = Vec::with_capacity(660);
-                v.extend_from_slice(&e.first_obs);
-                v.extend_from_slice(e.next_obs.as_flattened());
-                v.extend_from_slice(e.actions.as_flattened());
-                v.extend_from_slice(&e.rewards);
-                v
-            })
-            .collect()
-    }
-
-    fn from_flat(cap: usize, flat: &[Vec<f32>]) -> Result<Self> {
-        let mut s = Self::new(cap);
-        for v in flat {
-            if v.len() != 10 + 10 * LEN + 2 * LEN + LEN {
-                bail!("checkpoint episode has {} values", v.len());
-            }
-            let mut e = Ep::zeroed();
-            e.first_obs.copy_from_slice(&v[..10]);
-            e.next_obs
-                .as_flattened_mut()
-                .copy_from_slice(&v[10..10 + 10 * LEN]);
-            e.actions
-                .as_flattened_mut()
-                .copy_from_slice(&v[10 + 10 * LEN..10 + 12 * LEN]);
-            e.rewards.copy_from_slice(&v[10 + 12 * LEN..]);
-            s.push(e);
-        }
-        Ok(s)
-    }
-}
-
 /// Networks and optimiser state of one width.
 pub struct Agent<const H: usize> {
     /// Edge-flow network.
-    pub flow: Box<FlowNet<f32, 10, 2, H>>,
+    pub flow: Box<FlowNet<f32, OBS, ACT, H>>,
     /// Retrieval network.
-    pub retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
+    pub retrieval: Box<RetrievalNet<f32, OBS, ACT, H>>,
     /// Optimisers and buffers of the batched step.
-    pub tuner: BatchedTuner<10, 2, H>,
+    pub tuner: BatchedTuner<OBS, ACT, H>,
     /// Polyak average of `flow` ([`CfnConfig::ema`]), when on.
-    pub ema: Option<Box<FlowNet<f32, 10, 2, H>>>,
+    pub ema: Option<Box<FlowNet<f32, OBS, ACT, H>>>,
 }
 
 impl<const H: usize> Agent<H> {
@@ -338,14 +248,14 @@ impl<const H: usize> Agent<H> {
     }
 
     /// The flow network that is evaluated and exported: the average when there is one.
-    pub fn policy_flow(&self) -> &FlowNet<f32, 10, 2, H> {
+    pub fn policy_flow(&self) -> &FlowNet<f32, OBS, ACT, H> {
         self.ema.as_deref().unwrap_or(&self.flow)
     }
 
     /// `w̄ ← τ·w̄ + (1 − τ)·w` (after an update).
     fn average(&mut self, tau: f32) {
         if let Some(ema) = self.ema.as_deref_mut() {
-            for i in 0..<FlowNet<f32, 10, 2, H> as Params<f32>>::BLOCKS {
+            for i in 0..<FlowNet<f32, OBS, ACT, H> as Params<f32>>::BLOCKS {
                 let w = self.flow.block(i);
                 for (a, &x) in ema.block_mut(i).iter_mut().zip(w) {
                     *a = tau * *a + (1.0 - tau) * x;
@@ -358,19 +268,19 @@ impl<const H: usize> Agent<H> {
     /// network, so its blob has none (`HR = 0`, format version 3): that is what lets the
     /// device spend the memory on a wider flow network.
     pub fn bundle_bytes(&self, cfg: &CfnConfig) -> Result<Vec<u8>> {
-        if cfg.step.flow_form().observed_parent {
-            let b = Box::new(PolicyBundle::<10, 2, H, 0> {
+        if cfg.step.form.observed_parent {
+            let b = Box::new(PolicyBundle::<OBS, ACT, H, 0> {
                 sampler: self.sampler_params(cfg),
-                form: cfg.step.flow_form(),
+                form: cfg.step.form,
                 flow: self.policy_flow().clone(),
                 retrieval: RetrievalNet::zeroed(),
                 obs_norm: ObsNorm::IDENTITY,
             });
             return encode_bundle(&*b);
         }
-        let b = Box::new(PolicyBundle::<10, 2, H, H> {
+        let b = Box::new(PolicyBundle::<OBS, ACT, H, H> {
             sampler: self.sampler_params(cfg),
-            form: cfg.step.flow_form(),
+            form: cfg.step.form,
             flow: self.policy_flow().clone(),
             retrieval: (*self.retrieval).clone(),
             obs_norm: ObsNorm::IDENTITY,
@@ -390,9 +300,9 @@ impl<const H: usize> Agent<H> {
 }
 
 fn encode_bundle<const H: usize, const HR: usize>(
-    b: &PolicyBundle<10, 2, H, HR>,
+    b: &PolicyBundle<OBS, ACT, H, HR>,
 ) -> Result<Vec<u8>> {
-    let mut buf = vec![0u8; PolicyBundle::<10, 2, H, HR>::MAX_ENCODED_LEN];
+    let mut buf = vec![0u8; PolicyBundle::<OBS, ACT, H, HR>::MAX_ENCODED_LEN];
     let n = b
         .encode(&mut buf)
         .map_err(|e| anyhow!("cannot encode model: {e}"))?;
@@ -414,7 +324,7 @@ pub enum Readout {
 
 /// The CFlowNet policy for evaluation (argmax over `m` candidates unless told otherwise).
 pub struct FlowPolicy<'a, const H: usize> {
-    net: &'a FlowNet<f32, 10, 2, H>,
+    net: &'a FlowNet<f32, OBS, ACT, H>,
     /// Read-out of the action.
     pub readout: Readout,
     sampler: BatchedSampler,
@@ -435,7 +345,7 @@ pub struct FlowPolicy<'a, const H: usize> {
 
 impl<'a, const H: usize> FlowPolicy<'a, H> {
     /// Argmax over `m` candidates, candidates drawn from `seed`.
-    pub fn new(net: &'a FlowNet<f32, 10, 2, H>, m: u32, seed: u64) -> Self {
+    pub fn new(net: &'a FlowNet<f32, OBS, ACT, H>, m: u32, seed: u64) -> Self {
         Self {
             net,
             readout: Readout::Argmax,
@@ -461,7 +371,7 @@ impl<const H: usize> FlowPolicy<'_, H> {
 }
 
 impl<const H: usize> Policy for FlowPolicy<'_, H> {
-    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
+    fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
         let boxa = ActionBox::uniform(-1.0, 1.0);
         let mut obs = *obs;
         self.form.observe(&mut obs, self.t, LEN);
@@ -478,7 +388,7 @@ impl<const H: usize> Policy for FlowPolicy<'_, H> {
             Ok(s) => s,
             Err(_) => {
                 self.failures += 1;
-                return [0.0, 0.0];
+                return [0.0; ACT];
             }
         };
         if self.refine > 0 && self.readout != Readout::Sample {
@@ -508,7 +418,7 @@ impl<const H: usize> Policy for FlowPolicy<'_, H> {
 #[serde(bound = "")]
 pub struct State<const H: usize> {
     base: Saved<H>,
-    ema: Option<Box<FlowNet<f32, 10, 2, H>>>,
+    ema: Option<Box<FlowNet<f32, OBS, ACT, H>>>,
 }
 
 /// The trainer's state, all that checkpoints held before [`CfnConfig::ema`] existed. postcard
@@ -518,13 +428,13 @@ pub struct State<const H: usize> {
 #[derive(Serialize, Deserialize)]
 #[serde(bound = "")]
 struct Saved<const H: usize> {
-    flow: Box<FlowNet<f32, 10, 2, H>>,
-    retrieval: Box<RetrievalNet<f32, 10, 2, H>>,
-    flow_m: Box<FlowNet<f32, 10, 2, H>>,
-    flow_v: Box<FlowNet<f32, 10, 2, H>>,
+    flow: Box<FlowNet<f32, OBS, ACT, H>>,
+    retrieval: Box<RetrievalNet<f32, OBS, ACT, H>>,
+    flow_m: Box<FlowNet<f32, OBS, ACT, H>>,
+    flow_v: Box<FlowNet<f32, OBS, ACT, H>>,
     flow_t: u32,
-    retrieval_m: Box<RetrievalNet<f32, 10, 2, H>>,
-    retrieval_v: Box<RetrievalNet<f32, 10, 2, H>>,
+    retrieval_m: Box<RetrievalNet<f32, OBS, ACT, H>>,
+    retrieval_v: Box<RetrievalNet<f32, OBS, ACT, H>>,
     retrieval_t: u32,
     store: Vec<Vec<f32>>,
     episode: u64,
@@ -552,7 +462,7 @@ pub struct LastStats {
 }
 
 impl<const H: usize> State<H> {
-    fn capture(agent: &Agent<H>, store: &EpisodeStore, c: Counters) -> Self {
+    fn capture(agent: &Agent<H>, store: &EpisodeRing, c: Counters) -> Self {
         let base = Saved {
             flow: agent.flow.clone(),
             retrieval: agent.retrieval.clone(),
@@ -562,7 +472,7 @@ impl<const H: usize> State<H> {
             retrieval_m: Box::new(agent.tuner.retrieval_adam.m.clone()),
             retrieval_v: Box::new(agent.tuner.retrieval_adam.v.clone()),
             retrieval_t: agent.tuner.retrieval_adam.steps(),
-            store: store.to_flat(),
+            store: to_flat(store),
             episode: c.episode,
             env_steps: c.env_steps,
             updates: c.updates,
@@ -575,7 +485,7 @@ impl<const H: usize> State<H> {
         }
     }
 
-    fn restore(self, agent: &mut Agent<H>, cap: usize) -> Result<(EpisodeStore, Counters)> {
+    fn restore(self, agent: &mut Agent<H>, cap: usize) -> Result<(EpisodeRing, Counters)> {
         agent.ema = self.ema;
         let saved = self.base;
         agent.flow = saved.flow;
@@ -586,7 +496,7 @@ impl<const H: usize> State<H> {
         agent.tuner.retrieval_adam.m = *saved.retrieval_m;
         agent.tuner.retrieval_adam.v = *saved.retrieval_v;
         agent.tuner.retrieval_adam.set_steps(saved.retrieval_t);
-        let store = EpisodeStore::from_flat(cap, &saved.store)?;
+        let store = from_flat(cap, &saved.store)?;
         Ok((
             store,
             Counters {
@@ -664,7 +574,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     // extended with a larger --steps.
     let mut run = RunDir::create_ignoring(&opts.out, &config_json, opts.resume, &["steps"])?;
     let mut agent = Agent::<H>::new(SplitMix64::new(cfg.seed).fork(1).next_u64());
-    let mut store = EpisodeStore::new(cfg.buffer_episodes);
+    let mut store = episode_ring(cfg.buffer_episodes);
     let mut c = Counters::default();
     let saved = match run.load_checkpoint::<State<H>>() {
         Ok(st) => st,
@@ -686,7 +596,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         let transfer_from = cfg.from.as_ref().filter(|_| cfg.transfer != Transfer::None);
         if let Some(from) = transfer_from {
             let src = run_config(Path::new(from))?.step;
-            let (a, b) = (src.flow_form(), cfg.step.flow_form());
+            let (a, b) = (src.form, cfg.step.form);
             if !a.reads_like(&b) {
                 bail!(
                     "{from} was trained in the flow form {}, this run would read it as {}: \
@@ -700,7 +610,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             agent.flow = st.ema.unwrap_or(st.base.flow);
             agent.retrieval = st.base.retrieval;
             if cfg.transfer == Transfer::ParamsBuffer {
-                store = EpisodeStore::from_flat(cfg.buffer_episodes, &st.base.store)?;
+                store = from_flat(cfg.buffer_episodes, &st.base.store)?;
             }
         } else if let Some(p) = &opts.retrieval {
             *agent.retrieval = super::pretrain::load::<H>(p)?;
@@ -721,8 +631,8 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             .map_err(|e| anyhow!("env: {e}"))?;
     env.set_steps_since_onset(c.since_onset);
     let eval_cfg = cfg.env_config(RewardKind::Dense)?;
-    let boxa = ActionBox::<f32, 2>::uniform(-1.0, 1.0);
-    let mut sampler = BatchedSampler::for_form(&cfg.step.flow_form());
+    let boxa = ActionBox::<f32, ACT>::uniform(-1.0, 1.0);
+    let mut sampler = BatchedSampler::for_form(&cfg.step.form);
 
     let bar = if opts.quiet {
         ProgressBar::hidden()
@@ -745,7 +655,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
                 cfg.eval_candidates,
                 cfg.eval_seed ^ 0x5eed,
             )
-            .flow_form(&cfg.step.flow_form());
+            .flow_form(&cfg.step.form);
             let ev = evaluate(&mut pol, &eval_cfg, cfg.eval_episodes, cfg.eval_seed)?;
             let row = EvalRow {
                 env_steps: steps,
@@ -794,7 +704,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             c.since_onset += 1;
             if train_now && t % cfg.update_every == 0 {
                 let mut up = base.fork(1 << 40 | c.updates);
-                let batch = store.sample(&mut up, cfg.batch_episodes);
+                let batch = minibatch(&store, &mut up, cfg.batch_episodes);
                 let mut step_cfg = cfg.step;
                 step_cfg.train_retrieval =
                     cfg.step.train_retrieval && c.episode % cfg.retrieval_every as u64 == 0;
@@ -829,7 +739,9 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         }
         // Only whole episodes are stored (an episode cut by the step budget is dropped).
         if complete {
-            store.push(ep);
+            store
+                .push_episode(&ep)
+                .map_err(|e| anyhow!("episode {}: {e}", c.episode))?;
         }
         c.episode += 1;
         bar.set_position(c.env_steps);
@@ -916,7 +828,7 @@ pub fn eval_model(
     }
     let bytes =
         std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
-    let (header, _) = PolicyBundle::<10, 2, 32, 32>::peek_header(&bytes)
+    let (header, _) = PolicyBundle::<OBS, ACT, 32, 32>::peek_header(&bytes)
         .map_err(|e| anyhow!("{}: {e}", model.display()))?;
     let cfg = EnvConfig {
         faults: FaultSpec::parse(env).map_err(|e| anyhow!("invalid env {env:?}: {e}"))?,
@@ -950,21 +862,21 @@ fn eval_h<const H: usize>(
 /// network (`HR = H`, or 0 for observed-parent forms).
 pub fn decode_flow<const H: usize>(
     bytes: &[u8],
-) -> Result<(Box<FlowNet<f32, 10, 2, H>>, SamplerParams, FlowForm), BundleError> {
-    let (header, _) = PolicyBundle::<10, 2, H, 0>::peek_header(bytes)?;
+) -> Result<(Box<FlowNet<f32, OBS, ACT, H>>, SamplerParams, FlowForm), BundleError> {
+    let (header, _) = PolicyBundle::<OBS, ACT, H, 0>::peek_header(bytes)?;
     if header.dims.retrieval_hidden == 0 {
-        let b = Box::new(PolicyBundle::<10, 2, H, 0>::decode(bytes)?);
+        let b = Box::new(PolicyBundle::<OBS, ACT, H, 0>::decode(bytes)?);
         Ok((Box::new(b.flow), b.sampler, b.form))
     } else {
-        let b = Box::new(PolicyBundle::<10, 2, H, H>::decode(bytes)?);
+        let b = Box::new(PolicyBundle::<OBS, ACT, H, H>::decode(bytes)?);
         Ok((Box::new(b.flow), b.sampler, b.form))
     }
 }
 
-/// Terminal-reward flag syntax: `linear` or `exp:BETA`.
-pub fn parse_terminal(s: &str) -> Result<TerminalReward> {
+/// Terminal-reward flag syntax, `linear` or `exp:BETA`, as the form's terminal β (0: linear).
+pub fn parse_terminal(s: &str) -> Result<f32> {
     if s == "linear" {
-        return Ok(TerminalReward::Linear);
+        return Ok(0.0);
     }
     if let Some(b) = s.strip_prefix("exp:") {
         let beta: f32 = b
@@ -973,7 +885,7 @@ pub fn parse_terminal(s: &str) -> Result<TerminalReward> {
         if !beta.is_finite() || beta <= 0.0 {
             bail!("invalid --terminal-reward {s:?}: BETA must be positive");
         }
-        return Ok(TerminalReward::Exp { beta });
+        return Ok(beta);
     }
     bail!("invalid --terminal-reward {s:?} (expected linear or exp:BETA)")
 }
@@ -988,10 +900,10 @@ mod tests {
     #[test]
     fn checkpoints_keep_the_older_layout_as_their_front() {
         let mut agent = Agent::<16>::new(3);
-        let mut store = EpisodeStore::new(4);
+        let mut store = episode_ring(4);
         let mut ep = Ep::zeroed();
         ep.actions[3] = [0.5, -0.25];
-        store.push(ep);
+        store.push_episode(&ep).unwrap();
         let c = Counters {
             episode: 7,
             env_steps: 350,
