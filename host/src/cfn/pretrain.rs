@@ -68,9 +68,9 @@ pub fn pretrain<const H: usize>(
     let train = random_episodes(env, n_eps, seed ^ 0x11)?;
     let val = random_episodes(env, val_n, seed ^ 0x22)?;
     let mut store = episode_ring(n_eps);
-    for e in &train {
+    for ep in &train {
         store
-            .push_episode(e)
+            .push_episode(ep)
             .map_err(|e| anyhow!("random episode: {e}"))?;
     }
     let mut net = Box::new(RetrievalNet::<f32, OBS, ACT, H>::zeroed());
