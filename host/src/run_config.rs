@@ -2,7 +2,7 @@
 //! ([`CfnConfig`]) or a baseline run ([`RunSpec`]). The one place that tells them apart
 //! (by the config's `algo`); `adapt` and `export` go by it.
 
-use crate::cfn::train::CfnConfig;
+use crate::cfn::config::CfnConfig;
 use crate::rl::RunSpec;
 use crate::train_loop::Algo;
 use anyhow::{Context, Result, anyhow};

@@ -3,10 +3,11 @@
 //! figures measured on this machine (peers.md), as ratios.
 
 use super::{Timing, time_repeats};
+use crate::cfn::config::CfnConfig;
 use crate::cfn::episodes::{EpisodeRing, episode_ring, minibatch};
 use crate::cfn::select::BatchedSampler;
 use crate::cfn::step::{BatchedTuner, StepConfig};
-use crate::cfn::train::{CfnConfig, RunOptions, train};
+use crate::cfn::train::{RunOptions, train};
 use crate::usage::{CpuSample, peak_rss_mb};
 use anyhow::Result;
 use faultflow_core::SplitMix64;

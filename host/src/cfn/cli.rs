@@ -1,7 +1,8 @@
 //! Command-line flags of the CFlowNet runs. Every hyperparameter is a flag; unset flags take
 //! the preset's value, and the resolved values are written to the run's `config.json`.
 
-use super::train::{CfnConfig, RunOptions, parse_terminal, train};
+use super::config::{CfnConfig, parse_terminal};
+use super::train::{RunOptions, train};
 use crate::train_loop::Transfer;
 use anyhow::Result;
 

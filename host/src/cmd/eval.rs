@@ -1,7 +1,7 @@
 //! `faultflow eval`.
 
 use anyhow::{Context, Result, bail};
-use faultflow_host::cfn::train::{Readout, ReadoutOpts, eval_model};
+use faultflow_host::cfn::policy::{Readout, ReadoutOpts, eval_model};
 use faultflow_host::env::{RewardArg, parse_env};
 use faultflow_host::rl;
 use std::path::PathBuf;
