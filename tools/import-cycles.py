@@ -7,7 +7,8 @@ A node is a module (one file: `a/b.rs` or `a/b/mod.rs` is `a::b`). Module A depe
 when A's code (outside its `#[cfg(test)]` tail) names an item of B by path: `use crate::b::X`,
 `use super::X`, `crate::b::f(...)`, `child::f(...)`, brace groups included. A child naming an item of its parent
 is a dependency like any other, so `rl/ppo.rs` using `super::Transfer` defined in `rl/mod.rs`
-while `rl/mod.rs` uses `ppo::Ppo` is a circle. `pub use` re-exports are followed to the module
+while `rl/mod.rs` uses `ppo::Ppo` is a circle; a child that only adds `impl` blocks to its parent's type (one type's methods
+split over files) is not. `pub use` re-exports are followed to the module
 that defines the item, so `crate::Board` (re-exported by lib.rs from `board`) counts as `board`.
 
 Prints each crate's module count and edge count, then every circle (a strongly connected
@@ -144,10 +145,19 @@ def crate_graph(src: Path, files=None):
         for u in USE.finditer(t):
             paths += expand(u.group(3))
         paths += INLINE.findall(t)
+        # Types this module adds `impl` blocks to: a parent's type implemented in a child
+        # file is one definition split for size, not the child importing from its parent.
+        implemented = set(re.findall(r"^impl(?:<[^>]*>)?\s+(?:[\w:<>, ]+\s+for\s+)?(\w+)", t, re.M))
+        names = {}
         for p in paths:
             target = resolve(p, m, modules, reexports)
             if target is not None and target != m:
-                edges[m].add(target)
+                names.setdefault(target, set()).add(p.split("::")[-1])
+        for target, used in names.items():
+            is_parent = m[: len(target)] == target
+            if is_parent and used <= implemented:
+                continue
+            edges[m].add(target)
     return modules, edges
 
 

@@ -4,10 +4,11 @@
 use crate::event::Event;
 use crate::persist::Flash;
 use crate::sensor::{Rejection, SensorFrame};
+use faultflow_core::device::ACTION;
 
 /// Normalised motor command per joint, in `[-1, 1]` (torque = gear × command).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct MotorCommand(pub [f32; 2]);
+pub struct MotorCommand(pub [f32; ACTION]);
 
 impl MotorCommand {
     /// No torque on either joint.

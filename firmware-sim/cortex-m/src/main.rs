@@ -23,7 +23,7 @@ use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use faultflow_core::device::{EPISODE_LEN, HIDDEN};
+use faultflow_core::device::{ACTION, EPISODE_LEN, HIDDEN, STATE};
 use faultflow_core::sampler::select_flop;
 use faultflow_core::{FaultSpec, Params, SampleMode, SliceOutcome, SplitMix64, select_action_in};
 use faultflow_firmware::board::{Board, MotorCommand};
@@ -419,7 +419,8 @@ fn main() -> ! {
     type Tuner = faultflow_core::device::DeviceFineTuner;
     // The blob's form decides the step's work (the observed parent alone: no retrieval passes).
     let step_flop = Tuner::step_flop_in(fw.config().fine_tune.form.observed_parent, true, true);
-    let sel_flop = select_flop::<10, 2, HIDDEN>(m) + select_flop::<10, 2, HIDDEN>(refine);
+    let sel_flop =
+        select_flop::<STATE, ACTION, HIDDEN>(m) + select_flop::<STATE, ACTION, HIDDEN>(refine);
     let c = *fw.counters();
     let finite = fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite();
     let h = HEALTHY as usize;

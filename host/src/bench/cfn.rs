@@ -10,9 +10,9 @@ use crate::cfn::step::{BatchedTuner, StepConfig};
 use crate::cfn::train::{RunOptions, train};
 use crate::usage::{CpuSample, peak_rss_mb};
 use anyhow::Result;
-use faultflow_core::SplitMix64;
 use faultflow_core::nn::{FlowNet, RetrievalNet};
 use faultflow_core::sampler::{ActionBox, SampleMode};
+use faultflow_core::{ACT, OBS, SplitMix64};
 use serde::Serialize;
 use std::fmt;
 use std::time::Instant;
@@ -69,11 +69,11 @@ fn update_in<const H: usize>(
 ) -> Result<Measured> {
     let store = random_store(b.max(8), seed)?;
     let mut rng = SplitMix64::new(seed);
-    let mut flow = Box::new(FlowNet::<f32, 10, 2, H>::zeroed());
-    let mut retr = Box::new(RetrievalNet::<f32, 10, 2, H>::zeroed());
+    let mut flow = Box::new(FlowNet::<f32, OBS, ACT, H>::zeroed());
+    let mut retr = Box::new(RetrievalNet::<f32, OBS, ACT, H>::zeroed());
     flow.init(&mut rng);
     retr.init(&mut rng);
-    let mut tuner = BatchedTuner::<10, 2, H>::new();
+    let mut tuner = BatchedTuner::<OBS, ACT, H>::new();
     // The reference's timed `train()` is the flow update; the retrieval is fine-tuned on
     // one episode in five.
     cfg.train_retrieval = false;
@@ -103,11 +103,11 @@ fn update_in<const H: usize>(
 
 fn select<const H: usize>(repeats: usize, m: u32, mode: SampleMode, seed: u64) -> Timing {
     let mut rng = SplitMix64::new(seed);
-    let mut flow = Box::new(FlowNet::<f32, 10, 2, H>::zeroed());
+    let mut flow = Box::new(FlowNet::<f32, OBS, ACT, H>::zeroed());
     flow.init(&mut rng);
     let mut s = BatchedSampler::default();
     let boxa = ActionBox::uniform(-1.0, 1.0);
-    let state = [0.1f32; 10];
+    let state = [0.1f32; OBS];
     // Enough selections per sample to be well above timer resolution.
     let per = (200_000 / m.max(1) as usize).clamp(1, 2000);
     let t = time_repeats(repeats, 2, || {
@@ -127,7 +127,7 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
     let r = o.repeats.max(1);
     let sel_paper = select::<256>(r, 10_000, SampleMode::Proportional, o.seed);
     let sel_paper_arg = select::<256>(r, 10_000, SampleMode::Argmax, o.seed);
-    let sel_flop_paper = 10_000.0 * FlowNet::<f32, 10, 2, 256>::FORWARD_FLOP as f64;
+    let sel_flop_paper = 10_000.0 * FlowNet::<f32, OBS, ACT, 256>::FORWARD_FLOP as f64;
     let paper = if o.skip_paper_update {
         None
     } else {

@@ -10,7 +10,7 @@ use faultflow_core::device::{
 };
 use faultflow_core::finetune::FineTuneConfig;
 use faultflow_core::sampler::{ActionBox, SampleMode, select_action, select_flop};
-use faultflow_core::{ReacherEnv, SplitMix64};
+use faultflow_core::{ACT, OBS, ReacherEnv, SplitMix64};
 use serde::Serialize;
 use std::fmt;
 use std::hint::black_box;
@@ -62,7 +62,7 @@ pub fn run(o: &CoreBench) -> Result<CoreReport> {
     }
     let mut dev = adapter(o.seed)?;
     let boxa = ActionBox::uniform(-1.0, 1.0);
-    let obs = dev.replay.get(0).map(|e| e.first_obs).unwrap_or([0.0; 10]);
+    let obs = dev.replay.get(0).map(|e| e.first_obs).unwrap_or([0.0; OBS]);
     let mut rng = SplitMix64::new(o.seed ^ 1);
     // Time batches of selections so each sample is well above the timer's resolution.
     let per = 200usize;
@@ -85,7 +85,7 @@ pub fn run(o: &CoreBench) -> Result<CoreReport> {
     };
     let sel_arg = time_select(SampleMode::Argmax);
     let sel_prop = time_select(SampleMode::Proportional);
-    let sflop = select_flop::<10, 2, HIDDEN>(o.candidates);
+    let sflop = select_flop::<OBS, ACT, HIDDEN>(o.candidates);
 
     // The device's form (the observed parent: it has no retrieval network).
     let mut cfg = FineTuneConfig::<f32, 2>::new();
@@ -109,8 +109,8 @@ pub fn run(o: &CoreBench) -> Result<CoreReport> {
     Ok(CoreReport {
         config: CoreConfig {
             hidden: HIDDEN,
-            state: 10,
-            action: 2,
+            state: OBS,
+            action: ACT,
             episode_len: EPISODE_LEN,
             batch_episodes: BATCH,
             flow_actions: FLOW_ACTIONS,

@@ -2,7 +2,7 @@
 //! ([`Exportable`]; PPO's [`Ppo::export`](super::ppo::Ppo::export)) and how `faultflow eval`
 //! loads it back as a policy ([`load_model`]).
 
-use super::buffer::OBS;
+use super::buffer::{ACT, OBS};
 use super::mlp::{Act, Mlp};
 use super::sac::Sac;
 use super::td3::Td3;
@@ -38,11 +38,11 @@ pub const ACTOR_FORMAT: &str = "faultflow-actor/1";
 
 /// An exported actor as a policy.
 pub struct ExportedPolicy<const H1: usize, const H2: usize, const O: usize> {
-    e: ActorExport<Mlp<10, H1, H2, O>>,
+    e: ActorExport<Mlp<OBS, H1, H2, O>>,
 }
 
 impl<const H1: usize, const H2: usize, const O: usize> Policy for ExportedPolicy<H1, H2, O> {
-    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
+    fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
         let o = match &self.e.obs_norm {
             Some(n) => n.apply(obs),
             None => *obs,
@@ -82,11 +82,11 @@ fn load_exported<const H1: usize, const H2: usize>(
     head: &str,
 ) -> Result<Box<dyn Policy>> {
     Ok(if head == "tanh_mean" {
-        let e: ActorExport<Mlp<10, H1, H2, 4>> =
+        let e: ActorExport<Mlp<OBS, H1, H2, { 2 * ACT }>> =
             serde_json::from_value(v).context("model file does not match its header")?;
         Box::new(ExportedPolicy { e })
     } else {
-        let e: ActorExport<Mlp<10, H1, H2, 2>> =
+        let e: ActorExport<Mlp<OBS, H1, H2, ACT>> =
             serde_json::from_value(v).context("model file does not match its header")?;
         Box::new(ExportedPolicy { e })
     })

@@ -5,10 +5,7 @@
 use faultflow_core::SplitMix64;
 use serde::{Deserialize, Serialize};
 
-/// Observation width.
-pub const OBS: usize = 10;
-/// Action width.
-pub const ACT: usize = 2;
+pub use faultflow_core::{ACT, OBS};
 
 /// The ring. Grows up to `capacity`, then overwrites the oldest transition.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -31,7 +31,7 @@ pub trait OffPolicyAgent: Serialize + DeserializeOwned {
 pub struct Greedy<'a, A>(pub &'a A);
 
 impl<A: OffPolicyAgent> Policy for Greedy<'_, A> {
-    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
+    fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
         self.0.greedy(obs)
     }
 }

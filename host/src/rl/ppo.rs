@@ -309,7 +309,7 @@ impl<const H1: usize, const H2: usize> PpoState<H1, H2> {
 struct Greedy<'a, const H1: usize, const H2: usize>(&'a Ppo<H1, H2>);
 
 impl<const H1: usize, const H2: usize> Policy for Greedy<'_, H1, H2> {
-    fn act(&mut self, obs: &[f32; 10]) -> [f32; 2] {
+    fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
         self.0.greedy(&obs.map(|x| x as f64))
     }
 }

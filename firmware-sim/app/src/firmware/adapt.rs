@@ -2,7 +2,8 @@
 //! (module docs of [`super`], "Divergence guard"): the return window, rollbacks, the acting
 //! average and the factory reload.
 
-use super::{Firmware, GUARD_MAX};
+use super::Firmware;
+use super::config::GUARD_MAX;
 use crate::blob::{self, Target};
 use crate::board::Board;
 use crate::event::Event;

@@ -1,8 +1,10 @@
 //! The flash as the slots see it: the [`Flash`] trait (NOR semantics), its RAM model
 //! [`RamFlash`], and the power-cut model [`CutFlash`] that the commit protocol is tested on.
 
-use super::SLOTS;
 use faultflow_core::SplitMix64;
+
+/// Slots (two: one is always left intact while the other is written).
+pub const SLOTS: usize = 2;
 
 /// A flash operation that failed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,9 +1,9 @@
 //! Writing a slot a few bytes per tick: [`SlotWriter`] runs the commit protocol (module
 //! docs of [`super`]) in steps, within a byte budget each.
 
-use super::{
-    COMMIT_AT, CRC, Flash, FlashError, HEADER_LEN, NoParams, SlotHeader, slot_bytes, walk_payload,
-};
+use super::flash::{Flash, FlashError};
+use super::format::{COMMIT_AT, CRC, HEADER_LEN, NoParams, SlotHeader, slot_bytes};
+use super::read::walk_payload;
 use faultflow_core::Params;
 
 /// Why a write could not start.
