@@ -21,22 +21,39 @@ struct Cli {
     command: Cmd,
 }
 
-/// The subcommands, in `--help` order; each one's help is its `Args`' doc comment.
-#[derive(Subcommand)]
-#[allow(clippy::large_enum_variant)] // parsed once; boxing the flags buys nothing
-enum Cmd {
-    SimCheck(cmd::sim_check::Args),
-    Bench(cmd::bench::Args),
-    Train(cmd::train::Args),
-    Adapt(cmd::adapt::Args),
-    Eval(cmd::eval::Args),
-    Export(cmd::export::Args),
-    Demo(cmd::demo::Args),
-    PretrainRetrieval(cmd::pretrain_retrieval::Args),
-    Plot(cmd::plot::Args),
-    Sweep(cmd::sweep::Args),
-    Report(cmd::report::Args),
-    Env(cmd::env::Args),
+/// The subcommands, in `--help` order, each `Variant => module` of `cmd/`: one list makes
+/// both the enum clap parses (each one's help is its `Args`' doc comment) and the dispatch.
+macro_rules! commands {
+    ($($variant:ident => $module:ident),* $(,)?) => {
+        #[derive(Subcommand)]
+        #[allow(clippy::large_enum_variant)] // parsed once; boxing the flags buys nothing
+        enum Cmd {
+            $($variant(cmd::$module::Args),)*
+        }
+
+        impl Cmd {
+            fn run(self) -> anyhow::Result<ExitCode> {
+                match self {
+                    $(Cmd::$variant(a) => cmd::$module::run(a),)*
+                }
+            }
+        }
+    };
+}
+
+commands! {
+    SimCheck => sim_check,
+    Bench => bench,
+    Train => train,
+    Adapt => adapt,
+    Eval => eval,
+    Export => export,
+    Demo => demo,
+    PretrainRetrieval => pretrain_retrieval,
+    Plot => plot,
+    Sweep => sweep,
+    Report => report,
+    Env => env,
 }
 
 fn main() -> ExitCode {
@@ -55,20 +72,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let result = match cli.command {
-        Cmd::SimCheck(a) => cmd::sim_check::run(a),
-        Cmd::Bench(a) => cmd::bench::run(a),
-        Cmd::Train(a) => cmd::train::run(a),
-        Cmd::Adapt(a) => cmd::adapt::run(a),
-        Cmd::Eval(a) => cmd::eval::run(a),
-        Cmd::Export(a) => cmd::export::run(a),
-        Cmd::Demo(a) => cmd::demo::run(a),
-        Cmd::PretrainRetrieval(a) => cmd::pretrain_retrieval::run(a),
-        Cmd::Plot(a) => cmd::plot::run(a),
-        Cmd::Sweep(a) => cmd::sweep::run(a),
-        Cmd::Report(a) => cmd::report::run(a),
-        Cmd::Env(a) => cmd::env::run(a),
-    };
+    let result = cli.command.run();
     match result {
         Ok(code) => code,
         Err(e) => {

@@ -1,5 +1,6 @@
 //! `faultflow adapt`.
 
+use super::train::RunFolderArgs;
 use anyhow::Result;
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use faultflow_host::env::parse_env;
@@ -30,15 +31,8 @@ pub struct Args {
     /// Random-action warm-up steps (default: 0 with a transfer, the algorithm's without).
     #[arg(long)]
     start_steps: Option<u64>,
-    /// Run folder.
-    #[arg(long)]
-    out: PathBuf,
-    /// Continue the run in --out.
-    #[arg(long)]
-    resume: bool,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    folder: RunFolderArgs,
     /// Hidden width of a CFlowNet run (must match the Stage-1 run).
     #[arg(long)]
     hidden: Option<usize>,
@@ -54,9 +48,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         seed,
         steps,
         start_steps,
-        out,
-        resume,
-        quiet,
+        folder: RunFolderArgs { out, resume, quiet },
         hidden,
         mut cfn,
     } = args;

@@ -27,15 +27,8 @@ pub struct Args {
     /// Env steps.
     #[arg(long, default_value_t = 100_000)]
     steps: u64,
-    /// Run folder.
-    #[arg(long)]
-    out: PathBuf,
-    /// Continue the run in --out from its checkpoint (same config required).
-    #[arg(long)]
-    resume: bool,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    folder: RunFolderArgs,
     #[command(flatten)]
     eval: EvalArgs,
     #[command(flatten)]
@@ -61,15 +54,27 @@ struct EvalArgs {
     reward: RewardArg,
 }
 
+/// The run folder's flags (`train` and `adapt`).
+#[derive(clap::Args)]
+pub struct RunFolderArgs {
+    /// Run folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out from its checkpoint (same config required).
+    #[arg(long)]
+    pub resume: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
 pub fn run(args: Args) -> Result<ExitCode> {
     let Args {
         algo,
         env,
         seed,
         steps,
-        out,
-        resume,
-        quiet,
+        folder: RunFolderArgs { out, resume, quiet },
         eval,
         hyper,
         mut cfn,

@@ -113,32 +113,33 @@ pub trait Exportable {
     fn export(&self, algo: Algo) -> serde_json::Value;
 }
 
+/// The export of a ReLU actor without observation normalisation (TD3, DDPG, SAC).
+fn relu_export<N: Serialize>(
+    algo: Algo,
+    hidden: [usize; 2],
+    head: &str,
+    net: &N,
+) -> serde_json::Value {
+    serde_json::to_value(ActorExport {
+        format: ACTOR_FORMAT.into(),
+        algo,
+        hidden,
+        activation: Act::Relu,
+        head: head.into(),
+        obs_norm: None,
+        net,
+    })
+    .unwrap_or_default()
+}
+
 impl<const H1: usize, const H2: usize> Exportable for Td3<H1, H2> {
     fn export(&self, algo: Algo) -> serde_json::Value {
-        serde_json::to_value(ActorExport {
-            format: ACTOR_FORMAT.into(),
-            algo,
-            hidden: [H1, H2],
-            activation: Act::Relu,
-            head: "tanh".into(),
-            obs_norm: None,
-            net: &self.actor,
-        })
-        .unwrap_or_default()
+        relu_export(algo, [H1, H2], "tanh", &self.actor)
     }
 }
 
 impl<const H1: usize, const H2: usize> Exportable for Sac<H1, H2> {
     fn export(&self, algo: Algo) -> serde_json::Value {
-        serde_json::to_value(ActorExport {
-            format: ACTOR_FORMAT.into(),
-            algo,
-            hidden: [H1, H2],
-            activation: Act::Relu,
-            head: "tanh_mean".into(),
-            obs_norm: None,
-            net: &self.actor,
-        })
-        .unwrap_or_default()
+        relu_export(algo, [H1, H2], "tanh_mean", &self.actor)
     }
 }

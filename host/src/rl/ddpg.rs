@@ -22,24 +22,3 @@ pub fn defaults_with(batch: usize) -> Td3Hyper {
 
 /// Hidden sizes of `OurDDPG.py`.
 pub const HIDDEN: (usize, usize) = (400, 300);
-
-#[cfg(test)]
-mod tests {
-    use super::super::td3::td3_defaults;
-    use super::*;
-
-    /// DDPG is TD3's machinery with one critic, no target smoothing and no policy delay,
-    /// TD3's settings otherwise (the settings `td3`'s target test checks).
-    #[test]
-    fn ddpg_is_td3_without_twin_smoothing_and_delay() {
-        let want = Td3Hyper {
-            batch: 8,
-            policy_noise: 0.0,
-            noise_clip: 0.0,
-            policy_delay: 1,
-            twin: false,
-            ..td3_defaults()
-        };
-        assert_eq!(defaults_with(8), want);
-    }
-}

@@ -266,16 +266,8 @@ mod tests {
             let want = t.work.batch.r[i] + 0.99 * q1.min(q2);
             assert!((t.work.y[i] - want).abs() < 1e-5, "{} {want}", t.work.y[i]);
         }
-        // DDPG's settings (`ddpg::defaults_with`): one critic, no noise.
-        let ddpg = Td3Hyper {
-            batch: 8,
-            policy_noise: 0.0,
-            noise_clip: 0.0,
-            policy_delay: 1,
-            twin: false,
-            ..td3_defaults()
-        };
-        let mut d = Td3::<16, 16>::new(ddpg, &mut g);
+        // DDPG's settings: one critic, no noise.
+        let mut d = Td3::<16, 16>::new(crate::rl::ddpg::defaults_with(8), &mut g);
         buf.sample(8, &mut g, &mut d.work.batch);
         d.targets(&mut || panic!("DDPG draws no target noise"));
         let s2: [f32; OBS] = d.work.batch.s2[..OBS].try_into().unwrap();

@@ -18,22 +18,30 @@ use anyhow::{Result, bail};
 use faultflow_core::SplitMix64;
 use std::path::Path;
 
-/// Where a run starts from: nothing (fresh), or a Stage-1 checkpoint and a transfer.
-struct Start<'a> {
+/// One run to make: its spec, its folder, and where it starts from (nothing, or a Stage-1
+/// checkpoint and a transfer).
+#[derive(Clone, Copy)]
+struct Launch<'a> {
+    spec: &'a RunSpec,
+    out: &'a Path,
+    resume: bool,
+    quiet: bool,
     from: Option<(&'a Path, Transfer)>,
 }
 
-#[allow(clippy::too_many_arguments)]
 fn off_run<A: OffPolicyAgent + Exportable>(
-    spec: &RunSpec,
-    out: &Path,
-    resume: bool,
-    quiet: bool,
-    start: Start,
+    launch: Launch,
     common: OffCommon,
     batch: usize,
     fresh: impl FnOnce(&mut SplitMix64) -> A,
 ) -> Result<RunSummary> {
+    let Launch {
+        spec,
+        out,
+        resume,
+        quiet,
+        from,
+    } = launch;
     let lc = spec.loop_config()?;
     let mut run = RunDir::create(out, &serde_json::to_value(spec)?, resume)?;
     let mut st = match run.load_checkpoint::<OffState<A>>()? {
@@ -47,7 +55,7 @@ fn off_run<A: OffPolicyAgent + Exportable>(
                 episodes: 0,
                 updates: 0,
             };
-            if let Some((src, transfer)) = start.from
+            if let Some((src, transfer)) = from
                 && transfer != Transfer::None
             {
                 let ck = read_checkpoint::<OffState<A>>(&src.join("checkpoint.bin"))?;
@@ -63,51 +71,48 @@ fn off_run<A: OffPolicyAgent + Exportable>(
     let progress = Progress::new(spec.steps, quiet);
     offpolicy::train(&mut run, &lc, common.start_steps, batch, &mut st, &progress)?;
     progress.finish();
-    let model = run.write_model(
-        "model.json",
-        serde_json::to_string(&st.agent.export(spec.algo))?.as_bytes(),
-    )?;
-    run.finish(st.env_steps)?;
-    Ok(RunSummary::of(&run, st.env_steps, st.updates, model))
+    close(
+        &mut run,
+        &st.agent.export(spec.algo),
+        st.env_steps,
+        st.updates,
+    )
 }
 
-fn td3_run<const H1: usize, const H2: usize>(
-    spec: &RunSpec,
-    out: &Path,
-    resume: bool,
-    quiet: bool,
-    start: Start,
-) -> Result<RunSummary> {
-    let Hyper::Td3 { common, hp } = spec.hyper else {
-        bail!("internal: not a TD3 config");
-    };
-    off_run(spec, out, resume, quiet, start, common, hp.batch, |r| {
-        Td3::<H1, H2>::new(hp, r)
-    })
+/// An off-policy run at widths `H1`-`H2`: TD3 (and DDPG) or SAC, as the spec says.
+fn off_run_at<const H1: usize, const H2: usize>(launch: Launch) -> Result<RunSummary> {
+    let spec = launch.spec;
+    match spec.hyper {
+        Hyper::Td3 { common, hp } => {
+            off_run(launch, common, hp.batch, |r| Td3::<H1, H2>::new(hp, r))
+        }
+        Hyper::Sac { common, hp } => {
+            off_run(launch, common, hp.batch, |r| Sac::<H1, H2>::new(hp, r))
+        }
+        Hyper::Ppo { .. } => bail!("internal: PPO is not off-policy"),
+    }
 }
 
-fn sac_run<const H1: usize, const H2: usize>(
-    spec: &RunSpec,
-    out: &Path,
-    resume: bool,
-    quiet: bool,
-    start: Start,
+/// Writes the exported actor and closes the run folder.
+fn close(
+    run: &mut RunDir,
+    actor: &serde_json::Value,
+    env_steps: u64,
+    updates: u64,
 ) -> Result<RunSummary> {
-    let Hyper::Sac { common, hp } = spec.hyper else {
-        bail!("internal: not a SAC config");
-    };
-    off_run(spec, out, resume, quiet, start, common, hp.batch, |r| {
-        Sac::<H1, H2>::new(hp, r)
-    })
+    let model = run.write_model("model.json", serde_json::to_string(actor)?.as_bytes())?;
+    run.finish(env_steps)?;
+    Ok(RunSummary::of(run, env_steps, updates, model))
 }
 
-fn ppo_run<const H1: usize, const H2: usize>(
-    spec: &RunSpec,
-    out: &Path,
-    resume: bool,
-    quiet: bool,
-    start: Start,
-) -> Result<RunSummary> {
+fn ppo_run<const H1: usize, const H2: usize>(launch: Launch) -> Result<RunSummary> {
+    let Launch {
+        spec,
+        out,
+        resume,
+        quiet,
+        from,
+    } = launch;
     let Hyper::Ppo { hp, .. } = spec.hyper else {
         bail!("internal: not a PPO config");
     };
@@ -118,7 +123,7 @@ fn ppo_run<const H1: usize, const H2: usize>(
         None => {
             let mut rng = stream(spec.seed, Stream::Init, 0);
             let mut st = PpoState::new(Ppo::<H1, H2>::new(hp, &mut rng));
-            if let Some((src, transfer)) = start.from {
+            if let Some((src, transfer)) = from {
                 match transfer {
                     Transfer::None => {}
                     Transfer::Params => {
@@ -138,40 +143,33 @@ fn ppo_run<const H1: usize, const H2: usize>(
     let progress = Progress::new(spec.steps, quiet);
     ppo::train(&mut run, &lc, &mut st, &progress)?;
     progress.finish();
-    let model = run.write_model(
-        "model.json",
-        serde_json::to_string(&st.agent.export())?.as_bytes(),
-    )?;
-    run.finish(st.env_steps)?;
     // Gradient steps: every rollout (exactly `n_steps` long) trains `n_epochs` epochs of
     // minibatches of `batch`.
     let updates = st.rollouts * (hp.n_epochs * hp.n_steps.div_ceil(hp.batch)) as u64;
-    Ok(RunSummary::of(&run, st.env_steps, updates, model))
+    close(&mut run, &st.agent.export(), st.env_steps, updates)
 }
 
-fn dispatch(
-    spec: &RunSpec,
-    out: &Path,
-    resume: bool,
-    quiet: bool,
-    start: Start,
-) -> Result<RunSummary> {
+fn dispatch(launch: Launch) -> Result<RunSummary> {
+    let spec = launch.spec;
     match spec.hyper {
-        Hyper::Td3 { common, .. } => {
-            with_width!(RL, common.hidden, td3_run(spec, out, resume, quiet, start))
-        }
-        Hyper::Sac { common, .. } => {
-            with_width!(RL, common.hidden, sac_run(spec, out, resume, quiet, start))
+        Hyper::Td3 { common, .. } | Hyper::Sac { common, .. } => {
+            with_width!(RL, common.hidden, off_run_at(launch))
         }
         Hyper::Ppo { hidden, .. } => {
-            with_width!(RL, hidden, ppo_run(spec, out, resume, quiet, start))
+            with_width!(RL, hidden, ppo_run(launch))
         }
     }
 }
 
 /// `faultflow train --algo td3|ddpg|sac|ppo`.
 pub fn train(spec: &RunSpec, out: &Path, resume: bool, quiet: bool) -> Result<RunSummary> {
-    dispatch(spec, out, resume, quiet, Start { from: None })
+    dispatch(Launch {
+        spec,
+        out,
+        resume,
+        quiet,
+        from: None,
+    })
 }
 
 /// `faultflow adapt --from RUN`: the Stage-1 run `src` (read from `from`) with its algorithm
@@ -215,15 +213,13 @@ pub fn adapt(
         transfer: Some(transfer),
         ..src
     };
-    dispatch(
-        &spec,
+    dispatch(Launch {
+        spec: &spec,
         out,
         resume,
         quiet,
-        Start {
-            from: Some((from, transfer)),
-        },
-    )
+        from: Some((from, transfer)),
+    })
 }
 
 /// `faultflow export`: writes `out` (an actor `model.json`) from the latest checkpoint of the
