@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardConvention};
 use faultflow_core::reacher::{PlantState, ReacherParams};
-use faultflow_core::{FaultSpec, Real};
+use faultflow_core::{FaultSpec, OBS, Real};
 use serde::Deserialize;
 use std::path::Path;
 
@@ -118,7 +118,7 @@ pub struct Initial {
     /// qvel.
     pub qvel: [f64; 4],
     /// Observation.
-    pub obs: [f64; 10],
+    pub obs: [f64; OBS],
     /// `reward_dist` at the initial state.
     pub reward_dist: f64,
 }
@@ -131,7 +131,7 @@ pub struct Steps {
     /// qvel after each step.
     pub qvel: Vec<[f64; 4]>,
     /// Observation after each step.
-    pub obs: Vec<[f64; 10]>,
+    pub obs: Vec<[f64; OBS]>,
     /// Fingertip positions used by obs and reward.
     pub fingertip_xy: Vec<[f64; 2]>,
     /// Post-step `reward_dist` (v5).
