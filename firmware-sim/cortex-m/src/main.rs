@@ -23,10 +23,11 @@ use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use faultflow_core::device::{EPISODE_LEN, HIDDEN};
+use faultflow_core::device::{ACTION, EPISODE_LEN, HIDDEN, STATE};
 use faultflow_core::sampler::select_flop;
-use faultflow_core::{FaultSpec, Params, Progress, SampleMode, SplitMix64, select_action_in};
-use faultflow_firmware::board::{Board, MotorCommand, Rejection, SensorFrame};
+use faultflow_core::{FaultSpec, Params, SampleMode, SliceOutcome, SplitMix64, select_action_in};
+use faultflow_firmware::board::{Board, MotorCommand};
+use faultflow_firmware::sensor::{Rejection, SensorFrame};
 use faultflow_firmware::{
     AdaptWhen, Event, Firmware, FirmwareConfig, Mode, SafeReason, SimBoard, SimSetup,
 };
@@ -405,8 +406,8 @@ fn main() -> ! {
             max_slice = max_slice.max(dt);
             slices += 1;
             match r {
-                Ok(Progress::Running { .. }) => {}
-                Ok(Progress::Done(_)) => {
+                Ok(SliceOutcome::Running { .. }) => {}
+                Ok(SliceOutcome::Done(_)) => {
                     ok_step = true;
                     break;
                 }
@@ -418,7 +419,8 @@ fn main() -> ! {
     type Tuner = faultflow_core::device::DeviceFineTuner;
     // The blob's form decides the step's work (the observed parent alone: no retrieval passes).
     let step_flop = Tuner::step_flop_in(fw.config().fine_tune.form.observed_parent, true, true);
-    let sel_flop = select_flop::<10, 2, HIDDEN>(m) + select_flop::<10, 2, HIDDEN>(refine);
+    let sel_flop =
+        select_flop::<STATE, ACTION, HIDDEN>(m) + select_flop::<STATE, ACTION, HIDDEN>(refine);
     let c = *fw.counters();
     let finite = fw.adapter().flow.all_finite() && fw.adapter().retrieval.all_finite();
     let h = HEALTHY as usize;

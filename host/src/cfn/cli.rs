@@ -1,8 +1,9 @@
 //! Command-line flags of the CFlowNet runs. Every hyperparameter is a flag; unset flags take
 //! the preset's value, and the resolved values are written to the run's `config.json`.
 
-use super::step::TerminalReward;
-use super::train::{CfnConfig, Transfer, parse_terminal};
+use super::config::{CfnConfig, parse_terminal};
+use super::train::{RunOptions, train};
+use crate::train_loop::Transfer;
 use anyhow::Result;
 
 /// CFlowNet hyperparameters (`faultflow train --algo cfn`, `faultflow adapt`).
@@ -149,21 +150,21 @@ pub fn config(
     set!(step.flow_adam.lr = a.flow_lr);
     set!(step.retrieval_adam.lr = a.retrieval_lr);
     set!(pretrain_steps = a.pretrain_steps);
-    set!(step.step_beta = a.step_beta);
-    set!(step.flow_scale = a.flow_scale);
+    set!(step.form.step_beta = a.step_beta);
+    set!(step.form.flow_scale = a.flow_scale);
     set!(checkpoint_episodes = a.checkpoint_episodes);
     set!(ema = a.ema);
-    c.step.log_flow |= a.log_flow;
-    c.step.residual |= a.residual;
-    c.step.observed_parent |= a.observed_parent;
-    c.step.time_feature |= a.time_feature;
+    c.step.form.log_flow |= a.log_flow;
+    c.step.form.residual |= a.residual;
+    c.step.form.observed_parent |= a.observed_parent;
+    c.step.form.time_feature |= a.time_feature;
     if a.clip_norm.is_some() {
         c.step.flow_adam.clip_norm = a.clip_norm;
     }
     if let Some(t) = &a.terminal_reward {
-        c.step.terminal = parse_terminal(t)?;
+        c.step.form.terminal_beta = parse_terminal(t)?;
     }
-    if let TerminalReward::Exp { .. } = c.step.terminal {
+    if c.step.form.terminal_beta > 0.0 {
         // R = exp(β·r) needs no shift.
         c.step.reward_shift = 0.0;
     }
@@ -181,4 +182,40 @@ pub fn config(
         }
     }
     Ok(c)
+}
+
+/// `--hidden` of `faultflow train` for a CFlowNet run (the flag the baselines share as a
+/// list): one width for both networks.
+pub fn hidden_flag(h: Option<&str>) -> Result<Option<usize>> {
+    h.map(|h| {
+        h.trim()
+            .parse::<usize>()
+            .map_err(|_| anyhow::anyhow!("--hidden for cfn is one width, e.g. 32 (got {h:?})"))
+    })
+    .transpose()
+}
+
+/// A CFlowNet run of `faultflow train` or `faultflow adapt` from its flags, into `out`;
+/// prints its summary.
+pub fn run(
+    common: &Common,
+    a: &CfnArgs,
+    transfer: Transfer,
+    from: Option<String>,
+    out: &std::path::Path,
+    resume: bool,
+    quiet: bool,
+) -> Result<()> {
+    let cfg = config(common, a, transfer, from)?;
+    train(
+        &cfg,
+        &RunOptions {
+            out: out.to_path_buf(),
+            resume,
+            quiet,
+            retrieval: a.retrieval.clone(),
+        },
+    )?
+    .print();
+    Ok(())
 }
