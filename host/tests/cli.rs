@@ -211,3 +211,32 @@ fn eval_reads_the_device_blob_with_each_read_out() {
         assert_eq!(err.trim().lines().count(), 1, "{err}");
     }
 }
+
+/// `faultflow … | head`: stdout closed by the reader before the result is printed is a quiet
+/// exit (SIGPIPE's status), not a panic.
+#[test]
+fn a_closed_stdout_is_not_a_panic() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_faultflow"))
+        .args([
+            "bench",
+            "sim",
+            "--steps",
+            "200000",
+            "--repeats",
+            "1",
+            "--no-gymnasium",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run faultflow");
+    drop(child.stdout.take());
+    let o = child.wait_with_output().expect("wait");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(141)),
+        "{:?}: {err}",
+        o.status
+    );
+}

@@ -7,6 +7,7 @@ use crate::run::read_evals;
 use crate::run::{Done, EvalRow};
 use crate::stats::summarize;
 use crate::sweep::{Cell, Plan, read_plan};
+use crate::train_loop::Algo;
 use anyhow::Result;
 use std::path::Path;
 
@@ -26,7 +27,7 @@ pub struct CellResult {
 /// A row of the comparison tables: an algorithm with one of its transfers.
 #[derive(Clone, Debug, PartialEq)]
 pub(super) struct Arm {
-    pub(super) algo: String,
+    pub(super) algo: Algo,
     pub(super) transfer: String,
 }
 
@@ -43,7 +44,7 @@ impl Data {
             .collect()
     }
 
-    pub(super) fn normal(&self, algo: &str) -> Vec<&CellResult> {
+    pub(super) fn normal(&self, algo: Algo) -> Vec<&CellResult> {
         self.finished(|c| c.stage == 1 && c.algo == algo)
     }
 
@@ -64,7 +65,7 @@ impl Data {
                     && let Some(t) = &c.transfer
                 {
                     let arm = Arm {
-                        algo: a.clone(),
+                        algo: *a,
                         transfer: t.clone(),
                     };
                     if !arms.contains(&arm) {

@@ -5,6 +5,7 @@ use super::data::{Arm, Converged, Data};
 use super::study;
 use crate::plot::{self, Bars, Chart, Curve};
 use crate::stats::summarize;
+use crate::train_loop::Algo;
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 
@@ -37,7 +38,7 @@ pub(super) fn figures(d: &Data, out: &Path) -> Result<Vec<(PathBuf, String)>> {
         .plan
         .algos
         .iter()
-        .filter_map(|a| mean_curve(study::display_name(a).into(), &d.normal(a)))
+        .filter_map(|&a| mean_curve(study::display_name(a).into(), &d.normal(a)))
         .collect();
     if !curves.is_empty() {
         let p = out.join("curves-normal.png");
@@ -56,7 +57,7 @@ pub(super) fn figures(d: &Data, out: &Path) -> Result<Vec<(PathBuf, String)>> {
             .iter()
             .filter_map(|a| {
                 mean_curve(
-                    format!("{} {}", study::display_name(&a.algo), a.transfer),
+                    format!("{} {}", study::display_name(a.algo), a.transfer),
                     &d.stage3(a, f),
                 )
             })
@@ -92,7 +93,7 @@ pub(super) fn figures(d: &Data, out: &Path) -> Result<Vec<(PathBuf, String)>> {
                 })
                 .unzip();
             (
-                format!("{} {}", study::display_name(&a.algo), a.transfer),
+                format!("{} {}", study::display_name(a.algo), a.transfer),
                 vals,
                 texts,
             )
@@ -108,7 +109,7 @@ pub(super) fn figures(d: &Data, out: &Path) -> Result<Vec<(PathBuf, String)>> {
     plot::write_bars_png(&bars, &p, (1100, 600))?;
     written.push((p, "Env steps to converge, wall time on top".into()));
     // CFlowNets: params vs params+buffer.
-    let cfn: Vec<&Arm> = arms.iter().filter(|a| a.algo == "cfn").collect();
+    let cfn: Vec<&Arm> = arms.iter().filter(|a| a.algo == Algo::Cfn).collect();
     if cfn.len() > 1 {
         let charts: Vec<Chart> = d
             .plan

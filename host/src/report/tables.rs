@@ -6,6 +6,7 @@ use super::data::{
 use super::study;
 use crate::metrics;
 use crate::stats::summarize;
+use crate::train_loop::Algo;
 use std::fmt::Write as _;
 
 /// A table for `report.md` and its CSV.
@@ -59,7 +60,7 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
     let faults = &d.plan.faults;
     let arms = d.arms();
     let m = &d.plan.metrics;
-    let arm_name = |a: &Arm| study::display_name(&a.algo).to_string();
+    let arm_name = |a: &Arm| study::display_name(a.algo).to_string();
     let mut out = Vec::new();
 
     // 1. Asymptotic performance.
@@ -78,11 +79,11 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
             let mut r = vec![
                 arm_name(a),
                 a.transfer.clone(),
-                fmt_summary(&asymptotes(&d.normal(&a.algo)), 2),
+                fmt_summary(&asymptotes(&d.normal(a.algo)), 2),
             ];
             for f in faults {
                 r.push(fmt_summary(&asymptotes(&d.stage3(a, f)), 2));
-                r.push(opt(study::asymptote(&a.algo, f), |x| format!("{x:.1}")));
+                r.push(opt(study::asymptote(a.algo, f), |x| format!("{x:.1}")));
             }
             r
         })
@@ -114,7 +115,7 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
             let c = Converged::of(&d.stage3(a, f));
             r.push(c.steps_text());
             r.push(c.wall_text());
-            r.push(opt(study::converge_steps(&a.algo, f), fmt_steps));
+            r.push(opt(study::converge_steps(a.algo, f), fmt_steps));
         }
         conv_rows.push(r);
     }
@@ -137,9 +138,9 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
         .plan
         .algos
         .iter()
-        .map(|a| {
+        .map(|&a| {
             let per: Vec<f64> = d
-                .finished(|c| c.algo == *a)
+                .finished(|c| c.algo == a)
                 .iter()
                 .filter_map(|c| c.done)
                 .map(|dn| metrics::seconds_per_million(dn.wall_s, dn.env_steps))
@@ -180,9 +181,9 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
         .plan
         .algos
         .iter()
-        .map(|a| {
+        .map(|&a| {
             let rss: Vec<f64> = d
-                .finished(|c| c.algo == *a)
+                .finished(|c| c.algo == a)
                 .iter()
                 .filter_map(|c| c.done.and_then(|dn| dn.peak_rss_mb))
                 .collect();
@@ -228,7 +229,7 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
     let rows = arms
         .iter()
         .map(|a| {
-            let normal = mean(&asymptotes(&d.normal(&a.algo)));
+            let normal = mean(&asymptotes(&d.normal(a.algo)));
             let mut r = vec![arm_name(a), a.transfer.clone()];
             for f in faults {
                 let fa = mean(&asymptotes(&d.stage3(a, f)));
@@ -255,7 +256,7 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
     });
 
     // 6. CFlowNets transfer comparison.
-    let cfn_arms: Vec<&Arm> = arms.iter().filter(|a| a.algo == "cfn").collect();
+    let cfn_arms: Vec<&Arm> = arms.iter().filter(|a| a.algo == Algo::Cfn).collect();
     if !cfn_arms.is_empty() {
         let mut rows = Vec::new();
         for f in faults {
@@ -266,7 +267,7 @@ pub(super) fn tables(d: &Data) -> Vec<Table> {
                     a.transfer.clone(),
                     fmt_summary(&asymptotes(&cells), 2),
                     Converged::of(&cells).steps_text(),
-                    opt(study::asymptote("cfn", f), |x| format!("{x:.1}")),
+                    opt(study::asymptote(Algo::Cfn, f), |x| format!("{x:.1}")),
                 ]);
             }
         }
@@ -298,7 +299,7 @@ pub(super) fn runs_table(d: &Data) -> Table {
             vec![
                 c.cell.id.clone(),
                 c.cell.stage.to_string(),
-                c.cell.algo.clone(),
+                c.cell.algo.name().to_string(),
                 c.cell.seed.to_string(),
                 c.cell.env.clone(),
                 c.cell.transfer.clone().unwrap_or_default(),

@@ -4,6 +4,7 @@
 
 use super::spec::{SweepFile, env_label, transfer_label};
 use crate::metrics::MetricConfig;
+use crate::train_loop::Algo;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -15,8 +16,8 @@ pub struct Cell {
     pub id: String,
     /// 1 (healthy arm) or 3 (adaptation to a fault).
     pub stage: u8,
-    /// Algorithm name.
-    pub algo: String,
+    /// Algorithm.
+    pub algo: Algo,
     /// Seed.
     pub seed: u64,
     /// Env name.
@@ -61,7 +62,7 @@ pub struct Plan {
     /// Output folder the commands write to.
     pub out: PathBuf,
     /// Algorithms in file order.
-    pub algos: Vec<String>,
+    pub algos: Vec<Algo>,
     /// Seeds.
     pub seeds: Vec<u64>,
     /// Stage-1 env.
@@ -111,7 +112,7 @@ pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
             cells.push(Cell {
                 id,
                 stage: 1,
-                algo: a.clone(),
+                algo: Algo::parse(a)?,
                 seed,
                 env: f.normal.clone(),
                 transfer: None,
@@ -148,7 +149,7 @@ pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
                 cells.push(Cell {
                     id,
                     stage: 3,
-                    algo: a.clone(),
+                    algo: Algo::parse(&a)?,
                     seed,
                     env: fault.clone(),
                     transfer: Some(t),
@@ -162,7 +163,7 @@ pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
     Ok(Plan {
         name: f.name.clone(),
         out,
-        algos: f.algos.clone(),
+        algos: f.algos()?,
         seeds: f.seeds.clone(),
         normal: f.normal.clone(),
         faults: f.faults.clone(),
