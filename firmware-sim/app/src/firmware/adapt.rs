@@ -49,8 +49,7 @@ impl ReturnWindow {
         if w == 0 || len < w {
             return None;
         }
-        let (older, newer) = self.returns.as_slices();
-        let last = older.iter().chain(newer).skip(len - w);
+        let last = self.returns.oldest_ordered().skip(len - w);
         // Position of slot 0 among the last `w`, oldest first.
         let s = (w - self.written as usize % w) % w;
         let sum = last.clone().skip(s).chain(last.take(s)).sum::<f32>();
