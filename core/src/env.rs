@@ -1,9 +1,9 @@
 //! The Reacher task around the plant: gymnasium's reset distribution, 50-step episodes,
 //! dense and sparse rewards, and faults that can be injected (and can develop) mid-run.
 
-use crate::fault::FaultSpec;
+use crate::fault::{FaultSpec, Targets};
 use crate::reacher::{
-    ACT, OBS, ParamError, Plant, PlantError, PlantState, ReacherModel, ReacherParams,
+    ACT, OBS, ParamError, Plant, PlantError, PlantState, ReacherModel, ReacherParams, reach,
 };
 use crate::real::Real;
 use crate::rng::SplitMix64;
@@ -14,6 +14,17 @@ pub type Observation<R> = [R; OBS];
 
 /// Steps per episode by default (gymnasium's Reacher time limit, the study's).
 pub const EPISODE_LEN: usize = 50;
+
+/// Radius of the disc gymnasium draws targets from (m).
+pub const TARGET_DISC: f64 = 0.2;
+
+/// With `targets=reachable`, arms reaching less of gymnasium's draw than this are refused
+/// (redrawing would take too long and the task would be another one).
+pub const MIN_REACHABLE: f64 = 0.01;
+
+/// Redraws per reset before an unreachable target is kept (only while a ramp passes an
+/// arm below [`MIN_REACHABLE`]; at 1 % reachable, all fail with probability 1e-18).
+pub const MAX_REDRAWS: u32 = 4096;
 
 /// Which fingertip positions `reward_dist` is computed from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -92,6 +103,8 @@ pub enum EnvError {
     Params(ParamError),
     /// The episode ended; call `reset`.
     EpisodeOver,
+    /// `targets=reachable` on an arm that reaches less than [`MIN_REACHABLE`] of the targets.
+    Unreachable,
 }
 
 impl fmt::Display for EnvError {
@@ -100,6 +113,11 @@ impl fmt::Display for EnvError {
             Self::Plant(e) => write!(f, "{e}"),
             Self::Params(e) => write!(f, "{e}"),
             Self::EpisodeOver => f.write_str("episode is over; call reset"),
+            Self::Unreachable => write!(
+                f,
+                "targets=reachable: this arm reaches less than {} % of gymnasium's targets",
+                MIN_REACHABLE * 100.0
+            ),
         }
     }
 }
@@ -133,6 +151,7 @@ impl<R: Real> ReacherEnv<R> {
     /// A new env, already reset from `seed`.
     pub fn new(cfg: EnvConfig, seed: u64) -> Result<Self, EnvError> {
         let model = ReacherModel::new(&cfg.faults.params_at(&cfg.base, 0))?;
+        Self::check_reach(&cfg.base, &cfg.faults)?;
         let plant = Plant::new(model, PlantState::default())?;
         let mut env = Self {
             cfg,
@@ -174,23 +193,47 @@ impl<R: Real> ReacherEnv<R> {
     /// Replaces the faults from now on (onset now); the episode continues.
     pub fn inject(&mut self, faults: FaultSpec) -> Result<(), EnvError> {
         let model = ReacherModel::new(&faults.params_at(&self.cfg.base, 0))?;
+        Self::check_reach(&self.cfg.base, &faults)?;
         self.cfg.faults = faults;
         self.since_onset = 0;
         self.plant.set_model(model);
         Ok(())
     }
 
+    /// Refuses `targets=reachable` on arms that reach too little, at onset or once settled.
+    fn check_reach(base: &ReacherParams, faults: &FaultSpec) -> Result<(), EnvError> {
+        if faults.targets() == Targets::Reachable {
+            for at in [0, faults.settle_steps()] {
+                let p = faults.params_at(base, at);
+                if reach::fraction_in_disc(&p, TARGET_DISC) < MIN_REACHABLE {
+                    return Err(EnvError::Unreachable);
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Starts a new episode from gymnasium's reset distribution: joint angles U(−0.1, 0.1),
     /// target uniform in the disc of radius 0.2 (by rejection), joint velocities
-    /// U(−0.005, 0.005).
+    /// U(−0.005, 0.005). With `targets=reachable`, targets the arm as it is now cannot reach
+    /// are redrawn (see [`reach`]).
     pub fn reset(&mut self) -> Observation<R> {
+        let reachable_only = self.cfg.faults.targets() == Targets::Reachable;
+        let arm = &self.plant.model().params;
         let r = &mut self.rng;
         let q0 = r.uniform(-0.1, 0.1);
         let q1 = r.uniform(-0.1, 0.1);
+        let mut redraws = 0;
         let target = loop {
-            let t = [r.uniform(-0.2, 0.2), r.uniform(-0.2, 0.2)];
-            if libm::hypot(t[0], t[1]) < 0.2 {
-                break t;
+            let t = [
+                r.uniform(-TARGET_DISC, TARGET_DISC),
+                r.uniform(-TARGET_DISC, TARGET_DISC),
+            ];
+            if libm::hypot(t[0], t[1]) < TARGET_DISC {
+                if !reachable_only || redraws >= MAX_REDRAWS || reach::reachable(arm, t) {
+                    break t;
+                }
+                redraws += 1;
             }
         };
         let v = [r.uniform(-0.005, 0.005), r.uniform(-0.005, 0.005)];

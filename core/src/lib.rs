@@ -45,7 +45,7 @@ pub mod sampler;
 pub use bundle::{BundleError, PolicyBundle};
 pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};
-pub use fault::{Fault, FaultKind, FaultSpec};
+pub use fault::{Change, Fault, FaultKind, FaultSpec, Preset, Targets};
 pub use finetune::{FineTuneConfig, FineTuneError, FineTuner, SliceOutcome, StepStats};
 pub use form::{CoreMath, ExpLn, FlowForm, FormError, dense_reward};
 pub use math::Float;

@@ -9,6 +9,7 @@
 mod model;
 mod params;
 mod plant;
+pub mod reach;
 
 pub use model::{ReacherModel, inertia_of_capsule};
 pub use params::{ParamError, ReacherParams};

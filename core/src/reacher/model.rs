@@ -83,24 +83,45 @@ struct MassProps {
 fn mass_props(p: &ReacherParams) -> MassProps {
     let (m0, i0) = inertia_of_capsule(p.link0_length, p.link_radius, p.density);
     let c0 = [p.link0_length / 2.0, 0.0];
-    let (ml, il) = inertia_of_capsule(p.link1_length, p.link_radius, p.density);
     let (s, c) = libm::sincos(p.link1_bend);
-    let half = p.link1_length / 2.0;
-    let cl = [c * half, s * half];
+    let turn = |v: [f64; 2]| [c * v[0] - s * v[1], s * v[0] + c * v[1]];
+    // Link 1's capsules as (mass, z-inertia about their centre, centre in body 1's frame).
+    let mut parts = [(0.0, 0.0, [0.0; 2]); 2];
+    let n = match p.link1_kink {
+        None => {
+            let (ml, il) = inertia_of_capsule(p.link1_length, p.link_radius, p.density);
+            let half = p.link1_length / 2.0;
+            parts[0] = (ml, il, [c * half, s * half]);
+            1
+        }
+        Some([f, a]) => {
+            let (la, lb) = (f * p.link1_length, (1.0 - f) * p.link1_length);
+            let (sa, ca) = libm::sincos(a);
+            let (ma, ia) = inertia_of_capsule(la, p.link_radius, p.density);
+            let (mb, ib) = inertia_of_capsule(lb, p.link_radius, p.density);
+            parts[0] = (ma, ia, turn([la / 2.0, 0.0]));
+            parts[1] = (mb, ib, turn([la + ca * lb / 2.0, sa * lb / 2.0]));
+            2
+        }
+    };
+    let parts = &parts[..n];
     let rf = p.fingertip_radius;
     let mf = p.density * 4.0 / 3.0 * PI * rf * rf * rf;
     let i_f = 0.4 * mf * rf * rf;
     let pf = p.fingertip_in_link1();
-    let m1 = ml + mf;
-    let c1 = [
-        (ml * cl[0] + mf * pf[0]) / m1,
-        (ml * cl[1] + mf * pf[1]) / m1,
-    ];
+    // Sums in this order keep the one-capsule arm bit-identical to its closed form.
+    let m1 = parts.iter().fold(0.0, |acc, &(m, _, _)| acc + m) + mf;
+    let moment = |k: usize| parts.iter().fold(0.0, |acc, &(m, _, at)| acc + m * at[k]);
+    let c1 = [(moment(0) + mf * pf[0]) / m1, (moment(1) + mf * pf[1]) / m1];
     let d2 = |a: [f64; 2]| {
         let (dx, dy) = (a[0] - c1[0], a[1] - c1[1]);
         dx * dx + dy * dy
     };
-    let i1 = il + ml * d2(cl) + i_f + mf * d2(pf);
+    let i1 = parts
+        .iter()
+        .fold(0.0, |acc, &(m, i, at)| acc + i + m * d2(at))
+        + i_f
+        + mf * d2(pf);
     MassProps {
         m0,
         c0,
@@ -226,16 +247,19 @@ mod tests {
         p.armature[0] = 0.0;
         assert_eq!(
             ReacherModel::<f64>::new(&p),
-            Err(ParamError::NotPositive("armature"))
+            Err(ParamError::NotPositive("armature[0]"))
         );
         let mut p = ReacherParams::HEALTHY;
         p.joint_range[1] = Some([1.0, -1.0]);
-        assert_eq!(ReacherModel::<f64>::new(&p), Err(ParamError::BadRange));
+        assert_eq!(
+            ReacherModel::<f64>::new(&p),
+            Err(ParamError::BadRange("range[1]"))
+        );
         let mut p = ReacherParams::HEALTHY;
         p.gear[1] = f64::NAN;
         assert_eq!(
             ReacherModel::<f64>::new(&p),
-            Err(ParamError::NotFinite("gear"))
+            Err(ParamError::NotFinite("gear[1]"))
         );
     }
 }

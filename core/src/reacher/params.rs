@@ -31,6 +31,10 @@ pub struct ReacherParams {
     pub fingertip_pos: [f64; 2],
     /// Rotation of link 1 and the fingertip about joint 1's axis (rad); 0 healthy.
     pub link1_bend: f64,
+    /// `None` (healthy): link 1 is one straight capsule. `Some([f, a])`: two capsules, the
+    /// first along x for `f · link1_length`, the second turned by `a` rad for the rest (the
+    /// study authors' L-shaped link is `[0.5, π/2]`). Both turn with [`Self::link1_bend`].
+    pub link1_kink: Option<[f64; 2]>,
     /// Density the masses are computed from (kg/m³).
     pub density: f64,
     /// Joint-limit `solref` = (time constant s, damping ratio).
@@ -57,6 +61,7 @@ impl ReacherParams {
         fingertip_radius: 0.01,
         fingertip_pos: [0.11, 0.0],
         link1_bend: 0.0,
+        link1_kink: None,
         density: 1000.0,
         solref: [0.02, 1.0],
         solimp: [0.9, 0.95, 0.001, 0.5, 2.0],
@@ -71,11 +76,11 @@ impl ReacherParams {
         [c * x - s * y, s * x + c * y]
     }
 
-    /// Checks that the parameters describe a simulable arm.
+    /// Checks that the parameters describe a simulable arm; the error names the field.
     pub fn validate(&self) -> Result<(), ParamError> {
         let positive = [
-            ("armature", self.armature[0]),
-            ("armature", self.armature[1]),
+            ("armature[0]", self.armature[0]),
+            ("armature[1]", self.armature[1]),
             ("link0_length", self.link0_length),
             ("link1_length", self.link1_length),
             ("link_radius", self.link_radius),
@@ -83,23 +88,22 @@ impl ReacherParams {
             ("density", self.density),
             ("timestep", self.timestep),
             ("ctrl_limit", self.ctrl_limit),
-            ("solref time constant", self.solref[0]),
-            ("solref damping ratio", self.solref[1]),
-            ("solimp width", self.solimp[2]),
-            ("solimp power", self.solimp[4]),
+            ("solref[0]", self.solref[0]),
+            ("solref[1]", self.solref[1]),
+            ("solimp[2]", self.solimp[2]),
+            ("solimp[4]", self.solimp[4]),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ParamError::NotPositive(name));
             }
         }
+        // A motor may be weak, dead (0) or wired backwards (< 0): all physical.
         let finite = [
-            ("damping", self.damping[0]),
-            ("damping", self.damping[1]),
-            ("gear", self.gear[0]),
-            ("gear", self.gear[1]),
-            ("fingertip_pos", self.fingertip_pos[0]),
-            ("fingertip_pos", self.fingertip_pos[1]),
+            ("gear[0]", self.gear[0]),
+            ("gear[1]", self.gear[1]),
+            ("fingertip_pos[0]", self.fingertip_pos[0]),
+            ("fingertip_pos[1]", self.fingertip_pos[1]),
             ("link1_bend", self.link1_bend),
         ];
         for (name, v) in finite {
@@ -107,13 +111,28 @@ impl ReacherParams {
                 return Err(ParamError::NotFinite(name));
             }
         }
-        if self.damping[0] < 0.0 || self.damping[1] < 0.0 {
-            return Err(ParamError::NegativeDamping);
-        }
-        for r in self.joint_range.iter().flatten() {
-            if !(r[0].is_finite() && r[1].is_finite() && r[0] < r[1]) {
-                return Err(ParamError::BadRange);
+        for (name, v) in [
+            ("damping[0]", self.damping[0]),
+            ("damping[1]", self.damping[1]),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ParamError::Negative(name));
             }
+        }
+        for (name, r) in [
+            ("range[0]", self.joint_range[0]),
+            ("range[1]", self.joint_range[1]),
+        ] {
+            if let Some([lo, hi]) = r
+                && !(lo.is_finite() && hi.is_finite() && lo < hi)
+            {
+                return Err(ParamError::BadRange(name));
+            }
+        }
+        if let Some([f, a]) = self.link1_kink
+            && !(f > 0.0 && f < 1.0 && a.is_finite())
+        {
+            return Err(ParamError::BadKink);
         }
         let [dmin, dmax, _, mid, _] = self.solimp;
         if !(dmin > 0.0 && dmin <= dmax && dmax < 1.0 && mid > 0.0 && mid < 1.0) {
@@ -140,10 +159,12 @@ pub enum ParamError {
     NotPositive(&'static str),
     /// The named parameter must be finite.
     NotFinite(&'static str),
-    /// Damping must be ≥ 0.
-    NegativeDamping,
-    /// A joint range must be finite with lo < hi.
-    BadRange,
+    /// The named damping must be finite and ≥ 0.
+    Negative(&'static str),
+    /// The named joint range must be finite with lo < hi.
+    BadRange(&'static str),
+    /// `link1_kink` needs a fraction in (0, 1) and a finite angle.
+    BadKink,
     /// solimp needs 0 < dmin ≤ dmax < 1 and 0 < midpoint < 1.
     BadSolimp,
     /// frame_skip must be in 1..=1000.
@@ -153,10 +174,11 @@ pub enum ParamError {
 impl fmt::Display for ParamError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::NotPositive(n) => write!(f, "parameter {n} must be finite and positive"),
-            Self::NotFinite(n) => write!(f, "parameter {n} must be finite"),
-            Self::NegativeDamping => f.write_str("damping must not be negative"),
-            Self::BadRange => f.write_str("a joint range must be finite with lo < hi"),
+            Self::NotPositive(n) => write!(f, "{n} must be finite and positive"),
+            Self::NotFinite(n) => write!(f, "{n} must be finite"),
+            Self::Negative(n) => write!(f, "{n} must be finite and not negative"),
+            Self::BadRange(n) => write!(f, "{n} must be finite with lo < hi"),
+            Self::BadKink => f.write_str("kink needs a fraction in (0, 1) and a finite angle"),
             Self::BadSolimp => f.write_str("solimp needs 0 < dmin <= dmax < 1 and 0 < mid < 1"),
             Self::BadFrameSkip => f.write_str("frame_skip must be between 1 and 1000"),
         }
