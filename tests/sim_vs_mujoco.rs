@@ -57,6 +57,42 @@ fn plant_matches_mujoco_on_variants_built_from_file_params() {
     assert_gate::<f32>("reacher-extra", Gate::F32);
 }
 
+/// The study's faults as its XML files code them (both joints damped, gear 50, joint 1
+/// ±0.5, 0.1 m links, the L-shaped link), see tests/data/reacher-xml/README.md.
+#[test]
+fn plant_matches_mujoco_on_the_studys_coded_faults() {
+    assert_gate::<f64>("reacher-xml", Gate::F64);
+    assert_gate::<f32>("reacher-xml", Gate::F32);
+}
+
+/// Each coded preset is the arm of its reference file, so `--env damping-xml` is the arm
+/// MuJoCo was checked on.
+#[test]
+fn coded_presets_are_their_reference_files_arms() {
+    use faultflow_core::{FaultSpec, ReacherParams};
+    for (name, file) in load_all("reacher-xml") {
+        let from_file = file.reacher_params().unwrap();
+        let preset = FaultSpec::parse(&file.variant)
+            .unwrap_or_else(|e| panic!("{name}: variant {:?}: {e}", file.variant))
+            .params_at(&ReacherParams::HEALTHY, 0);
+        assert_eq!(preset, from_file, "{name}");
+    }
+}
+
+/// A `params` field the reader does not know is refused, not ignored (a heavy-link file
+/// read as the healthy arm fails by radians, silently blaming the simulator).
+#[test]
+fn unknown_params_fields_are_refused() {
+    let path = data_dir().join("reacher-xml/structural-xml.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let r = v["params"]["link_radius"].take();
+    v["params"]["link_radious"] = r;
+    let err = ReferenceFile::parse(&v.to_string(), "typo.json").unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(msg.contains("unknown field `link_radious`"), "{msg}");
+}
+
 #[test]
 fn single_evaluations_match_mujoco_probes() {
     for (name, file) in load_all("reacher") {

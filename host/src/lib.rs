@@ -1,7 +1,8 @@
 //! faultflow on the desktop: the pieces behind the `faultflow` CLI.
 //!
 //! - [`reference`], [`sim_check`]: MuJoCo reference files and `faultflow sim-check`;
-//! - [`env`]: envs by name (faults, severities, coupled and progressive);
+//! - [`env`]: envs by name (faults, edits, presets, severities, coupled and progressive);
+//!   [`arm`]: arm files (any arm parameters, JSON or TOML);
 //! - [`kernels`]: batched GEMM forward/backward of the core's layers;
 //! - [`cfn`]: CFlowNet pre-training, training, adaptation and export;
 //! - [`demo`]: `faultflow demo`, the device blob through the firmware on the desktop board;
@@ -15,6 +16,7 @@
 //! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`; [`usage`]: CPU load and
 //!   memory from `/proc`.
 
+pub mod arm;
 pub mod atomic;
 pub mod bench;
 pub mod cfn;

@@ -1,6 +1,7 @@
 //! MuJoCo reference data (`reacher-reference/1`, see `tests/data/reacher/README.md`) and the
 //! replay that checks our simulator against it.
 
+use crate::arm::ArmFile;
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardConvention};
 use faultflow_core::reacher::{PlantState, ReacherParams};
@@ -11,9 +12,10 @@ use std::path::Path;
 /// The format tag this reader understands.
 pub const FORMAT: &str = "reacher-reference/1";
 
-/// The five files shipped with the repository (`tests/data/reacher/`), embedded so
-/// `faultflow sim-check` works from any directory.
-pub const BUNDLED: [(&str, &str); 5] = [
+/// The files shipped with the repository, embedded so `faultflow sim-check` works from any
+/// directory: the study's five variants as its text has them (`tests/data/reacher/`) and its
+/// faults as its code has them (`tests/data/reacher-xml/`).
+pub const BUNDLED: [(&str, &str); 10] = [
     (
         "normal.json",
         include_str!("../../tests/data/reacher/normal.json"),
@@ -34,6 +36,26 @@ pub const BUNDLED: [(&str, &str); 5] = [
         "structural.json",
         include_str!("../../tests/data/reacher/structural.json"),
     ),
+    (
+        "rom-xml.json",
+        include_str!("../../tests/data/reacher-xml/rom-xml.json"),
+    ),
+    (
+        "damping-xml.json",
+        include_str!("../../tests/data/reacher-xml/damping-xml.json"),
+    ),
+    (
+        "actuator-xml.json",
+        include_str!("../../tests/data/reacher-xml/actuator-xml.json"),
+    ),
+    (
+        "structural-xml.json",
+        include_str!("../../tests/data/reacher-xml/structural-xml.json"),
+    ),
+    (
+        "structural-l-xml.json",
+        include_str!("../../tests/data/reacher-xml/structural-l-xml.json"),
+    ),
 ];
 
 /// Simulator settings of a file.
@@ -49,23 +71,6 @@ pub struct Sim {
     pub integrator: String,
     /// Control clip range.
     pub ctrl_clip: [f64; 2],
-}
-
-/// The variant as simulator parameters.
-#[derive(Debug, Clone, Deserialize)]
-pub struct FileParams {
-    /// Per arm joint `[lo, hi]` or null.
-    pub joint_range: [Option<[f64; 2]>; 2],
-    /// Joint damping.
-    pub damping: [f64; 2],
-    /// Joint armature.
-    pub armature: [f64; 2],
-    /// Motor gear.
-    pub gear: [f64; 2],
-    /// Fingertip position in body1's frame (after the bend).
-    pub fingertip_pos_in_link1: [f64; 2],
-    /// Bend of link1 about joint1 (rad).
-    pub link1_bend_rad: f64,
 }
 
 /// Compiled constants used beyond `params` (optional in the file).
@@ -163,7 +168,7 @@ pub struct ReferenceFile {
     /// Simulator settings.
     pub sim: Sim,
     /// Variant parameters.
-    pub params: FileParams,
+    pub params: ArmFile,
     /// Compiled constants (optional).
     #[serde(default)]
     pub model: FileModel,
@@ -235,18 +240,14 @@ impl ReferenceFile {
 
     /// The variant as our simulator's parameters (link geometry otherwise healthy).
     pub fn reacher_params(&self) -> Result<ReacherParams> {
-        let p = &self.params;
+        // The simulator settings and compiled solver constants first, then every field of
+        // `params` (an arm file: unknown fields were refused when the file was read).
         let mut r = ReacherParams::HEALTHY;
-        r.joint_range = p.joint_range;
-        r.damping = p.damping;
-        r.armature = p.armature;
-        r.gear = p.gear;
-        r.ctrl_limit = self.sim.ctrl_clip[1];
-        r.link1_bend = p.link1_bend_rad;
-        // The file gives the fingertip after the bend; ours is before it.
-        let (s, c) = p.link1_bend_rad.sin_cos();
-        let [x, y] = p.fingertip_pos_in_link1;
-        r.fingertip_pos = [c * x + s * y, -s * x + c * y];
+        let [lo, hi] = self.sim.ctrl_clip;
+        if lo != -hi {
+            bail!("sim.ctrl_clip {:?} is not symmetric", self.sim.ctrl_clip);
+        }
+        r.ctrl_limit = hi;
         r.timestep = self.sim.timestep;
         r.frame_skip = self.sim.frame_skip;
         if let (Some(solref), Some(solimp)) =
@@ -255,8 +256,13 @@ impl ReferenceFile {
             r.solref = *solref;
             r.solimp = *solimp;
         }
-        r.validate()
-            .map_err(|e| anyhow!("parameters not simulable: {e}"))?;
+        let r = self.params.apply(&r).context("params")?;
+        if r.ctrl_limit != hi {
+            bail!(
+                "params.ctrl_limit {} disagrees with sim.ctrl_clip",
+                r.ctrl_limit
+            );
+        }
         Ok(r)
     }
 }

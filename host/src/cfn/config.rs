@@ -5,7 +5,7 @@ use crate::train_loop::Transfer;
 use crate::width::{self};
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::env::{EnvConfig, RewardKind};
-use faultflow_core::{FaultSpec, FlowForm, ReacherParams};
+use faultflow_core::{FlowForm, ReacherParams};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -163,7 +163,7 @@ impl CfnConfig {
         if !(self.step.flow_adam.lr >= 0.0 && self.step.retrieval_adam.lr >= 0.0) {
             bail!("learning rates must be non-negative");
         }
-        FaultSpec::parse(&self.env).map_err(|e| anyhow!("invalid env {:?}: {e}", self.env))?;
+        crate::env::parse_env(&self.env)?;
         if !(0.0..1.0).contains(&self.ema) {
             bail!("--ema must be in [0, 1) (got {})", self.ema);
         }
@@ -177,8 +177,7 @@ impl CfnConfig {
     pub(super) fn env_config(&self, kind: RewardKind) -> Result<EnvConfig> {
         Ok(EnvConfig {
             base: ReacherParams::HEALTHY,
-            faults: FaultSpec::parse(&self.env)
-                .map_err(|e| anyhow!("invalid env {:?}: {e}", self.env))?,
+            faults: crate::env::parse_env(&self.env)?,
             kind,
             ..EnvConfig::default()
         })

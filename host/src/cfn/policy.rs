@@ -11,7 +11,7 @@ use faultflow_core::env::EPISODE_LEN as LEN;
 use faultflow_core::env::{EnvConfig, RewardConvention};
 use faultflow_core::nn::FlowNet;
 use faultflow_core::sampler::{ActionBox, SampleMode};
-use faultflow_core::{ACT, FaultSpec, FlowForm, OBS};
+use faultflow_core::{ACT, FlowForm, OBS};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -151,7 +151,7 @@ pub fn eval_model(
     let (header, _) = PolicyBundle::<OBS, ACT, 32, 32>::peek_header(&bytes)
         .map_err(|e| anyhow!("{}: {e}", model.display()))?;
     let cfg = EnvConfig {
-        faults: FaultSpec::parse(env).map_err(|e| anyhow!("invalid env {env:?}: {e}"))?,
+        faults: crate::env::parse_env(env)?,
         convention,
         ..EnvConfig::default()
     };

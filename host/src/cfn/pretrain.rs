@@ -7,7 +7,7 @@ use crate::width::with_width;
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::env::{EPISODE_LEN, EnvConfig, ReacherEnv, RewardKind};
 use faultflow_core::nn::{FlowNet, RetrievalNet};
-use faultflow_core::{ACT, FaultSpec, OBS, SplitMix64};
+use faultflow_core::{ACT, OBS, SplitMix64};
 use rand_core::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -33,7 +33,7 @@ pub struct Pretrained<const H: usize> {
 /// `n` whole episodes of uniform random actions on `env` (sparse reward stored), seeded.
 pub fn random_episodes(env: &str, n: usize, seed: u64) -> Result<Vec<Ep>> {
     let cfg = EnvConfig {
-        faults: FaultSpec::parse(env).map_err(|e| anyhow!("invalid env {env:?}: {e}"))?,
+        faults: crate::env::parse_env(env)?,
         kind: RewardKind::Sparse,
         ..EnvConfig::default()
     };

@@ -3,7 +3,7 @@
 use super::train::RunFolderArgs;
 use anyhow::Result;
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
-use faultflow_host::env::parse_env;
+use faultflow_host::env::stored_env;
 use faultflow_host::rl;
 use faultflow_host::run_config::RunConfig;
 use faultflow_host::train_loop::Transfer;
@@ -52,7 +52,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         hidden,
         mut cfn,
     } = args;
-    parse_env(&env)?;
+    let env = stored_env(&env)?;
     let from_cfg = faultflow_host::run::read_config(&from)
         .map_err(|e| anyhow::anyhow!("--from {}: not a run folder ({e:#})", from.display()))?;
     match RunConfig::from_json(&from, from_cfg)? {

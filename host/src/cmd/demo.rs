@@ -26,7 +26,8 @@ pub struct Args {
     /// R* is built in only for the shipped blob (see --rstar).
     #[arg(long, default_value_t = 0, value_name = "STEPS")]
     train_steps: u64,
-    /// Faults (FaultSpec syntax, comma-separated).
+    /// Faults (env-name syntax, comma-separated: write two-value edits per entry, e.g.
+    /// `damping[0]=2+damping[1]=7`).
     #[arg(long, value_delimiter = ',', default_value = DEFAULT_FAULTS)]
     faults: Vec<String>,
     /// Seeds 0..N (env draws and the firmware's).
@@ -85,6 +86,6 @@ fn parse_rstar(s: &str) -> std::result::Result<(String, PathBuf), String> {
     let (f, p) = s
         .split_once('=')
         .ok_or_else(|| format!("{s:?}: expected FAULT=FILE"))?;
-    faultflow_core::FaultSpec::parse(f).map_err(|e| format!("{f:?}: {e}"))?;
+    faultflow_host::env::parse_env(f).map_err(|e| e.to_string())?;
     Ok((f.to_string(), PathBuf::from(p)))
 }

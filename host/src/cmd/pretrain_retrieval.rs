@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 use faultflow_host::cfn::pretrain;
-use faultflow_host::env::parse_env;
+use faultflow_host::env::stored_env;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -38,7 +38,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         seed,
         out,
     } = args;
-    parse_env(&env)?;
+    let env = stored_env(&env)?;
     let (val_mse, train_mse) = pretrain::pretrain_to(&out, hidden, &env, steps, seed, lr)?;
     println!(
         "{}: H {hidden}, {steps} random steps, validation MSE {val_mse:.4e}, training MSE {train_mse:.4e}",

@@ -10,7 +10,8 @@ use std::process::ExitCode;
 ///
 /// Each file's own `params` define the arm, so any variant generated the same way can be
 /// checked (tools/make_reference.py writes such files with your own MuJoCo). With no file,
-/// the five bundled files (normal, rom, damping, actuator, structural) are checked.
+/// the ten bundled files (the study's five variants as its text has them, and its five coded
+/// faults: rom-xml, damping-xml, actuator-xml, structural-xml, structural-l-xml) are checked.
 /// Exits with status 1 when any error exceeds its gate.
 #[derive(clap::Args)]
 pub struct Args {

@@ -2,7 +2,7 @@
 
 use anyhow::{Result, bail};
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
-use faultflow_host::env::{RewardArg, parse_env};
+use faultflow_host::env::{RewardArg, stored_env};
 use faultflow_host::rl::{self, HyperArgs, RunSpec};
 use faultflow_host::train_loop::{Algo, Transfer};
 use std::path::PathBuf;
@@ -83,7 +83,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         Algo::Cfn => {
             cfn.hidden = cfn_cli::hidden_flag(hyper.hidden.as_deref())?;
             let common = Common {
-                env: parse_env(&env).map(|_| env.clone())?,
+                env: stored_env(&env)?,
                 seed,
                 steps: Some(steps),
                 eval_every: Some(eval.eval_every),
@@ -101,7 +101,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         }
         Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => RunSpec {
             algo,
-            env: parse_env(&env).map(|_| env.clone())?,
+            env: stored_env(&env)?,
             reward: eval.reward,
             seed,
             steps,

@@ -27,7 +27,7 @@ pub use severity::{Severity, find_severities};
 pub use table::{MIN_GAP, Row, STUDY_CFN};
 
 use crate::plot::write_grid_png;
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use blob::{check_blob, device_blob};
 use faultflow_core::FaultSpec;
 use rayon::prelude::*;
@@ -56,9 +56,9 @@ pub fn run(d: &Demo) -> Result<Report> {
         .faults
         .iter()
         .map(|f| {
-            FaultSpec::parse(f)
+            crate::env::parse_env(f)
                 .map(|s| (f.clone(), s))
-                .map_err(|e| anyhow!("--faults {f:?}: {e}"))
+                .with_context(|| "--faults")
         })
         .collect::<Result<_>>()?;
     std::fs::create_dir_all(&d.out).with_context(|| format!("create {}", d.out.display()))?;

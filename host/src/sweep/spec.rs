@@ -149,7 +149,38 @@ impl SweepFile {
     pub fn load(path: &Path) -> Result<SweepFile> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read sweep file {}", path.display()))?;
-        Self::parse(&text).with_context(|| format!("sweep file {}", path.display()))
+        let mut f: SweepFile =
+            Self::parse(&text).with_context(|| format!("sweep file {}", path.display()))?;
+        // Arm files are named relative to the sweep file and stored resolved into edits, so
+        // the sweep's runs do not depend on where it is started from.
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let resolve = |env: &str| -> Result<String> {
+            let items: Vec<String> = env
+                .split('+')
+                .map(|item| {
+                    let i = item.trim();
+                    let lower = i.to_ascii_lowercase();
+                    if (lower.ends_with(".json") || lower.ends_with(".toml"))
+                        && Path::new(i).is_relative()
+                    {
+                        dir.join(i).display().to_string()
+                    } else {
+                        item.to_string()
+                    }
+                })
+                .collect();
+            crate::env::stored_env(&items.join("+"))
+        };
+        f.normal = resolve(&f.normal).context("normal")?;
+        f.faults = f
+            .faults
+            .iter()
+            .map(|e| resolve(e))
+            .collect::<Result<_>>()
+            .context("faults")?;
+        f.check()
+            .with_context(|| format!("sweep file {}", path.display()))?;
+        Ok(f)
     }
 
     /// Parses and checks a sweep file's text.
