@@ -7,5 +7,7 @@ fn main() {
     println!("cargo:rustc-link-search={}", out.display());
     println!("cargo:rustc-link-arg=-Tlink.x");
     println!("cargo:rerun-if-changed=memory.x");
+    // The fault the firmware announces (src/main.rs, FAULT).
+    println!("cargo:rerun-if-env-changed=FAULTFLOW_FAULT");
     println!("cargo:rerun-if-changed=../blobs/reacher-h32-log.ffpb");
 }

@@ -112,7 +112,7 @@ impl ArmFile {
     /// Parses JSON, naming the key of a type error.
     pub fn from_json(text: &str) -> Result<Self> {
         let de = &mut serde_json::Deserializer::from_str(text);
-        serde_path_to_error::deserialize(de).map_err(|e| anyhow!("{}", one_line(&e)))
+        serde_path_to_error::deserialize(de).map_err(|e| anyhow!("{}", printable(&one_line(&e))))
     }
 
     /// Parses TOML, naming the key of a type error.
@@ -124,10 +124,10 @@ impl ArmFile {
             }
             None => e.message().to_string(),
         };
-        let de = toml::Deserializer::parse(text).map_err(|e| anyhow!("{}", at(&e)))?;
+        let de = toml::Deserializer::parse(text).map_err(|e| anyhow!("{}", printable(&at(&e))))?;
         serde_path_to_error::deserialize(de).map_err(|e| {
             let path = e.path().to_string();
-            anyhow!("{path}: {}", at(e.inner()))
+            anyhow!("{}", printable(&format!("{path}: {}", at(e.inner()))))
         })
     }
 
@@ -206,6 +206,20 @@ impl ArmFile {
             .map_err(|e| anyhow!("not a simulable arm: {e}"))?;
         Ok(p)
     }
+}
+
+/// Control characters (a key may hold a newline) escaped, so an error stays one line.
+fn printable(s: &str) -> String {
+    s.chars()
+        .flat_map(|c| {
+            let esc: Vec<char> = if c.is_control() {
+                c.escape_default().collect()
+            } else {
+                vec![c]
+            };
+            esc
+        })
+        .collect()
 }
 
 /// An error on one line (parsers may quote the input over several).

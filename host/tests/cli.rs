@@ -31,7 +31,7 @@ fn sim_check_passes_on_bundled_and_named_files() {
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}{err}");
     assert!(
-        out.contains("50 checks over 5 files: 50 passed, 0 failed"),
+        out.contains("110 checks over 10 files: 110 passed, 0 failed"),
         "{out}"
     );
     let files: Vec<String> = ["normal", "rom", "damping", "actuator", "structural"]
@@ -78,6 +78,12 @@ fn bad_input_gives_one_line_errors() {
         vec!["sim-check", "/nonexistent/file.json"],
         vec!["env", "rom@7"],
         vec!["env", "lasers"],
+        vec!["env", "gear[2]=1"],
+        vec!["env", "rom+damping=x"],
+        vec!["env", "link_radius=-1"],
+        vec!["env", "range[1]=1:-1"],
+        vec!["env", "/nonexistent/arm.toml"],
+        vec!["train", "--env", "dampng=3", "--steps", "10"],
     ] {
         let o = faultflow(&args);
         let (_, err) = text(&o);
@@ -91,6 +97,39 @@ fn bad_input_gives_one_line_errors() {
     let o = faultflow(&["sim-check", "--precision", "f16"]);
     assert!(!o.status.success());
     assert!(text(&o).1.contains("f16"));
+}
+
+#[test]
+fn env_lists_and_resolves_every_kind_of_fault() {
+    let o = faultflow(&["env", "--list"]);
+    let (out, _) = text(&o);
+    assert!(o.status.success());
+    for name in ["rom", "structural", "rom-xml", "structural-l-xml", "link_radius", "kink"] {
+        assert!(out.contains(name), "{name} missing from --list");
+    }
+    let o = faultflow(&["env", "damping-xml+gear[0]=150+targets=reachable"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["damping"], serde_json::json!([10.0, 10.0]));
+    assert_eq!(v["gear"], serde_json::json!([150.0, 200.0]));
+    assert_eq!(v["targets"], "reachable");
+    assert!(v["reachable_fraction"].as_f64().unwrap() > 0.99);
+    // An arm file is an item like any other, and what `env` prints is an arm file.
+    let dir = std::env::temp_dir().join(format!("ff-arm-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let arm = dir.join("arm.json");
+    std::fs::write(&arm, v["params"].to_string()).unwrap();
+    let spec = format!("{}+rom", arm.display());
+    let o = faultflow(&["env", &spec]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let w: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(w["env"], "damping=10,10+gear[0]=150+rom");
+    assert_eq!(w["joint_range"][1], serde_json::json!([-1.0, 1.0]));
+    let o = faultflow(&["env", "rom-xml"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let f = v["reachable_fraction"].as_f64().unwrap();
+    assert!((f - 0.0641).abs() < 1e-3, "{f}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

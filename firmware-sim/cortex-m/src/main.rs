@@ -73,10 +73,15 @@ fn flash_blob() -> &'static [u8] {
 const HEALTHY: u32 = 10;
 /// Episodes in the whole run (100 after the fault).
 const EPISODES: u32 = 110;
-/// The fault announced after the healthy episodes: all four at the study's severity 1, which
-/// costs the frozen device policy half its healthy return on the desktop board (`faultflow
-/// demo`, `docs/results/device/`).
-const FAULT: &str = "rom+damping+actuator+structural";
+/// The fault announced after the healthy episodes, set at build time by `FAULTFLOW_FAULT`
+/// (any env name: kinds, presets, edits, e.g. `FAULTFLOW_FAULT=damping-xml
+/// tools/qemu-firmware.sh`). The default, all four at the study's severity 1, costs the
+/// frozen device policy half its healthy return on the desktop board (`faultflow demo`,
+/// `docs/results/device/`); CI runs the default and requires recovery on it.
+const FAULT: &str = match option_env!("FAULTFLOW_FAULT") {
+    Some(f) => f,
+    None => "rom+damping+actuator+structural",
+};
 /// Episodes at the end of the run that measure the adapted (and the frozen) policy.
 const LAST: usize = 30;
 /// Seed of the run.
@@ -278,7 +283,10 @@ fn main() -> ! {
         seed: SEED,
         fault: match FaultSpec::parse(FAULT) {
             Ok(f) => f,
-            Err(_) => finish(false),
+            Err(e) => {
+                hprintln!("FAULTFLOW_FAULT {:?}: {}", FAULT, e.reason);
+                finish(false)
+            }
         },
         fault_at_episode: Some(HEALTHY),
         nan_at_tick: None,

@@ -61,9 +61,13 @@ struct Cli {
     /// the device's log-flow form (see --pretrain-episodes).
     #[arg(long)]
     pretrain: bool,
-    /// Fault to inject, in the FaultSpec syntax: `normal | KIND[@SEV][~RAMP](+...)`, kinds
-    /// rom, damping, actuator, structural (e.g. `rom`, `damping@0.5`, `actuator~5000`,
-    /// `rom+structural`).
+    /// Fault to inject, as an env name: `normal | ITEM[@SEV][~RAMP](+...)` with the study's
+    /// kinds (rom, damping, actuator, structural), its coded presets (rom-xml, damping-xml,
+    /// actuator-xml, structural-xml, structural-l-xml) or parameter edits (`gear[0]=150`,
+    /// `damping=10`, `range[1]=-0.5:0.5`, `link_radius=0.1`, `bend=-30deg`), and
+    /// `targets=reachable`; e.g. `rom`, `damping@0.5`, `actuator~5000`, `gear[0]=150+rom`.
+    /// `faultflow env --list` lists them all; `faultflow env ARM.toml` prints the edits an
+    /// arm file stands for.
     #[arg(long, default_value = "rom", value_name = "SPEC")]
     fault: String,
     /// Episode (0-based) at whose start the fault is injected and announced.
@@ -420,8 +424,8 @@ fn real_main() -> Result<()> {
             }
         }
     });
-    let fault =
-        FaultSpec::parse(&cli.fault).map_err(|e| anyhow!("--fault {:?}: {e}", cli.fault))?;
+    let fault = FaultSpec::parse(&cli.fault)
+        .map_err(|e| anyhow!("--fault {:?}: {}", cli.fault, e.in_context(&cli.fault)))?;
     if cli.episodes == 0 || cli.fault_at_episode >= cli.episodes {
         bail!(
             "--fault-at-episode ({}) must be below --episodes ({})",
