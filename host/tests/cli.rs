@@ -104,7 +104,14 @@ fn env_lists_and_resolves_every_kind_of_fault() {
     let o = faultflow(&["env", "--list"]);
     let (out, _) = text(&o);
     assert!(o.status.success());
-    for name in ["rom", "structural", "rom-xml", "structural-l-xml", "link_radius", "kink"] {
+    for name in [
+        "rom",
+        "structural",
+        "rom-xml",
+        "structural-l-xml",
+        "link_radius",
+        "kink",
+    ] {
         assert!(out.contains(name), "{name} missing from --list");
     }
     let o = faultflow(&["env", "damping-xml+gear[0]=150+targets=reachable"]);

@@ -67,6 +67,12 @@ pub enum Event {
     SafeMode(SafeReason),
     /// A sensor reading was not used (zero torque this tick).
     SensorRejected(Rejection),
+    /// The clock was this far from the tick's start (µs; negative: it went back), so the
+    /// tick schedule restarted from it.
+    ClockResync {
+        /// Clock minus the tick's scheduled start.
+        late_us: i64,
+    },
     /// The fault input went high.
     FaultAnnounced {
         /// Episode (0-based) during which it was seen.
@@ -145,6 +151,9 @@ impl fmt::Display for Event {
             }
             Self::SafeMode(r) => write!(f, "SAFE MODE (zero torque): {r}"),
             Self::SensorRejected(r) => write!(f, "sensor reading rejected: {r}"),
+            Self::ClockResync { late_us } => {
+                write!(f, "clock jumped by {late_us} us; tick schedule restarted")
+            }
             Self::FaultAnnounced {
                 episode,
                 replay_kept,

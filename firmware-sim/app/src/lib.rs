@@ -18,6 +18,7 @@
 //! - [`event`]: log records.
 //! - [`persist`]: adapted weights in two CRC-checked flash slots (survive a reboot).
 //! - [`sim`]: a board that plays the robot with the Reacher simulator.
+//! - [`fault_injector`]: sensor, clock and actuator faults around any board.
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
@@ -28,6 +29,7 @@ extern crate std;
 pub mod blob;
 pub mod board;
 pub mod event;
+pub mod fault_injector;
 pub mod firmware;
 pub mod persist;
 pub mod sensor;
@@ -36,6 +38,8 @@ pub mod status;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_injected;
 #[cfg(test)]
 mod tests_persist;
 

@@ -103,6 +103,12 @@ pub struct Counters {
     pub rejected_readings: u32,
     /// Of which NaN or infinite.
     pub non_finite_readings: u32,
+    /// Of which stuck (unchanged while the motors drove the arm).
+    pub stuck_readings: u32,
+    /// Of which jumps (angles further than the velocities allow).
+    pub jump_readings: u32,
+    /// Times the clock jumped and the tick schedule was reset to it.
+    pub clock_resyncs: u32,
     /// Ticks where no action could be selected (zero torque was sent).
     pub failed_selections: u32,
     /// Completed fine-tuning updates.
@@ -139,6 +145,9 @@ impl Counters {
         ticks: 0,
         rejected_readings: 0,
         non_finite_readings: 0,
+        stuck_readings: 0,
+        jump_readings: 0,
+        clock_resyncs: 0,
         failed_selections: 0,
         updates: 0,
         rollbacks: 0,

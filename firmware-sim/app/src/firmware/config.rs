@@ -196,11 +196,7 @@ impl FirmwareConfig {
         return_drop: f32::INFINITY,
         guard_window: 10,
         snapshot_every: 10,
-        limits: SensorLimits {
-            max_angle: 1.0e4,
-            max_velocity: 1.0e3,
-            max_position: 1.0,
-        },
+        limits: SensorLimits::DEFAULT,
         max_rejections: 25,
         persist: true,
         persist_bytes_per_tick: PERSIST_BYTES_DEFAULT,

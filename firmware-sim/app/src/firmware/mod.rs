@@ -94,7 +94,10 @@ use crate::blob::{self, Target};
 use crate::board::{Board, MotorCommand};
 use crate::event::{EpisodeReport, Event};
 use crate::persist::SlotWriter;
-use crate::sensor::Rejection;
+use crate::sensor::{ReadingHistory, Rejection};
+
+/// A command above this on some joint drives the arm (a stuck sensor can only show then).
+const DRIVEN: f32 = 0.05;
 use crate::status::{BootSource, Counters, Mode, RollbackCause, SafeReason};
 use faultflow_core::bundle::ObsNorm;
 use faultflow_core::device::{ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, STATE};
@@ -137,6 +140,10 @@ pub struct Firmware {
     /// Best recent mean return since the fault (the relative guard's reference).
     best_recent: f32,
     rejections_in_row: u32,
+    /// Recent readings, for the stuck and jump checks.
+    history: ReadingHistory,
+    /// Whether the last command drove a motor (a stuck sensor shows only then).
+    driven: bool,
     deadline_us: u64,
     /// The incremental flash writer (writes `last_good`).
     persist: SlotWriter,
@@ -172,6 +179,8 @@ impl Firmware {
             recent: ReturnWindow::new(),
             best_recent: f32::NEG_INFINITY,
             rejections_in_row: 0,
+            history: ReadingHistory::new(),
+            driven: false,
             deadline_us: 0,
             persist: SlotWriter::new(),
             last_persist_episode: None,
@@ -260,7 +269,7 @@ impl Firmware {
 
     /// The loop's state as after a reset (a boot on a real chip starts from `.data`; a second
     /// `boot` of the same value must too): counters, episode and fault state, guard window,
-    /// a running flash write.
+    /// a running flash write, the reading history.
     fn reset_bookkeeping(&mut self) {
         self.counters = Counters::ZERO;
         self.fault_latched = false;
@@ -272,6 +281,8 @@ impl Firmware {
         self.recent = ReturnWindow::new();
         self.best_recent = f32::NEG_INFINITY;
         self.rejections_in_row = 0;
+        self.history = ReadingHistory::new();
+        self.driven = false;
         self.persist = SlotWriter::new();
         self.last_persist_episode = None;
         self.boot_source = BootSource::Factory;
@@ -319,6 +330,7 @@ impl Firmware {
     /// torque and waits.
     pub fn tick<B: Board>(&mut self, board: &mut B) -> TickReport {
         self.counters.ticks += 1;
+        self.resync_clock(board);
         let deadline = self.deadline_us;
         self.deadline_us = deadline + u64::from(self.cfg.tick_us);
         let mut report = TickReport {
@@ -338,6 +350,8 @@ impl Firmware {
         if self.t == EPISODE_LEN {
             report.episode = Some(self.finish_episode(board));
             board.new_episode();
+            // The task moved the arm and the target: nothing to judge the next reading by.
+            self.history.clear();
             self.poll_fault(board);
             obs = self.read(board);
         }
@@ -345,6 +359,7 @@ impl Firmware {
             // No usable state: zero torque, and the episode is no longer recorded.
             self.recording = false;
             self.have_prev = false;
+            self.driven = false;
             self.t += 1;
             self.finish_tick(board, MotorCommand::ZERO, deadline);
             return report;
@@ -367,6 +382,7 @@ impl Firmware {
             }
         };
         self.t += 1;
+        self.driven = cmd.0.iter().any(|c| faultflow_core::Real::abs(*c) > DRIVEN);
         report.command = cmd;
         // The command goes out before the slice: adaptation only uses the time left.
         board.write_motors(cmd);
@@ -385,6 +401,21 @@ impl Firmware {
         }
         self.finish_tick_wait(board, deadline);
         report
+    }
+
+    /// A clock that jumped (forward past two ticks, or backwards) resets the schedule to now:
+    /// no burst of catch-up ticks, no long sleep with the last command held.
+    fn resync_clock<B: Board>(&mut self, board: &mut B) {
+        let now = board.now_us();
+        let tick = u64::from(self.cfg.tick_us);
+        let due = self.deadline_us;
+        if now > due.saturating_add(tick) || now.saturating_add(2 * tick) < due {
+            self.counters.clock_resyncs += 1;
+            board.log(&Event::ClockResync {
+                late_us: now as i64 - due.saturating_sub(tick) as i64,
+            });
+            self.deadline_us = now + tick;
+        }
     }
 
     fn finish_tick<B: Board>(&mut self, board: &mut B, cmd: MotorCommand, deadline: u64) {
@@ -429,9 +460,13 @@ impl Firmware {
 
     /// Reads and checks the sensors; the normalised observation and the distance.
     fn read<B: Board>(&mut self, board: &mut B) -> Option<([f32; STATE], f32)> {
+        let dt = self.cfg.tick_us as f32 * 1e-6;
+        let (limits, driven) = (self.cfg.limits, self.driven);
         let frame = board
             .read_sensors()
-            .and_then(|f| self.cfg.limits.check(&f).map(|()| f));
+            .and_then(|f| limits.check(&f).map(|()| f))
+            .inspect_err(|_| self.history.missed())
+            .and_then(|f| self.history.check(&limits, &f, driven, dt).map(|()| f));
         match frame {
             Ok(f) => {
                 self.rejections_in_row = 0;
@@ -455,8 +490,11 @@ impl Firmware {
 
     fn reject<B: Board>(&mut self, board: &mut B, r: Rejection) {
         self.counters.rejected_readings += 1;
-        if matches!(r, Rejection::NonFinite(_)) {
-            self.counters.non_finite_readings += 1;
+        match r {
+            Rejection::NonFinite(_) => self.counters.non_finite_readings += 1,
+            Rejection::Stuck => self.counters.stuck_readings += 1,
+            Rejection::Jump(_) => self.counters.jump_readings += 1,
+            Rejection::Unavailable | Rejection::OutOfRange(_) => {}
         }
         self.rejections_in_row += 1;
         board.log(&Event::SensorRejected(r));
