@@ -1,8 +1,13 @@
 //! Metrics computed from runs' evaluation curves (`evals.csv`), all pure functions.
 //!
 //! - [`study`]: the study's own metrics (asymptote, convergence step, time per 1 M steps,
-//!   retention), re-exported here.
+//!   retention), re-exported here;
+//! - [`recovery`]: how a Stage-3 run recovers from a fault — the step-0 return R(0), the
+//!   drop H − R(0), recovery y(t) = (R(t) − R(0)) / (R* − R(0)), T50/T90, normalised area
+//!   under y, asymptote, final distance, CPU-minutes to T90 — and the fault's best-known
+//!   return R*.
 
+pub mod recovery;
 pub mod study;
 
 pub use study::{
