@@ -5,8 +5,10 @@
 //! - [`recovery`]: how a Stage-3 run recovers from a fault — the step-0 return R(0), the
 //!   drop H − R(0), recovery y(t) = (R(t) − R(0)) / (R* − R(0)), T50/T90, normalised area
 //!   under y, asymptote, final distance, CPU-minutes to T90 — and the fault's best-known
-//!   return R*.
+//!   return R*;
+//! - [`bootstrap`]: seed-paired and plain percentile-bootstrap 95 % intervals of means.
 
+pub mod bootstrap;
 pub mod recovery;
 pub mod study;
 
