@@ -6,11 +6,14 @@
 //!   drop H − R(0), recovery y(t) = (R(t) − R(0)) / (R* − R(0)), T50/T90, normalised area
 //!   under y, asymptote, final distance, CPU-minutes to T90 — and the fault's best-known
 //!   return R*;
-//! - [`bootstrap`]: seed-paired and plain percentile-bootstrap 95 % intervals of means.
+//! - [`bootstrap`]: seed-paired and plain percentile-bootstrap 95 % intervals of means;
+//! - [`verdict`]: the stated decision rule ("CFlowNets adapt faster") applied to per-seed
+//!   nAUCs, as a structured verdict a report can print.
 
 pub mod bootstrap;
 pub mod recovery;
 pub mod study;
+pub mod verdict;
 
 pub use study::{
     CurveMetrics, MetricConfig, asymptote, convergence_index, curve_metrics, retention,
