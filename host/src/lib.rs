@@ -9,10 +9,12 @@
 //! - [`rl`]: the TD3, DDPG, SAC and PPO baselines;
 //! - [`train_loop`]: what the CFlowNet and baseline loops share (algorithms, transfers,
 //!   evaluation rows, progress, the run summary); [`width`]: the built-in network widths;
-//! - [`run`], [`atomic`]: the run folder every trainer writes, atomically; [`run_config`]:
+//! - [`run`], [`atomic`], [`integrity`]: the run folder every trainer writes, atomically and
+//!   checksummed; [`run_config`]:
 //!   its typed `config.json` (a CFlowNet or a baseline run);
 //! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals;
 //! - [`sweep`], [`metrics`], [`report`]: experiment files, the study's metrics and tables;
+//! - [`check`]: `faultflow check`, what in a run, a sweep or a model file is sound;
 //! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`; [`usage`]: CPU load and
 //!   memory from `/proc`.
 
@@ -20,9 +22,11 @@ pub mod arm;
 pub mod atomic;
 pub mod bench;
 pub mod cfn;
+pub mod check;
 pub mod demo;
 pub mod env;
 pub mod eval;
+pub mod integrity;
 pub mod kernels;
 pub mod metrics;
 pub mod plot;

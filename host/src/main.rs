@@ -54,6 +54,7 @@ commands! {
     Sweep => sweep,
     Report => report,
     Env => env,
+    Check => check,
 }
 
 /// `faultflow … | head`: a reader that closes stdout early is not a crash. `println!` panics

@@ -1,12 +1,14 @@
 //! The run folder every trainer writes (CFlowNets and the RL baselines alike):
 //!
 //! - `config.json`: algorithm, env, seed, every hyperparameter and the faultflow version
-//!   (written atomically once; a resume must ask for the same config);
+//!   (written atomically once, checksummed; a resume must ask for the same config);
 //! - `evals.csv`: `env_steps,wall_s,return_mean,return_std,distance_mean`, one row per
 //!   evaluation, rewritten atomically from the rows held in memory;
 //! - `checkpoint.bin`: everything needed to continue bit-identically (postcard encoding of
-//!   [`Checkpoint`]: the trainer's state, the eval rows and the wall-clock offset), written to a
-//!   temp file and renamed;
+//!   [`Checkpoint`]: the trainer's state with its replay data, the eval rows and the
+//!   wall-clock offset), written to a temp file and renamed, with a format tag and a CRC-32C
+//!   ([`crate::integrity`]); `checkpoint.prev.bin` is the one before it, kept so that a
+//!   damaged checkpoint is not the end of the run;
 //! - `run.lock`: locked while a process trains in the folder (a second one is refused);
 //! - `model.*`: the final export (see [`RunDir::write_model`]);
 //! - `done.json`: written last, when the run has reached its final env step ([`Done`]); a
@@ -21,8 +23,11 @@ use std::time::Instant;
 /// Config keys that may differ between a run and its resume (they do not change the numbers).
 pub const RESUME_IGNORED: &[&str] = &["resume", "quiet", "out", "progress"];
 
-/// The header of `checkpoint.bin` (format name and version).
-pub const CHECKPOINT_MAGIC: &[u8; 16] = b"faultflow-ckpt/1";
+/// The header of `checkpoint.bin` (format name and version): version 2 ends in a CRC-32C.
+pub const CHECKPOINT_MAGIC: &[u8; 16] = b"faultflow-ckpt/2";
+
+/// Version 1 (no checksum), still read so old run folders resume.
+pub const CHECKPOINT_MAGIC_V1: &[u8; 16] = b"faultflow-ckpt/1";
 
 /// The `evals.csv` header.
 pub const EVALS_HEADER: &str = "env_steps,wall_s,return_mean,return_std,distance_mean";
@@ -169,10 +174,7 @@ impl RunDir {
                     dir.display()
                 );
             }
-            let text = std::fs::read_to_string(&cfg_path)
-                .with_context(|| format!("cannot read {}", cfg_path.display()))?;
-            let old: serde_json::Value = serde_json::from_str(&text)
-                .with_context(|| format!("{} is not JSON", cfg_path.display()))?;
+            let old = read_config(dir)?;
             if strip_ignored(&old, extra) != strip_ignored(config, extra) {
                 let diff = diff_keys(&strip_ignored(&old, extra), &strip_ignored(config, extra));
                 bail!(
@@ -182,7 +184,7 @@ impl RunDir {
                 );
             }
         } else {
-            atomic::write_json(&cfg_path, config)?;
+            atomic::write(&cfg_path, crate::integrity::seal_json(config)?.as_bytes())?;
         }
         Ok(RunDir {
             dir: dir.to_path_buf(),
@@ -233,9 +235,20 @@ impl RunDir {
             rows: self.rows.clone(),
             state,
         };
-        let mut bytes = CHECKPOINT_MAGIC.to_vec();
-        bytes.extend(postcard::to_stdvec(&ck).context("cannot encode checkpoint")?);
-        atomic::write(&self.dir.join("checkpoint.bin"), &bytes)
+        let body = postcard::to_stdvec(&ck).context("cannot encode checkpoint")?;
+        let bytes = crate::integrity::seal_bytes(CHECKPOINT_MAGIC, &body);
+        let p = self.dir.join("checkpoint.bin");
+        if p.exists() {
+            // Keep the previous one (a hard link, so `checkpoint.bin` is never missing).
+            let prev = self.dir.join("checkpoint.prev.bin");
+            let tmp = self.dir.join(".checkpoint.prev.bin.link");
+            let _ = std::fs::remove_file(&tmp);
+            if std::fs::hard_link(&p, &tmp).is_ok() {
+                std::fs::rename(&tmp, &prev)
+                    .with_context(|| format!("cannot replace {}", prev.display()))?;
+            }
+        }
+        atomic::write(&p, &bytes)
     }
 
     /// Loads `checkpoint.bin` if there is one, restoring the eval rows (and `evals.csv`) and
@@ -276,9 +289,25 @@ impl RunDir {
 /// adapt from it).
 pub fn read_checkpoint<T: DeserializeOwned>(path: &Path) -> Result<Checkpoint<T>> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let body = bytes
-        .strip_prefix(CHECKPOINT_MAGIC.as_slice())
-        .with_context(|| format!("{} is not a faultflow checkpoint", path.display()))?;
+    let what = path.display().to_string();
+    let body = match crate::integrity::open_bytes(&what, &bytes, CHECKPOINT_MAGIC) {
+        Ok(Some(body)) => body,
+        Ok(None) => bytes
+            .strip_prefix(CHECKPOINT_MAGIC_V1.as_slice())
+            .with_context(|| format!("{what} is not a faultflow checkpoint"))?,
+        Err(e) => {
+            let prev = path.with_file_name("checkpoint.prev.bin");
+            let how = if prev.exists() {
+                format!(
+                    "continue from the one before it ({} → checkpoint.bin) with --resume, or                      start afresh in another --out",
+                    prev.display()
+                )
+            } else {
+                "start afresh in another --out (or remove the run folder)".to_string()
+            };
+            bail!("{e}; {how}");
+        }
+    };
     postcard::from_bytes(body).with_context(|| {
         format!(
             "{} does not hold a checkpoint of this kind (another algorithm or version?)",
@@ -292,7 +321,7 @@ pub fn read_config(dir: &Path) -> Result<serde_json::Value> {
     let p = dir.join("config.json");
     let text =
         std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))
+    crate::integrity::open_json(&p.display().to_string(), &text)
 }
 
 fn diff_keys(a: &serde_json::Value, b: &serde_json::Value) -> Vec<String> {

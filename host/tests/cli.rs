@@ -286,3 +286,90 @@ fn a_closed_stdout_is_not_a_panic() {
         o.status
     );
 }
+
+/// Every run file that carries a checksum catches a flipped bit (every bit of the config and
+/// of the actor, sampled bits of the checkpoint), `train --resume` refuses a damaged
+/// checkpoint with a one-line error that says how to go on, and `faultflow check` reports it.
+#[test]
+fn damaged_run_files_are_caught() {
+    use faultflow_host::integrity::{open_bytes, open_json};
+    let dir = std::env::temp_dir().join(format!("ff-damage-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.join("run");
+    let o = faultflow(&[
+        "train",
+        "--algo",
+        "td3",
+        "--steps",
+        "600",
+        "--eval-every",
+        "300",
+        "--eval-episodes",
+        "2",
+        "--hidden",
+        "16,16",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let o = faultflow(&["check", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o).0);
+    for name in ["config.json", "model.json"] {
+        let t = std::fs::read(out.join(name)).unwrap();
+        assert!(open_json(name, std::str::from_utf8(&t).unwrap()).is_ok());
+        for bit in 0..t.len() * 8 {
+            let mut b = t.clone();
+            b[bit / 8] ^= 1 << (bit % 8);
+            let read = std::str::from_utf8(&b).ok().map(|s| open_json(name, s));
+            assert!(!matches!(read, Some(Ok(_))), "{name}: bit {bit} undetected");
+        }
+    }
+    let ck = std::fs::read(out.join("checkpoint.bin")).unwrap();
+    let magic = faultflow_host::run::CHECKPOINT_MAGIC;
+    let step = (ck.len() * 8 / 4000).max(1);
+    for bit in (0..ck.len() * 8).step_by(step) {
+        let mut b = ck.clone();
+        b[bit / 8] ^= 1 << (bit % 8);
+        assert!(
+            !matches!(open_bytes("ck", &b, magic), Ok(Some(_))),
+            "checkpoint bit {bit} undetected"
+        );
+    }
+    // A damaged checkpoint: resume refuses it on one line and names the previous one.
+    let mut b = ck.clone();
+    let mid = b.len() / 2;
+    b[mid] ^= 0x10;
+    std::fs::write(out.join("checkpoint.bin"), &b).unwrap();
+    std::fs::remove_file(out.join("done.json")).unwrap();
+    let o = faultflow(&[
+        "train",
+        "--algo",
+        "td3",
+        "--steps",
+        "600",
+        "--eval-every",
+        "300",
+        "--eval-episodes",
+        "2",
+        "--hidden",
+        "16,16",
+        "--quiet",
+        "--resume",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("is damaged (checksum mismatch)"), "{err}");
+    assert!(err.contains("checkpoint.prev.bin"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    let o = faultflow(&["check", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o).0.contains("checkpoint.bin  DAMAGED"),
+        "{}",
+        text(&o).0
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

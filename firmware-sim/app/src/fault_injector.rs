@@ -137,7 +137,9 @@ impl<B: Board> Board for FaultInjector<B> {
             return read;
         }
         let f = &self.faults;
-        if f.drop_every.is_some_and(|k| k > 0 && (i + 1).is_multiple_of(k)) {
+        if f.drop_every
+            .is_some_and(|k| k > 0 && (i + 1).is_multiple_of(k))
+        {
             return Err(Rejection::Unavailable);
         }
         let mut frame = read?;

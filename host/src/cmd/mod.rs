@@ -3,6 +3,7 @@
 
 pub mod adapt;
 pub mod bench;
+pub mod check;
 pub mod demo;
 pub mod env;
 pub mod eval;

@@ -58,7 +58,7 @@ pub fn run(d: &Demo) -> Result<Report> {
         .map(|f| {
             crate::env::parse_env(f)
                 .map(|s| (f.clone(), s))
-                .with_context(|| "--faults")
+                .map_err(|e| anyhow::anyhow!("--faults: {e}"))
         })
         .collect::<Result<_>>()?;
     std::fs::create_dir_all(&d.out).with_context(|| format!("create {}", d.out.display()))?;

@@ -96,8 +96,7 @@ fn load_exported<const H1: usize, const H2: usize>(
 pub fn load_model(path: &Path) -> Result<Box<dyn Policy>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let v = crate::integrity::open_json(&path.display().to_string(), &text)?;
     if v["format"].as_str() != Some(ACTOR_FORMAT) {
         bail!("{} is not a {ACTOR_FORMAT} model", path.display());
     }

@@ -100,7 +100,7 @@ fn close(
     env_steps: u64,
     updates: u64,
 ) -> Result<RunSummary> {
-    let model = run.write_model("model.json", serde_json::to_string(actor)?.as_bytes())?;
+    let model = run.write_model("model.json", crate::integrity::seal_json(actor)?.as_bytes())?;
     run.finish(env_steps)?;
     Ok(RunSummary::of(run, env_steps, updates, model))
 }
@@ -246,5 +246,5 @@ pub fn export(spec: &RunSpec, run_dir: &Path, out: &Path) -> Result<()> {
         Hyper::Sac { common, .. } => with_width!(RL, common.hidden, sace(&ck, spec.algo))?,
         Hyper::Ppo { hidden, .. } => with_width!(RL, hidden, ppoe(&ck))?,
     };
-    crate::atomic::write(out, serde_json::to_string(&v)?.as_bytes())
+    crate::atomic::write(out, crate::integrity::seal_json(&v)?.as_bytes())
 }
