@@ -1,9 +1,20 @@
 //! Policy evaluation as the study measures it: dense return over fixed episodes.
+//!
+//! Every algorithm evaluates through [`evaluate`], so one seed names the same episodes for
+//! all of them: the *evaluation stream* of seed `s` is the episode sequence of a
+//! [`ReacherEnv`] made with seed `s` (its first episode is the one `new` starts, each later one
+//! a `reset`). Episode `k` of the stream depends only on `s`, `k` and the arm (with
+//! `targets=reachable` the arm decides which targets are redrawn), never on the policy.
 
 use crate::stats::{Summary, summarize};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
 use faultflow_core::{ACT, OBS, SplitMix64};
+
+/// The default seed of the evaluation episodes, for every algorithm and every command that
+/// evaluates (`train`, `adapt`, `eval`, the demo): one seed, so CFlowNets and the baselines
+/// are scored on the same episodes.
+pub const EVAL_SEED: u64 = 1000;
 
 /// Anything that maps an observation to an action in `[-1, 1]²`.
 pub trait Policy {
@@ -46,10 +57,23 @@ pub struct Evaluation {
 }
 
 /// Runs `episodes` episodes of `cfg` (reward kind forced to dense) from starts fixed by
-/// `seed`, so every evaluation with the same seed sees the same episodes.
+/// `seed`, so every evaluation with the same seed sees the same episodes: episodes
+/// `0..episodes` of the evaluation stream of `seed`.
 pub fn evaluate(
     policy: &mut dyn Policy,
     cfg: &EnvConfig,
+    episodes: usize,
+    seed: u64,
+) -> Result<Evaluation> {
+    evaluate_from(policy, cfg, 0, episodes, seed)
+}
+
+/// [`evaluate`] on episodes `first..first + episodes` of the evaluation stream of `seed`
+/// (e.g. fresh episodes past the ones every periodic evaluation of a run sees).
+pub fn evaluate_from(
+    policy: &mut dyn Policy,
+    cfg: &EnvConfig,
+    first: usize,
     episodes: usize,
     seed: u64,
 ) -> Result<Evaluation> {
@@ -58,6 +82,10 @@ pub fn evaluate(
         ..*cfg
     };
     let mut env = ReacherEnv::<f64>::new(cfg, seed).map_err(|e| anyhow!("eval env: {e}"))?;
+    // A reset draws the next episode's start and nothing else, so skipping is exact.
+    for _ in 0..first {
+        env.reset();
+    }
     let mut returns = Vec::with_capacity(episodes);
     let mut final_distances = Vec::with_capacity(episodes);
     for ep in 0..episodes {
@@ -110,5 +138,8 @@ mod tests {
         // Same seed, same episodes.
         let again = evaluate(&mut ZeroPolicy, &cfg, 100, 7).unwrap();
         assert_eq!(again.returns, zero.returns);
+        // Episodes 40..100 of the stream are the tail of the 100.
+        let tail = evaluate_from(&mut ZeroPolicy, &cfg, 40, 60, 7).unwrap();
+        assert_eq!(tail.returns, zero.returns[40..]);
     }
 }

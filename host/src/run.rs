@@ -9,6 +9,9 @@
 //!   temp file and renamed;
 //! - `run.lock`: locked while a process trains in the folder (a second one is refused);
 //! - `model.*`: the final export (see [`RunDir::write_model`]);
+//! - `final_eval.json`: the evaluation on fresh episodes at the end of the run, when it has
+//!   one (Stage 3 by default; [`FinalEval`]), apart from `evals.csv` so readers of the curve
+//!   see only the fixed episodes;
 //! - `done.json`: written last, when the run has reached its final env step ([`Done`]); a
 //!   sweep treats a folder with it as finished.
 
@@ -40,6 +43,46 @@ pub struct EvalRow {
     pub return_std: f64,
     /// Mean final fingertip distance (m).
     pub distance_mean: f64,
+}
+
+/// What `final_eval.json` holds: the greedy policy at the end of the run on `episodes` fresh
+/// episodes, episodes `first_episode..first_episode + episodes` of the evaluation stream of
+/// `seed` ([`crate::eval`]; the periodic evaluations see episodes `0..first_episode`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FinalEval {
+    /// Env steps of training before the evaluation (the run's last).
+    pub env_steps: u64,
+    /// Seed of the evaluation stream.
+    pub seed: u64,
+    /// Index of the first episode in the stream.
+    pub first_episode: usize,
+    /// Episodes evaluated.
+    pub episodes: usize,
+    /// Mean dense return.
+    pub return_mean: f64,
+    /// Sample standard deviation of the returns.
+    pub return_std: f64,
+    /// 95 % confidence half-width of the mean return (none for a single episode).
+    pub return_ci95: Option<f64>,
+    /// Mean final fingertip distance (m).
+    pub distance_mean: f64,
+    /// Dense return per episode.
+    pub returns: Vec<f64>,
+    /// Final fingertip distance per episode (m).
+    pub final_distances: Vec<f64>,
+}
+
+/// Reads a run folder's `final_eval.json` (`None`: the run has none, or not yet).
+pub fn read_final_eval(dir: &Path) -> Result<Option<FinalEval>> {
+    let p = dir.join("final_eval.json");
+    if !p.exists() {
+        return Ok(None);
+    }
+    let text =
+        std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .with_context(|| format!("{} is not a final evaluation", p.display()))
 }
 
 /// What `checkpoint.bin` holds around a trainer's own state.
@@ -262,6 +305,11 @@ impl RunDir {
         };
         atomic::write_json(&self.dir.join("done.json"), &serde_json::to_value(done)?)?;
         Ok(done)
+    }
+
+    /// Writes `final_eval.json`.
+    pub fn write_final_eval(&self, e: &FinalEval) -> Result<()> {
+        atomic::write_json(&self.dir.join("final_eval.json"), &serde_json::to_value(e)?)
     }
 
     /// Writes the final export `name` (e.g. `model.json`) atomically.

@@ -4,8 +4,9 @@
 
 use crate::cfn::config::CfnConfig;
 use crate::rl::RunSpec;
-use crate::train_loop::Algo;
+use crate::train_loop::{Algo, EvalProtocol};
 use anyhow::{Context, Result, anyhow};
+use faultflow_core::env::EnvConfig;
 use std::path::Path;
 
 /// A run folder's config.
@@ -39,6 +40,35 @@ impl RunConfig {
             Algo::Cfn => RunConfig::Cfn(CfnConfig::from_json(dir, v)?),
             Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => {
                 RunConfig::Rl(RunSpec::from_json(dir, v)?)
+            }
+        })
+    }
+
+    /// What the run's evaluations play: the env (rewards dense) and the protocol (period,
+    /// fixed episodes, seed of the evaluation stream, fresh episodes at the end), as its
+    /// training loop reads them.
+    pub fn evaluation(&self) -> Result<(EnvConfig, EvalProtocol)> {
+        Ok(match self {
+            RunConfig::Cfn(c) => (
+                c.eval_env()?,
+                EvalProtocol {
+                    every: c.eval_every,
+                    episodes: c.eval_episodes,
+                    seed: c.eval_seed,
+                    final_episodes: c.final_episodes,
+                },
+            ),
+            RunConfig::Rl(s) => {
+                let lc = s.loop_config()?;
+                (
+                    lc.env,
+                    EvalProtocol {
+                        every: lc.eval_every,
+                        episodes: lc.eval_episodes,
+                        seed: lc.eval_seed,
+                        final_episodes: lc.final_episodes,
+                    },
+                )
             }
         })
     }

@@ -1,9 +1,10 @@
 //! What every training loop shares, the CFlowNet's ([`crate::cfn`]) and the baselines'
-//! ([`crate::rl`]) alike: the algorithm names, the Stage-3 transfers, recording a greedy
-//! evaluation in the run folder, the progress bar and the summary of a finished run.
+//! ([`crate::rl`]) alike: the algorithm names, the Stage-3 transfers, the evaluation
+//! protocol and recording its evaluations in the run folder, the progress bar and the summary
+//! of a finished run.
 
-use crate::eval::{Policy, evaluate};
-use crate::run::{EvalRow, RunDir};
+use crate::eval::{Policy, evaluate, evaluate_from};
+use crate::run::{EvalRow, FinalEval, RunDir};
 use anyhow::Result;
 use faultflow_core::env::EnvConfig;
 use serde::{Deserialize, Serialize};
@@ -83,6 +84,42 @@ impl Transfer {
     }
 }
 
+/// Stage 3's evaluation protocol, the same for every algorithm (`faultflow adapt`'s
+/// defaults): the greedy policy at step 0 (before any update, on the faulted arm), then every
+/// [`STAGE3_EVAL_EVERY`] env steps on [`STAGE3_EVAL_EPISODES`] fixed episodes, and at the end
+/// on [`FINAL_EVAL_EPISODES`] fresh ones, all from the evaluation stream of
+/// [`crate::eval::EVAL_SEED`].
+pub const STAGE3_EVAL_EVERY: u64 = 1000;
+
+/// Episodes per periodic Stage-3 evaluation (see [`STAGE3_EVAL_EVERY`]).
+pub const STAGE3_EVAL_EPISODES: usize = 20;
+
+/// Fresh episodes of the evaluation at the end of a Stage-3 run (see [`STAGE3_EVAL_EVERY`]).
+pub const FINAL_EVAL_EPISODES: usize = 100;
+
+/// How a run evaluates (the `--eval-*` and `--final-episodes` flags).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EvalProtocol {
+    /// Evaluate every this many env steps.
+    pub every: u64,
+    /// Fixed episodes per evaluation.
+    pub episodes: usize,
+    /// Seed of the evaluation stream.
+    pub seed: u64,
+    /// Fresh episodes at the end (0: none).
+    pub final_episodes: usize,
+}
+
+impl EvalProtocol {
+    /// Stage 3's protocol (see [`STAGE3_EVAL_EVERY`]).
+    pub const STAGE3: EvalProtocol = EvalProtocol {
+        every: STAGE3_EVAL_EVERY,
+        episodes: STAGE3_EVAL_EPISODES,
+        seed: crate::eval::EVAL_SEED,
+        final_episodes: FINAL_EVAL_EPISODES,
+    };
+}
+
 /// Evaluates `policy` greedily on `episodes` episodes of `env` from `seed` (the same episodes
 /// at every evaluation of a run), records the row after `env_steps` env steps in `run` (its
 /// wall clock read when the evaluation is done) and returns it.
@@ -104,6 +141,38 @@ pub fn record_eval(
     };
     run.push_eval(row)?;
     Ok(row)
+}
+
+/// The evaluation at the end of a run: `policy` on `episodes` fresh episodes of `env`, the
+/// ones of the evaluation stream of `seed` right after the `fixed` episodes every periodic
+/// evaluation sees, written to `final_eval.json` (nothing when `episodes` is 0).
+pub fn record_final(
+    run: &RunDir,
+    policy: &mut dyn Policy,
+    env: &EnvConfig,
+    fixed: usize,
+    episodes: usize,
+    seed: u64,
+    env_steps: u64,
+) -> Result<Option<FinalEval>> {
+    if episodes == 0 {
+        return Ok(None);
+    }
+    let e = evaluate_from(policy, env, fixed, episodes, seed)?;
+    let f = FinalEval {
+        env_steps,
+        seed,
+        first_episode: fixed,
+        episodes,
+        return_mean: e.ret.mean,
+        return_std: e.ret.std,
+        return_ci95: e.ret.ci95.is_finite().then_some(e.ret.ci95),
+        distance_mean: e.distance.mean,
+        returns: e.returns,
+        final_distances: e.final_distances,
+    };
+    run.write_final_eval(&f)?;
+    Ok(Some(f))
 }
 
 /// A progress bar on stderr (position, rate, the last evaluation), or nothing with `--quiet`.
@@ -185,6 +254,8 @@ pub struct RunSummary {
     pub wall_s: f64,
     /// Exported model.
     pub model: PathBuf,
+    /// The evaluation on fresh episodes at the end (`final_eval.json`), if the run has one.
+    pub final_eval: Option<FinalEval>,
 }
 
 impl RunSummary {
@@ -197,7 +268,13 @@ impl RunSummary {
             updates,
             wall_s: run.wall_s(),
             model,
+            final_eval: None,
         }
+    }
+
+    /// The summary with the run's final evaluation.
+    pub fn with_final(self, final_eval: Option<FinalEval>) -> Self {
+        Self { final_eval, ..self }
     }
 
     /// Prints every evaluation and where the run and its model are.
@@ -206,6 +283,12 @@ impl RunSummary {
             println!(
                 "{:>9} env steps  return {:>8.3} ± {:.3}  distance {:.4} m  ({:.0} s)",
                 r.env_steps, r.return_mean, r.return_std, r.distance_mean, r.wall_s
+            );
+        }
+        if let Some(f) = &self.final_eval {
+            println!(
+                "final: {} fresh episodes  return {:>8.3} ± {:.3}  distance {:.4} m",
+                f.episodes, f.return_mean, f.return_std, f.distance_mean
             );
         }
         println!(

@@ -148,6 +148,10 @@ fn resume_is_bit_identical() {
             a.to_str().unwrap(),
             "--steps",
             "200",
+            "--eval-every",
+            "200",
+            "--eval-episodes",
+            "2",
             "--seed",
             "1",
             "--quiet",
@@ -326,7 +330,7 @@ fn log_flow_form_travels_in_the_blob_and_keeps_its_form_on_transfer() {
             "--steps",
             "200",
         ];
-        // TINY without the evaluation flags, which adapt takes from its source.
+        // TINY without the evaluation flags: adapt evaluates by its own protocol.
         let mut skip = false;
         for a in TINY {
             if skip {
@@ -340,9 +344,18 @@ fn log_flow_form_travels_in_the_blob_and_keeps_its_form_on_transfer() {
         args.extend_from_slice(extra);
         faultflow(&args)
     };
-    one_line_error(&adapt(&d.join("a0"), &[]), "flow-form");
+    // Another preset would read the network in its (reference) form: refused.
+    one_line_error(&adapt(&d.join("a0"), &["--preset", "device"]), "flow-form");
+    // Without flow-form flags adapt keeps the source's form; repeating them is the same.
     ok(&adapt(&d.join("a1"), &form));
     assert!(evals(&d.join("a1")).len() >= 2);
+    ok(&adapt(&d.join("a2"), &[]));
+    let cfg = |dir: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(d.join(dir).join("config.json")).unwrap())
+            .unwrap()
+    };
+    assert_eq!(cfg("a1"), cfg("a2"));
+    assert_eq!(evals(&d.join("a1")), evals(&d.join("a2")));
     let _ = std::fs::remove_dir_all(d);
 }
 

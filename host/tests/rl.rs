@@ -30,6 +30,7 @@ fn spec(algo: Algo, steps: u64, hyper: HyperArgs, eval_every: u64) -> RunSpec {
         eval_every,
         eval_episodes: 5,
         eval_seed: 1000,
+        final_episodes: 0,
         hyper: hyper.resolve(algo).unwrap(),
         from: None,
         transfer: None,

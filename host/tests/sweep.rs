@@ -33,6 +33,7 @@ steps = 400
 [eval]
 every = 200
 episodes = 2
+final_episodes = 5
 [metrics]
 asymptote_evals = 2
 window = 2

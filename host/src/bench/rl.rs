@@ -298,8 +298,11 @@ pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<
                             eval_every: u64::MAX,
                             eval_episodes: 1,
                             eval_seed: 0,
+                            eval_at_start: false,
+                            final_episodes: 0,
                         };
                         crate::rl::ppo::train(&mut run, &lc, &mut st, &Progress::new(n, true))
+                            .map(drop)
                     })();
                     if let Err(e) = r {
                         err = Some(e);

@@ -16,8 +16,9 @@ pub struct CfnArgs {
     /// --time-feature, β_s 30, exp:30, one update per env step, at the device's H 56 with
     /// --ema 0.999; its blob loads on the firmware as exported) or `paper` (the study's: H 256, K 99,
     /// M 10,000, 128 episodes per batch, 2,000-episode buffer, lr 3e-4 / 3e-5, update every 7
-    /// steps, 150 warm-up episodes). Default: `device` for train, `device-log` for demo, the
-    /// source run's for adapt.
+    /// steps, 150 warm-up episodes). Default: `device` for train, `device-log` for demo; adapt
+    /// without --preset starts from the source run's config (its preset and every flag it was
+    /// trained with), so unset flags keep the source's values.
     #[arg(long)]
     pub preset: Option<String>,
     /// Hidden width of both networks (16, 32, 64, 128, 256); set from the command's
@@ -113,18 +114,26 @@ pub struct Common {
     pub eval_every: Option<u64>,
     /// Episodes per evaluation (None: preset default).
     pub eval_episodes: Option<usize>,
-    /// Seed of the evaluation episodes (None: the default, 12345).
+    /// Seed of the evaluation episodes (None: the default, [`crate::eval::EVAL_SEED`]).
     pub eval_seed: Option<u64>,
+    /// Fresh episodes of the evaluation at the end (None: the default, 0).
+    pub final_episodes: Option<usize>,
 }
 
-/// Resolves flags over the preset.
+/// Resolves flags over `--preset`, or without one over `base` (`adapt`: the source run's
+/// config, so a fresh learner has the source's hyperparameters), or over `device`.
 pub fn config(
     common: &Common,
     a: &CfnArgs,
+    base: Option<&CfnConfig>,
     transfer: Transfer,
     from: Option<String>,
 ) -> Result<CfnConfig> {
-    let mut c = CfnConfig::preset(a.preset.as_deref().unwrap_or("device"))?;
+    let mut c = match (a.preset.as_deref(), base) {
+        (Some(p), _) => CfnConfig::preset(p)?,
+        (None, Some(b)) => b.clone(),
+        (None, None) => CfnConfig::device(),
+    };
     c.env = common.env.clone();
     c.seed = common.seed;
     macro_rules! set {
@@ -138,6 +147,7 @@ pub fn config(
     set!(eval_every = common.eval_every);
     set!(eval_episodes = common.eval_episodes);
     set!(eval_seed = common.eval_seed);
+    set!(final_episodes = common.final_episodes);
     set!(hidden = a.hidden);
     set!(step.flow_actions = a.flow_actions);
     set!(explore_candidates = a.explore_candidates);
@@ -195,20 +205,17 @@ pub fn hidden_flag(h: Option<&str>) -> Result<Option<usize>> {
     .transpose()
 }
 
-/// A CFlowNet run of `faultflow train` or `faultflow adapt` from its flags, into `out`;
-/// prints its summary.
+/// The CFlowNet run `cfg` (resolved by [`config`] from the flags `a`) of `faultflow train`
+/// or `faultflow adapt`, into `out`; prints its summary.
 pub fn run(
-    common: &Common,
+    cfg: &CfnConfig,
     a: &CfnArgs,
-    transfer: Transfer,
-    from: Option<String>,
     out: &std::path::Path,
     resume: bool,
     quiet: bool,
 ) -> Result<()> {
-    let cfg = config(common, a, transfer, from)?;
     train(
-        &cfg,
+        cfg,
         &RunOptions {
             out: out.to_path_buf(),
             resume,

@@ -48,6 +48,10 @@ pub struct CfnConfig {
     pub eval_episodes: usize,
     /// Seed of the evaluation episodes (the same at every evaluation).
     pub eval_seed: u64,
+    /// Fresh episodes of the evaluation at the end of the run (`final_eval.json`; 0: none).
+    /// Left out of `config.json` when 0, so runs made before it existed resume unchanged.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub final_episodes: usize,
     /// Checkpoint every this many episodes.
     pub checkpoint_episodes: u64,
     /// Stage 3: what is taken over from `from`.
@@ -65,6 +69,10 @@ pub struct CfnConfig {
 
 pub(super) fn is_off(x: &f32) -> bool {
     *x == 0.0
+}
+
+pub(super) fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl CfnConfig {
@@ -88,7 +96,8 @@ impl CfnConfig {
             pretrain_steps: 100_000,
             eval_every: 5000,
             eval_episodes: 10,
-            eval_seed: 12345,
+            eval_seed: crate::eval::EVAL_SEED,
+            final_episodes: 0,
             checkpoint_episodes: 100,
             transfer: Transfer::None,
             from: None,
@@ -172,6 +181,11 @@ impl CfnConfig {
             bail!("--residual and --observed-parent need --log-flow");
         }
         Ok(())
+    }
+
+    /// The env every evaluation of the run plays (dense reward).
+    pub fn eval_env(&self) -> Result<EnvConfig> {
+        self.env_config(RewardKind::Dense)
     }
 
     pub(super) fn env_config(&self, kind: RewardKind) -> Result<EnvConfig> {

@@ -15,7 +15,7 @@ use super::policy::FlowPolicy;
 use super::select::BatchedSampler;
 use super::step::{BatchStats, BatchedTuner, observe};
 use crate::run::RunDir;
-use crate::train_loop::{Progress, RunSummary, Transfer, record_eval};
+use crate::train_loop::{Progress, RunSummary, Transfer, record_eval, record_final};
 use crate::width::with_width;
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::ACT;
@@ -120,7 +120,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         ReacherEnv::<f64>::new(cfg.env_config(RewardKind::Dense)?, base.fork(2).next_u64())
             .map_err(|e| anyhow!("env: {e}"))?;
     env.set_steps_since_onset(c.since_onset);
-    let eval_cfg = cfg.env_config(RewardKind::Dense)?;
+    let eval_cfg = cfg.eval_env()?;
     let boxa = ActionBox::<f32, ACT>::uniform(-1.0, 1.0);
     let mut sampler = BatchedSampler::for_form(&cfg.step.form);
 
@@ -128,12 +128,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     progress.set(c.env_steps, run.rows().last());
 
     let eval_now = |run: &mut RunDir, agent: &Agent<H>, steps: u64| -> Result<()> {
-        let mut pol = FlowPolicy::new(
-            agent.policy_flow(),
-            cfg.eval_candidates,
-            cfg.eval_seed ^ 0x5eed,
-        )
-        .flow_form(&cfg.step.form);
+        let mut pol = greedy(cfg, agent);
         let (n, seed) = (cfg.eval_episodes, cfg.eval_seed);
         let row = record_eval(run, &mut pol, &eval_cfg, n, seed, steps)?;
         progress.set(steps, Some(&row));
@@ -219,6 +214,9 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         }
     }
     progress.finish();
+    let mut pol = greedy(cfg, &agent);
+    let (fixed, n, seed) = (cfg.eval_episodes, cfg.final_episodes, cfg.eval_seed);
+    let final_eval = record_final(&run, &mut pol, &eval_cfg, fixed, n, seed, c.env_steps)?;
     let model = run.write_model("model.ffpb", &agent.bundle_bytes(cfg)?)?;
     run.finish(c.env_steps)?;
     if let Some(l) = c.last {
@@ -231,7 +229,18 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             }),
         )?;
     }
-    Ok(RunSummary::of(&run, c.env_steps, c.updates, model))
+    Ok(RunSummary::of(&run, c.env_steps, c.updates, model).with_final(final_eval))
+}
+
+/// The policy every evaluation of a run scores: argmax over the evaluation candidates, drawn
+/// from a stream of the evaluation seed.
+fn greedy<'a, const H: usize>(cfg: &CfnConfig, agent: &'a Agent<H>) -> FlowPolicy<'a, H> {
+    FlowPolicy::new(
+        agent.policy_flow(),
+        cfg.eval_candidates,
+        cfg.eval_seed ^ 0x5eed,
+    )
+    .flow_form(&cfg.step.form)
 }
 
 /// The config of a CFlowNet run folder.

@@ -19,8 +19,8 @@ pub struct Args {
     /// Episodes.
     #[arg(long, default_value_t = 100)]
     episodes: usize,
-    /// Seed of the episodes.
-    #[arg(long, default_value_t = 1000)]
+    /// Seed of the episodes (the default is the one every training run evaluates with).
+    #[arg(long, default_value_t = faultflow_host::eval::EVAL_SEED)]
     seed: u64,
     /// Reward convention.
     #[arg(long, value_enum, default_value_t = RewardArg::V2)]

@@ -3,6 +3,7 @@
 use anyhow::{Result, bail};
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use faultflow_host::env::{RewardArg, stored_env};
+use faultflow_host::eval::EVAL_SEED;
 use faultflow_host::rl::{self, HyperArgs, RunSpec};
 use faultflow_host::train_loop::{Algo, Transfer};
 use std::path::PathBuf;
@@ -45,10 +46,14 @@ struct EvalArgs {
     /// Episodes per evaluation.
     #[arg(long, default_value_t = 10)]
     eval_episodes: usize,
-    /// Seed of the evaluation episodes, the same episodes at every evaluation (default 1000;
-    /// cfn: 12345)
-    #[arg(long)]
-    eval_seed: Option<u64>,
+    /// Seed of the evaluation episodes, the same episodes at every evaluation and for every
+    /// algorithm
+    #[arg(long, default_value_t = EVAL_SEED)]
+    eval_seed: u64,
+    /// Fresh episodes (past the --eval-episodes fixed ones) of an evaluation at the end of
+    /// the run, written to final_eval.json (0: none)
+    #[arg(long, default_value_t = 0)]
+    final_episodes: usize,
     /// Reward convention (v2: the study's).
     #[arg(long, value_enum, default_value_t = RewardArg::V2)]
     reward: RewardArg,
@@ -88,7 +93,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 steps: Some(steps),
                 eval_every: Some(eval.eval_every),
                 eval_episodes: Some(eval.eval_episodes),
-                eval_seed: eval.eval_seed,
+                eval_seed: Some(eval.eval_seed),
+                final_episodes: Some(eval.final_episodes),
             };
             if !matches!(eval.reward, RewardArg::V2) {
                 bail!(
@@ -96,7 +102,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
                      the v2 pre-step reward from the observation"
                 );
             }
-            cfn_cli::run(&common, &cfn, Transfer::None, None, &out, resume, quiet)?;
+            let cfg = cfn_cli::config(&common, &cfn, None, Transfer::None, None)?;
+            cfn_cli::run(&cfg, &cfn, &out, resume, quiet)?;
             return Ok(ExitCode::SUCCESS);
         }
         Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => RunSpec {
@@ -107,7 +114,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
             steps,
             eval_every: eval.eval_every,
             eval_episodes: eval.eval_episodes,
-            eval_seed: eval.eval_seed.unwrap_or(1000),
+            eval_seed: eval.eval_seed,
+            final_episodes: eval.final_episodes,
             hyper: hyper.resolve(algo)?,
             from: None,
             transfer: None,

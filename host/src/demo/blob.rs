@@ -54,10 +54,11 @@ fn stage1(d: &Demo) -> Result<Vec<u8>> {
         eval_every: None,
         eval_episodes: None,
         eval_seed: None,
+        final_episodes: None,
     };
     let mut cfn = d.cfn.clone();
     cfn.preset.get_or_insert_with(|| "device-log".to_string());
-    let cfg = config(&common, &cfn, Transfer::None, None)?;
+    let cfg = config(&common, &cfn, None, Transfer::None, None)?;
     if !d.quiet {
         eprintln!(
             "Stage 1: {} env steps on the healthy arm -> {}",

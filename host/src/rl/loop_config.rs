@@ -2,6 +2,9 @@
 //! learner: the env, seeds, budget and evaluation settings, and the env's fault clock on a
 //! resume.
 
+use crate::eval::Policy;
+use crate::run::{EvalRow, FinalEval, RunDir};
+use crate::train_loop::{record_eval, record_final};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv};
 
@@ -20,6 +23,34 @@ pub struct LoopConfig {
     pub eval_episodes: usize,
     /// Evaluation seed.
     pub eval_seed: u64,
+    /// Evaluate before the first env step (Stage 3).
+    pub eval_at_start: bool,
+    /// Fresh episodes of the evaluation at the end (0: none).
+    pub final_episodes: usize,
+}
+
+impl LoopConfig {
+    /// Records the evaluation of `policy` after `env_steps` env steps in `run`.
+    pub fn eval(
+        &self,
+        run: &mut RunDir,
+        policy: &mut dyn Policy,
+        env_steps: u64,
+    ) -> Result<EvalRow> {
+        let (n, seed) = (self.eval_episodes, self.eval_seed);
+        record_eval(run, policy, &self.env, n, seed, env_steps)
+    }
+
+    /// Records the evaluation on fresh episodes at the end of the run (if it has one).
+    pub fn final_eval(
+        &self,
+        run: &RunDir,
+        policy: &mut dyn Policy,
+        env_steps: u64,
+    ) -> Result<Option<FinalEval>> {
+        let (fixed, n, seed) = (self.eval_episodes, self.final_episodes, self.eval_seed);
+        record_final(run, policy, &self.env, fixed, n, seed, env_steps)
+    }
 }
 
 /// Brings a fresh env's fault clock to `env_steps` steps after onset (only the clock of a

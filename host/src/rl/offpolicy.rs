@@ -1,15 +1,16 @@
 //! The training loop shared by TD3, DDPG and SAC (Fujimoto et al.'s `main.py` loop): uniform
 //! random actions for the first `start_steps` env steps, then the policy with exploration;
 //! after each env step from `start_steps` on, one gradient update on a minibatch; a greedy
-//! evaluation every `eval_every` env steps; a checkpoint at the first episode end after each
+//! evaluation every `eval_every` env steps (and at step 0 in Stage 3, on fresh episodes at the
+//! end when asked); a checkpoint at the first episode end after each
 //! evaluation, so a resume continues exactly where the run stopped.
 
 use super::buffer::{ACT, Buffer, OBS};
 use super::loop_config::{LoopConfig, fast_forward_env};
 use super::noise::{Stream, stream};
 use crate::eval::Policy;
-use crate::run::RunDir;
-use crate::train_loop::{Progress, record_eval};
+use crate::run::{FinalEval, RunDir};
+use crate::train_loop::Progress;
 use anyhow::{Result, anyhow};
 use faultflow_core::SplitMix64;
 use faultflow_core::env::ReacherEnv;
@@ -52,7 +53,8 @@ pub struct OffState<A> {
     pub updates: u64,
 }
 
-/// Runs (or continues) training until `cfg.steps` env steps.
+/// Runs (or continues) training until `cfg.steps` env steps; returns the evaluation on fresh
+/// episodes at the end, if the run has one.
 pub fn train<A: OffPolicyAgent>(
     run: &mut RunDir,
     cfg: &LoopConfig,
@@ -60,12 +62,16 @@ pub fn train<A: OffPolicyAgent>(
     batch: usize,
     st: &mut OffState<A>,
     progress: &Progress,
-) -> Result<()> {
+) -> Result<Option<FinalEval>> {
     let mut env = ReacherEnv::<f64>::new(cfg.env, 0).map_err(|e| anyhow!("env: {e}"))?;
     fast_forward_env(&mut env, st.env_steps)?;
     let ep_seed = |k: u64| stream(cfg.seed, Stream::Episode, k).next();
     let mut obs = env.reset_with_seed(ep_seed(st.episodes)).map(|x| x as f32);
     let mut pending_checkpoint = false;
+    if cfg.eval_at_start && st.env_steps == 0 && run.rows().is_empty() {
+        let row = cfg.eval(run, &mut Greedy(&st.agent), 0)?;
+        progress.set(0, Some(&row));
+    }
     progress.set(st.env_steps, run.rows().last());
     while st.env_steps < cfg.steps {
         let t = st.env_steps;
@@ -97,9 +103,7 @@ pub fn train<A: OffPolicyAgent>(
             }
         }
         if st.env_steps.is_multiple_of(cfg.eval_every) || st.env_steps == cfg.steps {
-            let mut policy = Greedy(&st.agent);
-            let (env, n, seed) = (&cfg.env, cfg.eval_episodes, cfg.eval_seed);
-            let row = record_eval(run, &mut policy, env, n, seed, st.env_steps)?;
+            let row = cfg.eval(run, &mut Greedy(&st.agent), st.env_steps)?;
             progress.set(st.env_steps, Some(&row));
             pending_checkpoint = true;
         } else if st.env_steps.is_multiple_of(256) {
@@ -109,5 +113,5 @@ pub fn train<A: OffPolicyAgent>(
     if pending_checkpoint || run.rows().is_empty() {
         run.save_checkpoint(st)?;
     }
-    Ok(())
+    cfg.final_eval(run, &mut Greedy(&st.agent), st.env_steps)
 }

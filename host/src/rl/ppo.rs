@@ -14,8 +14,8 @@ use super::loop_config::{LoopConfig, fast_forward_env};
 use super::mlp::{Act, AdamState, Mlp, Opt, Trace};
 use super::noise::{Stream, normal, stream};
 use crate::eval::Policy;
-use crate::run::RunDir;
-use crate::train_loop::{Algo, Progress, record_eval};
+use crate::run::{FinalEval, RunDir};
+use crate::train_loop::{Algo, Progress};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::ReacherEnv;
 use faultflow_core::{AdamConfig, Params, SplitMix64};
@@ -326,19 +326,24 @@ pub struct Rollout {
 }
 
 /// Runs (or continues) PPO until `cfg.steps` env steps: rollouts of `n_steps`, an update
-/// after each; a run that ends mid-rollout leaves the partial rollout untrained.
+/// after each; a run that ends mid-rollout leaves the partial rollout untrained. Returns the
+/// evaluation on fresh episodes at the end, if the run has one.
 pub fn train<const H1: usize, const H2: usize>(
     run: &mut RunDir,
     cfg: &LoopConfig,
     st: &mut PpoState<H1, H2>,
     progress: &Progress,
-) -> Result<()> {
+) -> Result<Option<FinalEval>> {
     let mut env = ReacherEnv::<f64>::new(cfg.env, 0).map_err(|e| anyhow!("env: {e}"))?;
     fast_forward_env(&mut env, st.env_steps)?;
     let ep_seed = |k: u64| stream(cfg.seed, Stream::Episode, k).next();
     let mut obs = env.reset_with_seed(ep_seed(st.episodes));
     let hp = st.agent.hp;
     let mut pending = false;
+    if cfg.eval_at_start && st.env_steps == 0 && run.rows().is_empty() {
+        let row = cfg.eval(run, &mut Greedy(&st.agent), 0)?;
+        progress.set(0, Some(&row));
+    }
     progress.set(st.env_steps, run.rows().last());
     let mut work = Work::default();
     while st.env_steps < cfg.steps {
@@ -405,9 +410,7 @@ pub fn train<const H1: usize, const H2: usize>(
             st.rollouts += 1;
         }
         if st.env_steps.is_multiple_of(cfg.eval_every) || st.env_steps == cfg.steps {
-            let mut policy = Greedy(&st.agent);
-            let (env, n, seed) = (&cfg.env, cfg.eval_episodes, cfg.eval_seed);
-            let row = record_eval(run, &mut policy, env, n, seed, st.env_steps)?;
+            let row = cfg.eval(run, &mut Greedy(&st.agent), st.env_steps)?;
             progress.set(st.env_steps, Some(&row));
             pending = true;
         } else if st.env_steps.is_multiple_of(512) {
@@ -421,7 +424,7 @@ pub fn train<const H1: usize, const H2: usize>(
     if pending || run.rows().is_empty() {
         run.save_checkpoint(st)?;
     }
-    Ok(())
+    cfg.final_eval(run, &mut Greedy(&st.agent), st.env_steps)
 }
 
 #[derive(Default)]

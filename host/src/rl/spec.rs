@@ -27,6 +27,10 @@ pub struct RunSpec {
     pub eval_episodes: usize,
     /// Seed of the evaluation episodes (the same for every evaluation).
     pub eval_seed: u64,
+    /// Fresh episodes of the evaluation at the end of the run (`final_eval.json`; 0: none).
+    /// Left out of `config.json` when 0, so runs made before it existed resume unchanged.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub final_episodes: usize,
     /// Hyperparameters.
     pub hyper: Hyper,
     /// Stage-1 run adapted from (`adapt`), if any.
@@ -35,6 +39,10 @@ pub struct RunSpec {
     pub transfer: Option<Transfer>,
     /// faultflow version.
     pub faultflow_version: String,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl RunSpec {
@@ -68,6 +76,9 @@ impl RunSpec {
             eval_every: self.eval_every,
             eval_episodes: self.eval_episodes,
             eval_seed: self.eval_seed,
+            // Stage 3 scores the transferred (or fresh) policy before its first update.
+            eval_at_start: self.from.is_some(),
+            final_episodes: self.final_episodes,
         })
     }
 }

@@ -12,7 +12,7 @@ use super::sac::Sac;
 use super::spec::RunSpec;
 use super::td3::Td3;
 use crate::run::{RunDir, read_checkpoint};
-use crate::train_loop::{Algo, Progress, RunSummary, Transfer};
+use crate::train_loop::{Algo, EvalProtocol, Progress, RunSummary, Transfer};
 use crate::width::with_width;
 use anyhow::{Result, bail};
 use faultflow_core::SplitMix64;
@@ -69,14 +69,15 @@ fn off_run<A: OffPolicyAgent + Exportable>(
         }
     };
     let progress = Progress::new(spec.steps, quiet);
-    offpolicy::train(&mut run, &lc, common.start_steps, batch, &mut st, &progress)?;
+    let fin = offpolicy::train(&mut run, &lc, common.start_steps, batch, &mut st, &progress)?;
     progress.finish();
-    close(
+    let summary = close(
         &mut run,
         &st.agent.export(spec.algo),
         st.env_steps,
         st.updates,
-    )
+    )?;
+    Ok(summary.with_final(fin))
 }
 
 /// An off-policy run at widths `H1`-`H2`: TD3 (and DDPG) or SAC, as the spec says.
@@ -130,23 +131,19 @@ fn ppo_run<const H1: usize, const H2: usize>(launch: Launch) -> Result<RunSummar
                         let ck = read_checkpoint::<PpoState<H1, H2>>(&src.join("checkpoint.bin"))?;
                         st.agent.take_params(ck.state.agent);
                     }
-                    Transfer::ParamsBuffer => {
-                        bail!(
-                            "--transfer params+buffer is for the off-policy algorithms; PPO keeps no buffer"
-                        )
-                    }
+                    Transfer::ParamsBuffer => bail!("internal: {PPO_NO_BUFFER}"),
                 }
             }
             st
         }
     };
     let progress = Progress::new(spec.steps, quiet);
-    ppo::train(&mut run, &lc, &mut st, &progress)?;
+    let fin = ppo::train(&mut run, &lc, &mut st, &progress)?;
     progress.finish();
     // Gradient steps: every rollout (exactly `n_steps` long) trains `n_epochs` epochs of
     // minibatches of `batch`.
     let updates = st.rollouts * (hp.n_epochs * hp.n_steps.div_ceil(hp.batch)) as u64;
-    close(&mut run, &st.agent.export(), st.env_steps, updates)
+    Ok(close(&mut run, &st.agent.export(), st.env_steps, updates)?.with_final(fin))
 }
 
 fn dispatch(launch: Launch) -> Result<RunSummary> {
@@ -172,8 +169,12 @@ pub fn train(spec: &RunSpec, out: &Path, resume: bool, quiet: bool) -> Result<Ru
     })
 }
 
+/// Why PPO refuses `--transfer params+buffer`.
+pub const PPO_NO_BUFFER: &str = "--transfer params+buffer is for the off-policy algorithms: PPO is on-policy and keeps no replay buffer (use none or params)";
+
 /// `faultflow adapt --from RUN`: the Stage-1 run `src` (read from `from`) with its algorithm
-/// and hyperparameters on a new env, starting from its final state as `transfer` says.
+/// and hyperparameters on a new env, starting from its final state as `transfer` says
+/// (`none`: a fresh learner), evaluated as `evals` says (and at step 0).
 /// `start_steps` overrides the random warm-up (default: none when transferring, the
 /// algorithm's otherwise).
 #[allow(clippy::too_many_arguments)]
@@ -184,11 +185,15 @@ pub fn adapt(
     seed: u64,
     steps: u64,
     transfer: Transfer,
+    evals: EvalProtocol,
     start_steps: Option<u64>,
     out: &Path,
     resume: bool,
     quiet: bool,
 ) -> Result<RunSummary> {
+    if transfer == Transfer::ParamsBuffer && !src.algo.has_buffer() {
+        bail!("{PPO_NO_BUFFER}");
+    }
     if !from.join("checkpoint.bin").exists() {
         bail!("{} has no checkpoint.bin to adapt from", from.display());
     }
@@ -208,6 +213,10 @@ pub fn adapt(
         env: env.to_string(),
         seed,
         steps,
+        eval_every: evals.every,
+        eval_episodes: evals.episodes,
+        eval_seed: evals.seed,
+        final_episodes: evals.final_episodes,
         hyper,
         from: Some(from.to_path_buf()),
         transfer: Some(transfer),

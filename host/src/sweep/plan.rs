@@ -88,6 +88,7 @@ pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
         for &seed in &f.seeds {
             let id = format!("{a}/seed{seed}/{}", env_label(&f.normal));
             let steps = s.stage1_steps.unwrap_or(f.stage1.steps);
+            let (every, episodes) = f.eval_of(1);
             let mut args: Vec<String> = vec![
                 "train".into(),
                 "--algo".into(),
@@ -99,9 +100,11 @@ pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
                 "--steps".into(),
                 steps.to_string(),
                 "--eval-every".into(),
-                f.eval.every.to_string(),
+                every.to_string(),
                 "--eval-episodes".into(),
-                f.eval.episodes.to_string(),
+                episodes.to_string(),
+                "--eval-seed".into(),
+                f.eval.seed.to_string(),
                 "--out".into(),
                 format!("{out_s}/{id}"),
                 "--resume".into(),
@@ -125,6 +128,7 @@ pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
     for (a, seed, from) in stage1 {
         let s = f.spec_of(&a);
         let steps = s.stage3_steps.unwrap_or(f.stage3.steps);
+        let (every, episodes) = f.eval_of(3);
         for fault in &f.faults {
             for t in f.transfers_of(&a) {
                 let id = format!("{a}/seed{seed}/{}-{}", env_label(fault), transfer_label(&t));
@@ -140,6 +144,15 @@ pub fn expand(f: &SweepFile, out: Option<&Path>) -> Result<Plan> {
                     seed.to_string(),
                     "--steps".into(),
                     steps.to_string(),
+                    // Every algorithm's Stage 3 is evaluated alike (and at step 0).
+                    "--eval-every".into(),
+                    every.to_string(),
+                    "--eval-episodes".into(),
+                    episodes.to_string(),
+                    "--eval-seed".into(),
+                    f.eval.seed.to_string(),
+                    "--final-episodes".into(),
+                    f.eval.final_episodes.to_string(),
                     "--out".into(),
                     format!("{out_s}/{id}"),
                     "--resume".into(),
@@ -210,6 +223,7 @@ transfers = ["params", "params+buffer"]
 steps = 100
 [stage3]
 steps = 50
+eval_every = 25
 [algo.ppo]
 transfers = ["params"]
 adapt_args = ["--start-steps", "10"]
@@ -231,7 +245,8 @@ adapt_args = ["--start-steps", "10"]
         assert_eq!(
             command_line("faultflow", c),
             "faultflow adapt --from 'o u t/ppo/seed4/normal' --env actuator --transfer params \
-             --seed 4 --steps 50 --out 'o u t/ppo/seed4/actuator-params' --resume --quiet \
+             --seed 4 --steps 50 --eval-every 25 --eval-episodes 10 --eval-seed 1000 \
+             --final-episodes 100 --out 'o u t/ppo/seed4/actuator-params' --resume --quiet \
              --start-steps 10"
         );
         let mut ids: Vec<&str> = p.cells.iter().map(|c| c.id.as_str()).collect();
@@ -240,5 +255,48 @@ adapt_args = ["--start-steps", "10"]
         assert_eq!(ids.len(), p.cells.len());
         assert_eq!(shell_quote("it's"), r"'it'\''s'");
         assert_eq!(shell_quote(""), "''");
+    }
+
+    /// Every transfer where it makes sense, for every algorithm: three per fault for the
+    /// ones with a buffer, none and params for PPO; each Stage-3 cell evaluated alike.
+    #[test]
+    fn every_transfer_of_every_algorithm() {
+        let f = SweepFile::parse(
+            r#"
+name = "t"
+algos = ["cfn", "td3", "ddpg", "sac", "ppo"]
+seeds = [0]
+faults = ["rom"]
+transfers = ["none", "params", "params+buffer"]
+[stage1]
+steps = 100
+[stage3]
+steps = 50
+eval_episodes = 20
+[algo.ppo]
+transfers = ["none", "params"]
+"#,
+        )
+        .unwrap();
+        let p = expand(&f, None).unwrap();
+        assert_eq!(p.cells.len(), 5 + 4 * 3 + 2);
+        for c in &p.cells[5..] {
+            let t = c.transfer.as_deref().unwrap();
+            let want = if c.algo == Algo::Ppo {
+                ["none", "params"].contains(&t)
+            } else {
+                ["none", "params", "params+buffer"].contains(&t)
+            };
+            assert!(want, "{}", c.id);
+            let line = command_line("faultflow", c);
+            assert!(
+                line.contains(&format!("--transfer {t} "))
+                    && line.contains("--eval-every 5000 --eval-episodes 20 --eval-seed 1000")
+                    && line.contains("--final-episodes 100"),
+                "{line}"
+            );
+        }
+        // Stage 1 keeps [eval]'s episodes.
+        assert!(command_line("faultflow", &p.cells[0]).contains("--eval-episodes 10 "));
     }
 }

@@ -56,22 +56,33 @@ fn default_transfers() -> Vec<String> {
     vec!["params+buffer".into()]
 }
 
-/// A stage's budget.
+/// A stage's budget, and its evaluation where it differs from `[eval]`.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Stage {
     /// Env steps per run.
     pub steps: u64,
+    /// Evaluate every this many env steps (default: `[eval] every`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_every: Option<u64>,
+    /// Fixed episodes per evaluation (default: `[eval] episodes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_episodes: Option<usize>,
 }
 
-/// Evaluation settings (Stage 1 and Stage 3 alike).
+/// Evaluation settings, the same for every algorithm (Stage 1 and Stage 3 alike unless a
+/// stage sets its own `eval_every` / `eval_episodes`).
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalSpec {
     /// Evaluate every this many env steps.
     pub every: u64,
-    /// Episodes per evaluation.
+    /// Fixed episodes per evaluation.
     pub episodes: usize,
+    /// Seed of the evaluation episodes.
+    pub seed: u64,
+    /// Fresh episodes of the evaluation at the end of each Stage-3 run (0: none).
+    pub final_episodes: usize,
 }
 
 impl Default for EvalSpec {
@@ -79,7 +90,20 @@ impl Default for EvalSpec {
         EvalSpec {
             every: 5000,
             episodes: 10,
+            seed: crate::eval::EVAL_SEED,
+            final_episodes: crate::train_loop::FINAL_EVAL_EPISODES,
         }
+    }
+}
+
+impl SweepFile {
+    /// Stage `stage`'s (1 or 3) evaluation period and fixed episodes.
+    pub fn eval_of(&self, stage: u8) -> (u64, usize) {
+        let s = if stage == 1 { self.stage1 } else { self.stage3 };
+        (
+            s.eval_every.unwrap_or(self.eval.every),
+            s.eval_episodes.unwrap_or(self.eval.episodes),
+        )
     }
 }
 
@@ -142,6 +166,8 @@ const OWNED_FLAGS: &[&str] = &[
     "--transfer",
     "--eval-every",
     "--eval-episodes",
+    "--eval-seed",
+    "--final-episodes",
 ];
 
 impl SweepFile {
@@ -259,8 +285,13 @@ impl SweepFile {
         if self.stage1.steps == 0 || self.stage3.steps == 0 {
             bail!("stage1.steps and stage3.steps must be positive");
         }
-        if self.eval.every == 0 || self.eval.episodes == 0 {
-            bail!("eval.every and eval.episodes must be positive");
+        for stage in [1, 3] {
+            let (every, episodes) = self.eval_of(stage);
+            if every == 0 || episodes == 0 {
+                bail!(
+                    "eval.every and eval.episodes (and stage{stage}.eval_every, eval_episodes) must be positive"
+                );
+            }
         }
         let m = &self.metrics;
         if m.window == 0
