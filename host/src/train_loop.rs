@@ -62,7 +62,7 @@ pub enum Transfer {
     #[value(name = "params")]
     #[serde(rename = "params")]
     Params,
-    /// The networks and the Stage-1 replay buffer (off-policy only).
+    /// The networks and the Stage-1 replay buffer (CFlowNets, TD3, DDPG, SAC; PPO keeps none).
     #[value(name = "params+buffer")]
     #[serde(rename = "params+buffer")]
     ParamsBuffer,
