@@ -52,6 +52,11 @@ const CFN: &[&str] = &[
 
 /// The Stage-1 runs: each algorithm at a tiny size, 200 env steps (PPO: two rollouts).
 fn sources(d: &Path) -> Vec<(&'static str, PathBuf)> {
+    sources_of(d, &["cfn", "cfn-log", "td3", "ddpg", "sac", "ppo"])
+}
+
+/// The Stage-1 runs of [`sources`] named in `names`.
+fn sources_of(d: &Path, names: &[&str]) -> Vec<(&'static str, PathBuf)> {
     let log = [
         "--preset",
         "device-log",
@@ -90,6 +95,7 @@ fn sources(d: &Path) -> Vec<(&'static str, PathBuf)> {
         ("ppo", "ppo", ppo.to_vec()),
     ];
     runs.into_iter()
+        .filter(|(name, _, _)| names.contains(name))
         .map(|(name, algo, flags)| {
             let out = d.join(name);
             let mut args = vec![
@@ -309,6 +315,67 @@ fn adapt_defaults_are_the_stage3_protocol() {
         assert_eq!((f.first_episode, f.episodes), (20, 100));
         // The Stage-1 run has no final evaluation unless asked.
         assert!(read_final_eval(src).unwrap().is_none());
+    }
+    let _ = std::fs::remove_dir_all(d);
+}
+
+/// evals.csv without the wall-clock column.
+fn curve(dir: &Path) -> Vec<(u64, f64, f64, f64)> {
+    read_evals(dir)
+        .unwrap()
+        .iter()
+        .map(|r| (r.env_steps, r.return_mean, r.return_std, r.distance_mean))
+        .collect()
+}
+
+/// A Stage-3 run stopped half-way and resumed gives the same step-0 row, curve and final
+/// evaluation as one run straight through (CFlowNet and TD3).
+#[test]
+fn a_resumed_adapt_keeps_its_protocol() {
+    let d = tmp("resume");
+    let srcs = sources_of(&d, &["cfn", "td3"]);
+    for (name, src) in srcs {
+        let adapt = |out: &Path, steps: &str, resume: bool| {
+            let mut args = vec![
+                "adapt",
+                "--from",
+                src.to_str().unwrap(),
+                "--env",
+                "actuator",
+                "--steps",
+                steps,
+                "--eval-every",
+                "100",
+                "--eval-episodes",
+                "3",
+                "--final-episodes",
+                "4",
+                "--quiet",
+                "--out",
+                out.to_str().unwrap(),
+            ];
+            if resume {
+                args.push("--resume");
+            }
+            ok(&faultflow(&args));
+        };
+        let whole = d.join(format!("{name}-whole"));
+        adapt(&whole, "300", false);
+        let split = d.join(format!("{name}-split"));
+        adapt(&split, "100", false);
+        // A baseline's config records its budget: pretend the first leg asked for 300.
+        let cfg_path = split.join("config.json");
+        let cfg = std::fs::read_to_string(&cfg_path).unwrap();
+        std::fs::write(&cfg_path, cfg.replace("\"steps\": 100,", "\"steps\": 300,")).unwrap();
+        adapt(&split, "300", true);
+        assert_eq!(curve(&whole), curve(&split), "{name}");
+        assert_eq!(curve(&whole)[0].0, 0, "{name}");
+        assert_eq!(curve(&whole).len(), 4, "{name}: 0, 100, 200, 300");
+        assert_eq!(
+            read_final_eval(&whole).unwrap(),
+            read_final_eval(&split).unwrap(),
+            "{name}"
+        );
     }
     let _ = std::fs::remove_dir_all(d);
 }
