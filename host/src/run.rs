@@ -461,7 +461,7 @@ mod tests {
             .unwrap();
             run.save_checkpoint(&vec![i; 1000]).unwrap();
         }
-        // No temp files left behind.
+        // No temp files left behind; the checkpoint before the last is kept.
         let mut names: Vec<String> = std::fs::read_dir(&d)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -469,8 +469,16 @@ mod tests {
         names.sort();
         assert_eq!(
             names,
-            ["checkpoint.bin", "config.json", "evals.csv", "run.lock"]
+            [
+                "checkpoint.bin",
+                "checkpoint.prev.bin",
+                "config.json",
+                "evals.csv",
+                "run.lock"
+            ]
         );
+        let prev: Checkpoint<Vec<u64>> = read_checkpoint(&d.join("checkpoint.prev.bin")).unwrap();
+        assert_eq!(prev.state, vec![1u64; 1000]);
         // A second writer on the same folder is refused while the first holds it.
         let e = RunDir::create(&d, &cfg, true).err().unwrap().to_string();
         assert!(e.contains("in use by another faultflow process"), "{e}");

@@ -365,8 +365,13 @@ fn a_resumed_adapt_keeps_its_protocol() {
         adapt(&split, "100", false);
         // A baseline's config records its budget: pretend the first leg asked for 300.
         let cfg_path = split.join("config.json");
-        let cfg = std::fs::read_to_string(&cfg_path).unwrap();
-        std::fs::write(&cfg_path, cfg.replace("\"steps\": 100,", "\"steps\": 300,")).unwrap();
+        // (A hand edit would be refused as damage: re-seal it as faultflow writes it.)
+        let text = std::fs::read_to_string(&cfg_path).unwrap();
+        let mut cfg = faultflow_host::integrity::open_json("config", &text).unwrap();
+        assert_eq!(cfg["steps"], 100);
+        cfg["steps"] = 300.into();
+        let sealed = faultflow_host::integrity::seal_json(&cfg).unwrap();
+        std::fs::write(&cfg_path, sealed).unwrap();
         adapt(&split, "300", true);
         assert_eq!(curve(&whole), curve(&split), "{name}");
         assert_eq!(curve(&whole)[0].0, 0, "{name}");

@@ -174,12 +174,13 @@ fn resume_is_bit_identical(spec: RunSpec, mid: u64, name: &str) {
     let split = d.join("split");
     rl::train(&first, &split, false, true).unwrap();
     // Pretend the first leg was the requested run: rewrite its steps and resume.
-    let cfg = std::fs::read_to_string(split.join("config.json")).unwrap();
-    let cfg = cfg.replace(
-        &format!("\"steps\": {mid}"),
-        &format!("\"steps\": {}", spec.steps),
-    );
-    std::fs::write(split.join("config.json"), cfg).unwrap();
+    // (Re-sealed as faultflow writes it: a hand edit would be refused as damage.)
+    let text = std::fs::read_to_string(split.join("config.json")).unwrap();
+    let mut cfg = faultflow_host::integrity::open_json("config", &text).unwrap();
+    assert_eq!(cfg["steps"], mid);
+    cfg["steps"] = spec.steps.into();
+    let sealed = faultflow_host::integrity::seal_json(&cfg).unwrap();
+    std::fs::write(split.join("config.json"), sealed).unwrap();
     let resumed = rl::train(&spec, &split, true, true).unwrap();
     let key = |s: &RunSummary| {
         s.evals
