@@ -41,7 +41,7 @@
 # the models and blobs, sweep.json, the firmware's returns.csv and summary.json, the demo's
 # CSV/JSON, the PNG figures, ...) and the stdout of the commands whose stdout is their result
 # (sim-check, env, eval --json, demo, the firmware runs, QEMU: SCRATCH/stdout/), except
-#   - checkpoint.bin: it stores the eval rows with their wall_s and the wall-clock offset of
+#   - checkpoint.bin and checkpoint.prev.bin: they store the eval rows with their wall_s and the wall-clock offset of
 #     the run (host/src/run.rs, Checkpoint), so it differs on every run; the trainer state in
 #     it is covered by the exports from it and by the adapt runs that start from it;
 #   - run.lock, sweep.lock: empty lock files;
@@ -251,7 +251,7 @@ python3 - "$scratch" >"$scratch/manifest.txt" <<'EOF'
 import csv, hashlib, io, json, os, re, sys
 
 root = sys.argv[1]
-SKIP_NAMES = {"checkpoint.bin", "run.lock", "sweep.lock", ".behaviour-check", "manifest.txt"}
+SKIP_NAMES = {"checkpoint.bin", "checkpoint.prev.bin", "run.lock", "sweep.lock", ".behaviour-check", "manifest.txt"}
 SKIP_DIRS = {"logs"}  # SCRATCH/logs and the sweep's OUT/logs: progress bars and timings
 # The report's wall-clock and memory outputs (see the header); its other tables and figures
 # are compared.
