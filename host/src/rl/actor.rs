@@ -96,12 +96,17 @@ fn load_exported<const H1: usize, const H2: usize>(
 pub fn load_model(path: &Path) -> Result<Box<dyn Policy>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let v = crate::integrity::open_json(&path.display().to_string(), &text)?;
+    parse_model(&path.display().to_string(), &text)
+}
+
+/// Parses the text of an exported actor (`what` names it in errors).
+pub fn parse_model(what: &str, text: &str) -> Result<Box<dyn Policy>> {
+    let v = crate::integrity::open_json(what, text)?;
     if v["format"].as_str() != Some(ACTOR_FORMAT) {
-        bail!("{} is not a {ACTOR_FORMAT} model", path.display());
+        bail!("{what} is not a {ACTOR_FORMAT} model");
     }
     let hidden: [usize; 2] = serde_json::from_value(v["hidden"].clone())
-        .with_context(|| format!("{}: bad \"hidden\"", path.display()))?;
+        .with_context(|| format!("{what}: bad \"hidden\""))?;
     let head = v["head"].as_str().unwrap_or("tanh").to_string();
     with_width!(RL, hidden, load_exported(v, &head))
 }
