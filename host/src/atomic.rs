@@ -3,6 +3,22 @@
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Test hook for crash tests: with `FAULTFLOW_EXIT_IN_WRITE=N` the process exits (status 137,
+/// as if killed) half-way through its N-th atomic write, leaving a half-written temporary
+/// file, as a SIGKILL or a power cut there would.
+pub const EXIT_IN_WRITE: &str = "FAULTFLOW_EXIT_IN_WRITE";
+
+static WRITES: AtomicU64 = AtomicU64::new(0);
+
+fn exit_here() -> bool {
+    let n = WRITES.fetch_add(1, Ordering::Relaxed) + 1;
+    std::env::var(EXIT_IN_WRITE)
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+        .is_some_and(|at| at == n)
+}
 
 /// Writes `bytes` to `path` atomically (a crash leaves the previous content). A failed
 /// write removes its temporary file, and temporary files an earlier, killed writer of the
@@ -24,6 +40,10 @@ pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     let written = (|| -> Result<()> {
         let mut f = std::fs::File::create(&tmp)
             .with_context(|| format!("cannot write {}", tmp.display()))?;
+        if exit_here() {
+            let _ = f.write_all(&bytes[..bytes.len() / 2]);
+            std::process::exit(137);
+        }
         f.write_all(bytes)
             .with_context(|| format!("cannot write {}", tmp.display()))?;
         f.sync_all()

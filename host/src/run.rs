@@ -23,6 +23,29 @@ use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// Set to a process id, a faultflow process exits (status 137, as if killed) when that
+/// process is no longer its parent: a sweep's cells die with the sweep ([`die_with_parent`]).
+pub const DIE_WITH_PARENT: &str = "FAULTFLOW_DIE_WITH_PARENT";
+
+/// Starts the watch of [`DIE_WITH_PARENT`] when it is set (every 100 ms; what it interrupts
+/// resumes like any killed run, since every file is written atomically).
+pub fn die_with_parent() {
+    let Some(parent) = std::env::var(DIE_WITH_PARENT)
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+    else {
+        return;
+    };
+    std::thread::spawn(move || {
+        loop {
+            if std::os::unix::process::parent_id() != parent {
+                std::process::exit(137);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    });
+}
+
 /// Config keys that may differ between a run and its resume (they do not change the numbers).
 pub const RESUME_IGNORED: &[&str] = &["resume", "quiet", "out", "progress"];
 
@@ -203,7 +226,16 @@ impl RunDir {
         extra: &[&str],
     ) -> Result<RunDir> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let Some(lock) = try_lock(&dir.join("run.lock"))? else {
+        // A process that is exiting (a killed sweep's cell) may hold the lock a moment longer.
+        let mut lock = try_lock(&dir.join("run.lock"))?;
+        for _ in 0..20 {
+            if lock.is_some() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            lock = try_lock(&dir.join("run.lock"))?;
+        }
+        let Some(lock) = lock else {
             bail!(
                 "{} is in use by another faultflow process (it holds run.lock)",
                 dir.display()

@@ -23,7 +23,10 @@ fn mutate(rng: &mut SplitMix64, seed: &[u8]) -> Vec<u8> {
                 let len = (1 + rng.below(8) as usize).min(s.len() - i);
                 s.drain(i..i + len);
             }
-            2 => s.insert(i.min(s.len()), BYTES[rng.below(BYTES.len() as u64) as usize]),
+            2 => s.insert(
+                i.min(s.len()),
+                BYTES[rng.below(BYTES.len() as u64) as usize],
+            ),
             3 if !s.is_empty() => {
                 let len = (1 + rng.below(16) as usize).min(s.len() - i);
                 let run: Vec<u8> = s[i..i + len].to_vec();
@@ -65,15 +68,19 @@ fn sweep_files_never_panic() {
     ]
     .map(String::from)
     .to_vec();
-    hammer("sweep files", &seeds, 100_000, 19, |text| {
-        match SweepFile::parse(text) {
+    hammer(
+        "sweep files",
+        &seeds,
+        100_000,
+        19,
+        |text| match SweepFile::parse(text) {
             Ok(_) => true,
             Err(e) => {
                 assert!(one_line(&e), "{e:#}");
                 false
             }
-        }
-    });
+        },
+    );
 }
 
 /// A reference file cut to one short case, so each input is small.
@@ -103,15 +110,19 @@ fn reference_files_never_panic() {
     let seeds = vec![small_reference()];
     let f = ReferenceFile::parse(&seeds[0], "small").unwrap();
     check_file::<f64>(&f, "small").unwrap();
-    hammer("reference files", &seeds, 100_000, 20, |text| {
-        match ReferenceFile::parse(text, "r").and_then(|f| check_file::<f64>(&f, "r")) {
+    hammer(
+        "reference files",
+        &seeds,
+        100_000,
+        20,
+        |text| match ReferenceFile::parse(text, "r").and_then(|f| check_file::<f64>(&f, "r")) {
             Ok(_) => true,
             Err(e) => {
                 assert!(one_line(&e), "{e:#}");
                 false
             }
-        }
-    });
+        },
+    );
 }
 
 #[test]
@@ -121,13 +132,17 @@ fn exported_actors_never_panic() {
     let v = faultflow_host::integrity::open_json("a", &sealed).unwrap();
     let plain = serde_json::to_string(&v).unwrap();
     faultflow_host::rl::parse_model("a", &plain).unwrap();
-    hammer("actors", &[sealed, plain], 100_000, 21, |text| {
-        match faultflow_host::rl::parse_model("a", text) {
+    hammer(
+        "actors",
+        &[sealed, plain],
+        100_000,
+        21,
+        |text| match faultflow_host::rl::parse_model("a", text) {
             Ok(_) => true,
             Err(e) => {
                 assert!(one_line(&e), "{e:#}");
                 false
             }
-        }
-    });
+        },
+    );
 }

@@ -213,6 +213,9 @@ fn run_cell(
             cmd.env(var, threads);
         }
     }
+    // A killed sweep takes its cells with it (they would hold their run folders' locks
+    // against the sweep's rerun).
+    cmd.env(crate::run::DIE_WITH_PARENT, std::process::id().to_string());
     let status = cmd
         .status()
         .with_context(|| format!("cannot start {}", opts.program.display()))?;
