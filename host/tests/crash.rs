@@ -62,7 +62,6 @@ fn artifacts(dir: &Path) -> Vec<(String, u64)> {
 }
 
 /// What one interruption did.
-#[derive(Debug)]
 enum Kill {
     /// SIGKILL after this long, while it was still running.
     Timed(Duration),
@@ -122,6 +121,15 @@ fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64
         String::from_utf8_lossy(&st.stderr)
     );
     landed
+}
+
+impl std::fmt::Debug for Kill {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Kill::Timed(d) => write!(f, "killed after {} ms", d.as_millis()),
+            Kill::InWrite(n) => write!(f, "exited in write {n}"),
+        }
+    }
 }
 
 fn s(xs: &[&str]) -> Vec<String> {
