@@ -104,10 +104,11 @@ fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64
             std::thread::sleep(Duration::from_millis(2));
         }
         if !finished {
-            child.kill().unwrap();
-            child.wait().unwrap();
+            // An already exited child makes kill fail; wait reaps it either way.
+            let _ = child.kill();
             landed.push(Kill::Timed(delay));
         }
+        child.wait().unwrap();
     }
     let st = Command::new(bin())
         .args(args)
