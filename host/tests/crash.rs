@@ -106,9 +106,11 @@ fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64
         if !finished {
             // An already exited child makes kill fail; wait reaps it either way.
             let _ = child.kill();
+        }
+        let status = child.wait().unwrap();
+        if std::os::unix::process::ExitStatusExt::signal(&status) == Some(9) {
             landed.push(Kill::Timed(delay));
         }
-        child.wait().unwrap();
     }
     let st = Command::new(bin())
         .args(args)
