@@ -369,8 +369,14 @@ impl RunDir {
 /// adapt from it).
 pub fn read_checkpoint<T: DeserializeOwned>(path: &Path) -> Result<Checkpoint<T>> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let what = path.display().to_string();
-    let body = match crate::integrity::open_bytes(&what, &bytes, CHECKPOINT_MAGIC) {
+    decode_checkpoint(&path.display().to_string(), &bytes)
+}
+
+/// Checks and decodes a checkpoint's bytes (`what` names the file in errors; a damaged
+/// checkpoint's message says how to go on, looking for `checkpoint.prev.bin` beside it).
+pub fn decode_checkpoint<T: DeserializeOwned>(what: &str, bytes: &[u8]) -> Result<Checkpoint<T>> {
+    let path = Path::new(what);
+    let body = match crate::integrity::open_bytes(what, bytes, CHECKPOINT_MAGIC) {
         Ok(Some(body)) => body,
         Ok(None) => bytes
             .strip_prefix(CHECKPOINT_MAGIC_V1.as_slice())

@@ -146,3 +146,74 @@ fn exported_actors_never_panic() {
         },
     );
 }
+
+/// Checkpoints: mutated whole (the checksum must catch them) and mutated behind a recomputed
+/// checksum (the decoder itself must refuse them or decode something, never panic).
+#[test]
+fn checkpoints_never_panic() {
+    use faultflow_host::integrity::{open_bytes, seal_bytes};
+    use faultflow_host::run::CHECKPOINT_MAGIC;
+    use faultflow_host::run_config::RunConfig;
+    let dir = std::env::temp_dir().join(format!("ff-hostile-ck-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_faultflow"))
+        .args([
+            "train",
+            "--algo",
+            "td3",
+            "--steps",
+            "300",
+            "--eval-every",
+            "300",
+            "--eval-episodes",
+            "1",
+            "--hidden",
+            "16,16",
+            "--start-steps",
+            "100",
+            "--buffer-size",
+            "300",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let Ok(RunConfig::Rl(spec)) = RunConfig::read(&dir) else {
+        panic!("not an RL run");
+    };
+    let sealed = std::fs::read(dir.join("checkpoint.bin")).unwrap();
+    let body = open_bytes("ck", &sealed, CHECKPOINT_MAGIC)
+        .unwrap()
+        .unwrap()
+        .to_vec();
+    faultflow_host::rl::actor_from_checkpoint(&spec, "ck", &sealed).unwrap();
+    let mut rng = SplitMix64::new(22);
+    let (mut decoded, mut slowest) = (0, Duration::ZERO);
+    let n = 100_000;
+    for i in 0..n {
+        let resealed = i % 2 == 0;
+        let bytes = if resealed {
+            seal_bytes(CHECKPOINT_MAGIC, &mutate(&mut rng, &body))
+        } else {
+            mutate(&mut rng, &sealed)
+        };
+        let t = Instant::now();
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            faultflow_host::rl::actor_from_checkpoint(&spec, "ck", &bytes)
+        }))
+        .unwrap_or_else(|_| panic!("checkpoint input {i} panicked"));
+        slowest = slowest.max(t.elapsed());
+        match r {
+            Ok(_) => {
+                assert!(resealed, "input {i}: a damaged checkpoint was accepted");
+                decoded += 1;
+            }
+            Err(e) => assert!(one_line(&e), "{e:#}"),
+        }
+    }
+    eprintln!("checkpoints: {n} inputs, {decoded} decoded, slowest {slowest:?}");
+    assert!(slowest < Duration::from_secs(2));
+    let _ = std::fs::remove_dir_all(&dir);
+}

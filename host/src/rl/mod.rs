@@ -37,4 +37,4 @@ pub use loop_config::{LoopConfig, fast_forward_env};
 pub use sac::sac_defaults;
 pub use spec::RunSpec;
 pub use td3::td3_defaults;
-pub use train::{adapt, export, train};
+pub use train::{actor_from_checkpoint, adapt, export, train};

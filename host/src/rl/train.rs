@@ -11,10 +11,10 @@ use super::ppo::{self, Ppo, PpoState};
 use super::sac::Sac;
 use super::spec::RunSpec;
 use super::td3::Td3;
-use crate::run::{RunDir, read_checkpoint};
+use crate::run::{RunDir, decode_checkpoint, read_checkpoint};
 use crate::train_loop::{Algo, EvalProtocol, Progress, RunSummary, Transfer};
 use crate::width::with_width;
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use faultflow_core::SplitMix64;
 use std::path::Path;
 
@@ -235,25 +235,41 @@ pub fn adapt(
 /// run `spec` in `run_dir`.
 pub fn export(spec: &RunSpec, run_dir: &Path, out: &Path) -> Result<()> {
     let ck = run_dir.join("checkpoint.bin");
-    fn off<A: OffPolicyAgent + Exportable>(ck: &Path, algo: Algo) -> Result<serde_json::Value> {
-        Ok(read_checkpoint::<OffState<A>>(ck)?.state.agent.export(algo))
+    let bytes = std::fs::read(&ck).with_context(|| format!("cannot read {}", ck.display()))?;
+    let v = actor_from_checkpoint(spec, &ck.display().to_string(), &bytes)?;
+    crate::atomic::write(out, crate::integrity::seal_json(&v)?.as_bytes())
+}
+
+/// The exported actor of a checkpoint's bytes (`what` names them in errors): the whole
+/// checkpoint is checked and decoded, replay data included.
+pub fn actor_from_checkpoint(
+    spec: &RunSpec,
+    what: &str,
+    bytes: &[u8],
+) -> Result<serde_json::Value> {
+    type V = Result<serde_json::Value>;
+    fn off<A: OffPolicyAgent + Exportable>(w: &str, b: &[u8], algo: Algo) -> V {
+        Ok(decode_checkpoint::<OffState<A>>(w, b)?
+            .state
+            .agent
+            .export(algo))
     }
-    fn td3e<const H1: usize, const H2: usize>(ck: &Path, a: Algo) -> Result<serde_json::Value> {
-        off::<Td3<H1, H2>>(ck, a)
+    fn td3e<const H1: usize, const H2: usize>(w: &str, b: &[u8], a: Algo) -> V {
+        off::<Td3<H1, H2>>(w, b, a)
     }
-    fn sace<const H1: usize, const H2: usize>(ck: &Path, a: Algo) -> Result<serde_json::Value> {
-        off::<Sac<H1, H2>>(ck, a)
+    fn sace<const H1: usize, const H2: usize>(w: &str, b: &[u8], a: Algo) -> V {
+        off::<Sac<H1, H2>>(w, b, a)
     }
-    fn ppoe<const H1: usize, const H2: usize>(ck: &Path) -> Result<serde_json::Value> {
-        Ok(read_checkpoint::<PpoState<H1, H2>>(ck)?
+    fn ppoe<const H1: usize, const H2: usize>(w: &str, b: &[u8]) -> V {
+        Ok(decode_checkpoint::<PpoState<H1, H2>>(w, b)?
             .state
             .agent
             .export())
     }
-    let v = match spec.hyper {
-        Hyper::Td3 { common, .. } => with_width!(RL, common.hidden, td3e(&ck, spec.algo))?,
-        Hyper::Sac { common, .. } => with_width!(RL, common.hidden, sace(&ck, spec.algo))?,
-        Hyper::Ppo { hidden, .. } => with_width!(RL, hidden, ppoe(&ck))?,
-    };
-    crate::atomic::write(out, crate::integrity::seal_json(&v)?.as_bytes())
+    let (w, b) = (what, bytes);
+    match spec.hyper {
+        Hyper::Td3 { common, .. } => with_width!(RL, common.hidden, td3e(w, b, spec.algo)),
+        Hyper::Sac { common, .. } => with_width!(RL, common.hidden, sace(w, b, spec.algo)),
+        Hyper::Ppo { hidden, .. } => with_width!(RL, hidden, ppoe(w, b)),
+    }
 }
