@@ -1,0 +1,12 @@
+#![no_main]
+//! Sweep files: parse or refuse on one line.
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    if let Err(e) = faultflow_host::sweep::SweepFile::parse(text) {
+        assert!(!format!("{e:#}").contains('\n'));
+    }
+});
