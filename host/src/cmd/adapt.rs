@@ -28,7 +28,8 @@ pub struct Args {
     /// Env steps.
     #[arg(long, default_value_t = 100_000)]
     steps: u64,
-    /// Random-action warm-up steps (default: 0 with a transfer, the algorithm's without).
+    /// Random-action warm-up steps (off-policy; default: 0 with a transfer, else 1000 or a
+    /// tenth of --steps if less).
     #[arg(long)]
     start_steps: Option<u64>,
     #[command(flatten)]

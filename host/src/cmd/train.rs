@@ -108,7 +108,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             eval_every: eval.eval_every,
             eval_episodes: eval.eval_episodes,
             eval_seed: eval.eval_seed.unwrap_or(1000),
-            hyper: hyper.resolve(algo)?,
+            hyper: hyper.resolve(algo, steps)?,
             from: None,
             transfer: None,
             faultflow_version: env!("CARGO_PKG_VERSION").into(),

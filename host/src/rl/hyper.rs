@@ -6,6 +6,7 @@ use super::ddpg;
 use super::ppo::{self, PpoHyper};
 use super::sac::{SacHyper, sac_defaults};
 use super::td3::{Td3Hyper, td3_defaults};
+use super::warmup::default_start_steps;
 use crate::train_loop::Algo;
 use anyhow::{Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
@@ -48,8 +49,8 @@ pub struct HyperArgs {
     #[arg(long)]
     pub policy_delay: Option<u32>,
     /// Uniform random actions for this many first env steps, updates from then on
-    /// (TD3/DDPG 25000 as in Fujimoto et al.'s main.py; SAC 100 as in Stable-Baselines3;
-    /// `adapt` with a transfer: 0).
+    /// (TD3/DDPG/SAC: 1000, or a tenth of --steps if less; `adapt` with a transfer: 0). A
+    /// run that cannot reach its first update says so on stderr.
     #[arg(long)]
     pub start_steps: Option<u64>,
     /// Replay capacity (1,000,000).
@@ -144,12 +145,13 @@ fn parse_hidden(s: &str) -> Result<[usize; 2]> {
 }
 
 impl HyperArgs {
-    /// The hyperparameters of `algo` with these flags applied.
-    pub fn resolve(&self, algo: Algo) -> Result<Hyper> {
+    /// The hyperparameters of `algo` with these flags applied, for a run of `steps` env
+    /// steps (the default warm-up depends on it).
+    pub fn resolve(&self, algo: Algo, steps: u64) -> Result<Hyper> {
         let hidden = self.hidden.as_deref().map(parse_hidden).transpose()?;
-        let off = |def_hidden: [usize; 2], def_start: u64| OffCommon {
+        let off = |def_hidden: [usize; 2]| OffCommon {
             hidden: hidden.unwrap_or(def_hidden),
-            start_steps: self.start_steps.unwrap_or(def_start),
+            start_steps: self.start_steps.unwrap_or(default_start_steps(steps)),
             buffer_size: self.buffer_size.unwrap_or(1_000_000),
         };
         let positive = |v: Option<usize>, name: &str| -> Result<()> {
@@ -187,15 +189,12 @@ impl HyperArgs {
                 } else {
                     [ddpg::HIDDEN.0, ddpg::HIDDEN.1]
                 };
-                Hyper::Td3 {
-                    common: off(h, 25_000),
-                    hp,
-                }
+                Hyper::Td3 { common: off(h), hp }
             }
             Algo::Sac => {
                 let d = sac_defaults();
                 Hyper::Sac {
-                    common: off([256, 256], 100),
+                    common: off([256, 256]),
                     hp: SacHyper {
                         lr: self.lr.unwrap_or(d.lr),
                         gamma: self.gamma.unwrap_or(d.gamma),

@@ -10,7 +10,8 @@
 //! - [`td3`] (with [`twin`] critics), [`ddpg`], [`sac`] with the loop in [`offpolicy`];
 //!   [`ppo`]; [`loop_config`]: what both loops need;
 //! - [`actor`]: the exported actor (`model.json`) and loading it as a policy;
-//! - [`train`](mod@train): `train`, `adapt` and `export` of a run folder.
+//! - [`train`](mod@train): `train`, `adapt` and `export` of a run folder; [`warmup`]: the
+//!   default warm-up and runs that would never update.
 
 // Per-dimension math over small fixed arrays reads clearest with index loops.
 #![allow(clippy::needless_range_loop)]
@@ -30,6 +31,7 @@ pub mod spec;
 pub mod td3;
 pub mod train;
 pub mod twin;
+pub mod warmup;
 
 pub use actor::{ACTOR_FORMAT, ActorExport, Exportable, ExportedPolicy, load_model};
 pub use hyper::{Hyper, HyperArgs, OffCommon};

@@ -11,6 +11,7 @@ use super::ppo::{self, Ppo, PpoState};
 use super::sac::Sac;
 use super::spec::RunSpec;
 use super::td3::Td3;
+use super::warmup::{default_start_steps, no_update_reason};
 use crate::run::{RunDir, read_checkpoint};
 use crate::train_loop::{Algo, Progress, RunSummary, Transfer};
 use crate::width::with_width;
@@ -68,6 +69,11 @@ fn off_run<A: OffPolicyAgent + Exportable>(
             st
         }
     };
+    if st.updates == 0
+        && let Some(why) = no_update_reason(&spec.hyper, spec.steps, st.env_steps, st.buffer.len())
+    {
+        eprintln!("warning: {why}");
+    }
     let progress = Progress::new(spec.steps, quiet);
     offpolicy::train(&mut run, &lc, common.start_steps, batch, &mut st, &progress)?;
     progress.finish();
@@ -140,6 +146,11 @@ fn ppo_run<const H1: usize, const H2: usize>(launch: Launch) -> Result<RunSummar
             st
         }
     };
+    if st.rollouts == 0
+        && let Some(why) = no_update_reason(&spec.hyper, spec.steps, st.env_steps, 0)
+    {
+        eprintln!("warning: {why}");
+    }
     let progress = Progress::new(spec.steps, quiet);
     ppo::train(&mut run, &lc, &mut st, &progress)?;
     progress.finish();
@@ -174,8 +185,9 @@ pub fn train(spec: &RunSpec, out: &Path, resume: bool, quiet: bool) -> Result<Ru
 
 /// `faultflow adapt --from RUN`: the Stage-1 run `src` (read from `from`) with its algorithm
 /// and hyperparameters on a new env, starting from its final state as `transfer` says.
-/// `start_steps` overrides the random warm-up (default: none when transferring, the
-/// algorithm's otherwise).
+/// `start_steps` overrides the random warm-up (default: none when transferring, so Stage 3
+/// acts with the transferred policy from its first step; without a transfer the default of a
+/// fresh run of `steps`, not the Stage-1 run's warm-up, which was sized for its own budget).
 #[allow(clippy::too_many_arguments)]
 pub fn adapt(
     src: RunSpec,
@@ -195,7 +207,7 @@ pub fn adapt(
     let mut hyper = src.hyper;
     let warm = |c: &mut OffCommon| {
         c.start_steps = start_steps.unwrap_or(if transfer == Transfer::None {
-            c.start_steps
+            default_start_steps(steps)
         } else {
             0
         })
