@@ -28,8 +28,8 @@ pub struct Args {
     /// Env steps.
     #[arg(long, default_value_t = 100_000)]
     steps: u64,
-    /// Random-action warm-up steps (off-policy; default: 0 with a transfer, else 1000 or a
-    /// tenth of --steps if less).
+    /// Random-action warm-up steps (off-policy; default: 0 with a transfer, else as `train`:
+    /// TD3/DDPG 1000, SAC 100, or a tenth of --steps if less).
     #[arg(long)]
     start_steps: Option<u64>,
     #[command(flatten)]

@@ -49,8 +49,8 @@ pub struct HyperArgs {
     #[arg(long)]
     pub policy_delay: Option<u32>,
     /// Uniform random actions for this many first env steps, updates from then on
-    /// (TD3/DDPG/SAC: 1000, or a tenth of --steps if less; `adapt` with a transfer: 0). A
-    /// run that cannot reach its first update says so on stderr.
+    /// (TD3/DDPG 1000, SAC 100, or a tenth of --steps if less; `adapt` with a transfer: 0).
+    /// A run that cannot reach its first update says so on stderr.
     #[arg(long)]
     pub start_steps: Option<u64>,
     /// Replay capacity (1,000,000).
@@ -151,7 +151,7 @@ impl HyperArgs {
         let hidden = self.hidden.as_deref().map(parse_hidden).transpose()?;
         let off = |def_hidden: [usize; 2]| OffCommon {
             hidden: hidden.unwrap_or(def_hidden),
-            start_steps: self.start_steps.unwrap_or(default_start_steps(steps)),
+            start_steps: self.start_steps.unwrap_or(default_start_steps(algo, steps)),
             buffer_size: self.buffer_size.unwrap_or(1_000_000),
         };
         let positive = |v: Option<usize>, name: &str| -> Result<()> {

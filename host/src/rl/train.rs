@@ -207,7 +207,7 @@ pub fn adapt(
     let mut hyper = src.hyper;
     let warm = |c: &mut OffCommon| {
         c.start_steps = start_steps.unwrap_or(if transfer == Transfer::None {
-            default_start_steps(steps)
+            default_start_steps(src.algo, steps)
         } else {
             0
         })

@@ -4,17 +4,28 @@
 //! that did not work; [`no_update_reason`] says so instead.
 
 use super::hyper::{Hyper, OffCommon};
+use crate::train_loop::Algo;
 
-/// Default random-action warm-up of TD3, DDPG and SAC, in env steps. Fujimoto et al.'s
-/// 25,000 (`main.py`, for 1 M-step MuJoCo runs) would leave a 20k run without a single update
-/// and a 100k run a quarter random; 1,000 is what the Stable-Baselines3 runs of peers.md and
-/// our own 100k baselines (docs/baselines.md) used, and Reacher learns with it.
-pub const START_STEPS: u64 = 1_000;
+/// Default random-action warm-up of TD3 and DDPG, in env steps. Fujimoto et al.'s 25,000
+/// (`main.py`, sized for 1 M-step MuJoCo runs) leaves a 20k run without a single update and
+/// a 100k run a quarter random; 1,000 is what the Stable-Baselines3 runs of peers.md and our
+/// 100k baselines (docs/baselines.md) used, and Reacher learns with it.
+pub const TD3_START_STEPS: u64 = 1_000;
 
-/// The default warm-up of an off-policy run of `steps` env steps: [`START_STEPS`], or a
-/// tenth of the run if that is less, so a short run still spends most of it learning.
-pub fn default_start_steps(steps: u64) -> u64 {
-    START_STEPS.min(steps / 10)
+/// Default warm-up of SAC: Stable-Baselines3's `learning_starts` (SAC learns with it; 1,000
+/// did no better at 20k steps, docs/baselines.md).
+pub const SAC_START_STEPS: u64 = 100;
+
+/// The default warm-up of an `algo` run of `steps` env steps: its value above, or a tenth of
+/// the run if that is less, so a short run still spends most of it learning (0 for PPO and
+/// CFlowNets, which have none).
+pub fn default_start_steps(algo: Algo, steps: u64) -> u64 {
+    let full = match algo {
+        Algo::Td3 | Algo::Ddpg => TD3_START_STEPS,
+        Algo::Sac => SAC_START_STEPS,
+        Algo::Ppo | Algo::Cfn => 0,
+    };
+    full.min(steps / 10)
 }
 
 /// The 0-based env step of the first update of an off-policy loop resumed at env step
@@ -79,7 +90,6 @@ pub fn no_update_reason(
 mod tests {
     use super::*;
     use crate::rl::HyperArgs;
-    use crate::train_loop::Algo;
 
     fn hyper(algo: Algo, steps: u64, args: HyperArgs) -> Hyper {
         args.resolve(algo, steps).unwrap()
@@ -87,16 +97,18 @@ mod tests {
 
     #[test]
     fn default_warm_up_leaves_room_to_learn() {
-        assert_eq!(default_start_steps(20_000), 1_000);
-        assert_eq!(default_start_steps(1_000_000), 1_000);
-        assert_eq!(default_start_steps(2_000), 200);
+        assert_eq!(default_start_steps(Algo::Td3, 20_000), 1_000);
+        assert_eq!(default_start_steps(Algo::Ddpg, 1_000_000), 1_000);
+        assert_eq!(default_start_steps(Algo::Td3, 2_000), 200);
+        assert_eq!(default_start_steps(Algo::Sac, 20_000), 100);
+        assert_eq!(default_start_steps(Algo::Sac, 500), 50);
         for algo in [Algo::Td3, Algo::Ddpg, Algo::Sac] {
             for steps in [300, 5_000, 20_000, 100_000] {
                 let h = hyper(algo, steps, HyperArgs::default());
                 let (Hyper::Td3 { common, .. } | Hyper::Sac { common, .. }) = h else {
                     panic!("{algo:?} is off-policy");
                 };
-                assert_eq!(common.start_steps, default_start_steps(steps));
+                assert_eq!(common.start_steps, default_start_steps(algo, steps));
                 assert_eq!(no_update_reason(&h, steps, 0, 0), None, "{algo:?} {steps}");
             }
         }
