@@ -55,27 +55,9 @@ pub fn no_update_reason(
     env_steps: u64,
     replay: usize,
 ) -> Option<String> {
-    let off =
-        |common: &OffCommon, batch: usize| match first_off_update(common, batch, env_steps, replay)
-        {
-            None => Some(format!(
-                "--batch {batch} is larger than --buffer-size {}: the run never updates",
-                common.buffer_size
-            )),
-            Some(_) if common.start_steps >= steps => Some(format!(
-                "--start-steps {} is not below --steps {steps}: the run never updates and every \
-             evaluation scores its initial policy",
-                common.start_steps
-            )),
-            Some(t) if t >= steps => Some(format!(
-                "--steps {steps} collects fewer transitions than --batch {batch}: the run never \
-             updates and every evaluation scores its initial policy"
-            )),
-            Some(_) => None,
-        };
     match hyper {
-        Hyper::Td3 { common, hp } => off(common, hp.batch),
-        Hyper::Sac { common, hp } => off(common, hp.batch),
+        Hyper::Td3 { common, hp } => off_reason(common, hp.batch, steps, env_steps, replay),
+        Hyper::Sac { common, hp } => off_reason(common, hp.batch, steps, env_steps, replay),
         Hyper::Ppo { hp, .. } => (steps < hp.n_steps as u64).then(|| {
             format!(
                 "--steps {steps} is less than one rollout (--n-steps {}): PPO never updates \
@@ -83,6 +65,36 @@ pub fn no_update_reason(
                 hp.n_steps
             )
         }),
+    }
+}
+
+fn off_reason(
+    common: &OffCommon,
+    batch: usize,
+    steps: u64,
+    env_steps: u64,
+    replay: usize,
+) -> Option<String> {
+    let first = first_off_update(common, batch, env_steps, replay);
+    let Some(first) = first else {
+        let cap = common.buffer_size;
+        return Some(format!(
+            "--batch {batch} is larger than --buffer-size {cap}: the run never updates"
+        ));
+    };
+    if first < steps {
+        None
+    } else if common.start_steps >= steps {
+        Some(format!(
+            "--start-steps {} is not below --steps {steps}: the run never updates and every \
+             evaluation scores its initial policy",
+            common.start_steps
+        ))
+    } else {
+        Some(format!(
+            "--steps {steps} collects fewer transitions than --batch {batch}: the run never \
+             updates and every evaluation scores its initial policy"
+        ))
     }
 }
 
