@@ -51,7 +51,8 @@ pub struct Args {
     /// final_eval.json (0: none).
     #[arg(long, default_value_t = FINAL_EVAL_EPISODES)]
     final_episodes: usize,
-    /// Random-action warm-up steps (default: 0 with a transfer, the algorithm's without).
+    /// Random-action warm-up steps (off-policy; default: 0 with a transfer, else as `train`:
+    /// TD3/DDPG 1000, SAC 100, or a tenth of --steps if less).
     #[arg(long)]
     start_steps: Option<u64>,
     #[command(flatten)]

@@ -116,7 +116,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             eval_episodes: eval.eval_episodes,
             eval_seed: eval.eval_seed,
             final_episodes: eval.final_episodes,
-            hyper: hyper.resolve(algo)?,
+            hyper: hyper.resolve(algo, steps)?,
             from: None,
             transfer: None,
             faultflow_version: env!("CARGO_PKG_VERSION").into(),
