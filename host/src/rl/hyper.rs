@@ -6,10 +6,31 @@ use super::ddpg;
 use super::ppo::{self, PpoHyper};
 use super::sac::{SacHyper, sac_defaults};
 use super::td3::{Td3Hyper, td3_defaults};
-use super::warmup::default_start_steps;
 use crate::train_loop::Algo;
 use anyhow::{Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
+
+/// Default random-action warm-up of TD3 and DDPG, in env steps. Fujimoto et al.'s 25,000
+/// (`main.py`, sized for 1 M-step MuJoCo runs) leaves a 20k run without a single update and
+/// a 100k run a quarter random; 1,000 is what the Stable-Baselines3 runs of peers.md and our
+/// 100k baselines (docs/baselines.md) used, and Reacher learns with it.
+pub const TD3_START_STEPS: u64 = 1_000;
+
+/// Default warm-up of SAC: Stable-Baselines3's `learning_starts` (SAC learns with it; 1,000
+/// did no better at 20k steps, docs/baselines.md).
+pub const SAC_START_STEPS: u64 = 100;
+
+/// The default warm-up of an `algo` run of `steps` env steps: its value above, or a tenth of
+/// the run if that is less, so a short run still spends most of it learning (0 for PPO and
+/// CFlowNets, which have none).
+pub fn default_start_steps(algo: Algo, steps: u64) -> u64 {
+    let full = match algo {
+        Algo::Td3 | Algo::Ddpg => TD3_START_STEPS,
+        Algo::Sac => SAC_START_STEPS,
+        Algo::Ppo | Algo::Cfn => 0,
+    };
+    full.min(steps / 10)
+}
 
 /// Hyperparameter flags; unset ones take the algorithm's default.
 #[derive(Clone, Debug, Default, clap::Args)]

@@ -4,6 +4,7 @@
 
 use super::actor::Exportable;
 use super::buffer::Buffer;
+use super::hyper::default_start_steps;
 use super::hyper::{Hyper, OffCommon};
 use super::noise::{Stream, stream};
 use super::offpolicy::{self, OffPolicyAgent, OffState};
@@ -11,7 +12,7 @@ use super::ppo::{self, Ppo, PpoState};
 use super::sac::Sac;
 use super::spec::RunSpec;
 use super::td3::Td3;
-use super::warmup::{default_start_steps, no_update_reason};
+use super::warmup::no_update_reason;
 use crate::run::{RunDir, decode_checkpoint, read_checkpoint};
 use crate::train_loop::{Algo, EvalProtocol, Progress, RunSummary, Transfer};
 use crate::width::with_width;

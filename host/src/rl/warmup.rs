@@ -4,29 +4,6 @@
 //! that did not work; [`no_update_reason`] says so instead.
 
 use super::hyper::{Hyper, OffCommon};
-use crate::train_loop::Algo;
-
-/// Default random-action warm-up of TD3 and DDPG, in env steps. Fujimoto et al.'s 25,000
-/// (`main.py`, sized for 1 M-step MuJoCo runs) leaves a 20k run without a single update and
-/// a 100k run a quarter random; 1,000 is what the Stable-Baselines3 runs of peers.md and our
-/// 100k baselines (docs/baselines.md) used, and Reacher learns with it.
-pub const TD3_START_STEPS: u64 = 1_000;
-
-/// Default warm-up of SAC: Stable-Baselines3's `learning_starts` (SAC learns with it; 1,000
-/// did no better at 20k steps, docs/baselines.md).
-pub const SAC_START_STEPS: u64 = 100;
-
-/// The default warm-up of an `algo` run of `steps` env steps: its value above, or a tenth of
-/// the run if that is less, so a short run still spends most of it learning (0 for PPO and
-/// CFlowNets, which have none).
-pub fn default_start_steps(algo: Algo, steps: u64) -> u64 {
-    let full = match algo {
-        Algo::Td3 | Algo::Ddpg => TD3_START_STEPS,
-        Algo::Sac => SAC_START_STEPS,
-        Algo::Ppo | Algo::Cfn => 0,
-    };
-    full.min(steps / 10)
-}
 
 /// The 0-based env step of the first update of an off-policy loop resumed at env step
 /// `env_steps` with `replay` transitions in its buffer (none if it can never update: the
@@ -102,6 +79,8 @@ fn off_reason(
 mod tests {
     use super::*;
     use crate::rl::HyperArgs;
+    use crate::rl::hyper::default_start_steps;
+    use crate::train_loop::Algo;
 
     fn hyper(algo: Algo, steps: u64, args: HyperArgs) -> Hyper {
         args.resolve(algo, steps).unwrap()
