@@ -45,16 +45,20 @@ pub fn model(path: &Path) -> Finding {
             Ok(State::Sound)
         } else {
             let text = String::from_utf8(bytes)?;
-            let sealed = text.starts_with("{\n  \"integrity\"");
-            crate::rl::load_model(path)?;
-            Ok(if sealed {
-                State::Sound
-            } else {
-                State::Unchecked
-            })
+            crate::rl::parse_model(&path.display().to_string(), &text)?;
+            Ok(sealed_state(&text))
         }
     })();
     finding(path.to_path_buf(), r)
+}
+
+/// A JSON file that read back: sound when it carries a checksum (which matched).
+fn sealed_state(text: &str) -> State {
+    if crate::integrity::is_sealed(text) {
+        State::Sound
+    } else {
+        State::Unchecked
+    }
 }
 
 fn blob_decodes<const H: usize>(bytes: &[u8]) -> anyhow::Result<()> {
@@ -79,17 +83,13 @@ fn checkpoint(path: &Path) -> Finding {
 pub fn run_folder(dir: &Path) -> Vec<Finding> {
     let mut out = Vec::new();
     let cfg = dir.join("config.json");
-    out.push(finding(
-        cfg.clone(),
-        crate::run::read_config(dir).map(|_| {
-            let text = std::fs::read_to_string(&cfg).unwrap_or_default();
-            if text.starts_with("{\n  \"integrity\"") {
-                State::Sound
-            } else {
-                State::Unchecked
-            }
-        }),
-    ));
+    let r = std::fs::read_to_string(&cfg)
+        .map_err(anyhow::Error::from)
+        .and_then(|text| {
+            crate::integrity::open_json(&cfg.display().to_string(), &text)?;
+            Ok(sealed_state(&text))
+        });
+    out.push(finding(cfg.clone(), r));
     for name in ["checkpoint.bin", "checkpoint.prev.bin"] {
         let p = dir.join(name);
         if p.exists() {

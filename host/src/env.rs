@@ -42,7 +42,8 @@ Env names: normal | ITEM[+ITEM...], applied left to right; `faultflow env --list
   targets=reachable: redraw gymnasium's targets that the faulted arm cannot reach
   Examples: rom, damping@0.5, rom+actuator, structural@0.5~20000+damping, gear[0]=150+rom-xml";
 
-fn is_arm_file(item: &str) -> bool {
+/// Whether an env-name item names an arm file (by its extension).
+pub fn is_arm_file(item: &str) -> bool {
     let i = item.trim().to_ascii_lowercase();
     i.ends_with(".json") || i.ends_with(".toml")
 }

@@ -72,11 +72,16 @@ pub fn seal_json(value: &serde_json::Value) -> Result<String> {
     ))
 }
 
+/// Whether `text` starts as [`seal_json`] writes (its checksum may still be wrong).
+pub fn is_sealed(text: &str) -> bool {
+    text.starts_with(&format!("{{\n  \"{JSON_KEY}\": \"{TAG}"))
+}
+
 /// Parses a JSON file, checking its checksum when it has one (the key is removed from the
 /// value); an error naming `what` when it is damaged.
 pub fn open_json(what: &str, text: &str) -> Result<serde_json::Value> {
     let head = format!("{{\n  \"{JSON_KEY}\": \"{TAG}");
-    let checked = match text.strip_prefix(&head) {
+    let checked = match text.strip_prefix(head.as_str()) {
         Some(rest) => {
             let hex = rest.get(..8);
             let after = rest.get(8..);

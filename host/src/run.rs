@@ -102,15 +102,19 @@ pub struct FinalEval {
 
 /// Reads a run folder's `final_eval.json` (`None`: the run has none, or not yet).
 pub fn read_final_eval(dir: &Path) -> Result<Option<FinalEval>> {
-    let p = dir.join("final_eval.json");
+    read_record(&dir.join("final_eval.json"), "a final evaluation")
+}
+
+/// A JSON record that a run writes when it gets there (`None`: not there).
+fn read_record<T: DeserializeOwned>(p: &Path, what: &str) -> Result<Option<T>> {
     if !p.exists() {
         return Ok(None);
     }
     let text =
-        std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+        std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
     serde_json::from_str(&text)
         .map(Some)
-        .with_context(|| format!("{} is not a final evaluation", p.display()))
+        .with_context(|| format!("{} is not {what}", p.display()))
 }
 
 /// What `checkpoint.bin` holds around a trainer's own state.
@@ -178,15 +182,7 @@ pub fn read_evals(dir: &Path) -> Result<Vec<EvalRow>> {
 
 /// Reads a run folder's `done.json` (`None`: the run has not finished).
 pub fn read_done(dir: &Path) -> Result<Option<Done>> {
-    let p = dir.join("done.json");
-    if !p.exists() {
-        return Ok(None);
-    }
-    let text =
-        std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    serde_json::from_str(&text)
-        .map(Some)
-        .with_context(|| format!("{} is not a done record", p.display()))
+    read_record(&dir.join("done.json"), "a done record")
 }
 
 /// An open run folder.

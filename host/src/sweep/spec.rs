@@ -185,10 +185,7 @@ impl SweepFile {
                 .split('+')
                 .map(|item| {
                     let i = item.trim();
-                    let lower = i.to_ascii_lowercase();
-                    if (lower.ends_with(".json") || lower.ends_with(".toml"))
-                        && Path::new(i).is_relative()
-                    {
+                    if crate::env::is_arm_file(i) && Path::new(i).is_relative() {
                         dir.join(i).display().to_string()
                     } else {
                         item.to_string()
