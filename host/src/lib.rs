@@ -13,7 +13,8 @@
 //!   checksummed; [`run_config`]:
 //!   its typed `config.json` (a CFlowNet or a baseline run);
 //! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals;
-//! - [`sweep`], [`metrics`], [`report`]: experiment files, the study's metrics and tables;
+//! - [`sweep`], [`pilot`], [`metrics`], [`report`]: experiment files, the severity pilot,
+//!   the study's metrics and tables;
 //! - [`check`]: `faultflow check`, what in a run, a sweep or a model file is sound;
 //! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`; [`usage`]: CPU load and
 //!   memory from `/proc`.
@@ -29,6 +30,7 @@ pub mod eval;
 pub mod integrity;
 pub mod kernels;
 pub mod metrics;
+pub mod pilot;
 pub mod plot;
 pub mod reference;
 pub mod report;

@@ -52,6 +52,7 @@ commands! {
     PretrainRetrieval => pretrain_retrieval,
     Plot => plot,
     Sweep => sweep,
+    Pilot => pilot,
     Report => report,
     Env => env,
     Check => check,

@@ -250,6 +250,92 @@ pub fn write_bars_png(bars: &Bars, path: &Path, size: (u32, u32)) -> Result<()> 
     Ok(())
 }
 
+/// A forest plot: one horizontal interval per row around its estimate, a line at 0.
+#[derive(Clone, Debug, Default)]
+pub struct Forest {
+    /// Title.
+    pub title: String,
+    /// X axis label.
+    pub x_label: String,
+    /// `(label, estimate, lo, hi)`, drawn top to bottom; non-finite rows are left blank.
+    pub rows: Vec<(String, f64, f64, f64)>,
+}
+
+/// Draws `panels` side by side into one PNG of `size` pixels (height: grow it with rows).
+pub fn write_forest_png(panels: &[Forest], path: &Path, size: (u32, u32)) -> Result<()> {
+    fonts();
+    let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    for (f, area) in panels
+        .iter()
+        .zip(root.split_evenly((1, panels.len().max(1))))
+    {
+        draw_forest(f, &area).map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+fn draw_forest(f: &Forest, root: &Area) -> std::result::Result<(), String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    let n = f.rows.len().max(1);
+    let (x0, x1) = range(
+        f.rows
+            .iter()
+            .flat_map(|r| [r.1, r.2, r.3])
+            .chain(std::iter::once(0.0)),
+    );
+    let labels: Vec<String> = f.rows.iter().map(|r| r.0.clone()).collect();
+    let widest = labels.iter().map(|l| l.chars().count()).max().unwrap_or(4) as u32;
+    // Row i sits at y = n − 1 − i, so the first row is on top.
+    let mut ctx = ChartBuilder::on(root)
+        .caption(&f.title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(12 + 7 * widest)
+        .build_cartesian_2d(x0..x1, -0.5..(n as f64 - 0.5))
+        .map_err(|e| err(&e))?;
+    ctx.configure_mesh()
+        .disable_y_mesh()
+        .y_labels(n)
+        .y_label_formatter(&|y| {
+            let k = y.round();
+            if (y - k).abs() > 1e-6 || k < 0.0 || k as usize >= n {
+                return String::new();
+            }
+            labels.get(n - 1 - k as usize).cloned().unwrap_or_default()
+        })
+        .x_desc(&f.x_label)
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(|e| err(&e))?;
+    ctx.draw_series(LineSeries::new(
+        [(0.0, -0.5), (0.0, n as f64 - 0.5)],
+        BLACK.mix(0.6),
+    ))
+    .map_err(|e| err(&e))?;
+    for (i, (_, est, lo, hi)) in f.rows.iter().enumerate() {
+        if !(est.is_finite() && lo.is_finite() && hi.is_finite()) {
+            continue;
+        }
+        let y = (n - 1 - i) as f64;
+        // Blue when the interval excludes 0 above it, red below, grey across.
+        let color = if *lo > 0.0 {
+            PALETTE[0]
+        } else if *hi < 0.0 {
+            PALETTE[1]
+        } else {
+            PALETTE[8]
+        };
+        ctx.draw_series(LineSeries::new([(*lo, y), (*hi, y)], color.stroke_width(2)))
+            .map_err(|e| err(&e))?;
+        ctx.draw_series(std::iter::once(Circle::new((*est, y), 4, color.filled())))
+            .map_err(|e| err(&e))?;
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -274,6 +360,17 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
         write_grid_png(&[chart.clone(), chart], 2, &path, (800, 300)).unwrap();
+        let forest = Forest {
+            title: "f".into(),
+            x_label: "difference".into(),
+            rows: vec![
+                ("a − b".into(), 0.2, 0.1, 0.3),
+                ("a − c".into(), -0.1, -0.3, 0.1),
+                ("nan".into(), f64::NAN, 0.0, 0.0),
+            ],
+        };
+        write_forest_png(&[forest.clone(), forest], &path, (900, 300)).unwrap();
+        assert_eq!(&std::fs::read(&path).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
         let bars = Bars {
             title: "b".into(),
             y_label: "steps".into(),

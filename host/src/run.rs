@@ -137,6 +137,10 @@ pub struct Done {
     pub wall_s: f64,
     /// Peak resident memory of the process that finished the run (MiB; Linux only).
     pub peak_rss_mb: Option<f64>,
+    /// Worker threads the run was given (rayon's pool: `RAYON_NUM_THREADS`, which a sweep
+    /// sets to cores ÷ jobs); `None` in records written before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threads: Option<usize>,
 }
 
 /// Creates `path` and takes an exclusive lock on it, held until the returned file is dropped
@@ -343,6 +347,7 @@ impl RunDir {
             env_steps,
             wall_s: self.wall_s(),
             peak_rss_mb: crate::usage::peak_rss_mb(),
+            threads: Some(rayon::current_num_threads()),
         };
         atomic::write_json(&self.dir.join("done.json"), &serde_json::to_value(done)?)?;
         Ok(done)

@@ -17,7 +17,8 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// TD3 and PPO (tiny networks), two seeds, two faults: 4 Stage-1 cells, 8 Stage-3 cells.
+/// TD3 (both transfers) and PPO (tiny networks), two seeds, two faults: 4 Stage-1 cells,
+/// 12 Stage-3 cells.
 fn sweep_file(dir: &Path, td3_steps: u64) -> PathBuf {
     let text = format!(
         r#"
@@ -38,7 +39,9 @@ final_episodes = 5
 asymptote_evals = 2
 window = 2
 variance_threshold = 100.0
+nauc_budgets = [400, 800]
 [algo.td3]
+transfers = ["params", "params+buffer"]
 train_args = ["--hidden", "16,16", "--start-steps", "100", "--batch", "32"]
 [algo.ppo]
 transfers = ["params"]
@@ -98,7 +101,7 @@ fn killed_sweep_resumes_without_redoing_finished_cells() {
     assert!(killed.success());
     let _ = child.wait();
     let cells = plan_cells(&out);
-    assert_eq!(cells.len(), 12);
+    assert_eq!(cells.len(), 16);
     let before: Vec<Option<(String, std::time::SystemTime)>> = cells
         .iter()
         .map(|c| done_record(&out, c["id"].as_str().unwrap()))
@@ -125,7 +128,7 @@ fn killed_sweep_resumes_without_redoing_finished_cells() {
     assert!(
         stdout.contains(&format!(
             "{} cells run, {finished_before} already finished, 0 failed",
-            12 - finished_before
+            16 - finished_before
         )),
         "{stdout}"
     );
@@ -156,7 +159,7 @@ fn killed_sweep_resumes_without_redoing_finished_cells() {
         .args(["sweep", file.to_str().unwrap(), "--quiet"])
         .output()
         .unwrap();
-    assert!(String::from_utf8_lossy(&o.stdout).contains("0 cells run, 12 already finished"));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 cells run, 16 already finished"));
 
     // The report of the finished sweep: tables beside the study's figures, CSVs, plots.
     let o = Command::new(bin())
@@ -166,7 +169,7 @@ fn killed_sweep_resumes_without_redoing_finished_cells() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report = out.join("report");
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
-    assert!(md.contains("12 of 12 cells finished"), "{md}");
+    assert!(md.contains("16 of 16 cells finished"), "{md}");
     assert!(md.contains("| TD3 | params+buffer |"), "{md}");
     assert!(
         md.contains("| -7.0 |"),
@@ -187,8 +190,144 @@ fn killed_sweep_resumes_without_redoing_finished_cells() {
         assert!(report.join(f).exists(), "{f} missing");
     }
     let runs = std::fs::read_to_string(report.join("runs.csv")).unwrap();
-    assert_eq!(runs.lines().count(), 13);
+    assert_eq!(runs.lines().count(), 17);
+    // The study's question leads the report: the verdict, the recovery table, the figures.
+    assert!(md.starts_with("# Sweep `t`: report"), "{md}");
+    let verdict_at = md.find("## The verdict").expect("verdict section");
+    assert!(
+        verdict_at < md.find("## The study's tables").unwrap(),
+        "{md}"
+    );
+    assert!(
+        md.contains("\"CFlowNets adapt faster\" on the four fault kinds"),
+        "{md}"
+    );
+    for f in [
+        "verdict.csv",
+        "recovery.csv",
+        "recovery_runs.csv",
+        "buffer.csv",
+        "recovery-rom.png",
+        "forest.png",
+    ] {
+        assert!(report.join(f).exists(), "{f} missing");
+    }
+    let per_run = std::fs::read_to_string(report.join("recovery_runs.csv")).unwrap();
+    // 12 Stage-3 runs, each with its step-0 evaluation (else they would be left out).
+    assert_eq!(per_run.lines().count(), 13, "{per_run}");
+    let buffer = std::fs::read_to_string(report.join("buffer.csv")).unwrap();
+    assert!(buffer.contains("rom,TD3,"), "{buffer}");
+
+    // The same sweep never interrupted ends with the same report: every number but the
+    // wall-clock ones (CPU-minutes to T90, wall time and memory tables) is identical.
+    let dir2 = tmp("resume-ref");
+    let file2 = sweep_file(&dir2, 8000);
+    let out2 = dir2.join("runs");
+    let o = Command::new(bin())
+        .args(["sweep", file2.to_str().unwrap(), "--quiet"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(bin())
+        .args(["report", out2.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let without = |csv: &str, col: &str| -> Vec<String> {
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let skip = header.iter().position(|h| *h == col);
+        std::iter::once(header.join(","))
+            .chain(lines.map(|l| {
+                // Wall-clock columns are last in both tables; cut from there.
+                match skip {
+                    Some(k) => l.split(',').take(k).collect::<Vec<_>>().join(","),
+                    None => l.to_string(),
+                }
+            }))
+            .collect()
+    };
+    for (f, col) in [
+        ("recovery_runs.csv", "cpu_min_t90"),
+        ("verdict.csv", ""),
+        ("buffer.csv", ""),
+        ("asymptote.csv", ""),
+    ] {
+        let a = std::fs::read_to_string(report.join(f)).unwrap();
+        let b = std::fs::read_to_string(out2.join("report").join(f)).unwrap();
+        assert_eq!(
+            without(&a, col),
+            without(&b, col),
+            "{f} differs after the resume"
+        );
+    }
+    let a = std::fs::read_to_string(report.join("recovery.csv")).unwrap();
+    let b = std::fs::read_to_string(out2.join("report").join("recovery.csv")).unwrap();
+    // Quoted fields ("m [lo, hi]") hold commas: split by hand, then drop the CPU-minutes.
+    let fields = |l: &str| -> Vec<String> {
+        let mut out = Vec::new();
+        let (mut field, mut quoted) = (String::new(), false);
+        for ch in l.chars().chain(std::iter::once(',')) {
+            match ch {
+                '"' => quoted = !quoted,
+                ',' if !quoted => out.push(std::mem::take(&mut field)),
+                c => field.push(c),
+            }
+        }
+        out
+    };
+    let cpu = fields(a.lines().next().unwrap())
+        .iter()
+        .position(|h| h == "CPU-min to T90")
+        .expect("CPU-minutes column");
+    let strip = |s: &str| -> Vec<String> {
+        s.lines()
+            .map(|l| {
+                let mut f = fields(l);
+                f.remove(cpu);
+                f.join("|")
+            })
+            .collect()
+    };
+    assert_eq!(
+        strip(&a),
+        strip(&b),
+        "recovery.csv differs after the resume"
+    );
+
+    // The severity pilot on the sweep's Stage-1 policies, then in the report.
+    let o = Command::new(bin())
+        .args([
+            "pilot",
+            out.to_str().unwrap(),
+            "--grid",
+            "rom=0.5,1",
+            "--also",
+            "rom-xml",
+            "--episodes",
+            "5",
+            "--min-drop",
+            "0.5",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("| rom-xml |"), "{stdout}");
+    assert!(stdout.contains("faults = [\"rom@"), "{stdout}");
+    let pilot_csv = std::fs::read_to_string(out.join("pilot/pilot.csv")).unwrap();
+    // 4 policies × (2 grid points + 1 coded fault).
+    assert_eq!(pilot_csv.lines().count(), 13, "{pilot_csv}");
+    let o = Command::new(bin())
+        .args(["report", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("## The severity pilot"), "{md}");
+    assert!(report.join("drop-vs-severity.png").exists());
     std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_dir_all(&dir2).unwrap();
 }
 
 #[test]
@@ -317,11 +456,27 @@ fn bad_sweep_files_get_one_line_errors() {
         vec!["sweep", p.to_str().unwrap()],
         vec!["sweep", "/nonexistent/sweep.toml"],
         vec!["report", dir.to_str().unwrap()],
+        vec!["pilot", dir.to_str().unwrap()],
     ] {
         let o = Command::new(bin()).args(&args).output().unwrap();
         assert_eq!(o.status.code(), Some(2), "{args:?}");
         let e = String::from_utf8_lossy(&o.stderr);
         assert_eq!(e.trim().lines().count(), 1, "{args:?}: {e}");
     }
+    // `--stage 1` runs the healthy-arm cells only; Stage 3 cannot run on its own.
+    let good = sweep_file(&dir, 500);
+    let o = Command::new(bin())
+        .args(["sweep", good.to_str().unwrap(), "--stage", "1", "--dry-run"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(out.lines().count(), 4, "{out}");
+    assert!(out.lines().all(|l| l.contains("faultflow train ")), "{out}");
+    let o = Command::new(bin())
+        .args(["sweep", good.to_str().unwrap(), "--stage", "3"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("only --stage 1"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -2,7 +2,7 @@
 //! blob, and decoding one for the host.
 
 use super::select::BatchedSampler;
-use crate::eval::{Policy, evaluate};
+use crate::eval::Policy;
 use crate::width::with_width;
 use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::SplitMix64;
@@ -140,6 +140,20 @@ pub fn eval_model(
     seed: u64,
     opts: ReadoutOpts,
 ) -> Result<crate::eval::Evaluation> {
+    eval_model_from(model, env, convention, 0, episodes, seed, opts)
+}
+
+/// [`eval_model`] on episodes `first..first + episodes` of the evaluation stream of `seed`
+/// (e.g. the fresh episodes of a run's `final_eval.json`).
+pub fn eval_model_from(
+    model: &Path,
+    env: &str,
+    convention: RewardConvention,
+    first: usize,
+    episodes: usize,
+    seed: u64,
+    opts: ReadoutOpts,
+) -> Result<crate::eval::Evaluation> {
     if opts.candidates == Some(0) {
         bail!("--candidates must be positive");
     }
@@ -156,14 +170,19 @@ pub fn eval_model(
         ..EnvConfig::default()
     };
     let h = header.dims.hidden as usize;
-    with_width!(CFN, h, eval_h(&bytes, model, &cfg, episodes, seed, opts))
-        .with_context(|| format!("cannot evaluate {}", model.display()))
+    with_width!(
+        CFN,
+        h,
+        eval_h(&bytes, model, &cfg, first, episodes, seed, opts)
+    )
+    .with_context(|| format!("cannot evaluate {}", model.display()))
 }
 
 pub(super) fn eval_h<const H: usize>(
     bytes: &[u8],
     path: &Path,
     cfg: &EnvConfig,
+    first: usize,
     episodes: usize,
     seed: u64,
     opts: ReadoutOpts,
@@ -175,7 +194,7 @@ pub(super) fn eval_h<const H: usize>(
     pol.readout = opts.readout;
     pol.refine = opts.refine;
     pol.refine_width = opts.refine_width;
-    evaluate(&mut pol, cfg, episodes, seed)
+    crate::eval::evaluate_from(&mut pol, cfg, first, episodes, seed)
 }
 
 /// The flow network, sampler parameters and form of a blob with or without a retrieval

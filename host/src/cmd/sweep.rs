@@ -29,6 +29,10 @@ pub struct Args {
     /// Print each cell's command line (and whether it is finished) and exit.
     #[arg(long)]
     dry_run: bool,
+    /// Run only Stage 1 (the healthy-arm cells), e.g. to pick fault severities with
+    /// `faultflow pilot` before Stage 3; the same command without it goes on from there.
+    #[arg(long, value_name = "1")]
+    stage: Option<u8>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -48,10 +52,18 @@ pub fn run(args: Args) -> Result<ExitCode> {
         out,
         emit,
         dry_run,
+        stage,
         quiet,
     } = args;
     let f = sweep::SweepFile::load(&file)?;
-    let plan = sweep::expand(&f, out.as_deref())?;
+    let mut plan = sweep::expand(&f, out.as_deref())?;
+    match stage {
+        None => {}
+        Some(1) => plan.cells.retain(|c| c.stage == 1),
+        Some(s) => {
+            anyhow::bail!("--stage {s}: only --stage 1 can run on its own (Stage 3 needs Stage 1)")
+        }
+    }
     if dry_run {
         for c in &plan.cells {
             let state = if c.is_done(&plan.out) { "done" } else { "todo" };

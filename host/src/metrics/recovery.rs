@@ -251,7 +251,7 @@ fn check(rows: &[EvalRow]) -> Result<(), CurveError> {
 
 /// Index of the first evaluation from which y ≥ `level` for `stay` evaluations in a row (NaN
 /// never reaches a level).
-fn reached(y: &[f64], level: f64, stay: usize) -> Option<usize> {
+pub fn reached(y: &[f64], level: f64, stay: usize) -> Option<usize> {
     if y.len() < stay {
         return None;
     }

@@ -26,6 +26,8 @@ pub struct MetricConfig {
     pub window: usize,
     /// Variance threshold (return², population variance over the window).
     pub variance_threshold: f64,
+    /// Budgets (env steps) of the recovery's normalised areas; the verdict uses the first.
+    pub nauc_budgets: [u64; 2],
 }
 
 impl Default for MetricConfig {
@@ -34,6 +36,7 @@ impl Default for MetricConfig {
             asymptote_evals: 20,
             window: 20,
             variance_threshold: 1.0,
+            nauc_budgets: [10_000, 20_000],
         }
     }
 }

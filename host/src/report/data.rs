@@ -22,6 +22,8 @@ pub struct CellResult {
     pub done: Option<Done>,
     /// The curve metrics of `rows`.
     pub metrics: CurveMetrics,
+    /// Its `final_eval.json` (Stage 3: the final policy on fresh episodes), if any.
+    pub final_eval: Option<crate::run::FinalEval>,
 }
 
 /// A row of the comparison tables: an algorithm with one of its transfers.
@@ -32,6 +34,8 @@ pub(super) struct Arm {
 }
 
 pub(super) struct Data {
+    /// The sweep folder.
+    pub(super) runs: std::path::PathBuf,
     pub(super) plan: Plan,
     pub(super) cells: Vec<CellResult>,
 }
@@ -185,12 +189,18 @@ pub(super) fn gather(runs: &Path) -> Result<Data> {
         let rows = read_evals(&dir)?;
         let done = cell.done(runs)?;
         let m = metrics::curve_metrics(&rows, &plan.metrics);
+        let final_eval = crate::run::read_final_eval(&dir)?;
         cells.push(CellResult {
             cell: cell.clone(),
             rows,
             done,
             metrics: m,
+            final_eval,
         });
     }
-    Ok(Data { plan, cells })
+    Ok(Data {
+        runs: runs.to_path_buf(),
+        plan,
+        cells,
+    })
 }

@@ -4,11 +4,17 @@
 //! finished cells enter the metrics ([`crate::metrics`]), unfinished ones are listed. Writes
 //! `report.md`, one CSV per table, `runs.csv` (one row per cell) and PNG figures.
 //!
+//! The study's question leads: the verdict ("CFlowNets adapt faster", the rule in
+//! [`crate::metrics::verdict`]) over the four fault kinds and, separately, over the study's
+//! coded faults, then the recovery table and its figures (`recovery`), the severity pilot
+//! when `RUNS_DIR/pilot/` holds one ([`crate::pilot`]), then the study's own tables.
+//!
 //! - `data`: the cells, arms and summaries; `tables` and `figures` make the
 //!   files; [`study`]: the study's published figures.
 
 mod data;
 mod figures;
+mod recovery;
 pub mod study;
 mod tables;
 
@@ -55,23 +61,89 @@ pub fn write(runs: &Path, out: &Path) -> Result<Written> {
         .map(|c| c.cell.id.as_str())
         .collect();
     if !unfinished.is_empty() {
+        // A sweep in progress has hundreds; name a few, runs.csv has them all.
+        const NAMED: usize = 12;
+        let more = unfinished.len().saturating_sub(NAMED);
         let _ = writeln!(
             md,
-            "Unfinished cells (left out of every table): {}.\n",
-            unfinished.join(", ")
+            "{} unfinished cells (left out of every table): {}{}.\n",
+            unfinished.len(),
+            unfinished[..unfinished.len().min(NAMED)].join(", "),
+            if more > 0 {
+                format!(" and {more} more (runs.csv)")
+            } else {
+                String::new()
+            }
         );
     }
-    for t in &tables {
+    let put = |md: &mut String, files: &mut Vec<PathBuf>, t: &Table| -> Result<()> {
         md.push_str(&t.markdown());
         let p = out.join(format!("{}.csv", t.name));
         crate::atomic::write(&p, t.csv().as_bytes())?;
         files.push(p);
+        Ok(())
+    };
+    // The study's question first.
+    let rec = recovery::compute(&d);
+    let groups = [
+        (recovery::Group::Kinds, "the four fault kinds", "verdict"),
+        (
+            recovery::Group::Coded,
+            "the study's coded faults",
+            "verdict_coded",
+        ),
+        (recovery::Group::Other, "the other faults", "verdict_other"),
+    ];
+    let verdicts: Vec<_> = groups
+        .iter()
+        .filter_map(|(g, what, name)| recovery::verdict(&rec, *g).map(|v| (v, *what, *name)))
+        .collect();
+    if !verdicts.is_empty() {
+        md.push_str("## The verdict\n\n");
+    }
+    for (v, what, name) in &verdicts {
+        let (text, t) = recovery::verdict_section(&rec, v, what, name);
+        md.push_str(&text);
+        put(&mut md, &mut files, &t)?;
+    }
+    let errors = recovery::errors_text(&rec);
+    if !errors.is_empty() {
+        let _ = writeln!(
+            md,
+            "Stage-3 runs left out of the recovery metrics:\n\n{errors}"
+        );
+    }
+    put(&mut md, &mut files, &recovery::table(&rec))?;
+    put(&mut md, &mut files, &recovery::buffer_table(&rec))?;
+    let mut figs = Vec::new();
+    let pilot_dir = runs.join("pilot");
+    if pilot_dir.join(crate::pilot::FILE).exists() {
+        let p = crate::pilot::read(&pilot_dir)?;
+        md.push_str("## The severity pilot\n\n");
+        md.push_str(&crate::pilot::markdown(&p));
+        md.push('\n');
+        let f = out.join("drop-vs-severity.png");
+        crate::pilot::figure(&p, &f)?;
+        figs.push((
+            f,
+            "Median drop H − R(0) vs severity per algorithm (the pilot)".to_string(),
+        ));
+    }
+    let vs: Vec<&crate::metrics::verdict::Verdict> = verdicts.iter().map(|v| &v.0).collect();
+    figs.extend(recovery::figures(&rec, &vs, out)?);
+    let rt = recovery::runs_table(&rec);
+    let p = out.join(format!("{}.csv", rt.name));
+    crate::atomic::write(&p, rt.csv().as_bytes())?;
+    files.push(p);
+    md.push_str("## The study's tables\n\n");
+    for t in &tables {
+        put(&mut md, &mut files, t)?;
     }
     let runs_t = tables::runs_table(&d);
     let p = out.join("runs.csv");
     crate::atomic::write(&p, runs_t.csv().as_bytes())?;
     files.push(p);
-    let figs = figures::figures(&d, out)?;
+    figs.extend(figures::figures(&d, out)?);
     md.push_str("## Figures\n\n");
     for (p, caption) in &figs {
         let name = p
