@@ -65,6 +65,8 @@ fn sweep_files_never_panic() {
         include_str!("../../experiments/quick.toml"),
         include_str!("../../experiments/paper.toml"),
         include_str!("../../experiments/cfn-flow.toml"),
+        include_str!("../../experiments/faults.toml"),
+        include_str!("../../experiments/faults-paper.toml"),
     ]
     .map(String::from)
     .to_vec();

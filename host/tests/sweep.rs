@@ -480,3 +480,28 @@ fn bad_sweep_files_get_one_line_errors() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("only --stage 1"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn shipped_experiment_files_expand() {
+    // (file, cells): Stage 1 per algorithm × seed, Stage 3 per fault × transfer.
+    for (f, cells) in [
+        ("quick.toml", 15 + 60 + 12),
+        ("cfn-flow.toml", 3 + 12),
+        // 5 × 3 Stage 1; 9 faults × 3 seeds × (4 × 2 transfers + PPO's 1).
+        ("faults.toml", 15 + 9 * 3 * 9),
+        // 5 × 10 Stage 1; 9 faults × 10 seeds × (4 × 3 + PPO's 2).
+        ("faults-paper.toml", 50 + 9 * 10 * 14),
+    ] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../experiments")
+            .join(f);
+        let o = Command::new(bin())
+            .args(["sweep", path.to_str().unwrap(), "--dry-run", "--out"])
+            .arg(std::env::temp_dir().join(format!("ff-shipped-{}", std::process::id())))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{f}: {}", String::from_utf8_lossy(&o.stderr));
+        let n = String::from_utf8_lossy(&o.stdout).lines().count();
+        assert_eq!(n, cells, "{f}");
+    }
+}
