@@ -500,7 +500,11 @@ fn shipped_experiment_files_expand() {
             .arg(std::env::temp_dir().join(format!("ff-shipped-{}", std::process::id())))
             .output()
             .unwrap();
-        assert!(o.status.success(), "{f}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{f}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let n = String::from_utf8_lossy(&o.stdout).lines().count();
         assert_eq!(n, cells, "{f}");
     }

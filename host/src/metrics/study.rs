@@ -28,6 +28,9 @@ pub struct MetricConfig {
     pub variance_threshold: f64,
     /// Budgets (env steps) of the recovery's normalised areas; the verdict uses the first.
     pub nauc_budgets: [u64; 2],
+    /// Smallest R* − R(0) (return units) with something to recover (below it y is
+    /// undefined): 0.5, about the 95 % half-width of a 20-episode evaluation's mean here.
+    pub min_gap: f64,
 }
 
 impl Default for MetricConfig {
@@ -37,6 +40,7 @@ impl Default for MetricConfig {
             window: 20,
             variance_threshold: 1.0,
             nauc_budgets: [10_000, 20_000],
+            min_gap: 0.5,
         }
     }
 }

@@ -38,7 +38,20 @@ pub struct Written {
 
 /// Writes the report of the sweep in `runs` into `out`.
 pub fn write(runs: &Path, out: &Path) -> Result<Written> {
-    let d = data::gather(runs)?;
+    write_with(runs, out, None)
+}
+
+/// [`write`] with the recovery's noise floor R* − R(0) set to `min_gap` instead of the
+/// sweep file's `[metrics] min_gap` (to see how much the verdict depends on it).
+pub fn write_with(runs: &Path, out: &Path, min_gap: Option<f64>) -> Result<Written> {
+    let mut d = data::gather(runs)?;
+    if let Some(g) = min_gap {
+        anyhow::ensure!(
+            g.is_finite() && g >= 0.0,
+            "--min-gap must be finite and ≥ 0"
+        );
+        d.plan.metrics.min_gap = g;
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut files = Vec::new();
     let tables = tables::tables(&d);

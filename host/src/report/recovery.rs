@@ -26,10 +26,6 @@ use anyhow::Result;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// Smallest R* − R(0) (return units) with something to recover: below it the gap is within
-/// the noise of a 20-episode evaluation (its 95 % half-width is about 0.3 on Reacher).
-pub const MIN_GAP: f64 = 0.5;
-
 /// One finished Stage-3 run with its recovery.
 pub(super) struct Run<'a> {
     pub(super) cell: &'a CellResult,
@@ -124,7 +120,7 @@ pub(super) fn compute(d: &Data) -> Recoveries<'_> {
         budgets: d.plan.metrics.nauc_budgets.to_vec(),
         stay: 3,
         asymptote_evals: d.plan.metrics.asymptote_evals,
-        min_gap: MIN_GAP,
+        min_gap: d.plan.metrics.min_gap,
     };
     let arms = d.arms();
     let faults = d
@@ -383,7 +379,7 @@ pub(super) fn table(r: &Recoveries) -> Table {
              step 0 of Stage 3, before any update; drop = H − R(0); R*: the fault's best \
              seed-mean asymptote of any arm (on the same fixed episodes as R(0)); y(t) = \
              (R(t) − R(0)) / (R* − R(0)) (undefined, \"nothing to recover\", when \
-             R* − R(0) ≤ {MIN_GAP}); T50/T90: first evaluation where y ≥ 0.5/0.9 and stays \
+             R* − R(0) ≤ {}); T50/T90: first evaluation where y ≥ 0.5/0.9 and stays \
              for {} evaluations (mean over the seeds that got there, got there / seeds); \
              nAUC: area under y over the first {}/{} env steps ÷ the budget (– where a run \
              is shorter); asymptote: mean of the final {} evaluations; final return: the \
@@ -393,6 +389,7 @@ pub(super) fn table(r: &Recoveries) -> Table {
              CPU-min: wall time × threads from step 0 to T90. The study's columns: its \
              published asymptote and steps to converge at severity 1 (coded faults and \
              severity-1 kinds only).",
+            r.cfg.min_gap,
             r.cfg.stay,
             budget_label(r, 0),
             budget_label(r, 1),
