@@ -412,10 +412,16 @@ pub fn figure(p: &Pilot, path: &Path) -> Result<()> {
                 x_label: "severity".into(),
                 y_label: "drop (return units)".into(),
                 curves,
-                markers: c
-                    .severity
-                    .map(|v| vec![(v, format!("picked {v}"))])
-                    .unwrap_or_default(),
+                markers: match c.severity {
+                    Some(v) => vec![(v, format!("picked {v}"))],
+                    // None reached the threshold: mark the closest, which the sweep may use.
+                    None => c
+                        .env
+                        .rsplit_once('@')
+                        .and_then(|(_, s)| s.parse::<f64>().ok())
+                        .map(|v| vec![(v, format!("closest {v} (none ≥ {})", p.min_drop))])
+                        .unwrap_or_default(),
+                },
             }
         })
         .collect();
