@@ -1,0 +1,301 @@
+#!/usr/bin/env python3
+"""Our Reacher (the `faultflow` Python package) against gymnasium + MuJoCo Reacher-v5.
+
+1. Step for step: for each fault, MuJoCo runs `reacher.xml` with the same edit
+   (tools/make_reference.py writes it from the arm's parameters, solver tolerance 1e-14 as
+   in tests/data/reacher-xml/), started from our reset state (qpos, qvel), fed the same
+   actions (random, bang-bang, beyond the ±1 clip); reports the largest difference of obs,
+   reward, reward_dist, reward_ctrl and qpos/qvel. The same with a fault switch in
+   mid-episode (MuJoCo: the state moves to the other XML's model).
+2. Policies in MuJoCo: our exported policy acts in MuJoCo's env on the episodes of
+   `faultflow eval --seed S` (MuJoCo starts from our reset states) and the returns are
+   compared with `faultflow eval --json`'s, episode by episode.
+3. Throughput of our env, single and vector, against gymnasium's Reacher-v5.
+
+Needs: the faultflow wheel (python/README.md), gymnasium, mujoco, numpy; for 2. the
+`faultflow` binary (--bin). Exits 1 if a difference exceeds its tolerance.
+
+    python3 tools/gym_crosscheck.py --policy firmware-sim/blobs/reacher-h56-log.ffpb
+"""
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+import gymnasium as gym  # noqa: E402
+
+import faultflow  # noqa: E402
+import make_reference  # noqa: E402
+
+# The ±1 clip, both reward terms and the limit constraint all matter; MuJoCo's solver at
+# 1e-14 and our closed form agree to rounding (tests/data/reacher-xml/README.md).
+TOL = 1e-9
+RETURN_TOL = 1e-6
+
+HEALTHY = faultflow.ReacherEnv("normal").params()
+
+
+def xml_args(p):
+    """make_reference.py options for the arm `p` (a `params()` dict), or None if it changes
+    something that tool cannot write (control limit, solver, timestep)."""
+    for k in ("ctrl_limit", "solref", "solimp", "timestep", "frame_skip"):
+        if p[k] != HEALTHY[k]:
+            return None
+    r0, r1 = p["joint_range"]
+    if r1 is None:
+        return None
+    a = ["--range1", repr(r1[0]), repr(r1[1])]
+    if r0 is not None:
+        a += ["--range0", repr(r0[0]), repr(r0[1])]
+    a += ["--damping"] + [repr(x) for x in p["damping"]]
+    a += ["--gear"] + [repr(x) for x in p["gear"]]
+    a += ["--armature"] + [repr(x) for x in p["armature"]]
+    a += ["--link-radius", repr(p["link_radius"])]
+    a += ["--link-lengths", repr(p["link0_length"]), repr(p["link1_length"])]
+    a += ["--density", repr(p["density"])]
+    a += ["--fingertip-pos"] + [repr(x) for x in p["fingertip_pos"]]
+    a += ["--fingertip-radius", repr(p["fingertip_radius"])]
+    a += ["--bend-deg", repr(math.degrees(p["link1_bend"]))]
+    if p["link1_kink"] is not None:
+        a += ["--kink", repr(p["link1_kink"][0]), repr(math.degrees(p["link1_kink"][1]))]
+    return a
+
+
+_BASE = None
+_XML_FILES = []
+
+
+def mujoco_env(fault):
+    """gymnasium's Reacher-v5 on the XML of `fault` (unwrapped: we step past nothing)."""
+    global _BASE
+    if _BASE is None:
+        path = os.path.join(os.path.dirname(gym.__file__), "envs/mujoco/assets/reacher.xml")
+        with open(path) as f:
+            _BASE = f.read()
+    args = xml_args(faultflow.ReacherEnv(fault).params())
+    if args is None:
+        return None
+    ns = make_reference.parse_args(args + ["--variant", fault, "--tolerance", "1e-14",
+                                           "--out", "-"])
+    with tempfile.NamedTemporaryFile("w", suffix=".xml", delete=False) as f:
+        f.write(make_reference.variant_xml(_BASE, ns))
+    _XML_FILES.append(f.name)
+    return gym.make("Reacher-v5", xml_file=f.name).unwrapped
+
+
+def actions(rng, n):
+    """Random, bang-bang and beyond-the-clip actions (float32, as the action space)."""
+    a = rng.uniform(-1, 1, (n, 2))
+    k = rng.integers(0, 4, n)
+    a[k == 1] = rng.choice([-1.0, 1.0], (int((k == 1).sum()), 2))
+    a[k == 2] *= 1.4  # MuJoCo clips ctrl at ±1; reward_ctrl sees the action as given
+    return a.astype(np.float32)
+
+
+class Diff:
+    def __init__(self):
+        self.m = {k: 0.0 for k in ("obs", "reward", "reward_dist", "reward_ctrl", "qpos", "qvel")}
+        self.steps = 0
+
+    def add(self, key, a, b):
+        self.m[key] = max(self.m[key], float(np.max(np.abs(np.asarray(a) - np.asarray(b)))))
+
+    def worst(self):
+        return max(self.m.values())
+
+    def text(self):
+        return "  ".join(f"{k} {v:.1e}" for k, v in self.m.items())
+
+
+def compare_step(d, ours, mj, a):
+    o1, r1, _, _, i1 = ours.step(a)
+    o2, r2, _, _, i2 = mj.step(a)
+    d.add("obs", o1, o2)
+    d.add("reward", r1, r2)
+    d.add("reward_dist", i1["reward_dist"], i2["reward_dist"])
+    d.add("reward_ctrl", i1["reward_ctrl"], i2["reward_ctrl"])
+    q, v = ours.state()
+    d.add("qpos", q, mj.data.qpos)
+    d.add("qvel", v, mj.data.qvel)
+    d.steps += 1
+
+
+def start_both(d, ours, mj, seed):
+    """Our next episode, and MuJoCo's set to its start state; the start obs compared."""
+    o, _ = ours.reset()
+    q, v = ours.state()
+    mj.reset(seed=seed)
+    mj.set_state(q, v)
+    d.add("obs", o, mj._get_obs())
+
+
+def crosscheck(fault, episodes, seed, switch_to=None):
+    """Max differences over `episodes` episodes; with `switch_to`, the fault switches at
+    step 25 of each episode (and back at its reset)."""
+    mj = mujoco_env(fault)
+    mj2 = mujoco_env(switch_to) if switch_to else None
+    if mj is None or (switch_to and mj2 is None):
+        return None
+    ours = faultflow.ReacherEnv(fault, reward="v5", seed=seed)
+    rng = np.random.default_rng(seed)
+    d = Diff()
+    for ep in range(episodes):
+        if switch_to:
+            ours.set_fault(fault)
+        start_both(d, ours, mj, ep)
+        env_mj = mj
+        for t, a in enumerate(actions(rng, faultflow.EPISODE_LEN)):
+            if switch_to and t == 25:
+                ours.set_fault(switch_to)
+                mj2.reset(seed=ep)
+                mj2.set_state(mj.data.qpos.copy(), mj.data.qvel.copy())
+                env_mj = mj2
+            compare_step(d, ours, env_mj, a)
+    return d
+
+
+def run_eval(bin_path, model, fault, episodes, seed):
+    out = subprocess.run([bin_path, "eval", "--model", model, "--env", fault, "--episodes",
+                          str(episodes), "--seed", str(seed), "--reward", "v5", "--json"],
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out)["returns"]
+
+
+def policy_in_mujoco(model, fault, episodes, seed):
+    """Returns of `model` in MuJoCo's env on the episodes of `faultflow eval --seed seed`."""
+    mj = mujoco_env(fault)
+    ours = faultflow.ReacherEnv(fault, reward="v5", seed=seed)
+    pol = faultflow.load_policy(model, seed=seed)
+    rets = []
+    for ep in range(episodes):
+        ours.reset()
+        q, v = ours.state()
+        mj.reset(seed=ep)
+        mj.set_state(q, v)
+        obs = mj._get_obs()
+        ret = 0.0
+        for _ in range(faultflow.EPISODE_LEN):
+            obs, r, _, _, _ = mj.step(pol(obs))
+            ret += r
+        rets.append(ret)
+    return rets
+
+
+def throughput(make, steps, batch=1):
+    env = make()
+    rng = np.random.default_rng(0)
+    shape = (batch, 2) if batch > 1 else (2,)
+    acts = rng.uniform(-1, 1, (256,) + shape).astype(np.float32)
+    env.reset(seed=0)
+    n, t0 = 0, time.perf_counter()
+    while n < steps:
+        for a in acts:
+            _, _, term, trunc, _ = env.step(a)
+            if batch == 1 and (term or trunc):
+                env.reset()
+            n += batch
+    return n / (time.perf_counter() - t0)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--faults", nargs="*", default=None,
+                   help="faults to cross-check (default: every preset of `faultflow env --list`)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per fault")
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--policy", action="append", default=[],
+                   help="exported model (*.ffpb or model.json) to run in MuJoCo (repeatable)")
+    p.add_argument("--policy-fault", default="normal")
+    p.add_argument("--policy-episodes", type=int, default=20)
+    p.add_argument("--bin", default=None,
+                   help="the faultflow binary (default: $CARGO_TARGET_DIR or target, release)")
+    p.add_argument("--bench-steps", type=int, default=0,
+                   help="throughput: env steps per measurement (0: skip)")
+    p.add_argument("--json", default=None, help="also write the numbers here")
+    a = p.parse_args()
+    faults = a.faults if a.faults is not None else faultflow.PRESET_FAULTS
+    report = {"tolerance": TOL, "faults": {}, "switch": {}, "policies": {}}
+    ok = True
+
+    print(f"step-for-step vs gymnasium Reacher-v5 + MuJoCo ({a.episodes} episodes of 50 steps each, reward v5)")
+    for f in faults:
+        d = crosscheck(f, a.episodes, a.seed)
+        if d is None:
+            print(f"  {f:<18} skipped: not expressible as a reacher.xml edit")
+            continue
+        bad = d.worst() > TOL
+        ok &= not bad
+        report["faults"][f] = d.m
+        print(f"  {f:<18} max |diff| {d.worst():.2e} ({d.text()}){'  FAIL' if bad else ''}")
+    print("fault switch at step 25 (from -> to)")
+    for f in faults:
+        if f == "normal":
+            continue
+        for frm, to in (("normal", f), (f, "normal")):
+            d = crosscheck(frm, max(1, a.episodes // 2), a.seed + 1, switch_to=to)
+            if d is None:
+                continue
+            bad = d.worst() > TOL
+            ok &= not bad
+            report["switch"][f"{frm}->{to}"] = d.m
+            print(f"  {frm + ' -> ' + to:<30} max |diff| {d.worst():.2e}{'  FAIL' if bad else ''}")
+
+    if a.policy:
+        bin_path = a.bin or os.path.join(os.environ.get("CARGO_TARGET_DIR", "target"),
+                                         "release", "faultflow")
+        seed = faultflow.EVAL_SEED
+        for model in a.policy:
+            ours = run_eval(bin_path, model, a.policy_fault, a.policy_episodes, seed)
+            theirs = policy_in_mujoco(model, a.policy_fault, a.policy_episodes, seed)
+            diff = float(np.max(np.abs(np.array(ours) - np.array(theirs))))
+            bad = diff > RETURN_TOL
+            ok &= not bad
+            report["policies"][model] = {"faultflow_eval_mean": float(np.mean(ours)),
+                                         "mujoco_mean": float(np.mean(theirs)),
+                                         "max_episode_diff": diff}
+            print(f"policy {os.path.basename(model)} on {a.policy_fault}, {a.policy_episodes} "
+                  f"episodes (seed {seed}): faultflow eval {np.mean(ours):.6f}, MuJoCo "
+                  f"{np.mean(theirs):.6f}, max per-episode |diff| {diff:.2e}"
+                  f"{'  FAIL' if bad else ''}")
+
+    if a.bench_steps:
+        n = a.bench_steps
+        rates = {
+            "faultflow.ReacherEnv": throughput(lambda: faultflow.ReacherEnv("normal", seed=0), n),
+            "gym.make(faultflow/Reacher-v0)": throughput(
+                lambda: gym.make(faultflow.ENV_ID, fault="normal"), n),
+            "gym.make(Reacher-v5)": throughput(lambda: gym.make("Reacher-v5"), n),
+            "Reacher-v5 unwrapped": throughput(lambda: gym.make("Reacher-v5").unwrapped, n),
+        }
+        for k in (16, 256):
+            rates[f"faultflow.ReacherVectorEnv({k})"] = throughput(
+                lambda: faultflow.ReacherVectorEnv(k, seed=0), 20 * n, batch=k)
+        rates["SyncVectorEnv(16 x Reacher-v5)"] = throughput(
+            lambda: gym.vector.SyncVectorEnv([lambda: gym.make("Reacher-v5")] * 16), n, batch=16)
+        report["steps_per_s"] = rates
+        print("throughput (env steps/s, this machine, one thread)")
+        for k, v in rates.items():
+            print(f"  {k:<36} {v:>12,.0f}")
+
+    for f in _XML_FILES:
+        os.unlink(f)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(report, fh, indent=1)
+    print("crosscheck", "ok" if ok else "FAILED")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
