@@ -119,7 +119,9 @@ class Diff:
 
 def compare_step(d, ours, mj, a):
     o1, r1, _, _, i1 = ours.step(a)
-    o2, r2, _, _, i2 = mj.step(a)
+    # gymnasium squares the action in its own dtype (float32: reward_ctrl off by ~1e-7); we
+    # and `faultflow eval` widen it to float64 first, so MuJoCo gets the widened values.
+    o2, r2, _, _, i2 = mj.step(a.astype(np.float64))
     d.add("obs", o1, o2)
     d.add("reward", r1, r2)
     d.add("reward_dist", i1["reward_dist"], i2["reward_dist"])
@@ -171,8 +173,9 @@ def run_eval(bin_path, model, fault, episodes, seed):
     return json.loads(out)["returns"]
 
 
-def policy_in_mujoco(model, fault, episodes, seed):
-    """Returns of `model` in MuJoCo's env on the episodes of `faultflow eval --seed seed`."""
+def policy_in_mujoco(model, fault, episodes, seed, widen=True):
+    """Returns of `model` in MuJoCo's env on the episodes of `faultflow eval --seed seed`
+    (`widen`: float32 actions passed as float64, as `faultflow eval` steps with them)."""
     mj = mujoco_env(fault)
     ours = faultflow.ReacherEnv(fault, reward="v5", seed=seed)
     pol = faultflow.load_policy(model, seed=seed)
@@ -185,7 +188,8 @@ def policy_in_mujoco(model, fault, episodes, seed):
         obs = mj._get_obs()
         ret = 0.0
         for _ in range(faultflow.EPISODE_LEN):
-            obs, r, _, _, _ = mj.step(pol(obs))
+            act = pol(obs)
+            obs, r, _, _, _ = mj.step(act.astype(np.float64) if widen else act)
             ret += r
         rets.append(ret)
     return rets
@@ -261,13 +265,16 @@ def main():
             diff = float(np.max(np.abs(np.array(ours) - np.array(theirs))))
             bad = diff > RETURN_TOL
             ok &= not bad
+            f32 = policy_in_mujoco(model, a.policy_fault, a.policy_episodes, seed, widen=False)
+            diff32 = float(np.max(np.abs(np.array(ours) - np.array(f32))))
             report["policies"][model] = {"faultflow_eval_mean": float(np.mean(ours)),
                                          "mujoco_mean": float(np.mean(theirs)),
-                                         "max_episode_diff": diff}
+                                         "max_episode_diff": diff,
+                                         "max_episode_diff_float32_actions": diff32}
             print(f"policy {os.path.basename(model)} on {a.policy_fault}, {a.policy_episodes} "
                   f"episodes (seed {seed}): faultflow eval {np.mean(ours):.6f}, MuJoCo "
                   f"{np.mean(theirs):.6f}, max per-episode |diff| {diff:.2e}"
-                  f"{'  FAIL' if bad else ''}")
+                  f"{'  FAIL' if bad else ''} (float32 actions into gymnasium: {diff32:.1e})")
 
     if a.bench_steps:
         n = a.bench_steps

@@ -163,8 +163,10 @@ class ReacherVectorEnv(VectorEnv):
         obs, reward, dist, ctrl, trunc, stepped = self._arms.step(_as_f64(actions))
         # As SyncVectorEnv merges per-env infos: a value and a mask per key, the mask false
         # where the sub-env was reset (its info is reset's, empty).
-        info = {"reward_dist": dist, "_reward_dist": stepped,
-                "reward_ctrl": ctrl, "_reward_ctrl": stepped.copy()}
+        info = {}
+        if stepped.any():
+            info = {"reward_dist": dist, "_reward_dist": stepped,
+                    "reward_ctrl": ctrl, "_reward_ctrl": stepped.copy()}
         return obs, reward, np.zeros(self.num_envs, dtype=bool), trunc, info
 
 
@@ -195,7 +197,11 @@ def load_policy(path, seed: int = EVAL_SEED, readout: str = "argmax",
     return Policy(path, seed, readout, candidates)
 
 
-def _make_vector(num_envs: int = 1, **kwargs) -> ReacherVectorEnv:
+def _make_vector(num_envs: int = 1, max_episode_steps: int | None = None,
+                 **kwargs) -> ReacherVectorEnv:
+    # gymnasium.make_vec passes the spec's time limit; ours is built in (the firmware's).
+    if max_episode_steps not in (None, EPISODE_LEN):
+        raise ValueError(f"episodes are {EPISODE_LEN} steps (max_episode_steps={max_episode_steps})")
     return ReacherVectorEnv(num_envs, **kwargs)
 
 
