@@ -195,6 +195,23 @@ def policy_in_mujoco(model, fault, episodes, seed, widen=True):
     return rets
 
 
+def compare_policy(report, bin_path, model, fault, episodes, seed):
+    ours = run_eval(bin_path, model, fault, episodes, seed)
+    theirs = policy_in_mujoco(model, fault, episodes, seed)
+    diff = float(np.max(np.abs(np.array(ours) - np.array(theirs))))
+    f32 = policy_in_mujoco(model, fault, episodes, seed, widen=False)
+    diff32 = float(np.max(np.abs(np.array(ours) - np.array(f32))))
+    report["policies"][f"{model} on {fault}"] = {
+        "faultflow_eval_mean": float(np.mean(ours)), "mujoco_mean": float(np.mean(theirs)),
+        "max_episode_diff": diff, "max_episode_diff_float32_actions": diff32}
+    bad = diff > RETURN_TOL
+    print(f"policy {os.path.basename(model)} on {fault}, {episodes} episodes (seed {seed}): "
+          f"faultflow eval {np.mean(ours):.6f}, MuJoCo {np.mean(theirs):.6f}, max per-episode "
+          f"|diff| {diff:.2e}{'  FAIL' if bad else ''} (float32 actions into gymnasium: "
+          f"{diff32:.1e})")
+    return not bad
+
+
 def throughput(make, steps, batch=1):
     env = make()
     rng = np.random.default_rng(0)
@@ -215,12 +232,14 @@ def main():
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--faults", nargs="*", default=None,
-                   help="faults to cross-check (default: every preset of `faultflow env --list`)")
+                   help="faults to cross-check (default: every preset of `faultflow env --list` and "
+                        "damping@0.5, rom+actuator, gear[0]=150)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per fault")
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--policy", action="append", default=[],
                    help="exported model (*.ffpb or model.json) to run in MuJoCo (repeatable)")
-    p.add_argument("--policy-fault", default="normal")
+    p.add_argument("--policy-faults", nargs="+", default=["normal", "rom-xml"],
+                   help="faults the policies are evaluated on")
     p.add_argument("--policy-episodes", type=int, default=20)
     p.add_argument("--bin", default=None,
                    help="the faultflow binary (default: $CARGO_TARGET_DIR or target, release)")
@@ -228,7 +247,9 @@ def main():
                    help="throughput: env steps per measurement (0: skip)")
     p.add_argument("--json", default=None, help="also write the numbers here")
     a = p.parse_args()
-    faults = a.faults if a.faults is not None else faultflow.PRESET_FAULTS
+    # The presets, a severity, a combination and a single edit.
+    extra = ["damping@0.5", "rom+actuator", "gear[0]=150"]
+    faults = a.faults if a.faults is not None else faultflow.PRESET_FAULTS + extra
     report = {"tolerance": TOL, "faults": {}, "switch": {}, "policies": {}}
     ok = True
 
@@ -260,21 +281,8 @@ def main():
                                          "release", "faultflow")
         seed = faultflow.EVAL_SEED
         for model in a.policy:
-            ours = run_eval(bin_path, model, a.policy_fault, a.policy_episodes, seed)
-            theirs = policy_in_mujoco(model, a.policy_fault, a.policy_episodes, seed)
-            diff = float(np.max(np.abs(np.array(ours) - np.array(theirs))))
-            bad = diff > RETURN_TOL
-            ok &= not bad
-            f32 = policy_in_mujoco(model, a.policy_fault, a.policy_episodes, seed, widen=False)
-            diff32 = float(np.max(np.abs(np.array(ours) - np.array(f32))))
-            report["policies"][model] = {"faultflow_eval_mean": float(np.mean(ours)),
-                                         "mujoco_mean": float(np.mean(theirs)),
-                                         "max_episode_diff": diff,
-                                         "max_episode_diff_float32_actions": diff32}
-            print(f"policy {os.path.basename(model)} on {a.policy_fault}, {a.policy_episodes} "
-                  f"episodes (seed {seed}): faultflow eval {np.mean(ours):.6f}, MuJoCo "
-                  f"{np.mean(theirs):.6f}, max per-episode |diff| {diff:.2e}"
-                  f"{'  FAIL' if bad else ''} (float32 actions into gymnasium: {diff32:.1e})")
+            for fault in a.policy_faults:
+                ok &= compare_policy(report, bin_path, model, fault, a.policy_episodes, seed)
 
     if a.bench_steps:
         n = a.bench_steps

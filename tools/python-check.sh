@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# The Python package end to end, from a clean clone: builds the wheel (maturin), installs it
+# into a throw-away venv that sees the system's numpy/gymnasium/mujoco, and runs
+#   python/tests/check_faultflow.py   check_env on every preset, vector env, errors, policies
+#   tools/gym_crosscheck.py           step for step vs gymnasium+MuJoCo Reacher-v5 (1e-9), and
+#                                     a CFlowNet blob and a TD3 actor in MuJoCo vs `faultflow eval`
+# Needs: cargo, python3 with pip, numpy, gymnasium, mujoco. Exits non-zero on any failure.
+#   tools/python-check.sh            (CARGO_TARGET_DIR is honoured; default ./target)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$root/target}"
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+
+python3 -m venv --system-site-packages "$tmp/venv"
+py="$tmp/venv/bin/python"
+# Its own maturin: the system's (if any) has no script inside the venv.
+"$py" -m pip install -q --ignore-installed 'maturin>=1.5,<2'
+"$py" -c 'import numpy, gymnasium, mujoco' || {
+    echo "python-check: needs numpy, gymnasium and mujoco (pip install numpy gymnasium mujoco)" >&2
+    exit 1
+}
+
+echo "== wheel"
+"$tmp/venv/bin/maturin" build --release -j 1 -m python/Cargo.toml -o "$tmp/dist" 2>&1 | tail -n 1
+"$py" -m pip install -q --no-deps "$tmp"/dist/faultflow-*.whl
+
+echo "== faultflow binary and a small TD3 actor"
+cargo build --release -j 1 -q -p faultflow-host --bin faultflow
+bin="$CARGO_TARGET_DIR/release/faultflow"
+"$bin" train --algo td3 --hidden 64,64 --steps 3000 --out "$tmp/td3" --quiet
+blob=firmware-sim/blobs/reacher-h56-log.ffpb
+
+# Run from outside the repo, so `import faultflow` is the installed wheel.
+cd "$tmp"
+echo "== python/tests/check_faultflow.py"
+"$py" "$root/python/tests/check_faultflow.py" --blob "$root/$blob" --actor "$tmp/td3/model.json"
+echo "== tools/gym_crosscheck.py"
+"$py" "$root/tools/gym_crosscheck.py" --episodes 10 --bin "$bin" --policy-episodes 50 \
+    --policy "$root/$blob" --policy "$tmp/td3/model.json"
