@@ -53,7 +53,10 @@ fn shape_text(s: &[usize]) -> String {
         [n] => format!("({n},)"),
         _ => format!(
             "({})",
-            s.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")
+            s.iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     }
 }
@@ -104,10 +107,10 @@ struct Arm {
     fresh: bool,
 }
 
-fn outcome<'py>(
-    py: Python<'py>,
-    o: &StepOutcome<f64>,
-) -> (Bound<'py, PyArray1<f64>>, f64, f64, f64, bool) {
+/// One step as Python gets it: (obs, reward, reward_dist, reward_ctrl, done).
+type Step<'py> = (Bound<'py, PyArray1<f64>>, f64, f64, f64, bool);
+
+fn outcome<'py>(py: Python<'py>, o: &StepOutcome<f64>) -> Step<'py> {
     (
         o.obs.to_vec().into_pyarray(py),
         o.reward,
@@ -150,7 +153,7 @@ impl Arm {
         &mut self,
         py: Python<'py>,
         action: PyReadonlyArrayDyn<'py, f64>,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, f64, f64, f64, bool)> {
+    ) -> PyResult<Step<'py>> {
         let a = values(&action, "action", &[ACT])?;
         self.fresh = false;
         let o = self.env.step(action_of(&a)).map_err(bad)?;
