@@ -5,7 +5,7 @@
 #   tools/gym_crosscheck.py           step for step vs gymnasium+MuJoCo Reacher-v5 (1e-9), and
 #                                     a CFlowNet blob and a TD3 actor in MuJoCo vs `faultflow eval`
 # Needs: cargo, python3 with pip, numpy, gymnasium, mujoco. Exits non-zero on any failure.
-#   tools/python-check.sh            (CARGO_TARGET_DIR is honoured; default ./target)
+#   tools/python-check.sh    (CARGO_TARGET_DIR and CARGO_BUILD_JOBS are honoured; default ./target)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
@@ -23,11 +23,16 @@ py="$tmp/venv/bin/python"
 }
 
 echo "== wheel"
-"$tmp/venv/bin/maturin" build --release -j 1 -m python/Cargo.toml -o "$tmp/dist" 2>&1 | tail -n 1
+if ! "$tmp/venv/bin/maturin" build --release -m python/Cargo.toml -o "$tmp/dist" >"$tmp/maturin.log" 2>&1; then
+    tail -n 40 "$tmp/maturin.log"
+    echo "python-check: the wheel does not build" >&2
+    exit 1
+fi
+tail -n 1 "$tmp/maturin.log"
 "$py" -m pip install -q --no-deps "$tmp"/dist/faultflow-*.whl
 
 echo "== faultflow binary and a small TD3 actor"
-cargo build --release -j 1 -q -p faultflow-host --bin faultflow
+cargo build --release -q -p faultflow-host --bin faultflow
 bin="$CARGO_TARGET_DIR/release/faultflow"
 "$bin" train --algo td3 --hidden 64,64 --steps 3000 --out "$tmp/td3" --quiet
 blob=firmware-sim/blobs/reacher-h56-log.ffpb

@@ -205,6 +205,20 @@ def policies_load_and_act():
         assert np.array_equal(act, q(obs))
         out.append(kind)
     raises(lambda: faultflow.load_policy(a.blob or a.actor, readout="max"), "readout must be")
+    # Damaged files: our loaders' messages, never a crash.
+    import os
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        for path in (a.blob, a.actor):
+            if path is None:
+                continue
+            data = bytearray(open(path, "rb").read())
+            for name, bad in (("flipped", data[:40] + bytes([data[40] ^ 0xFF]) + data[41:]),
+                              ("cut", data[: len(data) // 2]), ("empty", b"")):
+                f = os.path.join(d, name + os.path.basename(path))
+                with open(f, "wb") as fh:
+                    fh.write(bad)
+                raises(lambda: faultflow.load_policy(f), os.path.basename(f))
     return ", ".join(out)
 
 
