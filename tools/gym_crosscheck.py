@@ -5,7 +5,8 @@
    (tools/make_reference.py writes it from the arm's parameters, solver tolerance 1e-14 as
    in tests/data/reacher-xml/), started from our reset state (qpos, qvel), fed the same
    actions (random, bang-bang, beyond the ±1 clip); reports the largest difference of obs,
-   reward, reward_dist, reward_ctrl and qpos/qvel. The same with a fault switch in
+   reward, reward_dist, reward_ctrl and qpos/qvel (and of reward="v2" against MuJoCo's
+   distance before the step). The same with a fault switch in
    mid-episode (MuJoCo: the state moves to the other XML's model).
 2. Policies in MuJoCo: our exported policy acts in MuJoCo's env on the episodes of
    `faultflow eval --seed S` (MuJoCo starts from our reset states) and the returns are
@@ -104,8 +105,10 @@ def actions(rng, n):
 
 class Diff:
     def __init__(self):
-        self.m = {k: 0.0 for k in ("obs", "reward", "reward_dist", "reward_ctrl", "qpos", "qvel")}
+        self.m = {k: 0.0 for k in ("obs", "reward", "reward_dist", "reward_ctrl", "qpos", "qvel",
+                                   "v2_reward_dist")}
         self.steps = 0
+        self.prev = None  # MuJoCo's reward_dist before the next step
 
     def add(self, key, a, b):
         self.m[key] = max(self.m[key], float(np.max(np.abs(np.asarray(a) - np.asarray(b)))))
@@ -117,7 +120,16 @@ class Diff:
         return "  ".join(f"{k} {v:.1e}" for k, v in self.m.items())
 
 
-def compare_step(d, ours, mj, a):
+def mj_reward_dist(mj):
+    """−|fingertip − target| of MuJoCo's state now (Reacher-v5's reward_dist)."""
+    return -float(np.linalg.norm(mj.get_body_com("fingertip") - mj.get_body_com("target")))
+
+
+def compare_step(d, ours, ours_v2, mj, a):
+    """One step of both; `ours_v2` (reward="v2") must report the distance before the step:
+    MuJoCo's reward_dist of the step before (its body positions after `mj_step` are those
+    of the last stage, which a fresh `mj_forward` at a fault switch would not reproduce)."""
+    before = d.prev
     o1, r1, _, _, i1 = ours.step(a)
     # gymnasium squares the action in its own dtype (float32: reward_ctrl off by ~1e-7); we
     # and `faultflow eval` widen it to float64 first, so MuJoCo gets the widened values.
@@ -129,16 +141,23 @@ def compare_step(d, ours, mj, a):
     q, v = ours.state()
     d.add("qpos", q, mj.data.qpos)
     d.add("qvel", v, mj.data.qvel)
+    _, r3, _, _, i3 = ours_v2.step(a)
+    d.add("v2_reward_dist", i3["reward_dist"], before)
+    d.add("reward", r3, before + i2["reward_ctrl"])
+    d.prev = i2["reward_dist"]
     d.steps += 1
 
 
-def start_both(d, ours, mj, seed):
+def start_both(d, ours, ours_v2, mj, seed):
     """Our next episode, and MuJoCo's set to its start state; the start obs compared."""
     o, _ = ours.reset()
+    o_v2, _ = ours_v2.reset()
     q, v = ours.state()
     mj.reset(seed=seed)
     mj.set_state(q, v)
     d.add("obs", o, mj._get_obs())
+    d.add("obs", o_v2, mj._get_obs())
+    d.prev = mj_reward_dist(mj)
 
 
 def crosscheck(fault, episodes, seed, switch_to=None):
@@ -149,20 +168,23 @@ def crosscheck(fault, episodes, seed, switch_to=None):
     if mj is None or (switch_to and mj2 is None):
         return None
     ours = faultflow.ReacherEnv(fault, reward="v5", seed=seed)
+    ours_v2 = faultflow.ReacherEnv(fault, reward="v2", seed=seed)
     rng = np.random.default_rng(seed)
     d = Diff()
     for ep in range(episodes):
         if switch_to:
             ours.set_fault(fault)
-        start_both(d, ours, mj, ep)
+            ours_v2.set_fault(fault)
+        start_both(d, ours, ours_v2, mj, ep)
         env_mj = mj
         for t, a in enumerate(actions(rng, faultflow.EPISODE_LEN)):
             if switch_to and t == 25:
                 ours.set_fault(switch_to)
+                ours_v2.set_fault(switch_to)
                 mj2.reset(seed=ep)
                 mj2.set_state(mj.data.qpos.copy(), mj.data.qvel.copy())
                 env_mj = mj2
-            compare_step(d, ours, env_mj, a)
+            compare_step(d, ours, ours_v2, env_mj, a)
     return d
 
 
