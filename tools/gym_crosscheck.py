@@ -83,6 +83,9 @@ def mujoco_env(fault):
         path = os.path.join(os.path.dirname(gym.__file__), "envs/mujoco/assets/reacher.xml")
         with open(path) as f:
             _BASE = f.read()
+    # A ramp changes the arm every step; one XML is one arm.
+    if "~" in faultflow.check_fault(fault):
+        return None
     args = xml_args(faultflow.ReacherEnv(fault).params())
     if args is None:
         return None
@@ -188,9 +191,9 @@ def crosscheck(fault, episodes, seed, switch_to=None):
     return d
 
 
-def run_eval(bin_path, model, fault, episodes, seed):
+def run_eval(bin_path, model, fault, episodes, seed, reward="v5"):
     out = subprocess.run([bin_path, "eval", "--model", model, "--env", fault, "--episodes",
-                          str(episodes), "--seed", str(seed), "--reward", "v5", "--json"],
+                          str(episodes), "--seed", str(seed), "--reward", reward, "--json"],
                          check=True, capture_output=True, text=True).stdout
     return json.loads(out)["returns"]
 
@@ -217,20 +220,51 @@ def policy_in_mujoco(model, fault, episodes, seed, widen=True):
     return rets
 
 
+def policy_in_ours(model, fault, episodes, seed, reward):
+    """Returns of `model` in our Python env: episode k after construction is episode k of
+    `faultflow eval --seed seed`."""
+    env = faultflow.ReacherEnv(fault, reward=reward, seed=seed)
+    pol = faultflow.load_policy(model, seed=seed)
+    rets = []
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        ret, trunc = 0.0, False
+        while not trunc:
+            obs, r, _, trunc, _ = env.step(pol(obs))
+            ret += r
+        rets.append(ret)
+    return rets
+
+
 def compare_policy(report, bin_path, model, fault, episodes, seed):
-    ours = run_eval(bin_path, model, fault, episodes, seed)
-    theirs = policy_in_mujoco(model, fault, episodes, seed)
-    diff = float(np.max(np.abs(np.array(ours) - np.array(theirs))))
-    f32 = policy_in_mujoco(model, fault, episodes, seed, widen=False)
-    diff32 = float(np.max(np.abs(np.array(ours) - np.array(f32))))
-    report["policies"][f"{model} on {fault}"] = {
-        "faultflow_eval_mean": float(np.mean(ours)), "mujoco_mean": float(np.mean(theirs)),
-        "max_episode_diff": diff, "max_episode_diff_float32_actions": diff32}
-    bad = diff > RETURN_TOL
-    print(f"policy {os.path.basename(model)} on {fault}, {episodes} episodes (seed {seed}): "
-          f"faultflow eval {np.mean(ours):.6f}, MuJoCo {np.mean(theirs):.6f}, max per-episode "
-          f"|diff| {diff:.2e}{'  FAIL' if bad else ''} (float32 actions into gymnasium: "
-          f"{diff32:.1e})")
+    name = os.path.basename(model)
+    rec = report["policies"].setdefault(f"{model} on {fault}", {})
+    bad = False
+    if mujoco_env(fault) is None:
+        print(f"policy {name} on {fault}: MuJoCo skipped (not one reacher.xml edit)")
+    else:
+        ours = run_eval(bin_path, model, fault, episodes, seed)
+        theirs = policy_in_mujoco(model, fault, episodes, seed)
+        diff = float(np.max(np.abs(np.array(ours) - np.array(theirs))))
+        f32 = policy_in_mujoco(model, fault, episodes, seed, widen=False)
+        diff32 = float(np.max(np.abs(np.array(ours) - np.array(f32))))
+        rec.update({"faultflow_eval_mean": float(np.mean(ours)),
+                    "mujoco_mean": float(np.mean(theirs)), "max_episode_diff": diff,
+                    "max_episode_diff_float32_actions": diff32})
+        bad |= diff > RETURN_TOL
+        print(f"policy {name} on {fault}, {episodes} episodes (seed {seed}): faultflow eval "
+              f"--reward v5 {np.mean(ours):.6f}, MuJoCo {np.mean(theirs):.6f}, max per-episode "
+              f"|diff| {diff:.2e}{'  FAIL' if diff > RETURN_TOL else ''} (float32 actions into "
+              f"gymnasium: {diff32:.1e})")
+    # The study's convention, in our Python env: the same code as `faultflow eval`, so equal.
+    ours_v2 = run_eval(bin_path, model, fault, episodes, seed, reward="v2")
+    py_v2 = policy_in_ours(model, fault, episodes, seed, "v2")
+    diff_v2 = float(np.max(np.abs(np.array(ours_v2) - np.array(py_v2))))
+    rec["python_env_v2_max_episode_diff"] = diff_v2
+    bad |= diff_v2 > 1e-12
+    print(f"policy {name} on {fault}: faultflow.ReacherEnv(reward=\"v2\") {np.mean(py_v2):.6f}, "
+          f"faultflow eval --reward v2 {np.mean(ours_v2):.6f}, max per-episode |diff| "
+          f"{diff_v2:.1e}{'  FAIL' if diff_v2 > 1e-12 else ''}")
     return not bad
 
 
@@ -279,7 +313,7 @@ def main():
     for f in faults:
         d = crosscheck(f, a.episodes, a.seed)
         if d is None:
-            print(f"  {f:<18} skipped: not expressible as a reacher.xml edit")
+            print(f"  {f:<18} skipped: not one reacher.xml edit (a ramp, or solver/control fields)")
             continue
         bad = d.worst() > TOL
         ok &= not bad
