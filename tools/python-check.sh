@@ -23,7 +23,10 @@ py="$tmp/venv/bin/python"
 }
 
 echo "== wheel"
-if ! "$tmp/venv/bin/maturin" build --release -m python/Cargo.toml -o "$tmp/dist" >"$tmp/maturin.log" 2>&1; then
+# Built for the system interpreter (the wheel is abi3): a new venv path each run would make
+# pyo3 rebuild.
+base_py=$(python3 -c 'import sys; print(sys.executable)')
+if ! "$tmp/venv/bin/maturin" build --release -i "$base_py" -m python/Cargo.toml -o "$tmp/dist" >"$tmp/maturin.log" 2>&1; then
     tail -n 40 "$tmp/maturin.log"
     echo "python-check: the wheel does not build" >&2
     exit 1

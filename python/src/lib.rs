@@ -298,7 +298,8 @@ impl Arms {
     }
 
     /// One step of every arm: (obs, reward, reward_dist, reward_ctrl, truncated, stepped);
-    /// `stepped[i]` is false where arm `i` was reset instead.
+    /// `stepped[i]` is false where arm `i` was reset instead. Should an arm diverge, the
+    /// error names it and the arms before it have stepped: reset before going on.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
