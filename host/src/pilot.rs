@@ -296,10 +296,10 @@ pub fn read(dir: &Path) -> Result<Pilot> {
     serde_json::from_str(&text).with_context(|| format!("{}: not a pilot file", f.display()))
 }
 
-/// The algorithms of `p` in first-seen order.
-fn algos_of(p: &Pilot) -> Vec<Algo> {
+/// The algorithms of `rows` in first-seen order.
+fn algos_of(rows: &[PilotRow]) -> Vec<Algo> {
     let mut algos: Vec<Algo> = Vec::new();
-    for r in &p.rows {
+    for r in rows {
         if !algos.contains(&r.algo) {
             algos.push(r.algo);
         }
@@ -311,7 +311,7 @@ fn algos_of(p: &Pilot) -> Vec<Algo> {
 /// range over seeds, the chosen severities marked.
 pub fn markdown(p: &Pilot) -> String {
     use std::fmt::Write as _;
-    let algos = algos_of(p);
+    let algos = algos_of(&p.rows);
     let mut envs: Vec<&str> = Vec::new();
     for r in &p.rows {
         if !envs.contains(&r.env.as_str()) {
@@ -380,7 +380,7 @@ pub fn markdown(p: &Pilot) -> String {
 /// severity marked.
 pub fn figure(p: &Pilot, path: &Path) -> Result<()> {
     use crate::plot::{Chart, Curve, write_grid_png};
-    let algos = algos_of(p);
+    let algos = algos_of(&p.rows);
     let charts: Vec<Chart> = p
         .choices
         .iter()
@@ -449,13 +449,7 @@ pub fn median(xs: &[f64]) -> f64 {
 
 /// Per algorithm (in first-seen order), the median drop of `rows` on `env`.
 pub fn medians_on(rows: &[PilotRow], env: &str) -> Vec<(Algo, f64)> {
-    let mut algos: Vec<Algo> = Vec::new();
-    for r in rows {
-        if !algos.contains(&r.algo) {
-            algos.push(r.algo);
-        }
-    }
-    algos
+    algos_of(rows)
         .into_iter()
         .filter_map(|a| {
             let d: Vec<f64> = rows

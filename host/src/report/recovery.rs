@@ -255,6 +255,17 @@ impl<'a> FaultRuns<'a> {
             .collect()
     }
 
+    /// The algorithms present, in the plan's order.
+    fn algos(&self) -> Vec<Algo> {
+        let mut v: Vec<Algo> = Vec::new();
+        for (a, _) in self.arms() {
+            if !v.contains(&a) {
+                v.push(a);
+            }
+        }
+        v
+    }
+
     /// The arms present, in the plan's order.
     fn arms(&self) -> Vec<(Algo, String)> {
         let mut v: Vec<(Algo, String)> = Vec::new();
@@ -657,13 +668,8 @@ pub(super) fn figures(
 ) -> Result<Vec<(PathBuf, String)>> {
     let mut written = Vec::new();
     for f in &r.faults {
-        let mut algos: Vec<Algo> = Vec::new();
-        for (a, _) in f.arms() {
-            if !algos.contains(&a) {
-                algos.push(a);
-            }
-        }
-        let charts: Vec<Chart> = algos
+        let charts: Vec<Chart> = f
+            .algos()
             .iter()
             .map(|&a| {
                 let mut curves = Vec::new();
@@ -722,20 +728,10 @@ pub(super) fn figures(
             }
         }
     }
-    let mut tr = Vec::new();
-    for f in &r.faults {
-        let mut algos: Vec<Algo> = Vec::new();
-        for (a, _) in f.arms() {
-            if !algos.contains(&a) {
-                algos.push(a);
-            }
-        }
-        for a in algos {
-            if let Some(i) = buffer_gain(f, a, verdict_budget(r)) {
-                tr.push((format!("{}: {}", f.fault, a.name()), i.mean, i.lo, i.hi));
-            }
-        }
-    }
+    let tr: Vec<_> = buffer_gains(r)
+        .into_iter()
+        .map(|(f, a, i)| (format!("{f}: {}", a.name()), i.mean, i.lo, i.hi))
+        .collect();
     if !vs.is_empty() || !tr.is_empty() {
         let b = budget_label(r, 0);
         let p = out.join("forest.png");
@@ -783,26 +779,25 @@ pub(super) fn buffer_gain(f: &FaultRuns, algo: Algo, budget: u64) -> Option<Inte
     paired_interval(&pairs, &boot())
 }
 
+/// [`buffer_gain`] on the verdict's budget for every fault and algorithm that has both
+/// transfers, in the plan's order: (fault, algorithm, interval).
+fn buffer_gains(r: &Recoveries) -> Vec<(String, Algo, Interval)> {
+    r.faults
+        .iter()
+        .flat_map(|f| {
+            f.algos().into_iter().filter_map(move |a| {
+                buffer_gain(f, a, verdict_budget(r)).map(|i| (f.fault.clone(), a, i))
+            })
+        })
+        .collect()
+}
+
 /// The buffer's gain per fault and algorithm as a table.
 pub(super) fn buffer_table(r: &Recoveries) -> Table {
-    let mut rows = Vec::new();
-    for f in &r.faults {
-        let mut algos: Vec<Algo> = Vec::new();
-        for (a, _) in f.arms() {
-            if !algos.contains(&a) {
-                algos.push(a);
-            }
-        }
-        for a in algos {
-            if let Some(i) = buffer_gain(f, a, verdict_budget(r)) {
-                rows.push(vec![
-                    f.fault.clone(),
-                    study::display_name(a).into(),
-                    fmt_diff(&Some(i)),
-                ]);
-            }
-        }
-    }
+    let rows = buffer_gains(r)
+        .into_iter()
+        .map(|(f, a, i)| vec![f, study::display_name(a).into(), fmt_diff(&Some(i))])
+        .collect();
     Table {
         name: "buffer".into(),
         title: "What the replay buffer adds: params+buffer − params".into(),
