@@ -197,6 +197,34 @@ pub struct RunDir {
     rows: Vec<EvalRow>,
     offset_s: f64,
     started: Instant,
+    clock: TrainClock,
+    stop_at: Option<f64>,
+}
+
+/// Where this process's time went: training, or evaluations (which a user waiting for a
+/// policy does not count as learning time; `faultflow bench ttq` takes it off the clock).
+#[derive(Clone, Debug, Default)]
+pub struct TrainClock {
+    /// Wall seconds spent in evaluations since the folder was opened.
+    pub eval_wall_s: f64,
+    /// Process CPU seconds (every thread) spent in evaluations since then.
+    pub eval_cpu_s: f64,
+    /// Process CPU seconds when the folder was opened (`None` without `/proc`).
+    pub cpu_at_open: Option<f64>,
+    /// Per evaluation recorded by this process: its env steps and the training wall and CPU
+    /// seconds (evaluations excluded) since the folder was opened.
+    pub at_evals: Vec<ClockAt>,
+}
+
+/// The training clock at one evaluation (see [`TrainClock`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ClockAt {
+    /// Env steps of training before the evaluation.
+    pub env_steps: u64,
+    /// Training wall seconds (evaluations excluded).
+    pub train_wall_s: f64,
+    /// Training CPU seconds of the whole process (evaluations excluded), if known.
+    pub train_cpu_s: Option<f64>,
 }
 
 fn strip_ignored(v: &serde_json::Value, extra: &[&str]) -> serde_json::Value {
@@ -267,7 +295,48 @@ impl RunDir {
             rows: Vec::new(),
             offset_s: 0.0,
             started: Instant::now(),
+            clock: TrainClock {
+                cpu_at_open: crate::usage::process_cpu_s(),
+                ..TrainClock::default()
+            },
+            stop_at: None,
         })
+    }
+
+    /// Ends training early once an evaluation's mean return is at least `target`
+    /// ([`stop_reached`](Self::stop_reached); `None`: run the whole budget).
+    pub fn set_stop_at(&mut self, target: Option<f64>) {
+        self.stop_at = target;
+    }
+
+    /// Whether the latest evaluation reached the [`set_stop_at`](Self::set_stop_at) target.
+    pub fn stop_reached(&self) -> bool {
+        match (self.stop_at, self.rows.last()) {
+            (Some(t), Some(r)) => r.return_mean >= t,
+            _ => false,
+        }
+    }
+
+    /// This process's training clock (evaluations off it).
+    pub fn clock(&self) -> &TrainClock {
+        &self.clock
+    }
+
+    /// Takes `wall_s` wall and `cpu_s` CPU seconds of an evaluation off the training clock.
+    pub fn charge_eval(&mut self, wall_s: f64, cpu_s: Option<f64>) {
+        self.clock.eval_wall_s += wall_s;
+        self.clock.eval_cpu_s += cpu_s.unwrap_or(0.0);
+    }
+
+    fn clock_now(&self, env_steps: u64) -> ClockAt {
+        let cpu = crate::usage::process_cpu_s()
+            .zip(self.clock.cpu_at_open)
+            .map(|(now, open)| now - open - self.clock.eval_cpu_s);
+        ClockAt {
+            env_steps,
+            train_wall_s: self.started.elapsed().as_secs_f64() - self.clock.eval_wall_s,
+            train_cpu_s: cpu,
+        }
     }
 
     /// The folder.
@@ -287,6 +356,8 @@ impl RunDir {
 
     /// Records an evaluation and rewrites `evals.csv`.
     pub fn push_eval(&mut self, row: EvalRow) -> Result<()> {
+        let at = self.clock_now(row.env_steps);
+        self.clock.at_evals.push(at);
         self.rows.push(row);
         self.write_evals()
     }
@@ -337,6 +408,10 @@ impl RunDir {
         self.rows = ck.rows;
         self.offset_s = ck.wall_s;
         self.started = Instant::now();
+        self.clock = TrainClock {
+            cpu_at_open: crate::usage::process_cpu_s(),
+            ..TrainClock::default()
+        };
         self.write_evals()?;
         Ok(Some(ck.state))
     }

@@ -4,7 +4,7 @@
 //! of a finished run.
 
 use crate::eval::{Policy, evaluate, evaluate_from};
-use crate::run::{EvalRow, FinalEval, RunDir};
+use crate::run::{ClockAt, EvalRow, FinalEval, RunDir};
 use anyhow::Result;
 use faultflow_core::env::EnvConfig;
 use serde::{Deserialize, Serialize};
@@ -120,6 +120,16 @@ impl EvalProtocol {
     };
 }
 
+/// Refuses a `--stop-at-return` that no evaluation could meet or that is meaningless.
+pub fn check_stop_at(target: Option<f64>) -> Result<()> {
+    match target {
+        Some(t) if !t.is_finite() => {
+            anyhow::bail!("--stop-at-return must be a finite return, not {t}")
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Evaluates `policy` greedily on `episodes` episodes of `env` from `seed` (the same episodes
 /// at every evaluation of a run), records the row after `env_steps` env steps in `run` (its
 /// wall clock read when the evaluation is done) and returns it.
@@ -131,7 +141,10 @@ pub fn record_eval(
     seed: u64,
     env_steps: u64,
 ) -> Result<EvalRow> {
+    let (t0, cpu0) = (std::time::Instant::now(), crate::usage::process_cpu_s());
     let e = evaluate(policy, env, episodes, seed)?;
+    let cpu = crate::usage::process_cpu_s().zip(cpu0).map(|(b, a)| b - a);
+    run.charge_eval(t0.elapsed().as_secs_f64(), cpu);
     let row = EvalRow {
         env_steps,
         wall_s: run.wall_s(),
@@ -256,6 +269,8 @@ pub struct RunSummary {
     pub model: PathBuf,
     /// The evaluation on fresh episodes at the end (`final_eval.json`), if the run has one.
     pub final_eval: Option<FinalEval>,
+    /// The training clock (evaluations off it) at each evaluation this process made.
+    pub clock: Vec<ClockAt>,
 }
 
 impl RunSummary {
@@ -269,6 +284,7 @@ impl RunSummary {
             wall_s: run.wall_s(),
             model,
             final_eval: None,
+            clock: run.clock().at_evals.clone(),
         }
     }
 

@@ -384,3 +384,78 @@ fn a_resumed_adapt_keeps_its_protocol() {
     }
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// `--stop-at-return` ends a run at its first evaluation at or above the target (CFlowNet,
+/// TD3, PPO), as if its budget were spent there: model, checkpoint and done record. A target
+/// no run can meet trains the whole budget; a non-finite one is refused.
+#[test]
+fn stop_at_return_ends_at_the_first_evaluation_that_reaches_it() {
+    let d = tmp("stop");
+    let off = ["--hidden", "16,16", "--batch", "16", "--start-steps", "100"];
+    let ppo = [
+        "--hidden",
+        "16,16",
+        "--n-steps",
+        "100",
+        "--batch",
+        "50",
+        "--n-epochs",
+        "1",
+    ];
+    let runs: [(&str, Vec<&str>); 3] = [
+        ("cfn", CFN.to_vec()),
+        ("td3", off.to_vec()),
+        ("ppo", ppo.to_vec()),
+    ];
+    for (algo, flags) in runs {
+        // The CFlowNet evaluates at step 0 too, so an easy target stops it there.
+        let first = if algo == "cfn" { 0 } else { 100 };
+        for (target, trained) in [("-1e9", first), ("1", 400)] {
+            let out = d.join(format!("{algo}{target}"));
+            let mut args = vec![
+                "train",
+                "--algo",
+                algo,
+                "--steps",
+                "400",
+                "--seed",
+                "2",
+                "--eval-every",
+                "100",
+                "--eval-episodes",
+                "2",
+                "--stop-at-return",
+                target,
+                "--quiet",
+                "--out",
+                out.to_str().unwrap(),
+            ];
+            args.extend(&flags);
+            ok(&faultflow(&args));
+            let done = faultflow_host::run::read_done(&out).unwrap().unwrap();
+            assert_eq!(done.env_steps, trained, "{algo} {target}");
+            let last = curve(&out).last().copied().unwrap();
+            assert_eq!(last.0, trained, "{algo} {target}");
+            assert!(out.join("checkpoint.bin").exists());
+        }
+        let out = d.join(format!("{algo}-nan"));
+        let mut args = vec![
+            "train",
+            "--algo",
+            algo,
+            "--steps",
+            "400",
+            "--stop-at-return",
+        ];
+        args.extend(["NaN", "--quiet", "--out", out.to_str().unwrap()]);
+        args.extend(&flags);
+        let o = faultflow(&args);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--stop-at-return must be a finite return"),
+            "{err}"
+        );
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}

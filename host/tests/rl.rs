@@ -35,6 +35,7 @@ fn spec(algo: Algo, steps: u64, hyper: HyperArgs, eval_every: u64) -> RunSpec {
         from: None,
         transfer: None,
         faultflow_version: "test".into(),
+        stop_at_return: None,
     }
 }
 

@@ -5,6 +5,7 @@ pub mod cfn;
 pub mod core;
 pub mod rl;
 pub mod sim;
+pub mod ttq;
 
 use crate::usage::CpuSample;
 use std::time::Instant;

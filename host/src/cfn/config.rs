@@ -65,6 +65,10 @@ pub struct CfnConfig {
     /// before it existed resume unchanged.
     #[serde(default, skip_serializing_if = "is_off")]
     pub ema: f32,
+    /// Stop once an evaluation's mean return is at least this (`--stop-at-return`; `None`:
+    /// the whole budget). Left out of `config.json` when unset, like `ema`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_at_return: Option<f64>,
 }
 
 pub(super) fn is_off(x: &f32) -> bool {
@@ -102,6 +106,7 @@ impl CfnConfig {
             transfer: Transfer::None,
             from: None,
             ema: 0.0,
+            stop_at_return: None,
         }
     }
 
@@ -160,6 +165,7 @@ impl CfnConfig {
 
     pub(super) fn check(&self) -> Result<()> {
         width::CFN.check([self.hidden])?;
+        crate::train_loop::check_stop_at(self.stop_at_return)?;
         if self.batch_episodes == 0 || self.buffer_episodes == 0 || self.update_every == 0 {
             bail!("--batch-episodes, --buffer-episodes and --update-every must be positive");
         }

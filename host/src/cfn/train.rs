@@ -63,6 +63,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     // The CFlowNet loop has no schedule over the run's length, so a finished run can be
     // extended with a larger --steps.
     let mut run = RunDir::create_ignoring(&opts.out, &config_json, opts.resume, &["steps"])?;
+    run.set_stop_at(cfg.stop_at_return);
     let mut agent = Agent::<H>::new(SplitMix64::new(cfg.seed).fork(1).next_u64());
     let mut store = episode_ring(cfg.buffer_episodes);
     let mut c = Counters::default();
@@ -139,7 +140,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         eval_now(&mut run, &agent, 0)?;
     }
 
-    while c.env_steps < cfg.steps {
+    while c.env_steps < cfg.steps && !run.stop_reached() {
         let ep_base = base.fork(1000 + c.episode);
         let mut act_rng = ep_base.fork(0);
         let mut obs64 = env.reset_with_seed(ep_base.fork(1).next_u64());
@@ -197,7 +198,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             if c.env_steps % cfg.eval_every == 0 {
                 eval_now(&mut run, &agent, c.env_steps)?;
             }
-            if c.env_steps >= cfg.steps {
+            if c.env_steps >= cfg.steps || run.stop_reached() {
                 break;
             }
         }
@@ -209,9 +210,16 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
         }
         c.episode += 1;
         progress.set(c.env_steps, None);
-        if c.episode % cfg.checkpoint_episodes == 0 || c.env_steps >= cfg.steps {
+        if c.episode % cfg.checkpoint_episodes == 0
+            || c.env_steps >= cfg.steps
+            || run.stop_reached()
+        {
             run.save_checkpoint(&State::capture(&agent, &store, c))?;
         }
+    }
+    if c.env_steps == 0 && run.stop_reached() {
+        // Good enough before training (the step-0 evaluation): the loop never ran to save.
+        run.save_checkpoint(&State::capture(&agent, &store, c))?;
     }
     progress.finish();
     let mut pol = greedy(cfg, &agent);

@@ -57,6 +57,10 @@ struct EvalArgs {
     /// Reward convention (v2: the study's).
     #[arg(long, value_enum, default_value_t = RewardArg::V2)]
     reward: RewardArg,
+    /// Stop training at the first evaluation whose mean return is at least this (the run
+    /// then ends as at the end of its budget: checkpoint, final evaluation, model)
+    #[arg(long, allow_hyphen_values = true)]
+    stop_at_return: Option<f64>,
 }
 
 /// The run folder's flags (`train` and `adapt`).
@@ -102,7 +106,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
                      the v2 pre-step reward from the observation"
                 );
             }
-            let cfg = cfn_cli::config(&common, &cfn, None, Transfer::None, None)?;
+            let mut cfg = cfn_cli::config(&common, &cfn, None, Transfer::None, None)?;
+            cfg.stop_at_return = eval.stop_at_return;
             cfn_cli::run(&cfg, &cfn, &out, resume, quiet)?;
             return Ok(ExitCode::SUCCESS);
         }
@@ -120,6 +125,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             from: None,
             transfer: None,
             faultflow_version: env!("CARGO_PKG_VERSION").into(),
+            stop_at_return: eval.stop_at_return,
         },
     };
     rl::train(&spec, &out, resume, quiet)?.print();

@@ -73,7 +73,7 @@ pub fn train<A: OffPolicyAgent>(
         progress.set(0, Some(&row));
     }
     progress.set(st.env_steps, run.rows().last());
-    while st.env_steps < cfg.steps {
+    while st.env_steps < cfg.steps && !run.stop_reached() {
         let t = st.env_steps;
         let mut rng = stream(cfg.seed, Stream::Explore, t);
         let a = if t < start_steps {

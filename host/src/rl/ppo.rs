@@ -346,7 +346,7 @@ pub fn train<const H1: usize, const H2: usize>(
     }
     progress.set(st.env_steps, run.rows().last());
     let mut work = Work::default();
-    while st.env_steps < cfg.steps {
+    while st.env_steps < cfg.steps && !run.stop_reached() {
         let a = &st.agent;
         let o = a.obs(&obs);
         let mean = a.p.pi.forward_one(Act::Tanh, &o);

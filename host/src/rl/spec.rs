@@ -39,6 +39,10 @@ pub struct RunSpec {
     pub transfer: Option<Transfer>,
     /// faultflow version.
     pub faultflow_version: String,
+    /// Stop once an evaluation's mean return is at least this (`--stop-at-return`; `None`:
+    /// the whole budget). Left out of `config.json` when unset, so older runs resume.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_at_return: Option<f64>,
 }
 
 fn is_zero(n: &usize) -> bool {
@@ -69,6 +73,7 @@ impl RunSpec {
         if self.eval_episodes == 0 {
             bail!("--eval-episodes must be positive");
         }
+        crate::train_loop::check_stop_at(self.stop_at_return)?;
         Ok(LoopConfig {
             env: self.env_config()?,
             seed: self.seed,

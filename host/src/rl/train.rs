@@ -46,6 +46,7 @@ fn off_run<A: OffPolicyAgent + Exportable>(
     } = launch;
     let lc = spec.loop_config()?;
     let mut run = RunDir::create(out, &serde_json::to_value(spec)?, resume)?;
+    run.set_stop_at(spec.stop_at_return);
     let mut st = match run.load_checkpoint::<OffState<A>>()? {
         Some(st) => st,
         None => {
@@ -126,6 +127,7 @@ fn ppo_run<const H1: usize, const H2: usize>(launch: Launch) -> Result<RunSummar
     };
     let lc = spec.loop_config()?;
     let mut run = RunDir::create(out, &serde_json::to_value(spec)?, resume)?;
+    run.set_stop_at(spec.stop_at_return);
     let mut st = match run.load_checkpoint::<PpoState<H1, H2>>()? {
         Some(st) => st,
         None => {
