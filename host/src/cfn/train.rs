@@ -64,6 +64,10 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
     // extended with a larger --steps.
     let mut run = RunDir::create_ignoring(&opts.out, &config_json, opts.resume, &["steps"])?;
     run.set_stop_at(cfg.stop_at_return);
+    // An observed-parent form takes each state's in-edge from the observed transition and
+    // never reads the retrieval network, so pre-training or fine-tuning it is work nothing
+    // uses (the flow network's numbers are the same either way; its blob has no retrieval).
+    let retrieval_read = !cfg.step.form.observed_parent;
     let mut agent = Agent::<H>::new(SplitMix64::new(cfg.seed).fork(1).next_u64());
     let mut store = episode_ring(cfg.buffer_episodes);
     let mut c = Counters::default();
@@ -105,7 +109,7 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
             }
         } else if let Some(p) = &opts.retrieval {
             *agent.retrieval = super::pretrain::load::<H>(p)?;
-        } else if cfg.pretrain_steps > 0 {
+        } else if cfg.pretrain_steps > 0 && retrieval_read {
             let lr = cfg.step.retrieval_adam.lr.max(3e-4);
             let r = super::pretrain::pretrain::<H>(&cfg.env, cfg.pretrain_steps, cfg.seed, lr)?;
             *agent.retrieval = *r.net;
@@ -171,8 +175,9 @@ fn train_h<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
                 let mut up = base.fork(1 << 40 | c.updates);
                 let batch = minibatch(&store, &mut up, cfg.batch_episodes);
                 let mut step_cfg = cfg.step;
-                step_cfg.train_retrieval =
-                    cfg.step.train_retrieval && c.episode % cfg.retrieval_every as u64 == 0;
+                step_cfg.train_retrieval = retrieval_read
+                    && cfg.step.train_retrieval
+                    && c.episode % cfg.retrieval_every as u64 == 0;
                 let seed = SplitMix64::new(up.next_u64());
                 let s: BatchStats = agent
                     .tuner
