@@ -30,15 +30,22 @@ const PEER_SCRIPT: &str = include_str!("../../../tools/peers/sb3_ttq.py");
 /// measure the peers itself.
 pub const PEERS_MD_SB3_SAC_TO_MINUS6: (u64, f64) = (30_000, 307.7);
 
-/// Each algorithm's preset here: the flags of `faultflow train` (see `docs/speed.md`).
+/// Each algorithm's preset here: the flags of `faultflow train` that reached the targets
+/// soonest in wall time on this machine (`docs/speed.md` has the runs that chose them).
 pub fn preset(algo: Algo) -> &'static str {
     match algo {
-        // The log-flow form at H 64 (docs/results/cfn, experiments/faults.toml).
+        // The log-flow form at H 64 (docs/results/cfn, experiments/faults.toml) with half
+        // its minibatch, which learns as much per update at half the cost, and a Polyak
+        // average the evaluations read.
         Algo::Cfn => {
             "--log-flow --residual --time-feature --observed-parent --update-every 1 \
-             --step-beta 30 --terminal-reward exp:30 --hidden 64"
+             --step-beta 30 --terminal-reward exp:30 --hidden 64 --batch-episodes 8 --ema 0.99"
         }
-        Algo::Td3 | Algo::Sac | Algo::Ddpg => "--hidden 64,64",
+        // 64-64 networks at Stable-Baselines3's learning rates (SAC 3e-4, TD3 1e-3; ours
+        // default to the TD3 paper's 3e-4 and 1e-4 for SAC).
+        Algo::Td3 => "--hidden 64,64 --lr 1e-3",
+        Algo::Sac => "--hidden 64,64 --lr 3e-4",
+        Algo::Ddpg => "--hidden 64,64",
         Algo::Ppo => "",
     }
 }
@@ -136,6 +143,9 @@ pub struct Ratio {
     pub env_steps_ratio: Option<f64>,
     /// Peer CPU seconds / ours.
     pub cpu_ratio: Option<f64>,
+    /// When only ours reached the target: the peer's whole training wall time / ours, a
+    /// lower bound on `wall_ratio`.
+    pub wall_ratio_at_least: Option<f64>,
     /// `measured` (this run) or `peers.md` (the recorded yardstick).
     pub peer_source: String,
 }
@@ -438,6 +448,10 @@ fn ratios(ours: &[RunTtq], peers: &[RunTtq], targets: &[f64]) -> Vec<Ratio> {
                         mine.env_steps.map(|x| x as f64),
                     ),
                     cpu_ratio: div(theirs.train_cpu_s, mine.train_cpu_s),
+                    wall_ratio_at_least: match theirs.env_steps {
+                        None => div(Some(p.train_wall_s), mine.train_wall_s),
+                        Some(_) => None,
+                    },
                     peer_source: "measured".into(),
                 });
             } else if p_name == "sb3 sac" && t == -6.0 {
@@ -449,6 +463,7 @@ fn ratios(ours: &[RunTtq], peers: &[RunTtq], targets: &[f64]) -> Vec<Ratio> {
                     wall_ratio: div(Some(wall), mine.train_wall_s),
                     env_steps_ratio: div(Some(steps as f64), mine.env_steps.map(|x| x as f64)),
                     cpu_ratio: None,
+                    wall_ratio_at_least: None,
                     peer_source: "peers.md".into(),
                 });
             }
@@ -571,13 +586,18 @@ impl fmt::Display for TtqReport {
             writeln!(f, "peers not measured: {why}")?;
         }
         for r in &self.ratios {
+            let wall = match (r.wall_ratio, r.wall_ratio_at_least) {
+                (Some(x), _) => format!("{x:.1}×"),
+                (None, Some(x)) => format!("≥ {x:.1}× (the peer never got there)"),
+                _ => "never".into(),
+            };
             writeln!(
                 f,
                 "  {} vs {} to {:.1}: {} sooner in wall time, {} fewer env steps ({})",
                 r.ours,
                 r.peer,
                 r.target,
-                opt(r.wall_ratio, |x| format!("{x:.1}×")),
+                wall,
                 opt(r.env_steps_ratio, |x| format!("{x:.2}×")),
                 r.peer_source
             )?;
@@ -634,8 +654,9 @@ mod tests {
             run("td3", 30_000, 20.0),
             run("ppo", 1, 1.0),
         ];
-        let peers = [run("sb3 sac", 30_000, 300.0), run("sb3 td3", 24_000, 240.0)];
+        let mut peers = [run("sb3 sac", 30_000, 300.0), run("sb3 td3", 24_000, 240.0)];
         let r = ratios(&ours, &peers, &[-6.0]);
+        assert_eq!(r[0].wall_ratio_at_least, None);
         assert_eq!(r.len(), 2);
         assert_eq!((r[0].ours.as_str(), r[0].peer.as_str()), ("cfn", "sb3 sac"));
         assert_eq!(r[0].wall_ratio, Some(30.0));
@@ -643,6 +664,13 @@ mod tests {
         assert_eq!(r[1].peer, "sb3 td3");
         assert_eq!(r[1].wall_ratio, Some(12.0));
         assert_eq!(r[1].peer_source, "measured");
+        // A peer that never got there bounds the ratio from below by its whole run.
+        peers[1].reached[0].env_steps = None;
+        peers[1].reached[0].train_wall_s = None;
+        peers[1].train_wall_s = 600.0;
+        let r = ratios(&ours, &peers, &[-6.0]);
+        assert_eq!(r[1].wall_ratio, None);
+        assert_eq!(r[1].wall_ratio_at_least, Some(30.0));
         // Without measured peers the CFlowNet is set against peers.md's SB3 SAC figure.
         let r = ratios(&ours, &[], &[-6.0]);
         assert_eq!(r[0].peer_source, "peers.md");
