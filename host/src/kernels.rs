@@ -66,30 +66,48 @@ fn sgemm(
     }
 }
 
-/// Threads per GEMM: `MATMUL_NUM_THREADS` (read once), else every core; one thread for
-/// products with an inner or output width below [`PARALLEL_MIN_WIDTH`], whose thread
-/// synchronisation costs more than it saves (the device preset's H 32 update: 5.8 ms on one
-/// thread, 7.8 ms on two). The product is split over rows and columns of C, never over `k`,
-/// so results do not depend on the thread count.
+/// Threads per GEMM: [`threads`], or one inside [`serial`] and for products with an inner
+/// or output width below [`PARALLEL_MIN_WIDTH`], whose thread synchronisation costs more than
+/// it saves (the device preset's H 32 update: 5.8 ms on one thread, 7.8 ms on two). The
+/// product is split over rows and columns of C, never over `k`, so results do not depend on
+/// the thread count.
 /// Narrowest `k`, `n` (and fewest rows `m`) a multi-threaded GEMM is used for.
 const PARALLEL_MIN_WIDTH: usize = 64;
 
 fn parallelism(m: usize, k: usize, n: usize) -> gemm::Parallelism {
-    if k.min(n) < PARALLEL_MIN_WIDTH || m < PARALLEL_MIN_WIDTH {
+    if k.min(n) < PARALLEL_MIN_WIDTH || m < PARALLEL_MIN_WIDTH || SERIAL.with(|s| s.get()) {
         return gemm::Parallelism::None;
     }
+    match threads() {
+        n if n > 1 => gemm::Parallelism::Rayon(n),
+        _ => gemm::Parallelism::None,
+    }
+}
+
+/// Threads the host's batched kernels may use: `MATMUL_NUM_THREADS` (read once), else every
+/// core.
+pub fn threads() -> usize {
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    let n = *THREADS.get_or_init(|| {
+    *THREADS.get_or_init(|| {
         std::env::var("MATMUL_NUM_THREADS")
             .ok()
             .and_then(|v| v.parse().ok())
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-    });
-    if n > 1 {
-        gemm::Parallelism::Rayon(n)
-    } else {
-        gemm::Parallelism::None
-    }
+    })
+}
+
+std::thread_local! {
+    static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with every GEMM on this thread single-threaded: for work that is already split
+/// over threads at a coarser grain (tiles of a step), where a second level of threads would
+/// only add hand-offs.
+pub fn serial<R>(f: impl FnOnce() -> R) -> R {
+    let was = SERIAL.with(|s| s.replace(true));
+    let r = f();
+    SERIAL.with(|s| s.set(was));
+    r
 }
 
 /// `y[b][o] = bias[o] + Σ_i x[b][i]·w[o][i]` for `batch = x.len() / inp` samples.
@@ -104,6 +122,76 @@ pub fn dense_forward(x: &[f32], w: &[f32], bias: &[f32], inp: usize, out: usize,
     }
     // Wᵀ as an IN×OUT view of the OUT×IN row-major weights.
     sgemm(batch, inp, out, x, (inp, 1), w, (1, inp), 1.0, y, (out, 1));
+}
+
+/// [`dense_forward`] with the bias added after the product, in the pass that reads the
+/// product back anyway: `y = Σ x·w` is written, not accumulated into a copy of the bias
+/// (a per-row copy is a `memcpy` call per row).
+pub fn dense_forward_bias(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    inp: usize,
+    out: usize,
+    y: &mut [f32],
+) {
+    product(x, w, bias, inp, out, y);
+    for row in y.chunks_exact_mut(out) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+}
+
+/// [`dense_forward_bias`] followed by [`relu`], the bias and the ReLU in one pass.
+pub fn dense_forward_relu(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    inp: usize,
+    out: usize,
+    y: &mut [f32],
+) {
+    product(x, w, bias, inp, out, y);
+    for row in y.chunks_exact_mut(out) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v = (*v + b).max(0.0);
+        }
+    }
+}
+
+/// [`dense_forward_relu`] followed by a single-output layer on its result
+/// ([`dense_forward_1`] with `w1`, `b1` into `z`), row by row while the row is in cache.
+#[allow(clippy::too_many_arguments)]
+pub fn dense_forward_relu_1(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    inp: usize,
+    out: usize,
+    y: &mut [f32],
+    w1: &[f32],
+    b1: f32,
+    z: &mut [f32],
+) {
+    product(x, w, bias, inp, out, y);
+    assert_eq!(w1.len(), out);
+    for (row, zo) in y.chunks_exact_mut(out).zip(z.iter_mut()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v = (*v + b).max(0.0);
+        }
+        *zo = b1 + dot_lanes(row, w1);
+    }
+}
+
+/// `y = x·wᵀ` (no bias) for the `dense_forward_*` variants, with their shape checks.
+fn product(x: &[f32], w: &[f32], bias: &[f32], inp: usize, out: usize, y: &mut [f32]) {
+    let batch = x.len() / inp;
+    assert_eq!(x.len(), batch * inp);
+    assert_eq!(w.len(), out * inp);
+    assert_eq!(bias.len(), out);
+    assert_eq!(y.len(), batch * out);
+    sgemm(batch, inp, out, x, (inp, 1), w, (1, inp), 0.0, y, (out, 1));
 }
 
 /// `y[b][o] += Σ_i x[b][i]·w[o][i]`: a product without bias, accumulated into `y` (the
@@ -121,14 +209,25 @@ pub fn dense_accumulate(x: &[f32], w: &[f32], inp: usize, out: usize, y: &mut [f
 /// over the output row per input column.
 pub fn narrow_accumulate(x: &[f32], w: &[f32], inp: usize, out: usize, y: &mut [f32]) {
     assert_eq!(w.len(), out * inp);
-    assert_eq!(x.len() / inp.max(1), y.len() / out.max(1));
-    // Wᵀ, so each input column's weights are contiguous over the outputs.
-    let mut wt = vec![0.0f32; inp * out];
-    for o in 0..out {
-        for i in 0..inp {
-            wt[i * out + o] = w[o * inp + i];
+    narrow_accumulate_t(x, &transposed(w, out, inp), inp, out, y);
+}
+
+/// `w` (`rows × cols`, row-major) transposed.
+pub fn transposed(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; rows * cols];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = w[r * cols + c];
         }
     }
+    t
+}
+
+/// [`narrow_accumulate`] with the weights given transposed (`wt[i][o]`, `inp × out`), for
+/// callers that apply the same layer to many tiles.
+pub fn narrow_accumulate_t(x: &[f32], wt: &[f32], inp: usize, out: usize, y: &mut [f32]) {
+    assert_eq!(wt.len(), out * inp);
+    assert_eq!(x.len() / inp.max(1), y.len() / out.max(1));
     for (xr, yr) in x.chunks_exact(inp).zip(y.chunks_exact_mut(out)) {
         for (xi, wrow) in xr.iter().zip(wt.chunks_exact(out)) {
             for (yo, wo) in yr.iter_mut().zip(wrow) {
@@ -142,16 +241,22 @@ pub fn narrow_accumulate(x: &[f32], w: &[f32], inp: usize, out: usize, y: &mut [
 pub fn narrow_backward(x: &[f32], dy: &[f32], inp: usize, out: usize, dw: &mut [f32]) {
     assert_eq!(dw.len(), out * inp);
     let mut acc = vec![0.0f32; inp * out];
-    for (xr, dr) in x.chunks_exact(inp).zip(dy.chunks_exact(out)) {
-        for (xi, arow) in xr.iter().zip(acc.chunks_exact_mut(out)) {
-            for (a, d) in arow.iter_mut().zip(dr) {
-                *a += xi * d;
-            }
-        }
-    }
+    narrow_backward_t(x, dy, inp, out, &mut acc);
     for o in 0..out {
         for i in 0..inp {
             dw[o * inp + i] += acc[i * out + o];
+        }
+    }
+}
+
+/// [`narrow_backward`] into a transposed accumulator: `dwt[i][o] += Σ_b x[b][i]·dy[b][o]`.
+pub fn narrow_backward_t(x: &[f32], dy: &[f32], inp: usize, out: usize, dwt: &mut [f32]) {
+    assert_eq!(dwt.len(), out * inp);
+    for (xr, dr) in x.chunks_exact(inp).zip(dy.chunks_exact(out)) {
+        for (xi, arow) in xr.iter().zip(dwt.chunks_exact_mut(out)) {
+            for (a, d) in arow.iter_mut().zip(dr) {
+                *a += xi * d;
+            }
         }
     }
 }
@@ -160,9 +265,37 @@ pub fn narrow_backward(x: &[f32], dy: &[f32], inp: usize, out: usize, dw: &mut [
 pub fn dense_forward_1(x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
     let inp = w.len();
     for (xr, yo) in x.chunks_exact(inp).zip(y.iter_mut()) {
-        *yo = bias + xr.iter().zip(w).map(|(a, b)| a * b).sum::<f32>();
+        *yo = bias + dot_lanes(xr, w);
     }
 }
+
+/// `Σ a·b` in [`LANES`] interleaved partial sums (summed pairwise at the end), so the
+/// compiler can keep them in one vector register: a single running sum is a chain of
+/// dependent adds that no compiler may reorder.
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let (ac, ar) = a.as_chunks::<LANES>();
+    let (bc, br) = b.as_chunks::<LANES>();
+    for (x, y) in ac.iter().zip(bc) {
+        for l in 0..LANES {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    for (l, (x, y)) in ar.iter().zip(br).enumerate() {
+        acc[l] += x * y;
+    }
+    let mut w = LANES;
+    while w > 1 {
+        w /= 2;
+        for l in 0..w {
+            acc[l] += acc[l + w];
+        }
+    }
+    acc[0]
+}
+
+/// Partial sums of [`dot_lanes`]: one AVX-512 register of f32.
+const LANES: usize = 16;
 
 /// Gradients of [`dense_forward_1`]: `dw += Σ_b dy[b]·x[b]`, `db += Σ dy`, `dx[b] = dy[b]·w`.
 pub fn dense_backward_1(
@@ -179,6 +312,69 @@ pub fn dense_backward_1(
         for ((g, xi), (dxi, wi)) in dw.iter_mut().zip(xr).zip(dxr.iter_mut().zip(w)) {
             *g += d * xi;
             *dxi = d * wi;
+        }
+    }
+}
+
+/// `y[r] = relu(base[r / group] + x[r]·wt)`: a split first layer whose state part `base`
+/// (bias included) is shared by `group` consecutive rows, the narrow action part added and
+/// the ReLU applied in one pass (`wt` transposed, `inp × out`).
+pub fn spread_narrow_relu(
+    base: &[f32],
+    group: usize,
+    x: &[f32],
+    wt: &[f32],
+    inp: usize,
+    out: usize,
+    y: &mut [f32],
+) {
+    assert_eq!(wt.len(), out * inp);
+    assert!(group > 0 && y.len() <= base.len() / out * group * out);
+    for (r, (xr, yr)) in x.chunks_exact(inp).zip(y.chunks_exact_mut(out)).enumerate() {
+        let b = &base[(r / group) * out..(r / group + 1) * out];
+        yr.copy_from_slice(b);
+        add_row_relu(xr, wt, yr);
+    }
+}
+
+/// `y[r] = relu(y[r] + x[r]·wt)`: [`narrow_accumulate_t`] and [`relu`] in one pass.
+pub fn narrow_relu(x: &[f32], wt: &[f32], inp: usize, out: usize, y: &mut [f32]) {
+    assert_eq!(wt.len(), out * inp);
+    for (xr, yr) in x.chunks_exact(inp).zip(y.chunks_exact_mut(out)) {
+        add_row_relu(xr, wt, yr);
+    }
+}
+
+/// One row of [`narrow_relu`], in the order of [`narrow_accumulate_t`] then [`relu`].
+#[inline(always)]
+fn add_row_relu(xr: &[f32], wt: &[f32], yr: &mut [f32]) {
+    let out = yr.len();
+    for (xi, wrow) in xr.iter().zip(wt.chunks_exact(out)) {
+        for (yo, wo) in yr.iter_mut().zip(wrow) {
+            *yo += xi * wo;
+        }
+    }
+    for v in yr {
+        *v = v.max(0.0);
+    }
+}
+
+/// [`dense_backward_1`] followed by [`relu_backward`] on its input gradient (`x` being the
+/// ReLU output), in one pass.
+pub fn dense_backward_1_relu(
+    x: &[f32],
+    dy: &[f32],
+    w: &[f32],
+    dx: &mut [f32],
+    dw: &mut [f32],
+    db: &mut f32,
+) {
+    let inp = w.len();
+    for ((xr, d), dxr) in x.chunks_exact(inp).zip(dy).zip(dx.chunks_exact_mut(inp)) {
+        *db += d;
+        for ((g, xi), (dxi, wi)) in dw.iter_mut().zip(xr).zip(dxr.iter_mut().zip(w)) {
+            *g += d * xi;
+            *dxi = if *xi > 0.0 { d * wi } else { 0.0 };
         }
     }
 }
@@ -358,6 +554,90 @@ mod tests {
         assert!(dx1.iter().zip(&dx2).all(|(a, b)| (a - b).abs() < 1e-5));
         assert!(dw1.iter().zip(&dw2).all(|(a, b)| (a - b).abs() < 1e-4));
         assert!((db1[0] - db2).abs() < 1e-4);
+    }
+
+    /// The fused kernels against the unfused ones they replace: bit for bit where only the
+    /// passes are merged, within f32 rounding for the lane-split dot product.
+    #[test]
+    fn fused_kernels_match_their_parts() {
+        let mut g = SplitMix64::new(12);
+        let (b, inp, out, a) = (37, 20, 24, 2);
+        let x = rand_vec(&mut g, b * inp);
+        let w = rand_vec(&mut g, out * inp);
+        let bias = rand_vec(&mut g, out);
+        let mut want = vec![0.0; b * out];
+        dense_forward(&x, &w, &bias, inp, out, &mut want);
+        let mut y = vec![0.0; b * out];
+        dense_forward_bias(&x, &w, &bias, inp, out, &mut y);
+        assert_eq!(y, want);
+        relu(&mut want);
+        dense_forward_relu(&x, &w, &bias, inp, out, &mut y);
+        assert_eq!(y, want);
+        let w1 = rand_vec(&mut g, out);
+        let mut z_want = vec![0.0; b];
+        dense_forward_1(&want, &w1, 0.7, &mut z_want);
+        let mut z = vec![0.0; b];
+        dense_forward_relu_1(&x, &w, &bias, inp, out, &mut y, &w1, 0.7, &mut z);
+        assert_eq!((y, z), (want, z_want));
+        // dense_forward_1 against a plain f64 dot product.
+        for (r, zr) in z_want.iter().enumerate() {
+            let row = &want[r * out..(r + 1) * out];
+            let d: f64 = 0.7
+                + row
+                    .iter()
+                    .zip(&w1)
+                    .map(|(p, q)| (p * q) as f64)
+                    .sum::<f64>();
+            assert!((*zr as f64 - d).abs() < 1e-5 * (1.0 + d.abs()));
+        }
+
+        // Narrow parts: spread and in place, against copy + narrow_accumulate + relu.
+        let group = 5;
+        let base = rand_vec(&mut g, b.div_ceil(group) * out);
+        let xa = rand_vec(&mut g, b * a);
+        let wa = rand_vec(&mut g, out * a);
+        let wt = transposed(&wa, out, a);
+        let mut want = vec![0.0; b * out];
+        for (r, row) in want.chunks_exact_mut(out).enumerate() {
+            row.copy_from_slice(&base[(r / group) * out..(r / group + 1) * out]);
+        }
+        let mut y = want.clone();
+        narrow_accumulate(&xa, &wa, a, out, &mut want);
+        relu(&mut want);
+        narrow_relu(&xa, &wt, a, out, &mut y);
+        assert_eq!(y, want);
+        let mut y = vec![0.0; b * out];
+        spread_narrow_relu(&base, group, &xa, &wt, a, out, &mut y);
+        assert_eq!(y, want);
+
+        // Backward: the single-output layer with its ReLU, the transposed narrow gradient.
+        let dz = rand_vec(&mut g, b);
+        let (mut dx1, mut dx2) = (vec![0.0; b * out], vec![0.0; b * out]);
+        let (mut dw1, mut dw2) = (vec![0.1; out], vec![0.1; out]);
+        let (mut db1, mut db2) = (0.2f32, 0.2f32);
+        dense_backward_1(&want, &dz, &w1, &mut dx1, &mut dw1, &mut db1);
+        relu_backward(&want, &mut dx1);
+        dense_backward_1_relu(&want, &dz, &w1, &mut dx2, &mut dw2, &mut db2);
+        assert_eq!((dx1, dw1, db1), (dx2, dw2, db2));
+        let dy = rand_vec(&mut g, b * out);
+        let mut dwa = vec![0.0; out * a];
+        narrow_backward(&xa, &dy, a, out, &mut dwa);
+        let mut dwt = vec![0.0; out * a];
+        narrow_backward_t(&xa, &dy, a, out, &mut dwt);
+        assert_eq!(transposed(&dwt, a, out), dwa);
+    }
+
+    #[test]
+    fn serial_is_scoped() {
+        assert!(!SERIAL.with(|s| s.get()));
+        serial(|| {
+            assert!(SERIAL.with(|s| s.get()));
+            assert!(matches!(
+                parallelism(4096, 256, 256),
+                gemm::Parallelism::None
+            ));
+        });
+        assert!(!SERIAL.with(|s| s.get()));
     }
 
     #[test]

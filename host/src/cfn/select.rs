@@ -2,7 +2,7 @@
 //! ([`faultflow_core::sampler`]), with the `M` candidate flows computed as GEMMs in chunks.
 //! Memory stays bounded by the chunk, not by `M`.
 
-use crate::kernels::{dense_forward, dense_forward_1, narrow_accumulate, relu};
+use crate::kernels::{dense_forward_relu_1, spread_narrow_relu, transposed};
 use anyhow::{Result, bail};
 use faultflow_core::math::Float;
 use faultflow_core::nn::{FlowNet, unit};
@@ -21,6 +21,8 @@ pub struct BatchedSampler {
     h1: Vec<f32>,
     h2: Vec<f32>,
     z: Vec<f32>,
+    /// The action weights transposed ([`spread_narrow_relu`]'s layout).
+    wa_t: Vec<f32>,
     mean: Vec<f64>,
     total: f64,
     log_form: Option<LogForm>,
@@ -93,30 +95,26 @@ impl BatchedSampler {
                 row.copy_from_slice(&a);
             }
             self.h1.resize(n * H, 0.0);
-            for row in self.h1.chunks_exact_mut(H).take(n) {
-                row.copy_from_slice(&self.sp);
-            }
-            narrow_accumulate(
+            self.wa_t.clear();
+            self.wa_t.extend(transposed(net.l1.wa.as_flattened(), H, A));
+            spread_narrow_relu(
+                &self.sp,
+                n,
                 &self.xa[..n * A],
-                net.l1.wa.as_flattened(),
+                &self.wa_t,
                 A,
                 H,
                 &mut self.h1[..n * H],
             );
-            relu(&mut self.h1[..n * H]);
             self.h2.resize(n * H, 0.0);
-            dense_forward(
+            self.z.resize(n, 0.0);
+            dense_forward_relu_1(
                 &self.h1[..n * H],
                 net.l2.w.as_flattened(),
                 &net.l2.b,
                 H,
                 H,
                 &mut self.h2[..n * H],
-            );
-            relu(&mut self.h2[..n * H]);
-            self.z.resize(n, 0.0);
-            dense_forward_1(
-                &self.h2[..n * H],
                 &net.l3.w[0],
                 net.l3.b[0],
                 &mut self.z[..n],

@@ -57,6 +57,12 @@ fn matches_the_core_fine_tuner() {
 }
 
 fn matches_the_core_in(cfg: StepConfig) {
+    // One tile for the whole minibatch, and one state per tile (18 tiles in 4 parts).
+    matches_the_core_tiled(cfg, TILE_VALUES);
+    matches_the_core_tiled(cfg, 1);
+}
+
+fn matches_the_core_tiled(cfg: StepConfig, tile_values: usize) {
     let form = cfg.form;
     let mut rng = SplitMix64::new(1);
     let ring = ring(&mut rng);
@@ -82,6 +88,7 @@ fn matches_the_core_in(cfg: StepConfig) {
     let seed = SplitMix64::new(step_rng.next_u64());
     let batch: Vec<_> = handles.iter().map(|h| ring.episode(*h).unwrap()).collect();
     let mut bt = BatchedTuner::<OBS, ACT, 16>::new();
+    bt.tile_values = tile_values;
     let (mut f2, mut r2) = (flow.clone(), retr.clone());
     let s2 = bt.step(&cfg, &mut f2, &mut r2, &batch, seed).unwrap();
 
@@ -233,4 +240,35 @@ fn log_flow_gradients_match_finite_differences() {
             );
         }
     }
+}
+
+/// The flow update's tiles are shared out by the minibatch's size alone and their gradients
+/// summed in a fixed order: the same bits on one thread as on several.
+#[test]
+fn threads_do_not_change_the_numbers() {
+    let mut rng = SplitMix64::new(6);
+    let ring = ring(&mut rng);
+    let mut flow = Box::new(FlowNet::<f32, OBS, ACT, 16>::zeroed());
+    let mut retr = Box::new(RetrievalNet::<f32, OBS, ACT, 16>::zeroed());
+    flow.init(&mut rng);
+    retr.init(&mut rng);
+    let batch: Vec<_> = (0..6).map(|i| ring.get(i % 4).unwrap()).collect();
+    let mut cfg = StepConfig::reference(5, 1e-3, 1e-3);
+    cfg.form.log_flow = true;
+    let run = |threads: usize| {
+        let mut bt = BatchedTuner::<OBS, ACT, 16>::new();
+        bt.tile_values = 16 * 12 * 2;
+        bt.threads = threads;
+        let (mut f, mut r) = (flow.clone(), retr.clone());
+        let s = bt
+            .step(&cfg, &mut f, &mut r, &batch, SplitMix64::new(7))
+            .unwrap();
+        (s, f, bt.flow_grad().clone())
+    };
+    let (s1, f1, g1) = run(1);
+    let (s2, f2, g2) = run(2);
+    assert!(s1.flow_loss > 0.0);
+    assert_eq!(s1, s2);
+    assert_eq!(g1, g2);
+    assert_eq!(f1, f2);
 }
