@@ -578,7 +578,8 @@ mod tests {
         dense_forward_1(&want, &w1, 0.7, &mut z_want);
         let mut z = vec![0.0; b];
         dense_forward_relu_1(&x, &w, &bias, inp, out, &mut y, &w1, 0.7, &mut z);
-        assert_eq!((y, z), (want, z_want));
+        assert_eq!(y, want);
+        assert_eq!(z, z_want);
         // dense_forward_1 against a plain f64 dot product.
         for (r, zr) in z_want.iter().enumerate() {
             let row = &want[r * out..(r + 1) * out];

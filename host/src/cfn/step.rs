@@ -1,11 +1,14 @@
 //! The flow-matching step, batched for the host: the same loss, the same random draws and
 //! the same weights (`faultflow_core`'s network types) as the core's per-sample
 //! [`FineTuner`](faultflow_core::finetune::FineTuner), with every layer run as one GEMM over all
-//! the state-action pairs of a chunk of episodes.
+//! the state-action pairs of a tile of states.
 //!
 //! Differences from the core path are in *how*, not *what*: activations are stored instead
 //! of recomputed (the host has memory), and the minibatch is given as episodes instead of a
-//! ring. The loss is the one of the run's [`FlowForm`](faultflow_core::FlowForm) (the
+//! ring. The flow update runs tile by tile (a few hundred rows, so a tile's activations stay
+//! in L2 from its forward pass to its weight gradients; whole-minibatch layers were bound by
+//! memory bandwidth), the tiles shared out into parts whose gradients are summed in order,
+//! so the numbers do not depend on the thread count. The loss is the one of the run's [`FlowForm`](faultflow_core::FlowForm) (the
 //! core's, so a model blob records it and the device reads and fine-tunes it the same way):
 //! the reference's by default, or one of the documented extensions that make the flow learn
 //! Reacher (step rewards, log flows, the residual, the observed parent, the time step; see
