@@ -114,6 +114,24 @@ impl<R: Real> Plant<R> {
         Ok(())
     }
 
+    /// A plant holding exactly these values, the fingertip included (which `set_state` would
+    /// recompute from `q`): how the batched plant hands a lane back as a scalar plant.
+    pub(crate) fn from_parts(
+        model: ReacherModel<R>,
+        q: [R; 2],
+        v: [R; 2],
+        target: [R; 2],
+        tip: [R; 2],
+    ) -> Self {
+        Self {
+            model,
+            q,
+            v,
+            target,
+            tip,
+        }
+    }
+
     /// The current state.
     pub fn state(&self) -> PlantState<R> {
         PlantState {
@@ -192,7 +210,7 @@ impl<R: Real> Plant<R> {
             minv[0][0] * f[0] + minv[0][1] * f[1],
             minv[1][0] * f[0] + minv[1][1] * f[1],
         ];
-        let fc = self.limit_forces(q, v, &minv, acc_smooth);
+        let fc = limit_forces(m, q, v, &minv, acc_smooth);
         let acc = [
             acc_smooth[0] + minv[0][0] * fc[0] + minv[0][1] * fc[1],
             acc_smooth[1] + minv[1][0] * fc[0] + minv[1][1] * fc[1],
@@ -205,82 +223,6 @@ impl<R: Real> Plant<R> {
             qacc_smooth: acc_smooth,
             qacc: acc,
         }
-    }
-
-    /// Joint-space limit forces: MuJoCo's soft constraint, solved exactly for the (at most
-    /// one per joint) active rows by enumerating the active sets of the convex problem.
-    #[inline]
-    fn limit_forces(&self, q: [R; 2], v: [R; 2], minv: &[[R; 2]; 2], acc: [R; 2]) -> [R; 2] {
-        let m = &self.model;
-        // Rows: (joint, J, aref − J·a_smooth, R).
-        let mut rows: [(usize, R, R, R); 2] = [(0, R::ZERO, R::ZERO, R::ZERO); 2];
-        let mut n = 0;
-        for j in 0..2 {
-            let Some(lim) = m.limits[j] else { continue };
-            let (dist, jac) = if q[j] < lim.lo {
-                (q[j] - lim.lo, R::ONE)
-            } else if q[j] > lim.hi {
-                (lim.hi - q[j], -R::ONE)
-            } else {
-                continue;
-            };
-            let imp = self.impedance(dist.abs());
-            let aref = -(m.damping_b * jac * v[j]) - m.stiffness * imp * dist;
-            let reg = (R::ONE - imp) / imp * lim.invweight0;
-            rows[n] = (j, jac, aref - jac * acc[j], reg);
-            n += 1;
-        }
-        let mut fc = [R::ZERO; 2];
-        match n {
-            0 => {}
-            1 => {
-                let (j, jac, b, reg) = rows[0];
-                let f = (b / (minv[j][j] + reg)).max(R::ZERO);
-                fc[j] = jac * f;
-            }
-            _ => {
-                let (j0, s0, b0, r0) = rows[0];
-                let (j1, s1, b1, r1) = rows[1];
-                let a00 = minv[j0][j0] + r0;
-                let a11 = minv[j1][j1] + r1;
-                let a01 = s0 * s1 * minv[j0][j1];
-                let det = a00 * a11 - a01 * a01;
-                let f0 = (a11 * b0 - a01 * b1) / det;
-                let f1 = (a00 * b1 - a01 * b0) / det;
-                let (f0, f1) = if f0 >= R::ZERO && f1 >= R::ZERO {
-                    (f0, f1)
-                } else {
-                    let g0 = (b0 / a00).max(R::ZERO);
-                    let g1 = (b1 / a11).max(R::ZERO);
-                    if g0 > R::ZERO && b1 - a01 * g0 <= R::ZERO {
-                        (g0, R::ZERO)
-                    } else if g1 > R::ZERO && b0 - a01 * g1 <= R::ZERO {
-                        (R::ZERO, g1)
-                    } else {
-                        (R::ZERO, R::ZERO)
-                    }
-                };
-                fc[j0] = s0 * f0;
-                fc[j1] = s1 * f1;
-            }
-        }
-        fc
-    }
-
-    /// MuJoCo's constraint impedance for a violation of `depth` ≥ 0.
-    #[inline]
-    fn impedance(&self, depth: R) -> R {
-        let [dmin, dmax, width, mid, power] = self.model.solimp;
-        let x = depth / width;
-        if x >= R::ONE {
-            return dmax;
-        }
-        let y = if x <= mid {
-            x.powf(power) / mid.powf(power - R::ONE)
-        } else {
-            R::ONE - (R::ONE - x).powf(power) / (R::ONE - mid).powf(power - R::ONE)
-        };
-        dmin + y * (dmax - dmin)
     }
 
     #[inline]
@@ -335,6 +277,87 @@ impl<R: Real> Plant<R> {
         self.tip = self.forward_kinematics(stage_q);
         Ok(())
     }
+}
+
+/// Joint-space limit forces: MuJoCo's soft constraint, solved exactly for the (at most
+/// one per joint) active rows by enumerating the active sets of the convex problem.
+#[inline]
+pub(super) fn limit_forces<R: Real>(
+    m: &ReacherModel<R>,
+    q: [R; 2],
+    v: [R; 2],
+    minv: &[[R; 2]; 2],
+    acc: [R; 2],
+) -> [R; 2] {
+    // Rows: (joint, J, aref − J·a_smooth, R).
+    let mut rows: [(usize, R, R, R); 2] = [(0, R::ZERO, R::ZERO, R::ZERO); 2];
+    let mut n = 0;
+    for j in 0..2 {
+        let Some(lim) = m.limits[j] else { continue };
+        let (dist, jac) = if q[j] < lim.lo {
+            (q[j] - lim.lo, R::ONE)
+        } else if q[j] > lim.hi {
+            (lim.hi - q[j], -R::ONE)
+        } else {
+            continue;
+        };
+        let imp = impedance(m, dist.abs());
+        let aref = -(m.damping_b * jac * v[j]) - m.stiffness * imp * dist;
+        let reg = (R::ONE - imp) / imp * lim.invweight0;
+        rows[n] = (j, jac, aref - jac * acc[j], reg);
+        n += 1;
+    }
+    let mut fc = [R::ZERO; 2];
+    match n {
+        0 => {}
+        1 => {
+            let (j, jac, b, reg) = rows[0];
+            let f = (b / (minv[j][j] + reg)).max(R::ZERO);
+            fc[j] = jac * f;
+        }
+        _ => {
+            let (j0, s0, b0, r0) = rows[0];
+            let (j1, s1, b1, r1) = rows[1];
+            let a00 = minv[j0][j0] + r0;
+            let a11 = minv[j1][j1] + r1;
+            let a01 = s0 * s1 * minv[j0][j1];
+            let det = a00 * a11 - a01 * a01;
+            let f0 = (a11 * b0 - a01 * b1) / det;
+            let f1 = (a00 * b1 - a01 * b0) / det;
+            let (f0, f1) = if f0 >= R::ZERO && f1 >= R::ZERO {
+                (f0, f1)
+            } else {
+                let g0 = (b0 / a00).max(R::ZERO);
+                let g1 = (b1 / a11).max(R::ZERO);
+                if g0 > R::ZERO && b1 - a01 * g0 <= R::ZERO {
+                    (g0, R::ZERO)
+                } else if g1 > R::ZERO && b0 - a01 * g1 <= R::ZERO {
+                    (R::ZERO, g1)
+                } else {
+                    (R::ZERO, R::ZERO)
+                }
+            };
+            fc[j0] = s0 * f0;
+            fc[j1] = s1 * f1;
+        }
+    }
+    fc
+}
+
+/// MuJoCo's constraint impedance for a violation of `depth` ≥ 0.
+#[inline]
+fn impedance<R: Real>(m: &ReacherModel<R>, depth: R) -> R {
+    let [dmin, dmax, width, mid, power] = m.solimp;
+    let x = depth / width;
+    if x >= R::ONE {
+        return dmax;
+    }
+    let y = if x <= mid {
+        x.powf(power) / mid.powf(power - R::ONE)
+    } else {
+        R::ONE - (R::ONE - x).powf(power) / (R::ONE - mid).powf(power - R::ONE)
+    };
+    dmin + y * (dmax - dmin)
 }
 
 #[cfg(test)]
