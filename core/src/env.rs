@@ -267,6 +267,15 @@ impl<R: Real> ReacherEnv<R> {
 
     /// Applies `action` for one env step (20 ms).
     pub fn step(&mut self, action: [R; ACT]) -> Result<StepOutcome<R>, EnvError> {
+        self.begin_step()?;
+        self.plant.step(action)?;
+        let distance = self.plant.distance();
+        Ok(self.finish_step(action, distance, self.plant.observation()))
+    }
+
+    /// What a step does before the plant moves: refuses a step past the episode's end and
+    /// rebuilds the model of a ramping fault. True when the model was replaced.
+    pub(crate) fn begin_step(&mut self) -> Result<bool, EnvError> {
         if self.t >= self.cfg.episode_len {
             return Err(EnvError::EpisodeOver);
         }
@@ -275,11 +284,20 @@ impl<R: Real> ReacherEnv<R> {
         if settle > 0 && self.since_onset <= settle {
             let p = self.cfg.faults.params_at(&self.cfg.base, self.since_onset);
             self.plant.set_model(ReacherModel::new(&p)?);
+            return Ok(true);
         }
-        self.plant.step(action)?;
+        Ok(false)
+    }
+
+    /// What a step does after the plant moved to `distance` and `obs`: counts and rewards.
+    pub(crate) fn finish_step(
+        &mut self,
+        action: [R; ACT],
+        distance: R,
+        obs: Observation<R>,
+    ) -> StepOutcome<R> {
         self.t += 1;
         self.since_onset = self.since_onset.saturating_add(1);
-        let distance = self.plant.distance();
         let reward_dist = -match self.cfg.convention {
             RewardConvention::V2Prestep => self.prev_distance,
             RewardConvention::V5 => distance,
@@ -292,14 +310,19 @@ impl<R: Real> ReacherEnv<R> {
             RewardKind::Sparse if done => reward_dist,
             RewardKind::Sparse => R::ZERO,
         };
-        Ok(StepOutcome {
-            obs: self.plant.observation(),
+        StepOutcome {
+            obs,
             reward,
             done,
             reward_dist,
             reward_ctrl,
             distance,
-        })
+        }
+    }
+
+    /// The plant, to be replaced by a batch lane's copy (see [`crate::batch_env`]).
+    pub(crate) fn plant_mut(&mut self) -> &mut Plant<R> {
+        &mut self.plant
     }
 }
 

@@ -13,6 +13,7 @@
 //! | [`real`]    | scalar of the plant (f32/f64 through libm)                          |
 //! | [`rng`]     | seeded SplitMix64                                                   |
 //! | [`reacher`], [`fault`], [`env`] | plant, faults, episodes                         |
+//! | [`batch_env`] | `N` envs on one batched plant (vectorised, bit-identical per lane) |
 //! | [`math`]    | scalar of the networks; libm or `micromath`                         |
 //! | [`nn`]      | dense layers, ReLU/softplus, Adam, the flow and retrieval networks  |
 //! | [`form`]    | how a flow network is read and trained (reference, log-flow forms)  |
@@ -28,6 +29,7 @@
 #[cfg(any(test, feature = "std"))]
 extern crate std;
 
+pub mod batch_env;
 pub mod bundle;
 pub mod device;
 pub mod env;
@@ -42,6 +44,7 @@ pub mod replay;
 pub mod rng;
 pub mod sampler;
 
+pub use batch_env::BatchEnv;
 pub use bundle::{BundleError, PolicyBundle};
 pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};
@@ -50,7 +53,7 @@ pub use finetune::{FineTuneConfig, FineTuneError, FineTuner, SliceOutcome, StepS
 pub use form::{CoreMath, ExpLn, FlowForm, FormError, dense_reward};
 pub use math::Float;
 pub use nn::{Adam, AdamConfig, FlowNet, Params, RetrievalNet};
-pub use reacher::{ACT, OBS, Plant, PlantError, ReacherModel, ReacherParams};
+pub use reacher::{ACT, BatchPlant, OBS, Plant, PlantError, ReacherModel, ReacherParams};
 pub use real::Real;
 pub use replay::{Episode, Replay, ReplayError};
 pub use rng::SplitMix64;
