@@ -9,7 +9,7 @@
 use crate::stats::{Summary, summarize};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
-use faultflow_core::{ACT, OBS, SplitMix64};
+use faultflow_core::{ACT, BatchEnv, OBS, SplitMix64};
 
 /// The default seed of the evaluation episodes, for every algorithm and every command that
 /// evaluates (`train`, `adapt`, `eval`, the demo): one seed, so CFlowNets and the baselines
@@ -20,6 +20,12 @@ pub const EVAL_SEED: u64 = 1000;
 pub trait Policy {
     /// The action for `obs` (the policy may keep state, e.g. a random generator).
     fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT];
+
+    /// True when `act` depends on `obs` alone (no state, no randomness), so the order of
+    /// calls does not matter and [`evaluate`] may step several episodes at once.
+    fn stateless(&self) -> bool {
+        false
+    }
 }
 
 /// Zero torque: the study's weakest reference point.
@@ -28,6 +34,10 @@ pub struct ZeroPolicy;
 impl Policy for ZeroPolicy {
     fn act(&mut self, _obs: &[f32; OBS]) -> [f32; ACT] {
         [0.0; ACT]
+    }
+
+    fn stateless(&self) -> bool {
+        true
     }
 }
 
@@ -86,6 +96,11 @@ pub fn evaluate_from(
     for _ in 0..first {
         env.reset();
     }
+    // Without a ramping fault the episodes are independent; a stateless policy cannot tell
+    // their order, so they can run [`EVAL_LANES`] at a time on the batched plant.
+    if policy.stateless() && cfg.faults.settle_steps() == 0 {
+        return evaluate_batched(policy, env, episodes);
+    }
     let mut returns = Vec::with_capacity(episodes);
     let mut final_distances = Vec::with_capacity(episodes);
     for ep in 0..episodes {
@@ -118,6 +133,81 @@ pub fn evaluate_from(
     })
 }
 
+/// Episodes [`evaluate`] steps together for a stateless policy.
+pub const EVAL_LANES: usize = 8;
+
+/// The episodes of `stream` (a fresh env at its first episode) `EVAL_LANES` at a time, each
+/// lane a copy of the stream at that episode's start: bit-identical to the sequential loop.
+fn evaluate_batched(
+    policy: &mut dyn Policy,
+    mut stream: ReacherEnv<f64>,
+    episodes: usize,
+) -> Result<Evaluation> {
+    let len = stream.config().episode_len as usize;
+    let mut returns = vec![0.0; episodes];
+    let mut final_distances = vec![0.0; episodes];
+    let mut chunk_start = 0;
+    while chunk_start < episodes {
+        let n = (episodes - chunk_start).min(EVAL_LANES);
+        // Lane l: the stream at episode chunk_start + l (lanes past n idle on a copy).
+        let mut lanes = Vec::with_capacity(EVAL_LANES);
+        for l in 0..EVAL_LANES {
+            if l < n && chunk_start + l > 0 {
+                stream.reset();
+            }
+            let mut e = stream.clone();
+            e.set_steps_since_onset(((chunk_start + l.min(n - 1)) * len) as u64);
+            lanes.push(e);
+        }
+        let lanes: [ReacherEnv<f64>; EVAL_LANES] = lanes
+            .try_into()
+            .map_err(|_| anyhow!("eval: lane count"))?;
+        let mut batch = BatchEnv::from_envs(lanes);
+        let mut active = [false; EVAL_LANES];
+        active[..n].fill(true);
+        let mut obs = batch.plant().observations();
+        let mut failed: [Option<String>; EVAL_LANES] = Default::default();
+        while active.iter().any(|&a| a) {
+            let mut actions = [[0.0; ACT]; EVAL_LANES];
+            for l in 0..n {
+                if active[l] {
+                    actions[l] = policy.act(&obs[l].map(|x| x as f32)).map(f64::from);
+                }
+            }
+            let outs = batch.step_lanes(&actions, &active);
+            for (l, out) in outs.into_iter().enumerate() {
+                let Some(out) = out else { continue };
+                let ep = chunk_start + l;
+                match out {
+                    Ok(o) => {
+                        returns[ep] += o.reward;
+                        obs[l] = o.obs;
+                        if o.done {
+                            final_distances[ep] = o.distance;
+                            active[l] = false;
+                        }
+                    }
+                    Err(e) => {
+                        failed[l] = Some(format!("eval episode {ep}: {e}"));
+                        active[l] = false;
+                    }
+                }
+            }
+        }
+        // The sequential loop stops at the first episode that fails.
+        if let Some(e) = failed.into_iter().flatten().next() {
+            return Err(anyhow!(e));
+        }
+        chunk_start += n;
+    }
+    Ok(Evaluation {
+        ret: summarize(&returns),
+        distance: summarize(&final_distances),
+        returns,
+        final_distances,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -141,5 +231,76 @@ mod tests {
         // Episodes 40..100 of the stream are the tail of the 100.
         let tail = evaluate_from(&mut ZeroPolicy, &cfg, 40, 60, 7).unwrap();
         assert_eq!(tail.returns, zero.returns[40..]);
+    }
+
+    /// A deterministic feedback policy that can claim to be stateless or not.
+    struct Feedback {
+        stateless: bool,
+        nan_when: Option<f32>,
+    }
+
+    impl Policy for Feedback {
+        fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
+            // Push the fingertip toward the target, hard enough to hit the joint limits.
+            let a = [
+                (-40.0 * (obs[8] * obs[2] - obs[9] * obs[0])).clamp(-1.0, 1.0),
+                (30.0 * obs[8] - 0.1 * obs[7]).clamp(-1.0, 1.0),
+            ];
+            match self.nan_when {
+                Some(x) if obs[4] > x => [f32::NAN, 0.0],
+                _ => a,
+            }
+        }
+
+        fn stateless(&self) -> bool {
+            self.stateless
+        }
+    }
+
+    /// The batched evaluation of a stateless policy gives the sequential loop's figures
+    /// bit for bit (and its error), on faulted arms with joint-limit contact, reachable
+    /// targets, a partial last batch and a skipped start.
+    #[test]
+    fn batched_evaluation_is_the_sequential_one() {
+        let spec = |s: &str| faultflow_core::FaultSpec::parse(s).unwrap();
+        for faults in [
+            faultflow_core::FaultSpec::HEALTHY,
+            spec("rom@1.2 + targets=reachable"),
+            spec("rom@0.7 + damping@0.5 + actuator@0.3 + structural@0.5"),
+        ] {
+            let cfg = EnvConfig {
+                faults,
+                ..EnvConfig::default()
+            };
+            for (first, episodes) in [(0, 21), (5, 16), (3, 1)] {
+                let mut seq = Feedback {
+                    stateless: false,
+                    nan_when: None,
+                };
+                let mut bat = Feedback {
+                    stateless: true,
+                    nan_when: None,
+                };
+                let a = evaluate_from(&mut seq, &cfg, first, episodes, 11).unwrap();
+                let b = evaluate_from(&mut bat, &cfg, first, episodes, 11).unwrap();
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a.returns), bits(&b.returns));
+                assert_eq!(bits(&a.final_distances), bits(&b.final_distances));
+            }
+        }
+        // A policy that fails on some episodes: the same (first) failing episode is reported.
+        let cfg = EnvConfig::default();
+        let mut seq = Feedback {
+            stateless: false,
+            nan_when: Some(0.15),
+        };
+        let mut bat = Feedback {
+            stateless: true,
+            nan_when: Some(0.15),
+        };
+        let a = evaluate(&mut seq, &cfg, 30, 2).unwrap_err().to_string();
+        let b = evaluate(&mut bat, &cfg, 30, 2).unwrap_err().to_string();
+        assert_eq!(a, b);
+        assert!(a.starts_with("eval episode"), "{a}");
     }
 }

@@ -86,7 +86,13 @@ pub struct BatchPlant<const N: usize> {
     v: Pair<N>,
     target: Pair<N>,
     tip: Pair<N>,
+    /// `(sin, cos)` of `q[0]` and of `q[1]` (libm's values): the observation's, and the first
+    /// RK4 stage's `sin_cos(q1)`, computed once when `q` changes.
+    sc: [Pair<N>; 2],
 }
+
+/// `(sin, cos)` lane arrays.
+type SinCos<const N: usize> = ([f64; N], [f64; N]);
 
 #[inline]
 fn all_lanes<const N: usize>(f: impl FnMut(usize) -> f64) -> [f64; N] {
@@ -104,6 +110,7 @@ impl<const N: usize> BatchPlant<N> {
             v: [[0.0; N]; 2],
             target: [[0.0; N]; 2],
             tip: [[0.0; N]; 2],
+            sc: [[[0.0; N]; 2]; 2],
         };
         for (l, p) in plants.iter().enumerate() {
             b.load(l, p);
@@ -119,6 +126,9 @@ impl<const N: usize> BatchPlant<N> {
             self.v[i][l] = s.qvel[i];
             self.target[i][l] = s.qpos[2 + i];
             self.tip[i][l] = tip[i];
+            let (sn, cs) = libm::sincos(s.qpos[i]);
+            self.sc[i][0][l] = sn;
+            self.sc[i][1][l] = cs;
         }
     }
 
@@ -193,8 +203,7 @@ impl<const N: usize> BatchPlant<N> {
 
     /// Every lane's observation ([`Plant::observation`]).
     pub fn observations(&self) -> [[f64; OBS]; N] {
-        let (s0, c0) = sin_cos(&self.q[0]);
-        let (s1, c1) = sin_cos(&self.q[1]);
+        let [[s0, c0], [s1, c1]] = &self.sc;
         core::array::from_fn(|l| {
             [
                 c0[l],
@@ -211,11 +220,11 @@ impl<const N: usize> BatchPlant<N> {
         })
     }
 
-    /// [`Plant::forward_kinematics`] of every lane.
+    /// [`Plant::forward_kinematics`] of every lane, given `sin_cos(q1)`.
     #[inline]
-    fn forward_kinematics(&self, q: &Pair<N>) -> Pair<N> {
+    fn forward_kinematics(&self, q: &Pair<N>, sc1: &SinCos<N>) -> Pair<N> {
         let m = &self.lm;
-        let (s1, c1) = sin_cos(&q[1]);
+        let (s1, c1) = sc1;
         let (s0, c0) = sin_cos(&q[0]);
         let mut out = [[0.0; N]; 2];
         for l in 0..N {
@@ -228,12 +237,12 @@ impl<const N: usize> BatchPlant<N> {
         out
     }
 
-    /// [`Plant::forces`]' accelerations of every lane.
+    /// [`Plant::forces`]' accelerations of every lane, given `sin_cos(q1)`.
     #[inline]
-    fn accel(&self, q: &Pair<N>, v: &Pair<N>, tau: &Pair<N>) -> Pair<N> {
+    fn accel(&self, q: &Pair<N>, v: &Pair<N>, tau: &Pair<N>, sc1: &SinCos<N>) -> Pair<N> {
         let m = &self.lm;
         let two = 1.0 + 1.0;
-        let (s, c) = sin_cos(&q[1]);
+        let (s, c) = sc1;
         let mut minv = [[0.0; N]; 3];
         let mut acc = [[0.0; N]; 2];
         let mut contact = [false; N];
@@ -332,6 +341,9 @@ impl<const N: usize> BatchPlant<N> {
         let h = m.h;
         let (mut q, mut v) = (self.q, self.v);
         let mut stage_q = q;
+        // sin_cos(q1) at the start of each physics step (the cache for the first).
+        let mut sc_q1: SinCos<N> = (self.sc[1][0], self.sc[1][1]);
+        let mut sc_stage = sc_q1;
         let mut q1 = [[0.0; N]; 2];
         let mut v1 = [[0.0; N]; 2];
         let mut q2 = [[0.0; N]; 2];
@@ -339,28 +351,29 @@ impl<const N: usize> BatchPlant<N> {
         let mut q3 = [[0.0; N]; 2];
         let mut v3 = [[0.0; N]; 2];
         for _ in 0..frame_skip {
-            let a0 = self.accel(&q, &v, &tau);
+            let a0 = self.accel(&q, &v, &tau, &sc_q1);
             for i in 0..2 {
                 for l in 0..N {
                     q1[i][l] = q[i][l] + half_h[l] * v[i][l];
                     v1[i][l] = v[i][l] + half_h[l] * a0[i][l];
                 }
             }
-            let a1 = self.accel(&q1, &v1, &tau);
+            let a1 = self.accel(&q1, &v1, &tau, &sin_cos(&q1[1]));
             for i in 0..2 {
                 for l in 0..N {
                     q2[i][l] = q[i][l] + half_h[l] * v1[i][l];
                     v2[i][l] = v[i][l] + half_h[l] * a1[i][l];
                 }
             }
-            let a2 = self.accel(&q2, &v2, &tau);
+            let a2 = self.accel(&q2, &v2, &tau, &sin_cos(&q2[1]));
             for i in 0..2 {
                 for l in 0..N {
                     q3[i][l] = q[i][l] + h[l] * v2[i][l];
                     v3[i][l] = v[i][l] + h[l] * a2[i][l];
                 }
             }
-            let a3 = self.accel(&q3, &v3, &tau);
+            sc_stage = sin_cos(&q3[1]);
+            let a3 = self.accel(&q3, &v3, &tau, &sc_stage);
             stage_q = q3;
             for i in 0..2 {
                 for l in 0..N {
@@ -370,8 +383,10 @@ impl<const N: usize> BatchPlant<N> {
                     v[i][l] += sixth_h[l] * dv;
                 }
             }
+            sc_q1 = sin_cos(&q[1]);
         }
-        let tip = self.forward_kinematics(&stage_q);
+        let tip = self.forward_kinematics(&stage_q, &sc_stage);
+        let sc_q0 = sin_cos(&q[0]);
         for l in 0..N {
             if skip[l] {
                 continue;
@@ -389,6 +404,10 @@ impl<const N: usize> BatchPlant<N> {
                 self.v[i][l] = v[i][l];
                 self.tip[i][l] = tip[i][l];
             }
+            self.sc[0][0][l] = sc_q0.0[l];
+            self.sc[0][1][l] = sc_q0.1[l];
+            self.sc[1][0][l] = sc_q1.0[l];
+            self.sc[1][1][l] = sc_q1.1[l];
         }
         // A lane with its own frame_skip takes the scalar plant's step.
         for l in 0..N {

@@ -34,7 +34,9 @@ const C5: f64 = f64::from_bits(0x3E21_EE9E_BDB4_B1C4);
 const C6: f64 = f64::from_bits(0xBDA8_FAE9_BE88_38D4);
 
 /// `(sin x, cos x)` of every lane, equal bit for bit to `libm::sincos`.
-#[inline]
+///
+/// Written without branches (`&`/`|` on booleans, selects) so the loop vectorises.
+#[inline(always)]
 pub fn sin_cos<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
     let mut s = [0.0; N];
     let mut c = [0.0; N];
@@ -42,44 +44,33 @@ pub fn sin_cos<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
     for l in 0..N {
         let xl = x[l];
         let bits = xl.to_bits();
-        let ix = ((bits >> 32) as u32) & 0x7fff_ffff;
+        let ix = (bits >> 32) & 0x7fff_ffff;
         let negative = (bits >> 63) != 0;
         // |x| ≤ π/4: no reduction; below 2⁻²⁷·√2 the answer is (x, 1).
         let small = ix <= 0x3fe9_21fb;
         let tiny = ix < 0x3e46_a09e;
         // Up to 9π/4 fdlibm subtracts a fixed multiple k·π/2 chosen from the high word,
         // except near multiples of π/2 where it takes the general (medium) path.
-        let fixed = ix <= 0x401c_463b
-            && !(ix <= 0x400f_6a7a && (ix & 0xfffff) == 0x921fb)
-            && ix != 0x4012_d97c
-            && ix != 0x4019_21fb;
-        let k = if ix <= 0x4002_d97c {
-            1.0
-        } else if ix <= 0x400f_6a7a {
-            2.0
-        } else if ix <= 0x4015_fdbc {
-            3.0
-        } else {
-            4.0
-        };
+        let fixed = (ix <= 0x401c_463b)
+            & !((ix <= 0x400f_6a7a) & ((ix & 0xfffff) == 0x921fb))
+            & (ix != 0x4012_d97c)
+            & (ix != 0x4019_21fb);
+        let k = if ix > 0x4002_d97c { 2.0 } else { 1.0 };
+        let k = if ix > 0x400f_6a7a { 3.0 } else { k };
+        let k = if ix > 0x4015_fdbc { 4.0 } else { k };
         let k = if negative { -k } else { k };
         let rounded = (xl * INV_PIO2 + TO_INT) - TO_INT;
-        let f_n = if small {
-            0.0
-        } else if fixed {
-            k
-        } else {
-            rounded
-        };
+        let f_n = if fixed { k } else { rounded };
+        let f_n = if small { 0.0 } else { f_n };
         // One Cody–Waite round (x − n·π/2 good to 85 bits); the medium path checks whether
         // cancellation asks for more, and such lanes are left to libm.
         let r = xl - f_n * PIO2_1;
         let w = f_n * PIO2_1T;
         let red0 = r - w;
         let red1 = (r - red0) - w;
-        let ex = (ix >> 20) as i32;
-        let ey = ((red0.to_bits() >> 52) & 0x7ff) as i32;
-        slow[l] = !small && !fixed && (ix >= 0x4139_21fb || ex - ey > 16);
+        let ex = ix >> 20;
+        let ey = (red0.to_bits() >> 52) & 0x7ff;
+        slow[l] = !small & !fixed & ((ix >= 0x4139_21fb) | (ex > ey + 16));
         let y0 = if small { xl } else { red0 };
         let y1 = if small { 0.0 } else { red1 };
         // The kernels (fdlibm's __kernel_sin with iy = 0 or 1, and __kernel_cos).
@@ -94,13 +85,15 @@ pub fn sin_cos<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
         let hz = 0.5 * z;
         let one_hz = 1.0 - hz;
         let kc = one_hz + (((1.0 - one_hz) - hz) + (z * rc - y0 * y1));
-        let quadrant = (f_n as i64) & 3;
-        let (sl, cl) = match quadrant {
-            0 => (ks, kc),
-            1 => (kc, -ks),
-            2 => (-ks, -kc),
-            _ => (-kc, ks),
-        };
+        // Quadrant n mod 4: (s, c), (c, −s), (−s, −c), (−c, s). n is a whole number below
+        // 2²⁰ in magnitude (or a slow lane), so n + 1.5·2⁵² is exact and its low mantissa
+        // bits are n mod 4 in two's complement.
+        let n = (f_n + TO_INT).to_bits();
+        let swap = (n & 1) != 0;
+        let sl = if swap { kc } else { ks };
+        let cl = if swap { ks } else { kc };
+        let sl = if (n & 2) != 0 { -sl } else { sl };
+        let cl = if (n.wrapping_add(1) & 2) != 0 { -cl } else { cl };
         s[l] = if tiny { xl } else { sl };
         c[l] = if tiny { 1.0 } else { cl };
     }
@@ -127,7 +120,7 @@ fn square(x: f64) -> (f64, f64) {
 }
 
 /// `sqrt(x² + y²)` of every lane, equal bit for bit to `libm::hypot`.
-#[inline]
+#[inline(always)]
 pub fn hypot<const N: usize>(x: &[f64; N], y: &[f64; N]) -> [f64; N] {
     let mut out = [0.0; N];
     let mut slow = [false; N];
@@ -135,15 +128,15 @@ pub fn hypot<const N: usize>(x: &[f64; N], y: &[f64; N]) -> [f64; N] {
         let ua = x[l].to_bits() & (u64::MAX >> 1);
         let ub = y[l].to_bits() & (u64::MAX >> 1);
         let (ux, uy) = if ua < ub { (ub, ua) } else { (ua, ub) };
-        let ex = (ux >> 52) as i64;
-        let ey = (uy >> 52) as i64;
+        let ex = ux >> 52;
+        let ey = uy >> 52;
         // Non-finite, zero, very unequal or rescaled arguments: libm's own paths.
-        slow[l] = ey == 0x7ff
-            || ex == 0x7ff
-            || uy == 0
-            || ex - ey > 64
-            || ex > 0x3ff + 510
-            || ey < 0x3ff - 450;
+        slow[l] = (ey == 0x7ff)
+            | (ex == 0x7ff)
+            | (uy == 0)
+            | (ex > ey + 64)
+            | (ex > 0x3ff + 510)
+            | (ey < 0x3ff - 450);
         let (hx, lx) = square(f64::from_bits(ux));
         let (hy, ly) = square(f64::from_bits(uy));
         out[l] = Real::sqrt(ly + lx + hy + hx);

@@ -3,6 +3,7 @@
 
 use super::{Timing, time_repeats};
 use anyhow::Result;
+use faultflow_core::BatchEnv;
 use faultflow_core::env::{EnvConfig, ReacherEnv};
 use faultflow_core::{Real, SplitMix64};
 use serde::Serialize;
@@ -34,6 +35,41 @@ fn run_env<R: Real>(env: &mut ReacherEnv<R>, rng: &mut SplitMix64, steps: u64) -
         }
     }
     acc
+}
+
+/// Lanes of the batched simulator `bench sim` times (one AVX-512 register of f64).
+pub const BATCH_LANES: usize = 8;
+
+/// [`run_env`] on `N` envs stepped together: `steps` env steps in all, same actions' law.
+fn run_batch<const N: usize>(env: &mut BatchEnv<N>, rng: &mut SplitMix64, steps: u64) -> f64 {
+    let mut acc = 0.0;
+    for _ in 0..steps / N as u64 {
+        let a: [[f64; 2]; N] =
+            std::array::from_fn(|_| [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)]);
+        for (l, out) in env.step(&a).into_iter().enumerate() {
+            match out {
+                Ok(out) => {
+                    acc += out.reward;
+                    if out.done {
+                        env.reset(l);
+                    }
+                }
+                Err(_) => {
+                    env.reset(l);
+                }
+            }
+        }
+    }
+    acc
+}
+
+fn bench_batch<const N: usize>(steps: u64, repeats: usize) -> Result<Timing> {
+    let seeds = std::array::from_fn(|l| l as u64);
+    let mut env = BatchEnv::<N>::new(&[EnvConfig::default(); N], &seeds)?;
+    let mut rng = SplitMix64::new(1);
+    Ok(time_repeats(repeats, 1, || {
+        std::hint::black_box(run_batch(&mut env, &mut rng, steps));
+    }))
 }
 
 fn bench_env<R: Real>(steps: u64, repeats: usize) -> Result<Timing> {
@@ -151,8 +187,16 @@ pub struct SimReport {
     pub env_steps_per_s_f32: f64,
     /// f32, fastest repeat.
     pub env_steps_per_s_f32_best: f64,
+    /// f64 on the batched plant ([`BATCH_LANES`] envs stepped together), median repeat.
+    pub env_steps_per_s_batched: f64,
+    /// Batched, fastest repeat.
+    pub env_steps_per_s_batched_best: f64,
+    /// Envs per batch.
+    pub batch_lanes: usize,
     /// The f64 timings.
     pub timing_f64: Timing,
+    /// The batched f64 timings.
+    pub timing_batched: Timing,
     /// The f32 timings.
     pub timing_f32: Timing,
     /// The yardstick.
@@ -167,6 +211,7 @@ pub struct SimReport {
 pub fn run(o: &SimBench) -> Result<SimReport> {
     let t64 = bench_env::<f64>(o.steps, o.repeats)?;
     let t32 = bench_env::<f32>(o.steps, o.repeats)?;
+    let tb = bench_batch::<BATCH_LANES>(o.steps, o.repeats)?;
     let rate = |t: &Timing| o.steps as f64 / t.median_s;
     let best = |t: &Timing| o.steps as f64 / t.min_s;
     let ours = rate(&t64);
@@ -210,6 +255,10 @@ pub fn run(o: &SimBench) -> Result<SimReport> {
         env_steps_per_s_best: best(&t64),
         env_steps_per_s_f32: rate(&t32),
         env_steps_per_s_f32_best: best(&t32),
+        env_steps_per_s_batched: rate(&tb),
+        env_steps_per_s_batched_best: best(&tb),
+        batch_lanes: BATCH_LANES,
+        timing_batched: tb,
         ratio_vs_gymnasium: ours / gymnasium.env_steps_per_s,
         timing_f64: t64,
         timing_f32: t32,
@@ -230,6 +279,14 @@ impl fmt::Display for SimReport {
             f,
             "faultflow f32        {:>20.0} {:>10.0}",
             self.env_steps_per_s_f32, self.env_steps_per_s_f32_best
+        )?;
+        writeln!(
+            f,
+            "faultflow f64 x{:<2}    {:>20.0} {:>10.0}   (batched plant; other cores busy: {})",
+            self.batch_lanes,
+            self.env_steps_per_s_batched,
+            self.env_steps_per_s_batched_best,
+            super::busy(self.timing_batched.other_cores_busy_fraction)
         )?;
         let g = &self.gymnasium;
         writeln!(

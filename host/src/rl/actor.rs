@@ -53,6 +53,10 @@ impl<const H1: usize, const H2: usize, const O: usize> Policy for ExportedPolicy
             _ => [y[0].tanh(), y[1].tanh()],
         }
     }
+
+    fn stateless(&self) -> bool {
+        true
+    }
 }
 
 /// Exported normalisation.

@@ -35,6 +35,10 @@ impl<A: OffPolicyAgent> Policy for Greedy<'_, A> {
     fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
         self.0.greedy(obs)
     }
+
+    fn stateless(&self) -> bool {
+        true
+    }
 }
 
 /// Everything a checkpoint holds.

@@ -312,6 +312,10 @@ impl<const H1: usize, const H2: usize> Policy for Greedy<'_, H1, H2> {
     fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
         self.0.greedy(&obs.map(|x| x as f64))
     }
+
+    fn stateless(&self) -> bool {
+        true
+    }
 }
 
 /// Steps collected for one update.
