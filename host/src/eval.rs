@@ -159,9 +159,8 @@ fn evaluate_batched(
             e.set_steps_since_onset(((chunk_start + l.min(n - 1)) * len) as u64);
             lanes.push(e);
         }
-        let lanes: [ReacherEnv<f64>; EVAL_LANES] = lanes
-            .try_into()
-            .map_err(|_| anyhow!("eval: lane count"))?;
+        let lanes: [ReacherEnv<f64>; EVAL_LANES] =
+            lanes.try_into().map_err(|_| anyhow!("eval: lane count"))?;
         let mut batch = BatchEnv::from_envs(lanes);
         let mut active = [false; EVAL_LANES];
         active[..n].fill(true);

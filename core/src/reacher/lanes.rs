@@ -93,7 +93,11 @@ pub fn sin_cos<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
         let sl = if swap { kc } else { ks };
         let cl = if swap { ks } else { kc };
         let sl = if (n & 2) != 0 { -sl } else { sl };
-        let cl = if (n.wrapping_add(1) & 2) != 0 { -cl } else { cl };
+        let cl = if (n.wrapping_add(1) & 2) != 0 {
+            -cl
+        } else {
+            cl
+        };
         s[l] = if tiny { xl } else { sl };
         c[l] = if tiny { 1.0 } else { cl };
     }
