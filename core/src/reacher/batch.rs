@@ -7,6 +7,9 @@
 //! scalar code for the lanes that take them: joint-limit contact ([`limit_forces`]), libm's
 //! slow argument ranges (see [`lanes`]), and a lane whose `frame_skip` differs from lane 0's.
 
+// Lane loops index several arrays by the same lane on purpose: that is what vectorises.
+#![allow(clippy::needless_range_loop)]
+
 use super::lanes::{hypot, sin_cos};
 use super::model::ReacherModel;
 use super::plant::{ACT, OBS, Plant, PlantError, PlantState, limit_forces};
@@ -411,11 +414,13 @@ impl<const N: usize> BatchPlant<N> {
         }
         // A lane with its own frame_skip takes the scalar plant's step.
         for l in 0..N {
-            if active[l] && res[l].is_ok() && self.models[l].frame_skip != frame_skip {
-                if let Some(mut p) = self.lane(l) {
-                    res[l] = p.step(ctrl[l]);
-                    self.load(l, &p);
-                }
+            if active[l]
+                && res[l].is_ok()
+                && self.models[l].frame_skip != frame_skip
+                && let Some(mut p) = self.lane(l)
+            {
+                res[l] = p.step(ctrl[l]);
+                self.load(l, &p);
             }
         }
         res
