@@ -18,7 +18,7 @@
 
 use crate::form::{FlowForm, dense_reward};
 use crate::math::Float;
-use crate::nn::{FlowNet, FlowTrace, unit};
+use crate::nn::{BLOCK_SAMPLES, FlowNet, FlowTrace, unit};
 use crate::rng::SplitMix64;
 use core::fmt;
 use rand_core::Rng;
@@ -127,13 +127,14 @@ impl fmt::Display for SamplerError {
 
 impl core::error::Error for SamplerError {}
 
-/// Scratch of one selection (the state part and one candidate's activations). Owned by the
-/// caller so its size is visible in the memory budget and large-`H` hosts can box it.
+/// Scratch of one selection (the state part, and a block of candidates with their
+/// activations: [`BLOCK_SAMPLES`] are scored at once). Owned by the caller so its size is
+/// visible in the memory budget and large-`H` hosts can box it.
 #[derive(Clone, Debug)]
 pub struct SamplerScratch<T, const A: usize, const H: usize> {
     state_part: [T; H],
-    trace: FlowTrace<T, H>,
-    candidate: [T; A],
+    trace: FlowTrace<T, H, BLOCK_SAMPLES>,
+    candidates: [[T; A]; BLOCK_SAMPLES],
 }
 
 impl<T: Float, const A: usize, const H: usize> SamplerScratch<T, A, H> {
@@ -142,7 +143,7 @@ impl<T: Float, const A: usize, const H: usize> SamplerScratch<T, A, H> {
         Self {
             state_part: [T::ZERO; H],
             trace: FlowTrace::new(),
-            candidate: [T::ZERO; A],
+            candidates: [[T::ZERO; A]; BLOCK_SAMPLES],
         }
     }
 }
@@ -285,57 +286,70 @@ pub fn select_action_split<
     let log = form.log_flow;
     let scale = T::from_f32(form.log_scale());
     let beta = T::from_f32(form.residual_beta());
-    for i in 0..m {
-        actions.draw(candidates, &mut scratch.candidate);
-        let sp = &scratch.state_part;
-        // The candidate's score (F, or ln F in the log form), the running total and whether
-        // the proportional draw keeps it.
-        let proportional = mode == SampleMode::Proportional && i > 0;
-        let (score, sampled) = if log {
-            let mut u =
-                scale * net.logit_from_state_part(sp, &scratch.candidate, &mut scratch.trace);
-            if beta != T::ZERO {
-                u += beta * dense_reward(state, &scratch.candidate);
-            }
-            if !u.is_finite() {
-                return Err(SamplerError::NonFiniteFlow);
-            }
-            let draw = if proportional {
-                unit::<T, R2>(choice)
+    // Candidates are drawn and scored a block at a time (one loaded weight serves the whole
+    // block), then taken in draw order; only the `m` real ones are drawn. A last, partial
+    // block scores stale entries too and ignores them.
+    let mut i = 0u32;
+    while i < m {
+        let n = ((m - i) as usize).min(BLOCK_SAMPLES);
+        for c in scratch.candidates.iter_mut().take(n) {
+            actions.draw(candidates, c);
+        }
+        let z = net.logits_from_state_part(
+            &scratch.state_part,
+            scratch.candidates.each_ref(),
+            &mut scratch.trace,
+        );
+        for (cand, z) in scratch.candidates.iter().zip(z).take(n) {
+            // The candidate's score (F, or ln F in the log form), the running total and
+            // whether the proportional draw keeps it.
+            let proportional = mode == SampleMode::Proportional && i > 0;
+            let (score, sampled) = if log {
+                let mut u = scale * z;
+                if beta != T::ZERO {
+                    u += beta * dense_reward(state, cand);
+                }
+                if !u.is_finite() {
+                    return Err(SamplerError::NonFiniteFlow);
+                }
+                let draw = if proportional {
+                    unit::<T, R2>(choice)
+                } else {
+                    T::ZERO
+                };
+                let (total, sampled) = log_reservoir(i == 0, best.total_flow, u, draw);
+                best.total_flow = total;
+                // The running mean moves toward this candidate by its share of the total.
+                let share = if i == 0 { T::ONE } else { (u - total).exp() };
+                towards(&mut best.mean, cand, share);
+                (u, sampled)
             } else {
-                T::ZERO
+                let f = z.softplus();
+                if !f.is_finite() {
+                    return Err(SamplerError::NonFiniteFlow);
+                }
+                best.total_flow += f;
+                if best.total_flow > T::ZERO {
+                    towards(&mut best.mean, cand, f / best.total_flow);
+                } else if i == 0 {
+                    best.mean = *cand;
+                }
+                (
+                    f,
+                    !proportional || unit::<T, R2>(choice) * best.total_flow < f,
+                )
             };
-            let (total, sampled) = log_reservoir(i == 0, best.total_flow, u, draw);
-            best.total_flow = total;
-            // The running mean moves toward this candidate by its share of the total.
-            let share = if i == 0 { T::ONE } else { (u - total).exp() };
-            towards(&mut best.mean, &scratch.candidate, share);
-            (u, sampled)
-        } else {
-            let f = net.forward_from_state_part(sp, &scratch.candidate, &mut scratch.trace);
-            if !f.is_finite() {
-                return Err(SamplerError::NonFiniteFlow);
+            let keep = match mode {
+                // The first candidate is always kept, so an all-zero flow still returns one.
+                SampleMode::Proportional => sampled,
+                SampleMode::Argmax => i == 0 || score > best.flow,
+            };
+            if keep {
+                best.action = *cand;
+                best.flow = score;
+                best.index = i;
             }
-            best.total_flow += f;
-            if best.total_flow > T::ZERO {
-                towards(&mut best.mean, &scratch.candidate, f / best.total_flow);
-            } else if i == 0 {
-                best.mean = scratch.candidate;
-            }
-            (
-                f,
-                !proportional || unit::<T, R2>(choice) * best.total_flow < f,
-            )
-        };
-        let keep = match mode {
-            // The first candidate is always kept, so an all-zero flow still returns one.
-            SampleMode::Proportional => sampled,
-            SampleMode::Argmax => i == 0 || score > best.flow,
-        };
-        if keep {
-            best.action = scratch.candidate;
-            best.flow = score;
-            best.index = i;
+            i += 1;
         }
     }
     Ok(best)

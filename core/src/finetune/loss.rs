@@ -4,7 +4,7 @@
 use super::{FineTuneConfig, FineTuneError, FineTuner};
 use crate::form::{FlowForm, dense_reward};
 use crate::math::Float;
-use crate::nn::{FlowNet, RetrievalNet};
+use crate::nn::{BLOCK_SAMPLES, FlowNet, RetrievalNet};
 use crate::replay::Episode;
 use crate::rng::SplitMix64;
 
@@ -40,7 +40,12 @@ impl<
         let retrieved = !form.observed_parent;
         let beta = T::from_f32(form.step_beta);
         let scale = T::from_f32(form.log_scale());
-        let tr = &mut self.flow_trace;
+        // The true next action (the terminal state has none and no outflow).
+        let a_next = match ep.action(t) {
+            Some(a) => a,
+            None if terminal => a_prev,
+            None => return Err(FineTuneError::EmptyBatch),
+        };
 
         // The K inflow actions are drawn even when unused, so the outflow draws stay the same.
         for a in self.in_actions.iter_mut() {
@@ -64,34 +69,68 @@ impl<
             }
         }
         let kr = if retrieved { K } else { 0 };
-        let in_edges = core::iter::once((s_prev, a_prev))
-            .chain(self.parents.iter().zip(&self.in_actions).take(kr));
+        // In-edge `j`: the true parent transition, then the retrieved parents.
+        let (parents, in_actions) = (&self.parents, &self.in_actions);
+        let in_edge = |j: usize| match j.checked_sub(1) {
+            Some(k) => (&parents[k], &in_actions[k]),
+            None => (s_prev, a_prev),
+        };
+        let n_in = 1 + kr;
+        // Terms are evaluated a block of `BLOCK_SAMPLES` at a time (each loaded weight serves
+        // the block), the rest one by one, always taken in term order: the same sums as one
+        // term at a time.
+        let (tr, blk) = (&mut self.flow_trace, &mut self.flow_block);
         // Each in-edge's term: `ln F + w` (log form) or `e^w·F`, `w` its reward weight.
         let (mut lse_in, mut sum_in) = (Lse::new(), T::ZERO);
-        for (p, a) in in_edges.clone() {
+        let mut push_in = |(p, a): (&[T; S], &[T; A]), z: T| {
             let w = in_weight(form, beta, p, a);
             if log {
-                lse_in.push(scale * flow.logit(p, a, tr) + w);
+                lse_in.push(scale * z + w);
             } else {
-                sum_in += times_exp(w, flow.forward(p, a, tr));
+                sum_in += times_exp(w, z.softplus());
+            }
+        };
+        for (j, full) in blocks(n_in) {
+            if full {
+                let e: [_; NB] = core::array::from_fn(|q| in_edge(j + q));
+                let z = flow.logits(e.map(|e| e.0), e.map(|e| e.1), blk);
+                e.into_iter().zip(z).for_each(|(e, z)| push_in(e, z));
+            } else {
+                let (p, a) = in_edge(j);
+                push_in((p, a), flow.logit(p, a, tr));
             }
         }
         let inflow = if log { lse_in.value() } else { sum_in.ln_1p() };
 
         // Outflow: the true next action and K uniform ones at s_t; or the terminal target.
+        let out_actions = &self.out_actions;
+        let out_edge = |j: usize| match j.checked_sub(1) {
+            Some(k) => &out_actions[k],
+            None => a_next,
+        };
+        let n_out = 1 + K;
         let (mut lse_out, mut sum_out) = (Lse::new(), T::ZERO);
         let other = if terminal {
             let lambda = T::from_f64(Self::LAMBDA as f64);
             form.terminal_target(lambda, cfg.reward_shift, ep.terminal_reward())
         } else {
             flow.state_part(s, &mut self.state_part);
-            let a_next = ep.action(t).ok_or(FineTuneError::EmptyBatch)?;
-            for a in core::iter::once(a_next).chain(self.out_actions.iter()) {
+            let sp = &self.state_part;
+            let mut push_out = |a: &[T; A], z: T| {
                 if log {
-                    let z = flow.logit_from_state_part(&self.state_part, a, tr);
                     lse_out.push(scale * z + out_weight(form, beta, s, a));
                 } else {
-                    sum_out += flow.forward_from_state_part(&self.state_part, a, tr);
+                    sum_out += z.softplus();
+                }
+            };
+            for (j, full) in blocks(n_out) {
+                if full {
+                    let e: [_; NB] = core::array::from_fn(|q| out_edge(j + q));
+                    let z = flow.logits_from_state_part(sp, e, blk);
+                    e.into_iter().zip(z).for_each(|(a, z)| push_out(a, z));
+                } else {
+                    let a = out_edge(j);
+                    push_out(a, flow.logit_from_state_part(sp, a, tr));
                 }
             }
             if log {
@@ -107,42 +146,59 @@ impl<
             return Err(FineTuneError::NonFiniteLoss);
         }
 
-        // Backward, recomputing each term's forward pass (to `z`: the flow itself is not needed). Softplus form: every term of a sum
-        // shares ∂L/∂F = ±2·diff/(B·(1 + Σ)) (times its weight); log form: ∂L/∂z is
-        // ±2·diff/B·scale times the term's softmax weight.
+        // Backward, recomputing each term's forward pass (to `z`: the flow itself is not
+        // needed). Softplus form: every term of a sum shares ∂L/∂F = ±2·diff/(B·(1 + Σ))
+        // (times its weight); log form: ∂L/∂z is ±2·diff/B·scale times the term's softmax
+        // weight.
         let g = T::from_f64(2.0) * diff * inv_b;
         let c_in = g / (T::ONE + sum_in);
-        for (p, a) in in_edges {
-            let z = flow.logit(p, a, tr);
+        let dz_in = |(p, a): (&[T; S], &[T; A]), z: T| {
             let w = in_weight(form, beta, p, a);
             if log {
-                let dz = scale * g * (scale * z + w - inflow).exp();
-                flow.backward_logit(p, a, tr, dz, &mut self.flow_grad);
+                scale * g * (scale * z + w - inflow).exp()
             } else {
-                flow.backward(p, a, tr, times_exp(w, c_in), &mut self.flow_grad);
+                times_exp(w, c_in) * z.sigmoid()
+            }
+        };
+        let grad = &mut self.flow_grad;
+        for (j, full) in blocks(n_in) {
+            if full {
+                let e: [_; NB] = core::array::from_fn(|q| in_edge(j + q));
+                let (p, a) = (e.map(|e| e.0), e.map(|e| e.1));
+                let z = flow.logits(p, a, blk);
+                let dz = core::array::from_fn(|q| dz_in(e[q], z[q]));
+                flow.backward_logits(p, a, blk, dz, grad);
+            } else {
+                let (p, a) = in_edge(j);
+                let z = flow.logit(p, a, tr);
+                flow.backward_logit(p, a, tr, dz_in((p, a), z), grad);
             }
         }
         self.flop += Self::inflow_flop(kr as u64) + 6;
         if !terminal {
             let c_out = -g / (T::ONE + sum_out);
-            self.state_grad = [T::ZERO; H];
-            let a_next = ep.action(t).ok_or(FineTuneError::EmptyBatch)?;
-            for a in core::iter::once(a_next).chain(self.out_actions.iter()) {
-                let z = flow.logit_from_state_part(&self.state_part, a, tr);
-                let dz = if log {
+            let dz_out = |a: &[T; A], z: T| {
+                if log {
                     -scale * g * (scale * z + out_weight(form, beta, s, a) - other).exp()
                 } else {
                     c_out * z.sigmoid()
-                };
-                flow.backward_logit_shared_state(
-                    a,
-                    tr,
-                    dz,
-                    &mut self.flow_grad,
-                    &mut self.state_grad,
-                );
+                }
+            };
+            let (sp, sg) = (&self.state_part, &mut self.state_grad);
+            *sg = [T::ZERO; H];
+            for (j, full) in blocks(n_out) {
+                if full {
+                    let e: [_; NB] = core::array::from_fn(|q| out_edge(j + q));
+                    let z = flow.logits_from_state_part(sp, e, blk);
+                    let dz = core::array::from_fn(|q| dz_out(e[q], z[q]));
+                    flow.backward_logits_shared_state(e, blk, dz, grad, sg);
+                } else {
+                    let a = out_edge(j);
+                    let z = flow.logit_from_state_part(sp, a, tr);
+                    flow.backward_logit_shared_state(a, tr, dz_out(a, z), grad, sg);
+                }
             }
-            flow.finish_shared_state(s, &self.state_grad, &mut self.flow_grad);
+            flow.finish_shared_state(s, sg, grad);
             self.flop += Self::outflow_flop();
         }
         Ok(())
@@ -168,6 +224,19 @@ impl<
         retrieval.backward(tr.s_next, tr.a, tt, &d, &mut self.retrieval_grad);
         self.flop += Self::RETRIEVAL_SAMPLE_FLOP;
     }
+}
+
+/// Terms per block ([`BLOCK_SAMPLES`]).
+const NB: usize = BLOCK_SAMPLES;
+
+/// The terms `0..n` in order as `(first, full)`: full blocks of [`NB`] terms, then single
+/// terms.
+fn blocks(n: usize) -> impl Iterator<Item = (usize, bool)> {
+    let full = n / NB * NB;
+    (0..full)
+        .step_by(NB)
+        .map(|j| (j, true))
+        .chain((full..n).map(|j| (j, false)))
 }
 
 /// The log-weight an in-edge's reward puts on its flow: `−β_s·r(p, a)`, except in the

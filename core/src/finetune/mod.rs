@@ -55,7 +55,8 @@ mod loss;
 use crate::form::FlowForm;
 use crate::math::Float;
 use crate::nn::{
-    Adam, AdamConfig, AdamError, FlowNet, FlowTrace, Params, RetrievalNet, RetrievalTrace,
+    Adam, AdamConfig, AdamError, BLOCK_SAMPLES, FlowNet, FlowTrace, Params, RetrievalNet,
+    RetrievalTrace,
 };
 use crate::replay::{Episode, EpisodeHandle, Replay, ReplayError};
 use crate::rng::SplitMix64;
@@ -267,6 +268,7 @@ pub struct FineTuner<
     retrieval_state_part: [T; HR],
     state_grad: [T; H],
     flow_trace: FlowTrace<T, H>,
+    flow_block: FlowTrace<T, H, BLOCK_SAMPLES>,
     retrieval_trace: RetrievalTrace<T, S, HR>,
     batch: [EpisodeHandle; B],
     phase: Phase,
@@ -385,6 +387,7 @@ impl<
             retrieval_state_part: [T::ZERO; HR],
             state_grad: [T::ZERO; H],
             flow_trace: FlowTrace::new(),
+            flow_block: FlowTrace::new(),
             retrieval_trace: RetrievalTrace::new(),
             batch: [EpisodeHandle::NONE; B],
             phase: Phase::Idle,

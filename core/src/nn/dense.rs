@@ -1,7 +1,7 @@
 //! Dense (fully connected) layers: `y = W x + b`, and a first layer whose input columns are
 //! split into a state part and an action part.
 
-use super::{Params, axpy, dot, unit};
+use super::{Params, matvec, unit};
 use crate::math::Float;
 use rand_core::Rng;
 use serde::{Deserialize, Serialize};
@@ -55,29 +55,50 @@ impl<T: Float, const I: usize, const O: usize> Dense<T, I, O> {
     /// `y = W x + b`.
     #[inline]
     pub fn forward(&self, x: &[T; I], y: &mut [T; O]) {
-        for ((yo, row), bo) in y.iter_mut().zip(&self.w).zip(&self.b) {
-            *yo = *bo + dot(row, x);
-        }
+        self.forward_many([x], core::array::from_mut(y));
+    }
+
+    /// [`forward`](Self::forward) of `N` samples at once (`y[s] = W x[s] + b`), each loaded
+    /// weight serving several samples; bit-identical to `N` calls of `forward`.
+    #[inline]
+    pub fn forward_many<const N: usize>(&self, x: [&[T; I]; N], y: &mut [[T; O]; N]) {
+        matvec::dots(&self.w, x, |s, o, v| y[s][o] = self.b[o] + v);
     }
 
     /// Accumulates the parameter gradients of `y = W x + b` given `dy = ∂L/∂y`:
     /// `grad.w += dy xᵀ`, `grad.b += dy`.
     #[inline]
     pub fn backward(&self, x: &[T; I], dy: &[T; O], grad: &mut Self) {
-        for ((gw, gb), d) in grad.w.iter_mut().zip(grad.b.iter_mut()).zip(dy) {
-            *gb += *d;
-            axpy(*d, x, gw);
+        self.backward_many([x], [dy], grad);
+    }
+
+    /// [`backward`](Self::backward) of `N` samples, accumulated in sample order (bit-identical
+    /// to `N` calls of `backward`).
+    #[inline]
+    pub fn backward_many<const N: usize>(
+        &self,
+        x: [&[T; I]; N],
+        dy: [&[T; O]; N],
+        grad: &mut Self,
+    ) {
+        for d in dy {
+            for (gb, v) in grad.b.iter_mut().zip(d) {
+                *gb += *v;
+            }
         }
+        matvec::add_outer(dy, x, &mut grad.w);
     }
 
     /// `dx = Wᵀ dy` (overwrites `dx`).
     #[inline]
     pub fn backward_input(&self, dy: &[T; O], dx: &mut [T; I]) {
-        dx.fill(T::ZERO);
-        // Row-major W: Wᵀdy is a sum of rows scaled by dy, an axpy per row (no reduction).
-        for (row, d) in self.w.iter().zip(dy) {
-            axpy(*d, row, dx);
-        }
+        self.backward_input_many([dy], core::array::from_mut(dx));
+    }
+
+    /// [`backward_input`](Self::backward_input) of `N` samples (bit-identical to `N` calls).
+    #[inline]
+    pub fn backward_input_many<const N: usize>(&self, dy: [&[T; O]; N], dx: &mut [[T; I]; N]) {
+        matvec::transposed(&self.w, dy, dx);
     }
 }
 
@@ -165,17 +186,34 @@ impl<T: Float, const S: usize, const A: usize, const O: usize> SplitDense<T, S, 
     /// `y = W_s s + b`.
     #[inline]
     pub fn state_part(&self, s: &[T; S], y: &mut [T; O]) {
-        for ((yo, row), bo) in y.iter_mut().zip(&self.ws).zip(&self.b) {
-            *yo = *bo + dot(row, s);
-        }
+        self.state_parts([s], core::array::from_mut(y));
+    }
+
+    /// [`state_part`](Self::state_part) of `N` states (bit-identical to `N` calls).
+    #[inline]
+    pub fn state_parts<const N: usize>(&self, s: [&[T; S]; N], y: &mut [[T; O]; N]) {
+        matvec::dots(&self.ws, s, |j, o, v| y[j][o] = self.b[o] + v);
     }
 
     /// `y += W_a a` (turns a state part into the full pre-activation).
     #[inline]
     pub fn add_action(&self, a: &[T; A], y: &mut [T; O]) {
-        for (yo, row) in y.iter_mut().zip(&self.wa) {
-            *yo += dot(row, a);
-        }
+        self.add_actions([a], core::array::from_mut(y));
+    }
+
+    /// [`add_action`](Self::add_action) of `N` actions, `y[j] += W_a a[j]` (bit-identical to
+    /// `N` calls).
+    #[inline]
+    pub fn add_actions<const N: usize>(&self, a: [&[T; A]; N], y: &mut [[T; O]; N]) {
+        matvec::dots(&self.wa, a, |j, o, v| y[j][o] += v);
+    }
+
+    /// `y[j] = sp + W_a a[j]`: `N` actions at one state from its precomputed
+    /// [`state_part`](Self::state_part) `sp` (the same sums as copying `sp` into each `y[j]`
+    /// and [`add_actions`](Self::add_actions)).
+    #[inline]
+    pub fn actions_at<const N: usize>(&self, sp: &[T; O], a: [&[T; A]; N], y: &mut [[T; O]; N]) {
+        matvec::dots(&self.wa, a, |j, o, v| y[j][o] = sp[o] + v);
     }
 
     /// `y = W_s s + W_a a + b`.
@@ -190,18 +228,42 @@ impl<T: Float, const S: usize, const A: usize, const O: usize> SplitDense<T, S, 
     /// this called once.
     #[inline]
     pub fn backward_state(&self, s: &[T; S], dy: &[T; O], grad: &mut Self) {
-        for ((gw, gb), d) in grad.ws.iter_mut().zip(grad.b.iter_mut()).zip(dy) {
-            *gb += *d;
-            axpy(*d, s, gw);
+        self.backward_states([s], [dy], grad);
+    }
+
+    /// [`backward_state`](Self::backward_state) of `N` samples, accumulated in sample order
+    /// (bit-identical to `N` calls).
+    #[inline]
+    pub fn backward_states<const N: usize>(
+        &self,
+        s: [&[T; S]; N],
+        dy: [&[T; O]; N],
+        grad: &mut Self,
+    ) {
+        for d in dy {
+            for (gb, v) in grad.b.iter_mut().zip(d) {
+                *gb += *v;
+            }
         }
+        matvec::add_outer(dy, s, &mut grad.ws);
     }
 
     /// Accumulates the action-column gradients: `grad.wa += dy aᵀ`.
     #[inline]
     pub fn backward_action(&self, a: &[T; A], dy: &[T; O], grad: &mut Self) {
-        for (gw, d) in grad.wa.iter_mut().zip(dy) {
-            axpy(*d, a, gw);
-        }
+        self.backward_actions([a], [dy], grad);
+    }
+
+    /// [`backward_action`](Self::backward_action) of `N` samples, in sample order
+    /// (bit-identical to `N` calls).
+    #[inline]
+    pub fn backward_actions<const N: usize>(
+        &self,
+        a: [&[T; A]; N],
+        dy: [&[T; O]; N],
+        grad: &mut Self,
+    ) {
+        matvec::add_outer(dy, a, &mut grad.wa);
     }
 
     /// Accumulates all parameter gradients of [`forward`](Self::forward).

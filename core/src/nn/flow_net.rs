@@ -18,35 +18,31 @@ pub struct FlowNet<T, const S: usize, const A: usize, const H: usize> {
     pub l3: Dense<T, H, 1>,
 }
 
-/// Activations of one forward pass, kept for the backward pass, plus its scratch.
+/// Activations of the forward passes of `N` samples (one by default), kept for the backward
+/// pass. The backward pass's own scratch lives on the stack (`2·N·H` values), so a trace
+/// used only for scoring (the sampler's) holds no gradient storage.
 #[derive(Clone, Debug, PartialEq)]
-pub struct FlowTrace<T, const H: usize> {
-    /// First hidden layer after ReLU.
-    pub h1: [T; H],
-    /// Second hidden layer after ReLU.
-    pub h2: [T; H],
-    /// Output before softplus.
-    pub z: T,
-    /// Backward scratch: gradient at the first hidden layer's pre-activation.
-    pub g1: [T; H],
-    /// Backward scratch: gradient at the second hidden layer's pre-activation.
-    pub g2: [T; H],
+pub struct FlowTrace<T, const H: usize, const N: usize = 1> {
+    /// First hidden layer after ReLU, per sample.
+    pub h1: [[T; H]; N],
+    /// Second hidden layer after ReLU, per sample.
+    pub h2: [[T; H]; N],
+    /// Output before softplus, per sample.
+    pub z: [T; N],
 }
 
-impl<T: Float, const H: usize> FlowTrace<T, H> {
+impl<T: Float, const H: usize, const N: usize> FlowTrace<T, H, N> {
     /// A zeroed trace.
     pub const fn new() -> Self {
         Self {
-            h1: [T::ZERO; H],
-            h2: [T::ZERO; H],
-            z: T::ZERO,
-            g1: [T::ZERO; H],
-            g2: [T::ZERO; H],
+            h1: [[T::ZERO; H]; N],
+            h2: [[T::ZERO; H]; N],
+            z: [T::ZERO; N],
         }
     }
 }
 
-impl<T: Float, const H: usize> Default for FlowTrace<T, H> {
+impl<T: Float, const H: usize, const N: usize> Default for FlowTrace<T, H, N> {
     fn default() -> Self {
         Self::new()
     }
@@ -117,20 +113,33 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
     /// and recomputed passes need `z` and the trace, not the flow).
     #[inline]
     pub fn logit_from_state_part(&self, sp: &[T; H], a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
-        tr.h1 = *sp;
-        self.finish(a, tr)
+        let [z] = self.logits_from_state_part(sp, [a], tr);
+        z
     }
 
-    /// The rest of the forward pass once `tr.h1` holds the state part; returns `z`.
+    /// [`logit_from_state_part`](Self::logit_from_state_part) of `N` actions at one state:
+    /// each loaded weight serves all `N`; bit-identical to `N` single calls.
     #[inline]
-    fn finish(&self, a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
-        self.l1.add_action(a, &mut tr.h1);
-        relu(&mut tr.h1);
-        self.l2.forward(&tr.h1, &mut tr.h2);
-        relu(&mut tr.h2);
-        let mut z = [T::ZERO; 1];
-        self.l3.forward(&tr.h2, &mut z);
-        tr.z = z[0];
+    pub fn logits_from_state_part<const N: usize>(
+        &self,
+        sp: &[T; H],
+        a: [&[T; A]; N],
+        tr: &mut FlowTrace<T, H, N>,
+    ) -> [T; N] {
+        self.l1.actions_at(sp, a, &mut tr.h1);
+        self.finish(tr)
+    }
+
+    /// The rest of the forward pass once `tr.h1` holds the first layer's pre-activation;
+    /// returns `z`.
+    #[inline]
+    fn finish<const N: usize>(&self, tr: &mut FlowTrace<T, H, N>) -> [T; N] {
+        tr.h1.iter_mut().for_each(relu);
+        self.l2.forward_many(tr.h1.each_ref(), &mut tr.h2);
+        tr.h2.iter_mut().for_each(relu);
+        let mut z = [[T::ZERO; 1]; N];
+        self.l3.forward_many(tr.h2.each_ref(), &mut z);
+        tr.z = z.map(|[v]| v);
         tr.z
     }
 
@@ -144,8 +153,21 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
     /// does.
     #[inline]
     pub fn logit(&self, s: &[T; S], a: &[T; A], tr: &mut FlowTrace<T, H>) -> T {
-        self.l1.state_part(s, &mut tr.h1);
-        self.finish(a, tr)
+        let [z] = self.logits([s], [a], tr);
+        z
+    }
+
+    /// [`logit`](Self::logit) of `N` pairs `(s[j], a[j])` (bit-identical to `N` single calls).
+    #[inline]
+    pub fn logits<const N: usize>(
+        &self,
+        s: [&[T; S]; N],
+        a: [&[T; A]; N],
+        tr: &mut FlowTrace<T, H, N>,
+    ) -> [T; N] {
+        self.l1.state_parts(s, &mut tr.h1);
+        self.l1.add_actions(a, &mut tr.h1);
+        self.finish(tr)
     }
 
     /// Back-propagates `d = ∂L/∂F` from the pass recorded in `tr` into `grad`, except for
@@ -156,12 +178,12 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
     pub fn backward_shared_state(
         &self,
         a: &[T; A],
-        tr: &mut FlowTrace<T, H>,
+        tr: &FlowTrace<T, H>,
         d: T,
         grad: &mut Self,
         state_grad: &mut [T; H],
     ) {
-        self.backward_logit_shared_state(a, tr, d * tr.z.sigmoid(), grad, state_grad);
+        self.backward_logit_shared_state(a, tr, d * tr.z[0].sigmoid(), grad, state_grad);
     }
 
     /// [`backward_shared_state`](Self::backward_shared_state) from `dz = ∂L/∂z`, the
@@ -170,21 +192,59 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
     pub fn backward_logit_shared_state(
         &self,
         a: &[T; A],
-        tr: &mut FlowTrace<T, H>,
+        tr: &FlowTrace<T, H>,
         dz: T,
         grad: &mut Self,
         state_grad: &mut [T; H],
     ) {
-        let dz = [dz];
-        self.l3.backward(&tr.h2, &dz, &mut grad.l3);
-        tr.g2 = [T::ZERO; H];
-        axpy(dz[0], &self.l3.w[0], &mut tr.g2);
-        relu_backward(&tr.h2, &mut tr.g2);
-        self.l2.backward(&tr.h1, &tr.g2, &mut grad.l2);
-        self.l2.backward_input(&tr.g2, &mut tr.g1);
-        relu_backward(&tr.h1, &mut tr.g1);
-        self.l1.backward_action(a, &tr.g1, &mut grad.l1);
-        axpy(T::ONE, &tr.g1, state_grad);
+        self.backward_logits_shared_state([a], tr, [dz], grad, state_grad);
+    }
+
+    /// [`backward_logit_shared_state`](Self::backward_logit_shared_state) of `N` actions
+    /// recorded in `tr` (at one state), accumulated in sample order: bit-identical to `N`
+    /// single calls in order.
+    #[inline]
+    pub fn backward_logits_shared_state<const N: usize>(
+        &self,
+        a: [&[T; A]; N],
+        tr: &FlowTrace<T, H, N>,
+        dz: [T; N],
+        grad: &mut Self,
+        state_grad: &mut [T; H],
+    ) {
+        let mut g1 = [[T::ZERO; H]; N];
+        self.backward_to_first_layer(a, tr, dz, grad, &mut g1);
+        for g in &g1 {
+            axpy(T::ONE, g, state_grad);
+        }
+    }
+
+    /// The backward pass down to the first layer's pre-activation gradient `g1` (masked),
+    /// with the action columns' gradient accumulated.
+    #[inline]
+    fn backward_to_first_layer<const N: usize>(
+        &self,
+        a: [&[T; A]; N],
+        tr: &FlowTrace<T, H, N>,
+        dz: [T; N],
+        grad: &mut Self,
+        g1: &mut [[T; H]; N],
+    ) {
+        let dz1 = dz.map(|d| [d]);
+        self.l3
+            .backward_many(tr.h2.each_ref(), dz1.each_ref(), &mut grad.l3);
+        let mut g2 = [[T::ZERO; H]; N];
+        for ((g, d), h2) in g2.iter_mut().zip(dz).zip(&tr.h2) {
+            axpy(d, &self.l3.w[0], g);
+            relu_backward(h2, g);
+        }
+        self.l2
+            .backward_many(tr.h1.each_ref(), g2.each_ref(), &mut grad.l2);
+        self.l2.backward_input_many(g2.each_ref(), g1);
+        for (g, h1) in g1.iter_mut().zip(&tr.h1) {
+            relu_backward(h1, g);
+        }
+        self.l1.backward_actions(a, g1.each_ref(), &mut grad.l1);
     }
 
     /// Applies a state gradient summed by [`backward_shared_state`](Self::backward_shared_state).
@@ -195,15 +255,8 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
 
     /// Back-propagates `d = ∂L/∂F` for one `(s, a)` pass recorded in `tr` into `grad`.
     #[inline]
-    pub fn backward(
-        &self,
-        s: &[T; S],
-        a: &[T; A],
-        tr: &mut FlowTrace<T, H>,
-        d: T,
-        grad: &mut Self,
-    ) {
-        self.backward_logit(s, a, tr, d * tr.z.sigmoid(), grad);
+    pub fn backward(&self, s: &[T; S], a: &[T; A], tr: &FlowTrace<T, H>, d: T, grad: &mut Self) {
+        self.backward_logit(s, a, tr, d * tr.z[0].sigmoid(), grad);
     }
 
     /// [`backward`](Self::backward) from `dz = ∂L/∂z`, the gradient before softplus.
@@ -212,13 +265,32 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
         &self,
         s: &[T; S],
         a: &[T; A],
-        tr: &mut FlowTrace<T, H>,
+        tr: &FlowTrace<T, H>,
         dz: T,
         grad: &mut Self,
     ) {
-        let mut sg = [T::ZERO; H];
-        self.backward_logit_shared_state(a, tr, dz, grad, &mut sg);
-        self.finish_shared_state(s, &sg, grad);
+        self.backward_logits([s], [a], tr, [dz], grad);
+    }
+
+    /// [`backward_logit`](Self::backward_logit) of `N` pairs recorded in `tr`, accumulated in
+    /// sample order: bit-identical to `N` single calls in order.
+    #[inline]
+    pub fn backward_logits<const N: usize>(
+        &self,
+        s: [&[T; S]; N],
+        a: [&[T; A]; N],
+        tr: &FlowTrace<T, H, N>,
+        dz: [T; N],
+        grad: &mut Self,
+    ) {
+        let mut g1 = [[T::ZERO; H]; N];
+        self.backward_to_first_layer(a, tr, dz, grad, &mut g1);
+        // The state gradient is `0 + 1·g1`, as summed into a zeroed shared one (it differs
+        // from `g1` only in the sign of a zero; kept so the sums stay identical).
+        for v in g1.as_flattened_mut() {
+            *v = T::ZERO + T::ONE * *v;
+        }
+        self.l1.backward_states(s, g1.each_ref(), &mut grad.l1);
     }
 }
 

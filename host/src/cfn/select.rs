@@ -303,7 +303,7 @@ mod tests {
                 let mut a = [0.0; ACT];
                 boxa.draw(&mut cand, &mut a);
                 net.forward(&s, &a, &mut tr);
-                let v = 10.0 * tr.z - 10.0 * (d + a[0] * a[0] + a[1] * a[1]);
+                let v = 10.0 * tr.z[0] - 10.0 * (d + a[0] * a[0] + a[1] * a[1]);
                 if v > best {
                     (best, best_i) = (v, i);
                 }
