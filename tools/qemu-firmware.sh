@@ -83,6 +83,15 @@ if [ "${stack_seen:-0}" -gt "$stack_reserve" ]; then
   echo "FAIL: stack seen $stack_seen > reserve $stack_reserve" >&2
   size_ok=0
 fi
+# Cost per FLOP of the chip's kernels (issue 17): QEMU instructions over the firmware's own
+# FLOP counts (`Tuner::step_flop_in`, `select_flop`), for a whole fine-tuning step and for a
+# selection as the firmware acts (argmax, then the refinement).
+field() { grep -o "\"$1\": [0-9]*" <<<"$result" | grep -o '[0-9]*$' || echo 0; }
+per_flop() { awk -v i="$1" -v f="$2" 'BEGIN { if (f > 0) printf "%.3f", i / f; else print "null" }'; }
+step_per_flop=$(per_flop "$(field step_instructions)" "$(field step_flop)")
+select_per_flop=$(per_flop "$(field select_instructions)" "$(field select_flop)")
+echo "fine-tuning step: $(field step_instructions) instructions / $(field step_flop) FLOP = $step_per_flop per FLOP" >&2
+echo "selection: $(field select_instructions) instructions / $(field select_flop) FLOP = $select_per_flop per FLOP" >&2
 [ "$size_ok" = 1 ] || { [ "$rc" != 0 ] || rc=1; }
-echo "{\"text\": $text, \"data\": $data, \"bss\": $bss, \"flash\": $flash, \"flash_budget\": $flash_budget, \"ram_total\": $ram, \"ram_budget\": $ram_budget, \"stack_reserve\": $stack_reserve, \"corrupt_blob_safe_mode\": true, \"status\": $rc${result:+, $result}}"
+echo "{\"text\": $text, \"data\": $data, \"bss\": $bss, \"flash\": $flash, \"flash_budget\": $flash_budget, \"ram_total\": $ram, \"ram_budget\": $ram_budget, \"stack_reserve\": $stack_reserve, \"corrupt_blob_safe_mode\": true, \"status\": $rc, \"step_instructions_per_flop\": $step_per_flop, \"select_instructions_per_flop\": $select_per_flop${result:+, $result}}"
 exit "$rc"

@@ -251,11 +251,22 @@ impl Default for FlowForm {
 /// target at indices 8, 9): `−‖fingertip − target‖ − ‖a‖²`, the gym v2 pre-step reward the
 /// study used. States shorter than 10 contribute no distance.
 pub fn dense_reward<T: Float, const S: usize, const A: usize>(s: &[T; S], a: &[T; A]) -> T {
-    let d = if S >= 10 {
+    dense_reward_at(fingertip_distance(s), a)
+}
+
+/// The state's part of [`dense_reward`], `‖fingertip − target‖` (0 for states shorter than
+/// 10): computed once when many actions are scored at one state.
+pub fn fingertip_distance<T: Float, const S: usize>(s: &[T; S]) -> T {
+    if S >= 10 {
         (s[8] * s[8] + s[9] * s[9]).sqrt()
     } else {
         T::ZERO
-    };
+    }
+}
+
+/// [`dense_reward`] from the state's [`fingertip_distance`] `d`: `−d − ‖a‖²`.
+#[inline]
+pub fn dense_reward_at<T: Float, const A: usize>(d: T, a: &[T; A]) -> T {
     let mut c = T::ZERO;
     for x in a {
         c += *x * *x;

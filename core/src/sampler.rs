@@ -16,7 +16,7 @@
 //! ([`select_action_split`]), so a test can hold the candidate set fixed and check the
 //! choice frequencies exactly; [`select_action`] forks both from one generator.
 
-use crate::form::{FlowForm, dense_reward};
+use crate::form::{FlowForm, dense_reward_at, fingertip_distance};
 use crate::math::Float;
 use crate::nn::{BLOCK_SAMPLES, FlowNet, FlowTrace, unit};
 use crate::rng::SplitMix64;
@@ -286,6 +286,12 @@ pub fn select_action_split<
     let log = form.log_flow;
     let scale = T::from_f32(form.log_scale());
     let beta = T::from_f32(form.residual_beta());
+    // The state's part of the residual's reward, shared by every candidate.
+    let distance = if beta != T::ZERO {
+        fingertip_distance(state)
+    } else {
+        T::ZERO
+    };
     // Candidates are drawn and scored a block at a time (one loaded weight serves the whole
     // block), then taken in draw order; only the `m` real ones are drawn. A last, partial
     // block scores stale entries too and ignores them.
@@ -307,7 +313,7 @@ pub fn select_action_split<
             let (score, sampled) = if log {
                 let mut u = scale * z;
                 if beta != T::ZERO {
-                    u += beta * dense_reward(state, cand);
+                    u += beta * dense_reward_at(distance, cand);
                 }
                 if !u.is_finite() {
                     return Err(SamplerError::NonFiniteFlow);

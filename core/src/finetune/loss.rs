@@ -2,7 +2,7 @@
 //! flow forms of [`crate::form`] (the formulas and the recomputing backward pass: [`super`]).
 
 use super::{FineTuneConfig, FineTuneError, FineTuner};
-use crate::form::{FlowForm, dense_reward};
+use crate::form::{FlowForm, dense_reward, dense_reward_at, fingertip_distance};
 use crate::math::Float;
 use crate::nn::{BLOCK_SAMPLES, FlowNet, RetrievalNet};
 use crate::replay::Episode;
@@ -110,6 +110,12 @@ impl<
         };
         let n_out = 1 + K;
         let (mut lse_out, mut sum_out) = (Lse::new(), T::ZERO);
+        // The state's part of the out-edges' rewards (residual form), shared by all of them.
+        let d_s = if form.residual && beta != T::ZERO {
+            fingertip_distance(s)
+        } else {
+            T::ZERO
+        };
         let other = if terminal {
             let lambda = T::from_f64(Self::LAMBDA as f64);
             form.terminal_target(lambda, cfg.reward_shift, ep.terminal_reward())
@@ -118,7 +124,7 @@ impl<
             let sp = &self.state_part;
             let mut push_out = |a: &[T; A], z: T| {
                 if log {
-                    lse_out.push(scale * z + out_weight(form, beta, s, a));
+                    lse_out.push(scale * z + out_weight(form, beta, d_s, a));
                 } else {
                     sum_out += z.softplus();
                 }
@@ -179,7 +185,7 @@ impl<
             let c_out = -g / (T::ONE + sum_out);
             let dz_out = |a: &[T; A], z: T| {
                 if log {
-                    -scale * g * (scale * z + out_weight(form, beta, s, a) - other).exp()
+                    -scale * g * (scale * z + out_weight(form, beta, d_s, a) - other).exp()
                 } else {
                     c_out * z.sigmoid()
                 }
@@ -262,16 +268,12 @@ fn times_exp<T: Float>(w: T, x: T) -> T {
     if w == T::ZERO { x } else { w.exp() * x }
 }
 
-/// What an out-edge adds to `scale·z` in the log form: `β_s·r(s, a)` in the residual form.
+/// What an out-edge adds to `scale·z` in the log form: `β_s·r(s, a)` in the residual form,
+/// from the state's [`fingertip_distance`] `d`.
 #[inline]
-fn out_weight<T: Float, const S: usize, const A: usize>(
-    form: &FlowForm,
-    beta: T,
-    s: &[T; S],
-    a: &[T; A],
-) -> T {
+fn out_weight<T: Float, const A: usize>(form: &FlowForm, beta: T, d: T, a: &[T; A]) -> T {
     if form.residual && beta != T::ZERO {
-        beta * dense_reward(s, a)
+        beta * dense_reward_at(d, a)
     } else {
         T::ZERO
     }

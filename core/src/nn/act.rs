@@ -7,11 +7,16 @@ use crate::math::Float;
 #[inline]
 pub fn relu<T: Float, const N: usize>(x: &mut [T; N]) {
     for v in x.iter_mut() {
-        // `>` rather than `max` so a NaN propagates instead of being hidden as 0.
-        if *v <= T::ZERO {
-            *v = T::ZERO;
-        }
+        *v = relu1(*v);
     }
+}
+
+/// `max(x, 0)` of one value (what [`relu`] does to each; the dense layers apply it as they
+/// store an output).
+#[inline]
+pub fn relu1<T: Float>(x: T) -> T {
+    // `<=` rather than `max` so a NaN propagates instead of being hidden as 0.
+    if x <= T::ZERO { T::ZERO } else { x }
 }
 
 /// Back-propagates through [`relu`] given its *output* `y`: `dy ← dy · [y > 0]`.

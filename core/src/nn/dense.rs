@@ -62,7 +62,19 @@ impl<T: Float, const I: usize, const O: usize> Dense<T, I, O> {
     /// weight serving several samples; bit-identical to `N` calls of `forward`.
     #[inline]
     pub fn forward_many<const N: usize>(&self, x: [&[T; I]; N], y: &mut [[T; O]; N]) {
-        matvec::dots(&self.w, x, |s, o, v| y[s][o] = self.b[o] + v);
+        self.forward_many_then(x, y, |v| v);
+    }
+
+    /// [`forward_many`](Self::forward_many) with `act` applied to each output as it is
+    /// stored (`y[s] = act(W x[s] + b)`; ReLU this way costs no second pass over `y`).
+    #[inline]
+    pub fn forward_many_then<const N: usize>(
+        &self,
+        x: [&[T; I]; N],
+        y: &mut [[T; O]; N],
+        act: impl Fn(T) -> T,
+    ) {
+        matvec::dots(&self.w, x, |s, o, v| y[s][o] = act(self.b[o] + v));
     }
 
     /// Accumulates the parameter gradients of `y = W x + b` given `dy = ∂L/∂y`:
@@ -205,7 +217,18 @@ impl<T: Float, const S: usize, const A: usize, const O: usize> SplitDense<T, S, 
     /// `N` calls).
     #[inline]
     pub fn add_actions<const N: usize>(&self, a: [&[T; A]; N], y: &mut [[T; O]; N]) {
-        matvec::dots(&self.wa, a, |j, o, v| y[j][o] += v);
+        self.add_actions_then(a, y, |v| v);
+    }
+
+    /// [`add_actions`](Self::add_actions) with `act` applied to each output as it is stored.
+    #[inline]
+    pub fn add_actions_then<const N: usize>(
+        &self,
+        a: [&[T; A]; N],
+        y: &mut [[T; O]; N],
+        act: impl Fn(T) -> T,
+    ) {
+        matvec::dots(&self.wa, a, |j, o, v| y[j][o] = act(y[j][o] + v));
     }
 
     /// `y[j] = sp + W_a a[j]`: `N` actions at one state from its precomputed
@@ -213,7 +236,19 @@ impl<T: Float, const S: usize, const A: usize, const O: usize> SplitDense<T, S, 
     /// and [`add_actions`](Self::add_actions)).
     #[inline]
     pub fn actions_at<const N: usize>(&self, sp: &[T; O], a: [&[T; A]; N], y: &mut [[T; O]; N]) {
-        matvec::dots(&self.wa, a, |j, o, v| y[j][o] = sp[o] + v);
+        self.actions_at_then(sp, a, y, |v| v);
+    }
+
+    /// [`actions_at`](Self::actions_at) with `act` applied to each output as it is stored.
+    #[inline]
+    pub fn actions_at_then<const N: usize>(
+        &self,
+        sp: &[T; O],
+        a: [&[T; A]; N],
+        y: &mut [[T; O]; N],
+        act: impl Fn(T) -> T,
+    ) {
+        matvec::dots(&self.wa, a, |j, o, v| y[j][o] = act(sp[o] + v));
     }
 
     /// `y = W_s s + W_a a + b`.

@@ -1,7 +1,7 @@
 //! The edge-flow network `F(s, a) ≥ 0`: `(state ⊕ action) → H → H → 1`, ReLU hidden
 //! layers, softplus output.
 
-use super::{Dense, Params, SplitDense, axpy, relu, relu_backward};
+use super::{Dense, Params, SplitDense, axpy, relu_backward, relu1};
 use crate::math::Float;
 use rand_core::Rng;
 use serde::{Deserialize, Serialize};
@@ -126,17 +126,14 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
         a: [&[T; A]; N],
         tr: &mut FlowTrace<T, H, N>,
     ) -> [T; N] {
-        self.l1.actions_at(sp, a, &mut tr.h1);
+        self.l1.actions_at_then(sp, a, &mut tr.h1, relu1);
         self.finish(tr)
     }
 
-    /// The rest of the forward pass once `tr.h1` holds the first layer's pre-activation;
-    /// returns `z`.
+    /// The rest of the forward pass once `tr.h1` holds the first hidden layer; returns `z`.
     #[inline]
     fn finish<const N: usize>(&self, tr: &mut FlowTrace<T, H, N>) -> [T; N] {
-        tr.h1.iter_mut().for_each(relu);
-        self.l2.forward_many(tr.h1.each_ref(), &mut tr.h2);
-        tr.h2.iter_mut().for_each(relu);
+        self.l2.forward_many_then(tr.h1.each_ref(), &mut tr.h2, relu1);
         let mut z = [[T::ZERO; 1]; N];
         self.l3.forward_many(tr.h2.each_ref(), &mut z);
         tr.z = z.map(|[v]| v);
@@ -166,7 +163,7 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
         tr: &mut FlowTrace<T, H, N>,
     ) -> [T; N] {
         self.l1.state_parts(s, &mut tr.h1);
-        self.l1.add_actions(a, &mut tr.h1);
+        self.l1.add_actions_then(a, &mut tr.h1, relu1);
         self.finish(tr)
     }
 

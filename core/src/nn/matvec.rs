@@ -219,3 +219,120 @@ fn transposed_cols<T: Float, const I: usize, const O: usize, const NS: usize, co
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! Each kernel against the plain reference it replaces — one [`dot`] or [`axpy`] per row
+    //! and sample — compared bit for bit, at shapes that exercise every block size, partial
+    //! row and column blocks, input tails and sample groups of 4, 2 and 1.
+    use super::super::{axpy, dot};
+    use super::*;
+    use crate::rng::SplitMix64;
+    use rand_core::Rng;
+
+    /// Values spread over many binades with both signs and some (signed) zeros, so any
+    /// change of summation order shows in the bits.
+    fn value(rng: &mut SplitMix64) -> f32 {
+        let r = rng.next_u64();
+        match r % 16 {
+            0 => 0.0,
+            1 => -0.0,
+            _ => {
+                let m = ((r >> 8) % 1_000_000) as f32 / 1_000_000.0 + 0.5;
+                let e = ((r >> 32) % 24) as i32 - 12;
+                let v = m * libm::powf(2.0, e as f32);
+                if r >> 63 == 1 { -v } else { v }
+            }
+        }
+    }
+
+    fn fill<const L: usize>(rng: &mut SplitMix64) -> [f32; L] {
+        core::array::from_fn(|_| value(rng))
+    }
+
+    fn bits<const L: usize>(x: &[f32; L]) -> [u32; L] {
+        x.map(f32::to_bits)
+    }
+
+    fn check<const I: usize, const O: usize, const N: usize>(seed: u64) {
+        let mut rng = SplitMix64::new(seed);
+        let w: [[f32; I]; O] = core::array::from_fn(|_| fill(&mut rng));
+        let x: [[f32; I]; N] = core::array::from_fn(|_| fill(&mut rng));
+        let dy: [[f32; O]; N] = core::array::from_fn(|_| fill(&mut rng));
+        let g0: [[f32; I]; O] = core::array::from_fn(|_| fill(&mut rng));
+
+        // dots
+        let mut got = [[f32::NAN; O]; N];
+        let mut seen = [[0u8; O]; N];
+        dots(&w, x.each_ref(), |s, o, v| {
+            got[s][o] = v;
+            seen[s][o] += 1;
+        });
+        assert!(seen.iter().flatten().all(|&c| c == 1), "each output once");
+        for s in 0..N {
+            let want: [f32; O] = core::array::from_fn(|o| dot(&w[o], &x[s]));
+            assert_eq!(bits(&got[s]), bits(&want), "dots I {I} O {O} N {N} sample {s}");
+        }
+
+        // add_outer
+        let mut got = g0;
+        add_outer(dy.each_ref(), x.each_ref(), &mut got);
+        let mut want = g0;
+        for s in 0..N {
+            for o in 0..O {
+                axpy(dy[s][o], &x[s], &mut want[o]);
+            }
+        }
+        for o in 0..O {
+            assert_eq!(bits(&got[o]), bits(&want[o]), "add_outer I {I} O {O} N {N} row {o}");
+        }
+
+        // transposed
+        let mut got = [[f32::NAN; I]; N];
+        transposed(&w, dy.each_ref(), &mut got);
+        for s in 0..N {
+            let mut want = [0.0f32; I];
+            for o in 0..O {
+                axpy(dy[s][o], &w[o], &mut want);
+            }
+            assert_eq!(bits(&got[s]), bits(&want), "transposed I {I} O {O} N {N} sample {s}");
+        }
+    }
+
+    macro_rules! shapes {
+        ($($i:literal $o:literal $n:literal),* $(,)?) => {
+            $(check::<$i, $o, $n>(($i * 1000 + $o * 10 + $n) as u64);)*
+        };
+    }
+
+    #[test]
+    fn kernels_are_bit_identical_to_dot_and_axpy() {
+        shapes!(
+            56 56 1, 56 56 2, 56 56 3, 56 56 4, 56 56 5, 56 56 7, 56 56 9,
+            56 1 1, 56 1 4, 1 56 4, 2 56 1, 2 56 4, 10 56 4, 10 56 1, 3 13 4,
+            13 13 2, 13 20 3, 20 13 6, 5 7 1, 4 4 4, 1 1 1, 7 3 8, 64 12 4,
+        );
+    }
+
+    /// The data above is sensitive to summation order: a plain left-to-right sum, and `dot`
+    /// with its chains combined in another order, differ from `dot` in some output.
+    #[test]
+    fn the_test_data_tells_summation_orders_apart() {
+        let mut rng = SplitMix64::new(9);
+        let (mut seq_differs, mut comb_differs) = (false, false);
+        for _ in 0..64 {
+            let a: [f32; 56] = fill(&mut rng);
+            let b: [f32; 56] = fill(&mut rng);
+            let d = dot(&a, &b);
+            let seq = a.iter().zip(&b).fold(0.0f32, |s, (x, y)| s + x * y);
+            let mut c = [0.0f32; 4];
+            for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+                c[k % 4] += x * y;
+            }
+            let comb = ((c[0] + c[2]) + (c[1] + c[3])) + 0.0;
+            seq_differs |= seq.to_bits() != d.to_bits();
+            comb_differs |= comb.to_bits() != d.to_bits();
+        }
+        assert!(seq_differs && comb_differs);
+    }
+}

@@ -17,7 +17,7 @@ mod params;
 mod retrieval_net;
 mod vector;
 
-pub use act::{relu, relu_backward};
+pub use act::{relu, relu_backward, relu1};
 pub use adam::{Adam, AdamConfig, AdamError, AdamReport};
 pub use dense::{Dense, SplitDense};
 pub use flow_net::{FlowNet, FlowTrace};

@@ -6,7 +6,9 @@ use rand_core::Rng;
 /// Uniform in `[0, 1)` from 24 random bits, so `f32` and `f64` runs draw identical numbers.
 #[inline]
 pub fn unit<T: Float, R: Rng + ?Sized>(rng: &mut R) -> T {
-    T::from_f64((rng.next_u64() >> 40) as f64 * (1.0 / (1u64 << 24) as f64))
+    // Exact in f32 (24 bits, a power-of-two scale), so the same value as forming it in f64;
+    // and without f64, which a Cortex-M4F only has in software.
+    T::from_f32((rng.next_u64() >> 40) as u32 as f32 * (1.0 / (1u32 << 24) as f32))
 }
 
 /// `Σ a[i]·b[i]` with four independent accumulators: fixed summation order (so results are
