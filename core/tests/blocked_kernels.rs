@@ -103,8 +103,9 @@ fn select_hash<T: Float, const S: usize, const H: usize>(form: FlowForm, seed: u
             core::array::from_fn(|i| T::from_f64(((trial * 7 + i as u64) as f64 * 0.3).sin()));
         for m in [1, 3, 4, 7, 64] {
             for mode in [SampleMode::Proportional, SampleMode::Argmax] {
-                let sel = select_action_in(&form, &*net, &mut scratch, &s, &boxa, m, mode, &mut rng)
-                    .expect("selects");
+                let sel =
+                    select_action_in(&form, &*net, &mut scratch, &s, &boxa, m, mode, &mut rng)
+                        .expect("selects");
                 sel.action.iter().chain(&sel.mean).for_each(|x| h.f(*x));
                 h.f(sel.flow);
                 h.f(sel.total_flow);

@@ -167,7 +167,7 @@ fn flow_network() {
             "split forward differs"
         );
         net.forward_from_state_part(&sp, a, &mut tr);
-        net.backward_shared_state(a, &mut tr, dsum * wj, &mut grad, &mut sg);
+        net.backward_shared_state(a, &tr, dsum * wj, &mut grad, &mut sg);
     }
     net.finish_shared_state(&s, &sg, &mut grad);
 
@@ -175,7 +175,7 @@ fn flow_network() {
     let mut grad2 = FlowNet::zeroed();
     for (a, wj) in acts.iter().zip(&w) {
         net.forward(&s, a, &mut tr);
-        net.backward(&s, a, &mut tr, dsum * wj, &mut grad2);
+        net.backward(&s, a, &tr, dsum * wj, &mut grad2);
     }
     for i in 0..grad.param_count() {
         let (g1, g2) = (grad.get(i).unwrap(), grad2.get(i).unwrap());

@@ -133,7 +133,8 @@ impl<T: Float, const S: usize, const A: usize, const H: usize> FlowNet<T, S, A, 
     /// The rest of the forward pass once `tr.h1` holds the first hidden layer; returns `z`.
     #[inline]
     fn finish<const N: usize>(&self, tr: &mut FlowTrace<T, H, N>) -> [T; N] {
-        self.l2.forward_many_then(tr.h1.each_ref(), &mut tr.h2, relu1);
+        self.l2
+            .forward_many_then(tr.h1.each_ref(), &mut tr.h2, relu1);
         let mut z = [[T::ZERO; 1]; N];
         self.l3.forward_many(tr.h2.each_ref(), &mut z);
         tr.z = z.map(|[v]| v);

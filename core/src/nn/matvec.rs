@@ -82,7 +82,9 @@ fn dots_rows<T: Float, const I: usize, const NS: usize, const RB: usize>(
     }
     let o0 = blocks.len() * RB;
     for (r, row) in rest.iter().enumerate() {
-        dots_block(core::array::from_ref(row), x, &mut |_, s, v| emit(s, o0 + r, v));
+        dots_block(core::array::from_ref(row), x, &mut |_, s, v| {
+            emit(s, o0 + r, v)
+        });
     }
 }
 
@@ -144,7 +146,8 @@ fn add_outer_rows<T: Float, const I: usize, const O: usize, const NS: usize, con
 ) {
     let (blocks, rest) = g.as_chunks_mut::<RB>();
     for (b, rows) in blocks.iter_mut().enumerate() {
-        let d: [[T; NS]; RB] = core::array::from_fn(|r| core::array::from_fn(|s| dy[s][b * RB + r]));
+        let d: [[T; NS]; RB] =
+            core::array::from_fn(|r| core::array::from_fn(|s| dy[s][b * RB + r]));
         add_outer_block(rows, &d, x);
     }
     let o0 = blocks.len() * RB;
@@ -271,7 +274,11 @@ mod tests {
         assert!(seen.iter().flatten().all(|&c| c == 1), "each output once");
         for s in 0..N {
             let want: [f32; O] = core::array::from_fn(|o| dot(&w[o], &x[s]));
-            assert_eq!(bits(&got[s]), bits(&want), "dots I {I} O {O} N {N} sample {s}");
+            assert_eq!(
+                bits(&got[s]),
+                bits(&want),
+                "dots I {I} O {O} N {N} sample {s}"
+            );
         }
 
         // add_outer
@@ -284,7 +291,11 @@ mod tests {
             }
         }
         for o in 0..O {
-            assert_eq!(bits(&got[o]), bits(&want[o]), "add_outer I {I} O {O} N {N} row {o}");
+            assert_eq!(
+                bits(&got[o]),
+                bits(&want[o]),
+                "add_outer I {I} O {O} N {N} row {o}"
+            );
         }
 
         // transposed
@@ -295,7 +306,11 @@ mod tests {
             for o in 0..O {
                 axpy(dy[s][o], &w[o], &mut want);
             }
-            assert_eq!(bits(&got[s]), bits(&want), "transposed I {I} O {O} N {N} sample {s}");
+            assert_eq!(
+                bits(&got[s]),
+                bits(&want),
+                "transposed I {I} O {O} N {N} sample {s}"
+            );
         }
     }
 
