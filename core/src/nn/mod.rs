@@ -7,6 +7,10 @@
 //! a gradient is simply a second value of the same type, and Adam's moments are two more.
 //! All methods work in place on `&mut` references, so large host networks can live in a
 //! `Box` without ever being built on the stack.
+//!
+//! The layers' products run on register-blocked kernels (`matvec`: several rows and samples
+//! per loaded value, for the Cortex-M4F), bit-identical to one [`dot`] or [`axpy`] per row
+//! and sample; the `_many` methods take a block of samples at once.
 
 mod act;
 mod adam;
