@@ -128,6 +128,38 @@ pub struct RunTtq {
     pub curve: Vec<(u64, f64, f64)>,
 }
 
+impl RunTtq {
+    /// A run from its clock and mean returns at each evaluation (env steps and rate from
+    /// the last one; no load figures).
+    fn from_curve(
+        who: &str,
+        settings: String,
+        targets: &[f64],
+        clock: &[ClockAt],
+        returns: &[f64],
+    ) -> Self {
+        let last = clock.last().copied();
+        let env_steps = last.map_or(0, |c| c.env_steps);
+        let train_wall_s = last.map_or(0.0, |c| c.train_wall_s);
+        RunTtq {
+            who: who.into(),
+            settings,
+            reached: reached(targets, clock, returns),
+            best_return: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            env_steps,
+            train_wall_s,
+            env_steps_per_s: env_steps as f64 / train_wall_s.max(1e-9),
+            cpu_busy_fraction: None,
+            other_processes_cores: None,
+            curve: clock
+                .iter()
+                .zip(returns)
+                .map(|(c, r)| (c.env_steps, c.train_wall_s, *r))
+                .collect(),
+        }
+    }
+}
+
 /// A ratio of waits: how many times sooner `ours` reached `target` than `peer`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Ratio {
@@ -285,25 +317,10 @@ fn ours(o: &TtqBench, algo: Algo, root: &Path, cores: usize) -> Result<RunTtq> {
     let own = process_cpu_s().zip(own0).map(|(b, a)| b - a);
     let (busy, others) = load(cpu0, CpuSample::now(), own, wall, cores);
     let returns: Vec<f64> = s.evals.iter().map(|r| r.return_mean).collect();
-    let last = s.clock.last().copied();
-    let train_wall_s = last.map_or(0.0, |c| c.train_wall_s);
-    Ok(RunTtq {
-        who: algo.name().into(),
-        settings: flags,
-        reached: reached(&o.targets, &s.clock, &returns),
-        best_return: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        env_steps: s.env_steps,
-        train_wall_s,
-        env_steps_per_s: s.env_steps as f64 / train_wall_s.max(1e-9),
-        cpu_busy_fraction: busy,
-        other_processes_cores: others,
-        curve: s
-            .clock
-            .iter()
-            .zip(&returns)
-            .map(|(c, r)| (c.env_steps, c.train_wall_s, *r))
-            .collect(),
-    })
+    let mut r = RunTtq::from_curve(algo.name(), flags, &o.targets, &s.clock, &returns);
+    (r.env_steps, r.env_steps_per_s) = (s.env_steps, s.env_steps as f64 / r.train_wall_s.max(1e-9));
+    (r.cpu_busy_fraction, r.other_processes_cores) = (busy, others);
+    Ok(r)
 }
 
 /// Whether `python` can import the peers' packages (`Err`: why not).
@@ -392,29 +409,16 @@ fn peer(o: &TtqBench, algo: &str, cores: usize) -> Result<RunTtq> {
         wall,
         cores,
     );
-    let last = clock.last().copied();
-    let env_steps = last.map_or(0, |c| c.env_steps);
-    let train_wall_s = last.map_or(0.0, |c| c.train_wall_s);
-    Ok(RunTtq {
-        who: format!("sb3 {algo}"),
-        settings: v
-            .get("settings")
-            .and_then(|s| s.as_str())
-            .unwrap_or("")
-            .to_string(),
-        reached: reached(&o.targets, &clock, &returns),
-        best_return: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        env_steps,
-        train_wall_s,
-        env_steps_per_s: env_steps as f64 / train_wall_s.max(1e-9),
-        cpu_busy_fraction: busy,
-        other_processes_cores: others,
-        curve: clock
-            .iter()
-            .zip(&returns)
-            .map(|(c, r)| (c.env_steps, c.train_wall_s, *r))
-            .collect(),
-    })
+    let settings = v.get("settings").and_then(|s| s.as_str()).unwrap_or("");
+    let mut r = RunTtq::from_curve(
+        &format!("sb3 {algo}"),
+        settings.into(),
+        &o.targets,
+        &clock,
+        &returns,
+    );
+    (r.cpu_busy_fraction, r.other_processes_cores) = (busy, others);
+    Ok(r)
 }
 
 /// Which peer each of ours is compared with: the CFlowNet and SAC with SB3 SAC (the
