@@ -2,25 +2,123 @@
 //! [`ReacherEnv`] it was made from.
 //!
 //! Every lane keeps its own configuration (faults, rewards, episode length), reset stream,
-//! step counts and errors; only the physics is batched. A lane's outcome is bit for bit what
-//! its own `ReacherEnv` would return for the same calls, so code can batch episodes without
-//! moving a single figure.
+//! step counts and errors. The physics is batched, and so is the common path of the episode
+//! bookkeeping (counters, rewards, done): the batch holds every lane's counters as lane
+//! arrays and hands them back to the lane's `ReacherEnv` only when that env is needed (a
+//! reset, a fault injected, a ramping fault's new model, [`BatchEnv::env`]). A lane's outcome
+//! is bit for bit what its own `ReacherEnv` would return for the same calls, so code can
+//! batch episodes without moving a single figure.
 
-use crate::env::{EnvConfig, EnvError, Observation, ReacherEnv, StepOutcome};
+// Lane loops index several arrays by the same lane on purpose: that is what vectorises.
+#![allow(clippy::needless_range_loop)]
+
+use crate::env::{
+    Counters, EnvConfig, EnvError, Observation, ReacherEnv, RewardConvention, RewardKind,
+    StepOutcome,
+};
 use crate::fault::FaultSpec;
-use crate::reacher::{ACT, BatchPlant};
+use crate::reacher::{ACT, BatchPlant, OBS};
 
 /// `N` envs (f64) whose plants step together.
 #[derive(Clone, Debug)]
 pub struct BatchEnv<const N: usize> {
-    /// Each lane's env: configuration, reset stream and counters. Their plants are stale
-    /// while the batch holds the state; [`Self::env`] hands out a synchronised copy.
+    /// Each lane's env: configuration and reset stream. Their plants' states and their
+    /// counters are stale while the batch holds them; [`Self::env`] hands out a synchronised
+    /// copy.
     envs: [ReacherEnv<f64>; N],
     plant: BatchPlant<N>,
+    lanes: LaneCounters<N>,
+}
+
+/// Every lane's episode counters and the configuration the common step path reads.
+#[derive(Clone, Debug)]
+struct LaneCounters<const N: usize> {
+    t: [u32; N],
+    since_onset: [u64; N],
+    prev_distance: [f64; N],
+    episode_len: [u32; N],
+    /// The faults' ramp length ([`FaultSpec::settle_steps`]), 0 when nothing ramps.
+    settle: [u64; N],
+    v5: [bool; N],
+    sparse: [bool; N],
+}
+
+impl<const N: usize> LaneCounters<N> {
+    fn pull(&mut self, l: usize, e: &ReacherEnv<f64>) {
+        let c = e.counters();
+        self.t[l] = c.t;
+        self.since_onset[l] = c.since_onset;
+        self.prev_distance[l] = c.prev_distance;
+        let cfg = e.config();
+        self.episode_len[l] = cfg.episode_len;
+        self.settle[l] = cfg.faults.settle_steps();
+        self.v5[l] = cfg.convention == RewardConvention::V5;
+        self.sparse[l] = cfg.kind == RewardKind::Sparse;
+    }
+
+    fn counters(&self, l: usize) -> Counters<f64> {
+        Counters {
+            t: self.t[l],
+            since_onset: self.since_onset[l],
+            prev_distance: self.prev_distance[l],
+        }
+    }
 }
 
 /// One lane's step: `None` for a lane that was not stepped.
 pub type LaneOutcome = Option<Result<StepOutcome<f64>, EnvError>>;
+
+/// Every lane's step as lane arrays ([`BatchEnv::step_into`]); lane `l` of it is
+/// [`Self::lane`]. Fields of lanes that were not stepped or failed are unspecified.
+#[derive(Clone, Debug)]
+pub struct BatchOutcome<const N: usize> {
+    /// `None` for a lane not stepped, else whether its step was taken.
+    pub result: [Option<Result<(), EnvError>>; N],
+    /// Observations after the step.
+    pub obs: [Observation<f64>; N],
+    /// Rewards of each lane's kind and convention.
+    pub reward: [f64; N],
+    /// True on a lane's episode's last step.
+    pub done: [bool; N],
+    /// `−distance` under each lane's convention.
+    pub reward_dist: [f64; N],
+    /// `−(a0² + a1²)` of the actions as given.
+    pub reward_ctrl: [f64; N],
+    /// Fingertip-target distances after the step.
+    pub distance: [f64; N],
+}
+
+impl<const N: usize> Default for BatchOutcome<N> {
+    fn default() -> Self {
+        Self {
+            result: [None; N],
+            obs: [[0.0; OBS]; N],
+            reward: [0.0; N],
+            done: [false; N],
+            reward_dist: [0.0; N],
+            reward_ctrl: [0.0; N],
+            distance: [0.0; N],
+        }
+    }
+}
+
+impl<const N: usize> BatchOutcome<N> {
+    /// Lane `lane`'s outcome as [`ReacherEnv::step`] returns it; `None` past `N` or for a
+    /// lane that was not stepped.
+    pub fn lane(&self, lane: usize) -> LaneOutcome {
+        let r = (*self.result.get(lane)?).map(|r| {
+            r.map(|()| StepOutcome {
+                obs: self.obs[lane],
+                reward: self.reward[lane],
+                done: self.done[lane],
+                reward_dist: self.reward_dist[lane],
+                reward_ctrl: self.reward_ctrl[lane],
+                distance: self.distance[lane],
+            })
+        });
+        r
+    }
+}
 
 impl<const N: usize> BatchEnv<N> {
     /// `N` new envs, lane `l` as `ReacherEnv::new(cfgs[l], seeds[l])`.
@@ -37,9 +135,22 @@ impl<const N: usize> BatchEnv<N> {
     /// A batch whose lanes continue these envs exactly where they are.
     pub fn from_envs(envs: [ReacherEnv<f64>; N]) -> Self {
         let plants = core::array::from_fn(|l| envs[l].plant().clone());
+        let mut lanes = LaneCounters {
+            t: [0; N],
+            since_onset: [0; N],
+            prev_distance: [0.0; N],
+            episode_len: [0; N],
+            settle: [0; N],
+            v5: [false; N],
+            sparse: [false; N],
+        };
+        for (l, e) in envs.iter().enumerate() {
+            lanes.pull(l, e);
+        }
         Self {
             plant: BatchPlant::from_plants(&plants),
             envs,
+            lanes,
         }
     }
 
@@ -47,6 +158,7 @@ impl<const N: usize> BatchEnv<N> {
     pub fn env(&self, lane: usize) -> Option<ReacherEnv<f64>> {
         let mut e = self.envs.get(lane)?.clone();
         *e.plant_mut() = self.plant.lane(lane)?;
+        e.set_counters(self.lanes.counters(lane));
         Some(e)
     }
 
@@ -65,23 +177,33 @@ impl<const N: usize> BatchEnv<N> {
         Some(self.plant.lane(lane)?.observation())
     }
 
+    /// Runs `f` on lane `lane`'s env with the batch's counters, then takes its counters
+    /// (and configuration) and plant back; `None` past `N`.
+    fn with_env<T>(&mut self, lane: usize, f: impl FnOnce(&mut ReacherEnv<f64>) -> T) -> Option<T> {
+        let e = self.envs.get_mut(lane)?;
+        e.set_counters(self.lanes.counters(lane));
+        let out = f(e);
+        self.lanes.pull(lane, &self.envs[lane]);
+        Some(out)
+    }
+
     /// [`ReacherEnv::reset`] of lane `lane`; `None` past `N`.
     pub fn reset(&mut self, lane: usize) -> Option<Observation<f64>> {
-        let obs = self.envs.get_mut(lane)?.reset();
+        let obs = self.with_env(lane, |e| e.reset())?;
         self.plant.set_lane(lane, self.envs[lane].plant())?;
         Some(obs)
     }
 
     /// [`ReacherEnv::reset_with_seed`] of lane `lane`; `None` past `N`.
     pub fn reset_with_seed(&mut self, lane: usize, seed: u64) -> Option<Observation<f64>> {
-        let obs = self.envs.get_mut(lane)?.reset_with_seed(seed);
+        let obs = self.with_env(lane, |e| e.reset_with_seed(seed))?;
         self.plant.set_lane(lane, self.envs[lane].plant())?;
         Some(obs)
     }
 
     /// [`ReacherEnv::inject`] in lane `lane`; `None` past `N`.
     pub fn inject(&mut self, lane: usize, faults: FaultSpec) -> Option<Result<(), EnvError>> {
-        let r = self.envs.get_mut(lane)?.inject(faults);
+        let r = self.with_env(lane, |e| e.inject(faults))?;
         self.plant
             .set_model(lane, *self.envs[lane].plant().model())?;
         Some(r)
@@ -99,33 +221,88 @@ impl<const N: usize> BatchEnv<N> {
         actions: &[[f64; ACT]; N],
         active: &[bool; N],
     ) -> [LaneOutcome; N] {
-        let mut begun: [Result<(), EnvError>; N] = [Ok(()); N];
+        let mut out = BatchOutcome::default();
+        self.step_into(actions, active, &mut out);
+        core::array::from_fn(|l| out.lane(l))
+    }
+
+    /// [`Self::step_lanes`] written into `out` as lane arrays (no per-lane outcome built).
+    pub fn step_into(
+        &mut self,
+        actions: &[[f64; ACT]; N],
+        active: &[bool; N],
+        out: &mut BatchOutcome<N>,
+    ) {
+        // ReacherEnv::begin_step: past the episode's end, or a ramping fault's new model.
+        let c = &self.lanes;
         let mut run = [false; N];
+        let mut ramping = false;
         for l in 0..N {
-            if !active[l] {
-                continue;
-            }
-            begun[l] = match self.envs[l].begin_step() {
-                Ok(true) => {
-                    // A ramping fault's new model for this step.
-                    let _ = self.plant.set_model(l, *self.envs[l].plant().model());
-                    Ok(())
-                }
-                Ok(false) => Ok(()),
-                Err(e) => Err(e),
+            let over = c.t[l] >= c.episode_len[l];
+            let ramp = c.settle[l] > 0 && c.since_onset[l] <= c.settle[l];
+            out.result[l] = if !active[l] {
+                None
+            } else if over {
+                Some(Err(EnvError::EpisodeOver))
+            } else {
+                Some(Ok(()))
             };
-            run[l] = begun[l].is_ok();
+            run[l] = active[l] & !over;
+            ramping |= run[l] & ramp;
+        }
+        if ramping {
+            for l in 0..N {
+                let c = &self.lanes;
+                if run[l] && c.settle[l] > 0 && c.since_onset[l] <= c.settle[l] {
+                    self.envs[l].set_counters(c.counters(l));
+                    let r = self.envs[l].begin_step();
+                    if r.is_ok() {
+                        let _ = self.plant.set_model(l, *self.envs[l].plant().model());
+                    }
+                    if let Err(e) = r {
+                        out.result[l] = Some(Err(e));
+                        run[l] = false;
+                    }
+                }
+            }
         }
         let stepped = self.plant.step_lanes(actions, &run);
-        let distance = self.plant.distances();
-        let obs = self.plant.observations();
-        core::array::from_fn(|l| {
-            active[l].then(|| {
-                begun[l]?;
-                stepped[l]?;
-                Ok(self.envs[l].finish_step(actions[l], distance[l], obs[l]))
-            })
-        })
+        out.distance = self.plant.distances();
+        self.plant.observations_into(&mut out.obs);
+        // ReacherEnv::finish_step of the lanes that stepped, as lane arrays.
+        let c = &mut self.lanes;
+        for l in 0..N {
+            let ok = run[l] & stepped[l].is_ok();
+            if run[l]
+                && let Err(e) = stepped[l]
+            {
+                out.result[l] = Some(Err(e.into()));
+            }
+            let distance = out.distance[l];
+            let t = c.t[l] + u32::from(ok);
+            let reward_dist = -(if c.v5[l] {
+                distance
+            } else {
+                c.prev_distance[l]
+            });
+            let [a0, a1] = actions[l];
+            let reward_ctrl = -(a0 * a0 + a1 * a1);
+            let done = t >= c.episode_len[l];
+            let reward = if !c.sparse[l] {
+                reward_dist + reward_ctrl
+            } else if done {
+                reward_dist
+            } else {
+                0.0
+            };
+            out.reward[l] = reward;
+            out.done[l] = done;
+            out.reward_dist[l] = reward_dist;
+            out.reward_ctrl[l] = reward_ctrl;
+            c.t[l] = t;
+            c.since_onset[l] = c.since_onset[l].saturating_add(u64::from(ok));
+            c.prev_distance[l] = if ok { distance } else { c.prev_distance[l] };
+        }
     }
 }
 
@@ -204,7 +381,7 @@ mod tests {
         let mut single: [ReacherEnv<f64>; N] =
             core::array::from_fn(|l| ReacherEnv::new(cfgs[l], seeds[l]).unwrap());
         let mut rng = SplitMix64::new(9);
-        let (mut errors, mut dones) = (0, 0);
+        let (mut errors, mut dones, mut skipped) = (0, 0, 0);
         for step in 0..3000 {
             let actions: [[f64; ACT]; N] = core::array::from_fn(|_| {
                 let u = rng.uniform(0.0, 1.0);
@@ -214,10 +391,20 @@ mod tests {
                 }
                 a
             });
-            let got = batch.step(&actions);
+            // Every fifth step through step_lanes with some lanes left out.
+            let got: [LaneOutcome; N] = if step % 5 == 0 {
+                let active = core::array::from_fn(|_| rng.uniform(0.0, 1.0) < 0.7);
+                batch.step_lanes(&actions, &active)
+            } else {
+                batch.step(&actions).map(Some)
+            };
             for l in 0..N {
+                let Some(got) = got[l] else {
+                    skipped += 1;
+                    continue;
+                };
                 let want = single[l].step(actions[l]);
-                match (&got[l], &want) {
+                match (&got, &want) {
                     (Ok(g), Ok(w)) => assert!(same(g, w), "step {step} lane {l}"),
                     (g, w) => assert_eq!(g, w, "step {step} lane {l}"),
                 }
@@ -247,6 +434,7 @@ mod tests {
             }
         }
         assert!(errors > 300 && dones > 300, "{errors} {dones}");
+        assert!(skipped > 500, "{skipped}");
         assert!(batch.env(N).is_none() && batch.reset(N).is_none());
     }
 }

@@ -136,6 +136,15 @@ impl From<ParamError> for EnvError {
     }
 }
 
+/// The state of an env's episode bookkeeping: steps in the episode, steps since the
+/// faults' onset, and the distance before the step (the V2 reward's).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Counters<R> {
+    pub(crate) t: u32,
+    pub(crate) since_onset: u64,
+    pub(crate) prev_distance: R,
+}
+
 /// The Reacher task.
 #[derive(Clone, Debug)]
 pub struct ReacherEnv<R> {
@@ -323,6 +332,22 @@ impl<R: Real> ReacherEnv<R> {
     /// The plant, to be replaced by a batch lane's copy (see [`crate::batch_env`]).
     pub(crate) fn plant_mut(&mut self) -> &mut Plant<R> {
         &mut self.plant
+    }
+
+    /// The episode counters a batch keeps per lane while it steps (see [`crate::batch_env`]).
+    pub(crate) fn counters(&self) -> Counters<R> {
+        Counters {
+            t: self.t,
+            since_onset: self.since_onset,
+            prev_distance: self.prev_distance,
+        }
+    }
+
+    /// Puts back counters a batch stepped on.
+    pub(crate) fn set_counters(&mut self, c: Counters<R>) {
+        self.t = c.t;
+        self.since_onset = c.since_onset;
+        self.prev_distance = c.prev_distance;
     }
 }
 

@@ -44,7 +44,7 @@ pub mod replay;
 pub mod rng;
 pub mod sampler;
 
-pub use batch_env::BatchEnv;
+pub use batch_env::{BatchEnv, BatchOutcome};
 pub use bundle::{BundleError, PolicyBundle};
 pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};

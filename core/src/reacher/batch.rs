@@ -206,9 +206,16 @@ impl<const N: usize> BatchPlant<N> {
 
     /// Every lane's observation ([`Plant::observation`]).
     pub fn observations(&self) -> [[f64; OBS]; N] {
+        let mut out = [[0.0; OBS]; N];
+        self.observations_into(&mut out);
+        out
+    }
+
+    /// [`Self::observations`] written into `out`.
+    pub fn observations_into(&self, out: &mut [[f64; OBS]; N]) {
         let [[s0, c0], [s1, c1]] = &self.sc;
-        core::array::from_fn(|l| {
-            [
+        for l in 0..N {
+            out[l] = [
                 c0[l],
                 c1[l],
                 s0[l],
@@ -219,12 +226,12 @@ impl<const N: usize> BatchPlant<N> {
                 self.v[1][l],
                 self.tip[0][l] - self.target[0][l],
                 self.tip[1][l] - self.target[1][l],
-            ]
-        })
+            ];
+        }
     }
 
     /// [`Plant::forward_kinematics`] of every lane, given `sin_cos(q1)`.
-    #[inline]
+    #[inline(always)]
     fn forward_kinematics(&self, q: &Pair<N>, sc1: &SinCos<N>) -> Pair<N> {
         let m = &self.lm;
         let (s1, c1) = sc1;
@@ -241,7 +248,8 @@ impl<const N: usize> BatchPlant<N> {
     }
 
     /// [`Plant::forces`]' accelerations of every lane, given `sin_cos(q1)`.
-    #[inline]
+    // Inlined so the four stages keep their lane arrays in registers, not on the stack.
+    #[inline(always)]
     fn accel(&self, q: &Pair<N>, v: &Pair<N>, tau: &Pair<N>, sc1: &SinCos<N>) -> Pair<N> {
         let m = &self.lm;
         let two = 1.0 + 1.0;
@@ -276,7 +284,9 @@ impl<const N: usize> BatchPlant<N> {
             acc[0][l] = i00 * f0 + i01 * f1;
             acc[1][l] = i01 * f0 + i11 * f1;
             let (q0, q1) = (q[0][l], q[1][l]);
-            contact[l] = q0 < m.lo[0][l] || q0 > m.hi[0][l] || q1 < m.lo[1][l] || q1 > m.hi[1][l];
+            // `|`, not `||`: no branches, so the loop vectorises.
+            contact[l] =
+                (q0 < m.lo[0][l]) | (q0 > m.hi[0][l]) | (q1 < m.lo[1][l]) | (q1 > m.hi[1][l]);
         }
         let mut fc = [[0.0; N]; 2];
         if contact.iter().any(|&b| b) {

@@ -3,8 +3,8 @@
 
 use super::{Timing, time_repeats};
 use anyhow::Result;
-use faultflow_core::BatchEnv;
 use faultflow_core::env::{EnvConfig, ReacherEnv};
+use faultflow_core::{BatchEnv, BatchOutcome};
 use faultflow_core::{Real, SplitMix64};
 use serde::Serialize;
 use std::fmt;
@@ -41,24 +41,30 @@ fn run_env<R: Real>(env: &mut ReacherEnv<R>, rng: &mut SplitMix64, steps: u64) -
 pub const BATCH_LANES: usize = 8;
 
 /// [`run_env`] on `N` envs stepped together: `steps` env steps in all, same actions' law.
+/// Each step is a full env step of every lane (plant, observation, reward, counters), its
+/// outcome read from the batch's lane arrays.
 fn run_batch<const N: usize>(env: &mut BatchEnv<N>, rng: &mut SplitMix64, steps: u64) -> f64 {
     let mut acc = 0.0;
+    let mut out = BatchOutcome::default();
     for _ in 0..steps / N as u64 {
         let a: [[f64; 2]; N] =
             std::array::from_fn(|_| [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)]);
-        for (l, out) in env.step(&a).into_iter().enumerate() {
-            match out {
-                Ok(out) => {
-                    acc += out.reward;
-                    if out.done {
+        env.step_into(&a, &[true; N], &mut out);
+        for l in 0..N {
+            match out.result[l] {
+                Some(Ok(())) => {
+                    acc += out.reward[l];
+                    if out.done[l] {
                         env.reset(l);
                     }
                 }
-                Err(_) => {
+                _ => {
                     env.reset(l);
                 }
             }
         }
+        // The observations are part of the step's work: keep the compiler from dropping them.
+        std::hint::black_box(&out.obs);
     }
     acc
 }
