@@ -436,5 +436,7 @@ mod tests {
         assert!(errors > 300 && dones > 300, "{errors} {dones}");
         assert!(skipped > 500, "{skipped}");
         assert!(batch.env(N).is_none() && batch.reset(N).is_none());
+        assert!(batch.inject(N, FaultSpec::HEALTHY).is_none());
+        assert!(BatchOutcome::<N>::default().lane(N).is_none());
     }
 }

@@ -459,7 +459,12 @@ mod tests {
             0 => h,
             1 => fault(FaultKind::ReducedRange, 1.0),
             2 => fault(FaultKind::IncreasedDamping, 1.0),
-            3 => fault(FaultKind::ActuatorDamage, 1.0),
+            3 => {
+                // Another solimp power (libm's general pow in the contact forces).
+                let mut p = fault(FaultKind::ActuatorDamage, 1.0);
+                p.solimp[4] = 3.0;
+                p
+            }
             4 => fault(FaultKind::StructuralDamage, 1.0),
             5 => {
                 let mut p = fault(FaultKind::ReducedRange, 1.4);
