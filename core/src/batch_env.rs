@@ -106,7 +106,7 @@ impl<const N: usize> BatchOutcome<N> {
     /// Lane `lane`'s outcome as [`ReacherEnv::step`] returns it; `None` past `N` or for a
     /// lane that was not stepped.
     pub fn lane(&self, lane: usize) -> LaneOutcome {
-        let r = (*self.result.get(lane)?).map(|r| {
+        (*self.result.get(lane)?).map(|r| {
             r.map(|()| StepOutcome {
                 obs: self.obs[lane],
                 reward: self.reward[lane],
@@ -115,8 +115,7 @@ impl<const N: usize> BatchOutcome<N> {
                 reward_ctrl: self.reward_ctrl[lane],
                 distance: self.distance[lane],
             })
-        });
-        r
+        })
     }
 }
 
