@@ -2,7 +2,7 @@
 //! ([`faultflow_core::sampler`]), with the `M` candidate flows computed as GEMMs in chunks.
 //! Memory stays bounded by the chunk, not by `M`.
 
-use crate::kernels::{dense_forward_relu_1, spread_narrow_relu, transposed};
+use crate::kernels::{dense_forward_relu_1, serial, spread_narrow_relu, threads, transposed};
 use anyhow::{Result, bail};
 use faultflow_core::math::Float;
 use faultflow_core::nn::{FlowNet, unit};
@@ -12,6 +12,14 @@ use faultflow_core::{FlowForm, SplitMix64, dense_reward};
 use rand_core::Rng;
 
 const CHUNK: usize = 2048;
+
+/// Rows of a tile of candidates one thread scores at once: its two activations (2 × 256 ×
+/// H floats, 512 KB at H 256) stay in a core's L2.
+const TILE: usize = 256;
+
+/// Narrowest flow network whose candidates are spread over the threads: below it a tile is
+/// too little work for a hand-off.
+const PARALLEL_MIN_H: usize = 64;
 
 /// Buffers of [`BatchedSampler::select`].
 #[derive(Default)]
@@ -94,31 +102,9 @@ impl BatchedSampler {
                 actions.draw(&mut cand, &mut a);
                 row.copy_from_slice(&a);
             }
-            self.h1.resize(n * H, 0.0);
             self.wa_t.clear();
             self.wa_t.extend(transposed(net.l1.wa.as_flattened(), H, A));
-            spread_narrow_relu(
-                &self.sp,
-                n,
-                &self.xa[..n * A],
-                &self.wa_t,
-                A,
-                H,
-                &mut self.h1[..n * H],
-            );
-            self.h2.resize(n * H, 0.0);
-            self.z.resize(n, 0.0);
-            dense_forward_relu_1(
-                &self.h1[..n * H],
-                net.l2.w.as_flattened(),
-                &net.l2.b,
-                H,
-                H,
-                &mut self.h2[..n * H],
-                &net.l3.w[0],
-                net.l3.b[0],
-                &mut self.z[..n],
-            );
+            self.flows(net, n);
             for (j, &z) in self.z[..n].iter().enumerate() {
                 let i = done + j as u32;
                 let cand = &self.xa[j * A..(j + 1) * A];
@@ -186,6 +172,63 @@ impl BatchedSampler {
         }
         best.mean = self.last_mean();
         Ok(best)
+    }
+
+    /// `z[..n]`, the network's outputs before the flow form for the candidates `xa[..n]` at
+    /// the state whose first-layer part is `sp`. Large chunks go in tiles of [`TILE`] rows
+    /// over the threads, each tile's GEMM on its own thread while its activations stay in
+    /// cache; a row's arithmetic is the same either way (the GEMM splits rows, never the
+    /// inner sum), so the flows do not depend on the thread count.
+    fn flows<const S: usize, const A: usize, const H: usize>(
+        &mut self,
+        net: &FlowNet<f32, S, A, H>,
+        n: usize,
+    ) {
+        let tiled = n >= 2 * TILE && H >= PARALLEL_MIN_H && threads() > 1;
+        self.flows_tiled(net, n, tiled);
+    }
+
+    fn flows_tiled<const S: usize, const A: usize, const H: usize>(
+        &mut self,
+        net: &FlowNet<f32, S, A, H>,
+        n: usize,
+        tiled: bool,
+    ) {
+        self.h1.resize(n * H, 0.0);
+        self.h2.resize(n * H, 0.0);
+        self.z.resize(n, 0.0);
+        let (sp, wa_t) = (&self.sp[..], &self.wa_t[..]);
+        let tile = |xa: &[f32], h1: &mut [f32], h2: &mut [f32], z: &mut [f32]| {
+            let rows = z.len();
+            spread_narrow_relu(sp, rows, xa, wa_t, A, H, h1);
+            dense_forward_relu_1(
+                h1,
+                net.l2.w.as_flattened(),
+                &net.l2.b,
+                H,
+                H,
+                h2,
+                &net.l3.w[0],
+                net.l3.b[0],
+                z,
+            );
+        };
+        let (xa, h1, h2, z) = (
+            &self.xa[..n * A],
+            &mut self.h1[..n * H],
+            &mut self.h2[..n * H],
+            &mut self.z[..n],
+        );
+        if tiled {
+            use rayon::prelude::*;
+            xa.par_chunks(TILE * A)
+                .zip(h1.par_chunks_mut(TILE * H))
+                .zip(h2.par_chunks_mut(TILE * H))
+                .zip(z.par_chunks_mut(TILE))
+                .for_each(|(((xa, h1), h2), z)| serial(|| tile(xa, h1, h2, z)));
+        } else {
+            tile(xa, h1, h2, z);
+        }
     }
 
     /// The flow-weighted mean `Σ F(s, a_i)·a_i / Σ F` of the candidates of the last
@@ -323,6 +366,32 @@ mod tests {
             }
         }
         assert!(same >= 38, "{same} of 40 selections identical");
+    }
+
+    /// Tiles over the threads give every candidate the bits of one GEMM over the chunk, with
+    /// a partial last tile.
+    #[test]
+    fn tiles_score_candidates_as_one_product() {
+        let mut net = Box::new(FlowNet::<f32, OBS, ACT, 256>::zeroed());
+        net.init(&mut SplitMix64::new(7));
+        let s: [f32; OBS] = core::array::from_fn(|i| (i as f32 * 0.37).sin());
+        let mut bs = BatchedSampler::for_form(&FlowForm::REFERENCE);
+        let n = 2 * TILE + 77;
+        let mut rng = SplitMix64::new(9);
+        bs.sp.resize(256, 0.0);
+        net.state_part(&s, (&mut bs.sp[..]).try_into().unwrap());
+        bs.xa = (0..n * ACT)
+            .map(|_| 2.0 * unit::<f32, _>(&mut rng) - 1.0)
+            .collect();
+        bs.wa_t = transposed(net.l1.wa.as_flattened(), 256, ACT);
+        bs.flows_tiled(&net, n, false);
+        let whole = bs.z.clone();
+        bs.flows_tiled(&net, n, true);
+        assert_eq!(whole.len(), n);
+        for (i, (a, b)) in whole.iter().zip(&bs.z).enumerate() {
+            assert_eq!(a.to_bits(), b.to_bits(), "candidate {i}: {a} vs {b}");
+        }
+        assert!(whole.iter().any(|z| *z != whole[0]));
     }
 
     /// The flow-weighted mean stays finite for log-flows whose exponentials overflow, and for
