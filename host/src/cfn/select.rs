@@ -4,11 +4,12 @@
 
 use crate::kernels::{dense_forward_relu_1, serial, spread_narrow_relu, threads, transposed};
 use anyhow::{Result, bail};
+use faultflow_core::form::{dense_reward_at, fingertip_distance};
 use faultflow_core::math::Float;
 use faultflow_core::nn::{FlowNet, unit};
 use faultflow_core::sampler::log_reservoir;
 use faultflow_core::sampler::{ActionBox, SampleMode, Selection};
-use faultflow_core::{FlowForm, SplitMix64, dense_reward};
+use faultflow_core::{FlowForm, SplitMix64};
 use rand_core::Rng;
 
 const CHUNK: usize = 2048;
@@ -93,6 +94,8 @@ impl BatchedSampler {
         // The kept candidate's (log-)flow before softplus, and the log-flow the mean's weights
         // are relative to in the log-flow form.
         let (mut best_z, mut z_ref) = (f32::MIN, 0.0f32);
+        // The state's part of every candidate's dense reward (`dense_reward`'s bits).
+        let dist = fingertip_distance(state);
         let mut done = 0u32;
         while done < m {
             let n = (m - done).min(CHUNK as u32) as usize;
@@ -112,7 +115,7 @@ impl BatchedSampler {
                     let mut z = form.scale * z;
                     if form.residual_beta != 0.0 {
                         let a: &[f32; A] = cand.try_into()?;
-                        z += form.residual_beta * dense_reward(state, a);
+                        z += form.residual_beta * dense_reward_at(dist, a);
                     }
                     if !z.is_finite() {
                         bail!("flow network produced a non-finite log-flow");

@@ -44,9 +44,20 @@ pub fn observe(cfg: &StepConfig, mut obs: [f32; OBS], t: usize, len: usize) -> [
 /// Dense reward of the transition `(p, a)` ([`faultflow_core::dense_reward`]; slices of
 /// other lengths than the Reacher layout's give no distance term).
 pub fn transition_reward(p: &[f32], a: &[f32]) -> f32 {
-    match (<&[f32; OBS]>::try_from(p), <&[f32; ACT]>::try_from(a)) {
-        (Ok(p), Ok(a)) => faultflow_core::dense_reward(p, a),
-        _ => -a.iter().map(|x| x * x).sum::<f32>(),
+    reward_at(state_distance(p), a)
+}
+
+/// The state's part of [`transition_reward`]: the fingertip's distance to the target, 0 for
+/// another layout.
+fn state_distance(p: &[f32]) -> f32 {
+    <&[f32; OBS]>::try_from(p).map_or(0.0, faultflow_core::form::fingertip_distance)
+}
+
+/// [`transition_reward`] from its state's part `d`, with the same bits.
+fn reward_at(d: f32, a: &[f32]) -> f32 {
+    match <&[f32; ACT]>::try_from(a) {
+        Ok(a) => faultflow_core::form::dense_reward_at(d, a),
+        Err(_) => -a.iter().map(|x| x * x).sum::<f32>(),
     }
 }
 
@@ -174,6 +185,19 @@ const TILE_VALUES: usize = 1 << 15;
 const MAX_PARTS: usize = 8;
 const MIN_TILES_PER_PART: usize = 4;
 
+/// Shares of an update of `tiles` tiles: one per [`MIN_TILES_PER_PART`] tiles, but two from
+/// that many tiles on — a share of two tiles still pays for its hand-off, and a small
+/// network's update (H 32, 8 episodes: 7 tiles) would otherwise leave the second core idle.
+/// A function of the sizes alone, so the bits do not depend on the thread count.
+fn parts_of(tiles: usize) -> usize {
+    let n = (tiles / MIN_TILES_PER_PART).clamp(1, MAX_PARTS);
+    if tiles >= MIN_TILES_PER_PART {
+        n.max(2)
+    } else {
+        n
+    }
+}
+
 impl<const S: usize, const A: usize, const H: usize> Default for BatchedTuner<S, A, H> {
     fn default() -> Self {
         Self::new()
@@ -270,7 +294,7 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
         let n_states = batch.len() * LEN;
         let per_tile = (self.tile_values / (H * (kin + kk))).max(1);
         let tiles = n_states.div_ceil(per_tile);
-        let n_parts = (tiles / MIN_TILES_PER_PART).clamp(1, MAX_PARTS);
+        let n_parts = parts_of(tiles);
         while self.parts.len() < n_parts {
             self.parts.push(Part::new());
         }
@@ -557,9 +581,10 @@ fn flow_tile<const S: usize, const A: usize, const H: usize, const LEN: usize>(
     if log_residual {
         let non_terminal = (0..n_states).filter(|&i| !terminal(i));
         for (q, i) in non_terminal.enumerate() {
-            let sn = &st[i * S..(i + 1) * S];
+            // The state's distance once for its `kk` out-edges.
+            let d = state_distance(&st[i * S..(i + 1) * S]);
             for j in n_in + q * kk..n_in + (q + 1) * kk {
-                wt[j] = cfg.form.step_beta * transition_reward(sn, &xa[j * A..(j + 1) * A]);
+                wt[j] = cfg.form.step_beta * reward_at(d, &xa[j * A..(j + 1) * A]);
             }
         }
     }

@@ -272,3 +272,14 @@ fn threads_do_not_change_the_numbers() {
     assert_eq!(g1, g2);
     assert_eq!(f1, f2);
 }
+
+/// One share below four tiles, two from four (both cores busy on a small network's update),
+/// then one per four tiles up to eight.
+#[test]
+fn shares_of_an_update() {
+    let got: Vec<usize> = [1, 3, 4, 7, 8, 11, 12, 31, 32, 1000]
+        .iter()
+        .map(|&t| super::parts_of(t))
+        .collect();
+    assert_eq!(got, [1, 1, 2, 2, 2, 2, 3, 7, 8, 8]);
+}
