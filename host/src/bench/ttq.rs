@@ -34,12 +34,14 @@ pub const PEERS_MD_SB3_SAC_TO_MINUS6: (u64, f64) = (30_000, 307.7);
 /// soonest in wall time on this machine (`docs/speed.md` has the runs that chose them).
 pub fn preset(algo: Algo) -> &'static str {
     match algo {
-        // The log-flow form at H 64 (docs/results/cfn, experiments/faults.toml) with half
-        // its minibatch, which learns as much per update at half the cost, and a Polyak
-        // average the evaluations read.
+        // The log-flow form (docs/results/cfn, experiments/faults.toml) with half its
+        // minibatch, which learns as much per update at half the cost, a Polyak average the
+        // evaluations read, and H 32 at twice the learning rate: about as many env steps to
+        // −6.0 as H 64 (docs/speed.md, three seeds each) at under half the cost per update.
         Algo::Cfn => {
             "--log-flow --residual --time-feature --observed-parent --update-every 1 \
-             --step-beta 30 --terminal-reward exp:30 --hidden 64 --batch-episodes 8 --ema 0.99"
+             --step-beta 30 --terminal-reward exp:30 --hidden 32 --flow-lr 2e-3 \
+             --batch-episodes 8 --ema 0.99"
         }
         // 64-64 networks at Stable-Baselines3's learning rates (SAC 3e-4, TD3 1e-3; ours
         // default to the TD3 paper's 3e-4 and 1e-4 for SAC).
