@@ -96,6 +96,18 @@ pub fn threads() -> usize {
     })
 }
 
+/// Whether a row-independent chain of layers over `rows` rows of width `width` (forward
+/// passes, input gradients) should be split into two row halves run side by side, each with
+/// single-threaded GEMMs: one fork per chain instead of one per product. Every row's
+/// arithmetic is the same either way: no product here reduces over rows, and the GEMM's
+/// blocking of the inner dimension depends on its length alone (tested below).
+pub fn split_rows(rows: usize, width: usize) -> bool {
+    rows >= 2 * PARALLEL_MIN_WIDTH
+        && width >= PARALLEL_MIN_WIDTH
+        && threads() > 1
+        && !SERIAL.with(|s| s.get())
+}
+
 std::thread_local! {
     static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
@@ -626,6 +638,49 @@ mod tests {
         let mut dwt = vec![0.0; out * a];
         narrow_backward_t(&xa, &dy, a, out, &mut dwt);
         assert_eq!(transposed(&dwt, a, out), dwa);
+    }
+
+    /// The property [`split_rows`] and the per-critic [`serial`] GEMMs rest on: a product
+    /// gives the same bits on one thread or two, for row halves or the whole, at the
+    /// baselines' shapes (inner widths up to 400); and the fused bias + ReLU equals the
+    /// bias-first product followed by [`relu`].
+    #[test]
+    fn gemm_bits_do_not_depend_on_threads_or_row_split() {
+        let mut g = SplitMix64::new(21);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for &(batch, inp, out) in &[
+            (256, 12, 400),
+            (256, 400, 300),
+            (256, 300, 1),
+            (256, 256, 256),
+        ] {
+            let x = rand_vec(&mut g, batch * inp);
+            let w = rand_vec(&mut g, out * inp);
+            let bias = rand_vec(&mut g, out);
+            let mut one = vec![0.0; batch * out];
+            serial(|| dense_forward(&x, &w, &bias, inp, out, &mut one));
+            let mut two = vec![0.0; batch * out];
+            pool.install(|| dense_forward(&x, &w, &bias, inp, out, &mut two));
+            assert_eq!(one, two, "{batch}x{inp}x{out} threads");
+            let mut halves = vec![0.0; batch * out];
+            let (h0, h1) = halves.split_at_mut(batch / 2 * out);
+            let (x0, x1) = x.split_at(batch / 2 * inp);
+            dense_forward(x0, &w, &bias, inp, out, h0);
+            dense_forward(x1, &w, &bias, inp, out, h1);
+            assert_eq!(one, halves, "{batch}x{inp}x{out} halves");
+            relu(&mut one);
+            pool.install(|| dense_forward_relu(&x, &w, &bias, inp, out, &mut two));
+            assert_eq!(one, two, "{batch}x{inp}x{out} fused relu");
+            let dy = rand_vec(&mut g, batch * out);
+            let mut dx1 = vec![0.0; batch * inp];
+            serial(|| dense_backward_input(&dy, &w, inp, out, &mut dx1));
+            let mut dx2 = vec![0.0; batch * inp];
+            pool.install(|| dense_backward_input(&dy, &w, inp, out, &mut dx2));
+            assert_eq!(dx1, dx2, "{batch}x{inp}x{out} input gradient");
+        }
     }
 
     #[test]

@@ -109,30 +109,27 @@ impl<const I: usize, const H1: usize, const H2: usize, const O: usize> Mlp<I, H1
         dx
     }
 
-    /// Batched forward of `tr.x` (`batch × I`) into `tr.y` (`batch × O`).
+    /// Batched forward of `tr.x` (`batch × I`) into `tr.y` (`batch × O`). Large batches run
+    /// their hidden layers as two row halves side by side ([`kernels::split_rows`]), bit for
+    /// bit the same; the narrow output layer runs whole (its GEMM's kernel choice depends on
+    /// the row count, and it is cheap).
     pub fn forward(&self, act: Act, tr: &mut Trace) {
         let batch = tr.x.len() / I;
         tr.h1.resize(batch * H1, 0.0);
         tr.h2.resize(batch * H2, 0.0);
         tr.y.resize(batch * O, 0.0);
-        kernels::dense_forward(
-            &tr.x,
-            self.l1.w.as_flattened(),
-            &self.l1.b,
-            I,
-            H1,
-            &mut tr.h1,
-        );
-        act.apply(&mut tr.h1);
-        kernels::dense_forward(
-            &tr.h1,
-            self.l2.w.as_flattened(),
-            &self.l2.b,
-            H1,
-            H2,
-            &mut tr.h2,
-        );
-        act.apply(&mut tr.h2);
+        if kernels::split_rows(batch, H1.min(H2)) {
+            let half = batch / 2;
+            let (x0, x1) = tr.x.split_at(half * I);
+            let (h10, h11) = tr.h1.split_at_mut(half * H1);
+            let (h20, h21) = tr.h2.split_at_mut(half * H2);
+            rayon::join(
+                || kernels::serial(|| self.hidden_rows(act, x0, h10, h20)),
+                || kernels::serial(|| self.hidden_rows(act, x1, h11, h21)),
+            );
+        } else {
+            self.hidden_rows(act, &tr.x, &mut tr.h1, &mut tr.h2);
+        }
         kernels::dense_forward(
             &tr.h2,
             self.l3.w.as_flattened(),
@@ -141,6 +138,20 @@ impl<const I: usize, const H1: usize, const H2: usize, const O: usize> Mlp<I, H1
             O,
             &mut tr.y,
         );
+    }
+
+    /// The hidden layers of the rows of `x`; each layer's bias and activation are applied in
+    /// one pass over its product.
+    fn hidden_rows(&self, act: Act, x: &[f32], h1: &mut [f32], h2: &mut [f32]) {
+        let layer = |x: &[f32], w: &[f32], b: &[f32], inp, out, h: &mut [f32]| match act {
+            Act::Relu => kernels::dense_forward_relu(x, w, b, inp, out, h),
+            Act::Tanh => {
+                kernels::dense_forward(x, w, b, inp, out, h);
+                act.apply(h);
+            }
+        };
+        layer(x, self.l1.w.as_flattened(), &self.l1.b, I, H1, h1);
+        layer(h1, self.l2.w.as_flattened(), &self.l2.b, H1, H2, h2);
     }
 
     /// Batched backward of the last [`forward`](Self::forward) for output gradients `dy`:
@@ -200,13 +211,33 @@ impl<const I: usize, const H1: usize, const H2: usize, const O: usize> Mlp<I, H1
             }
             None => {
                 let Some(dx) = dx else { return };
+                assert_eq!(dx.len(), batch * I);
+                // The narrow output layer whole, as in `forward`; the rest in row halves.
                 kernels::dense_backward_input(dy, w3, H2, O, &mut tr.d2);
                 act.backward(&tr.h2, &mut tr.d2);
-                kernels::dense_backward_input(&tr.d2, w2, H1, H2, &mut tr.d1);
-                act.backward(&tr.h1, &mut tr.d1);
-                kernels::dense_backward_input(&tr.d1, w1, I, H1, dx);
+                if kernels::split_rows(batch, H1.min(H2)) {
+                    let half = batch / 2;
+                    let (h10, h11) = tr.h1.split_at(half * H1);
+                    let (d10, d11) = tr.d1.split_at_mut(half * H1);
+                    let (d20, d21) = tr.d2.split_at(half * H2);
+                    let (dx0, dx1) = dx.split_at_mut(half * I);
+                    rayon::join(
+                        || kernels::serial(|| self.input_grad_rows(act, d20, h10, d10, dx0)),
+                        || kernels::serial(|| self.input_grad_rows(act, d21, h11, d11, dx1)),
+                    );
+                } else {
+                    self.input_grad_rows(act, &tr.d2, &tr.h1, &mut tr.d1, dx);
+                }
             }
         }
+    }
+
+    /// The input gradient `dx` of rows whose second hidden layer has gradient `d2` and whose
+    /// first has output `h1` (`d1` scratch).
+    fn input_grad_rows(&self, act: Act, d2: &[f32], h1: &[f32], d1: &mut [f32], dx: &mut [f32]) {
+        kernels::dense_backward_input(d2, self.l2.w.as_flattened(), H1, H2, d1);
+        act.backward(h1, d1);
+        kernels::dense_backward_input(d1, self.l1.w.as_flattened(), I, H1, dx);
     }
 
     /// Polyak averaging `self ← τ·src + (1 − τ)·self` (target networks).
@@ -388,6 +419,59 @@ mod tests {
         check::<10, 256, 256, 4>(Act::Relu);
         check::<10, 64, 64, 2>(Act::Tanh);
         check::<12, 40, 30, 1>(Act::Relu);
+    }
+
+    /// Forward passes and input gradients of a large batch, split into row halves on a
+    /// 2-thread pool, against the same on one thread unsplit: bit for bit.
+    fn split_matches_serial<const I: usize, const H1: usize, const H2: usize, const O: usize>(
+        act: Act,
+        batch: usize,
+    ) {
+        let mut g = SplitMix64::new(8);
+        let net = Mlp::<I, H1, H2, O>::init(&mut g);
+        let x: Vec<f32> = (0..batch * I)
+            .map(|_| g.uniform(-1.5, 1.5) as f32)
+            .collect();
+        let dy: Vec<f32> = (0..batch * O)
+            .map(|_| g.uniform(-1.0, 1.0) as f32)
+            .collect();
+        let run = |tr: &mut Trace, dx: &mut Vec<f32>| {
+            tr.x.clone_from(&x);
+            net.forward(act, tr);
+            dx.resize(batch * I, 0.0);
+            net.backward(act, tr, &dy, None, Some(dx));
+        };
+        let (mut one, mut dx_one) = (Trace::default(), Vec::new());
+        kernels::serial(|| run(&mut one, &mut dx_one));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let (mut two, mut dx_two) = (Trace::default(), Vec::new());
+        pool.install(|| {
+            if kernels::threads() > 1 {
+                assert!(
+                    kernels::split_rows(batch, H1.min(H2)),
+                    "the test must split"
+                );
+            }
+            run(&mut two, &mut dx_two)
+        });
+        assert!(one.h1 == two.h1, "h1 {I} {H1} {H2} {O}");
+        assert!(one.h2 == two.h2, "h2 {I} {H1} {H2} {O}");
+        assert!(one.y == two.y, "y {I} {H1} {H2} {O}");
+        assert!(dx_one == dx_two, "dx {I} {H1} {H2} {O}");
+        assert!(dx_one.iter().any(|v| *v != 0.0));
+    }
+
+    #[test]
+    fn row_halves_are_bit_identical_to_one_pass() {
+        // TD3's SB3-sized critic and actor, SAC's actor, PPO's tanh nets.
+        split_matches_serial::<12, 400, 300, 1>(Act::Relu, 256);
+        split_matches_serial::<10, 400, 300, 2>(Act::Relu, 256);
+        split_matches_serial::<10, 256, 256, 4>(Act::Relu, 256);
+        split_matches_serial::<12, 256, 256, 1>(Act::Relu, 201);
+        split_matches_serial::<10, 64, 64, 2>(Act::Tanh, 300);
     }
 
     #[test]

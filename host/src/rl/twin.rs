@@ -1,10 +1,13 @@
 //! The critics of TD3, SAC (twin) and DDPG (one): the target's minimum over the target
 //! critics and the critics' regression step, shared by the algorithms. The critics are
 //! independent, so they run on rayon's pool side by side; each does the same arithmetic as
-//! it would alone, so results do not depend on the thread count.
+//! it would alone, so results do not depend on the thread count. With two or more critics
+//! each runs its GEMMs on one thread ([`kernels::serial`]): the critics already fill the
+//! cores, and splitting every product over threads as well only adds hand-offs.
 
 use super::buffer::{ACT, OBS};
 use super::mlp::{Act, Mlp, Opt, Trace};
+use crate::kernels;
 use anyhow::Result;
 use faultflow_core::Params;
 use rayon::prelude::*;
@@ -38,6 +41,12 @@ fn ensure<const H1: usize, const H2: usize>(lanes: &mut Vec<Lane<H1, H2>>, n: us
     }
 }
 
+/// Runs one critic's share of `n` critics: single-threaded GEMMs when the critics are
+/// themselves spread over the threads.
+fn one_of<R>(n: usize, f: impl FnOnce() -> R) -> R {
+    if n > 1 { kernels::serial(f) } else { f() }
+}
+
 /// Every critic's forward pass of `x`, into its lane's trace.
 fn forward_all<const H1: usize, const H2: usize>(
     critics: &[Critic<H1, H2>],
@@ -48,9 +57,11 @@ fn forward_all<const H1: usize, const H2: usize>(
         .par_iter()
         .zip(lanes.par_iter_mut())
         .for_each(|(c, l)| {
-            l.tr.x.clear();
-            l.tr.x.extend_from_slice(x);
-            c.forward(Act::Relu, &mut l.tr);
+            one_of(critics.len(), || {
+                l.tr.x.clear();
+                l.tr.x.extend_from_slice(x);
+                c.forward(Act::Relu, &mut l.tr);
+            })
         });
 }
 
@@ -82,20 +93,23 @@ pub fn regress<const H1: usize, const H2: usize>(
     scale: f32,
     lanes: &mut Vec<Lane<H1, H2>>,
 ) -> Result<()> {
-    ensure(lanes, critics.len());
+    let n = critics.len();
+    ensure(lanes, n);
     critics
         .par_iter_mut()
         .zip(opts.par_iter_mut())
         .zip(lanes.par_iter_mut())
         .map(|((c, opt), l)| {
-            l.tr.x.clear();
-            l.tr.x.extend_from_slice(x);
-            c.forward(Act::Relu, &mut l.tr);
-            l.dq.clear();
-            l.dq.extend(l.tr.y.iter().zip(y).map(|(q, y)| scale * (q - y)));
-            l.grad.fill(0.0);
-            c.backward(Act::Relu, &mut l.tr, &l.dq, Some(&mut l.grad), None);
-            opt.step(c, &l.grad)
+            one_of(n, || {
+                l.tr.x.clear();
+                l.tr.x.extend_from_slice(x);
+                c.forward(Act::Relu, &mut l.tr);
+                l.dq.clear();
+                l.dq.extend(l.tr.y.iter().zip(y).map(|(q, y)| scale * (q - y)));
+                l.grad.fill(0.0);
+                c.backward(Act::Relu, &mut l.tr, &l.dq, Some(&mut l.grad), None);
+                opt.step(c, &l.grad)
+            })
         })
         .collect()
 }
@@ -131,10 +145,12 @@ pub fn min_q_action_grad<const H1: usize, const H2: usize>(
         .zip(lanes.par_iter_mut())
         .enumerate()
         .for_each(|(k, (c, l))| {
-            l.dq.clear();
-            l.dq.extend(arg.iter().map(|&a| if a == k { scale } else { 0.0 }));
-            l.dx.resize(b * (OBS + ACT), 0.0);
-            c.backward(Act::Relu, &mut l.tr, &l.dq, None, Some(&mut l.dx));
+            one_of(n, || {
+                l.dq.clear();
+                l.dq.extend(arg.iter().map(|&a| if a == k { scale } else { 0.0 }));
+                l.dx.resize(b * (OBS + ACT), 0.0);
+                c.backward(Act::Relu, &mut l.tr, &l.dq, None, Some(&mut l.dx));
+            })
         });
     ga.clear();
     ga.resize(b * ACT, 0.0);
@@ -151,6 +167,37 @@ pub fn min_q_action_grad<const H1: usize, const H2: usize>(
 mod tests {
     use super::*;
     use faultflow_core::SplitMix64;
+
+    /// At a width where a lone critic's GEMMs run on two threads, the twin step (each
+    /// critic's GEMMs on one thread) still equals each critic stepped alone, bit for bit.
+    #[test]
+    fn single_threaded_twin_gemms_equal_multi_threaded_lone_critic() {
+        let mut g = SplitMix64::new(6);
+        let critics: Vec<Critic<256, 256>> = (0..2).map(|_| Critic::init(&mut g)).collect();
+        let b = 256;
+        let x: Vec<f32> = (0..b * (OBS + ACT))
+            .map(|_| g.uniform(-1.0, 1.0) as f32)
+            .collect();
+        let y: Vec<f32> = (0..b).map(|_| g.uniform(-2.0, 0.0) as f32).collect();
+        let cfg = faultflow_core::AdamConfig::DEFAULT;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let mut par = critics.clone();
+        let mut par_opts: Vec<_> = (0..2).map(|_| Opt::new(cfg)).collect();
+        let mut lanes = lanes::<256, 256>(2);
+        pool.install(|| regress(&mut par, &mut par_opts, &x, &y, 1.0 / b as f32, &mut lanes))
+            .unwrap();
+        for k in 0..2 {
+            let mut one = vec![critics[k].clone()];
+            let mut opt = vec![Opt::new(cfg)];
+            let mut l = super::lanes::<256, 256>(1);
+            pool.install(|| regress(&mut one, &mut opt, &x, &y, 1.0 / b as f32, &mut l))
+                .unwrap();
+            assert_eq!(one[0], par[k]);
+        }
+    }
 
     #[test]
     fn parallel_critics_equal_one_at_a_time() {
