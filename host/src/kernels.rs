@@ -188,49 +188,12 @@ pub fn dense_forward_relu_1(
 ) {
     product(x, w, bias, inp, out, y);
     assert_eq!(w1.len(), out);
-    // The small built-in widths with the width a constant, so the row loop unrolls.
-    match out {
-        16 => relu_1_rows::<16>(y, bias, w1, b1, z),
-        32 => relu_1_rows::<32>(y, bias, w1, b1, z),
-        56 => relu_1_rows::<56>(y, bias, w1, b1, z),
-        64 => relu_1_rows::<64>(y, bias, w1, b1, z),
-        _ => relu_1_rows_any(y, bias, w1, b1, z),
-    }
-}
-
-/// The rows of [`dense_forward_relu_1`] after the product: `row = relu(row + bias)`,
-/// `z = b1 + row·w1`.
-#[inline(always)]
-fn relu_1_rows_any(y: &mut [f32], bias: &[f32], w1: &[f32], b1: f32, z: &mut [f32]) {
-    for (row, zo) in y.chunks_exact_mut(bias.len()).zip(z.iter_mut()) {
+    for (row, zo) in y.chunks_exact_mut(out).zip(z.iter_mut()) {
         for (v, b) in row.iter_mut().zip(bias) {
             *v = (*v + b).max(0.0);
         }
         *zo = b1 + dot_lanes(row, w1);
     }
-}
-
-/// [`relu_1_rows_any`] for rows of `N`.
-fn relu_1_rows<const N: usize>(y: &mut [f32], bias: &[f32], w1: &[f32], b1: f32, z: &mut [f32]) {
-    let (bias, w1): (&[f32; N], &[f32; N]) = match (bias.try_into(), w1.try_into()) {
-        (Ok(b), Ok(w)) => (b, w),
-        _ => return relu_1_rows_any(y, bias, w1, b1, z),
-    };
-    let (rows, _) = y.as_chunks_mut::<N>();
-    for (row, zo) in rows.iter_mut().zip(z.iter_mut()) {
-        *zo = b1 + relu_dot_row(row, bias, w1);
-    }
-}
-
-/// One row of [`relu_1_rows`]: `row = relu(row + bias)`, then [`dot_lanes`]`(row, w)`, in
-/// one pass with the same operations. Kept out of line so the compiler vectorises along the
-/// row (inlined, it vectorised across rows with gathers, 3× slower at H 32).
-#[inline(never)]
-fn relu_dot_row<const N: usize>(row: &mut [f32; N], bias: &[f32; N], w: &[f32; N]) -> f32 {
-    for (x, b) in row.iter_mut().zip(bias) {
-        *x = (*x + b).max(0.0);
-    }
-    dot_lanes(row, w)
 }
 
 /// `y = x·wᵀ` (no bias) for the `dense_forward_*` variants, with their shape checks.
@@ -321,7 +284,6 @@ pub fn dense_forward_1(x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
 /// `Σ a·b` in [`LANES`] interleaved partial sums (summed pairwise at the end), so the
 /// compiler can keep them in one vector register: a single running sum is a chain of
 /// dependent adds that no compiler may reorder.
-#[inline(always)]
 fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let (ac, ar) = a.as_chunks::<LANES>();
@@ -334,16 +296,18 @@ fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     for (l, (x, y)) in ar.iter().zip(br).enumerate() {
         acc[l] += x * y;
     }
-    // Pairwise, halves first: written out per level so it compiles to vector adds.
-    let a8: [f32; 8] = core::array::from_fn(|l| acc[l] + acc[l + 8]);
-    let a4: [f32; 4] = core::array::from_fn(|l| a8[l] + a8[l + 4]);
-    let a2: [f32; 2] = core::array::from_fn(|l| a4[l] + a4[l + 2]);
-    a2[0] + a2[1]
+    let mut w = LANES;
+    while w > 1 {
+        w /= 2;
+        for l in 0..w {
+            acc[l] += acc[l + w];
+        }
+    }
+    acc[0]
 }
 
 /// Partial sums of [`dot_lanes`]: one AVX-512 register of f32.
 const LANES: usize = 16;
-const _: () = assert!(LANES == 16, "dot_lanes's reduction is written for 16 lanes");
 
 /// Gradients of [`dense_forward_1`]: `dw += Σ_b dy[b]·x[b]`, `db += Σ dy`, `dx[b] = dy[b]·w`.
 pub fn dense_backward_1(
@@ -604,8 +568,8 @@ mod tests {
         assert!((db1[0] - db2).abs() < 1e-4);
     }
 
-    /// `dot_lanes`'s written-out reduction is the pairwise tree over its 16 partial sums
-    /// (the order earlier results were made with), for lengths with and without a tail.
+    /// `dot_lanes` sums its 16 interleaved partial sums as a pairwise tree, for lengths
+    /// with and without a tail.
     #[test]
     fn dot_lanes_sums_in_the_tree_order() {
         let mut g = SplitMix64::new(14);
@@ -626,8 +590,8 @@ mod tests {
         }
     }
 
-    /// The built-in widths' unrolled rows of `dense_forward_relu_1` against the unfused
-    /// kernels, bit for bit (and the generic rows for a width not built in).
+    /// `dense_forward_relu_1` against the unfused kernels, bit for bit, at the built-in
+    /// widths and others.
     #[test]
     fn relu_1_rows_match_at_every_width() {
         let mut g = SplitMix64::new(13);
