@@ -79,7 +79,8 @@ enum BenchCmd {
     /// --eval-every env steps, off the training clock) reaches each --targets value, and does
     /// the same for Stable-Baselines3 SAC and TD3 on gymnasium's Reacher-v5
     /// (tools/peers/sb3_ttq.py, embedded) when --python has their packages; prints env steps,
-    /// wall and CPU seconds per target and the ratios. About 15 minutes with the peers.
+    /// wall and CPU seconds per target and the ratios. About 30 minutes, 25 of them the
+    /// peers'.
     Ttq {
         /// Print the JSON object (keys `ours`, `peers`, `ratios`, …) instead of a summary.
         #[arg(long)]
