@@ -14,7 +14,7 @@
 
 use crate::env::{
     Counters, EnvConfig, EnvError, Observation, ReacherEnv, RewardConvention, RewardKind,
-    StepOutcome,
+    StepOutcome, step_rewards,
 };
 use crate::fault::FaultSpec;
 use crate::reacher::{ACT, BatchPlant, OBS};
@@ -39,8 +39,8 @@ struct LaneCounters<const N: usize> {
     episode_len: [u32; N],
     /// The faults' ramp length ([`FaultSpec::settle_steps`]), 0 when nothing ramps.
     settle: [u64; N],
-    v5: [bool; N],
-    sparse: [bool; N],
+    convention: [RewardConvention; N],
+    kind: [RewardKind; N],
 }
 
 impl<const N: usize> LaneCounters<N> {
@@ -52,8 +52,8 @@ impl<const N: usize> LaneCounters<N> {
         let cfg = e.config();
         self.episode_len[l] = cfg.episode_len;
         self.settle[l] = cfg.faults.settle_steps();
-        self.v5[l] = cfg.convention == RewardConvention::V5;
-        self.sparse[l] = cfg.kind == RewardKind::Sparse;
+        self.convention[l] = cfg.convention;
+        self.kind[l] = cfg.kind;
     }
 
     fn counters(&self, l: usize) -> Counters<f64> {
@@ -140,8 +140,8 @@ impl<const N: usize> BatchEnv<N> {
             prev_distance: [0.0; N],
             episode_len: [0; N],
             settle: [0; N],
-            v5: [false; N],
-            sparse: [false; N],
+            convention: [RewardConvention::default(); N],
+            kind: [RewardKind::default(); N],
         };
         for (l, e) in envs.iter().enumerate() {
             lanes.pull(l, e);
@@ -279,21 +279,15 @@ impl<const N: usize> BatchEnv<N> {
             }
             let distance = out.distance[l];
             let t = c.t[l] + u32::from(ok);
-            let reward_dist = -(if c.v5[l] {
-                distance
-            } else {
-                c.prev_distance[l]
-            });
-            let [a0, a1] = actions[l];
-            let reward_ctrl = -(a0 * a0 + a1 * a1);
             let done = t >= c.episode_len[l];
-            let reward = if !c.sparse[l] {
-                reward_dist + reward_ctrl
-            } else if done {
-                reward_dist
-            } else {
-                0.0
-            };
+            let (reward, reward_dist, reward_ctrl) = step_rewards(
+                c.convention[l],
+                c.kind[l],
+                c.prev_distance[l],
+                distance,
+                actions[l],
+                done,
+            );
             out.reward[l] = reward;
             out.done[l] = done;
             out.reward_dist[l] = reward_dist;

@@ -136,6 +136,32 @@ impl From<ParamError> for EnvError {
     }
 }
 
+/// A step's `(reward, reward_dist, reward_ctrl)` under `convention` and `kind`, the fingertip
+/// having moved from `prev_distance` to `distance` under `action`; `done` on the episode's
+/// last step. The one formula of [`ReacherEnv`] and of a batch's lanes
+/// ([`crate::batch_env`]).
+#[inline(always)]
+pub(crate) fn step_rewards<R: Real>(
+    convention: RewardConvention,
+    kind: RewardKind,
+    prev_distance: R,
+    distance: R,
+    action: [R; ACT],
+    done: bool,
+) -> (R, R, R) {
+    let reward_dist = -match convention {
+        RewardConvention::V2Prestep => prev_distance,
+        RewardConvention::V5 => distance,
+    };
+    let reward_ctrl = -(action[0] * action[0] + action[1] * action[1]);
+    let reward = match kind {
+        RewardKind::Dense => reward_dist + reward_ctrl,
+        RewardKind::Sparse if done => reward_dist,
+        RewardKind::Sparse => R::ZERO,
+    };
+    (reward, reward_dist, reward_ctrl)
+}
+
 /// The state of an env's episode bookkeeping: steps in the episode, steps since the
 /// faults' onset, and the distance before the step (the V2 reward's).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -307,18 +333,16 @@ impl<R: Real> ReacherEnv<R> {
     ) -> StepOutcome<R> {
         self.t += 1;
         self.since_onset = self.since_onset.saturating_add(1);
-        let reward_dist = -match self.cfg.convention {
-            RewardConvention::V2Prestep => self.prev_distance,
-            RewardConvention::V5 => distance,
-        };
-        self.prev_distance = distance;
-        let reward_ctrl = -(action[0] * action[0] + action[1] * action[1]);
         let done = self.t >= self.cfg.episode_len;
-        let reward = match self.cfg.kind {
-            RewardKind::Dense => reward_dist + reward_ctrl,
-            RewardKind::Sparse if done => reward_dist,
-            RewardKind::Sparse => R::ZERO,
-        };
+        let (reward, reward_dist, reward_ctrl) = step_rewards(
+            self.cfg.convention,
+            self.cfg.kind,
+            self.prev_distance,
+            distance,
+            action,
+            done,
+        );
+        self.prev_distance = distance;
         StepOutcome {
             obs,
             reward,
