@@ -131,18 +131,17 @@ pub struct RunTtq {
 }
 
 impl RunTtq {
-    /// A run from its clock and mean returns at each evaluation (env steps and rate from
-    /// the last one; no load figures).
+    /// A run of `env_steps` from its clock and mean returns at each evaluation (the training
+    /// time from the last one; no load figures).
     fn from_curve(
         who: &str,
         settings: String,
         targets: &[f64],
         clock: &[ClockAt],
         returns: &[f64],
+        env_steps: u64,
     ) -> Self {
-        let last = clock.last().copied();
-        let env_steps = last.map_or(0, |c| c.env_steps);
-        let train_wall_s = last.map_or(0.0, |c| c.train_wall_s);
+        let train_wall_s = clock.last().map_or(0.0, |c| c.train_wall_s);
         RunTtq {
             who: who.into(),
             settings,
@@ -319,8 +318,14 @@ fn ours(o: &TtqBench, algo: Algo, root: &Path, cores: usize) -> Result<RunTtq> {
     let own = process_cpu_s().zip(own0).map(|(b, a)| b - a);
     let (busy, others) = load(cpu0, CpuSample::now(), own, wall, cores);
     let returns: Vec<f64> = s.evals.iter().map(|r| r.return_mean).collect();
-    let mut r = RunTtq::from_curve(algo.name(), flags, &o.targets, &s.clock, &returns);
-    (r.env_steps, r.env_steps_per_s) = (s.env_steps, s.env_steps as f64 / r.train_wall_s.max(1e-9));
+    let mut r = RunTtq::from_curve(
+        algo.name(),
+        flags,
+        &o.targets,
+        &s.clock,
+        &returns,
+        s.env_steps,
+    );
     (r.cpu_busy_fraction, r.other_processes_cores) = (busy, others);
     Ok(r)
 }
@@ -418,6 +423,7 @@ fn peer(o: &TtqBench, algo: &str, cores: usize) -> Result<RunTtq> {
         &o.targets,
         &clock,
         &returns,
+        clock.last().map_or(0, |c| c.env_steps),
     );
     (r.cpu_busy_fraction, r.other_processes_cores) = (busy, others);
     Ok(r)

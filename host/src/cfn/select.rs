@@ -96,6 +96,9 @@ impl BatchedSampler {
         let (mut best_z, mut z_ref) = (f32::MIN, 0.0f32);
         // The state's part of every candidate's dense reward (`dense_reward`'s bits).
         let dist = fingertip_distance(state);
+        // The action weights in the narrow layer's layout, once for every chunk.
+        self.wa_t.clear();
+        self.wa_t.extend(transposed(net.l1.wa.as_flattened(), H, A));
         let mut done = 0u32;
         while done < m {
             let n = (m - done).min(CHUNK as u32) as usize;
@@ -105,8 +108,6 @@ impl BatchedSampler {
                 actions.draw(&mut cand, &mut a);
                 row.copy_from_slice(&a);
             }
-            self.wa_t.clear();
-            self.wa_t.extend(transposed(net.l1.wa.as_flattened(), H, A));
             self.flows(net, n);
             for (j, &z) in self.z[..n].iter().enumerate() {
                 let i = done + j as u32;
