@@ -92,7 +92,14 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let result = cli.command.run();
+    // The command runs on a worker of the thread pool, not beside it: a parallel step
+    // (a CFlowNet update's two shares, the twin critics) then runs one half on this thread
+    // and hands the other to the second worker, instead of this thread handing both off
+    // and sleeping until they are done — a sleep and a wake-up fewer per update.
+    let result = match rayon::ThreadPoolBuilder::new().build() {
+        Ok(pool) => pool.install(|| cli.command.run()),
+        Err(_) => cli.command.run(),
+    };
     match result {
         Ok(code) => code,
         Err(e) => {

@@ -198,6 +198,23 @@ fn parts_of(tiles: usize) -> usize {
     }
 }
 
+/// States per tile, tiles and shares of an update of `n_states` states with tiles of at most
+/// `max_per_tile` states. Two shares of an odd number of tiles would leave one core idle
+/// for a tile (H 32, 8 episodes: 4 tiles against 3), so such an update takes one more,
+/// smaller tile and the shares are even. A function of the sizes alone, like [`parts_of`].
+fn tiling(n_states: usize, max_per_tile: usize) -> (usize, usize, usize) {
+    let tiles = n_states.div_ceil(max_per_tile);
+    let parts = parts_of(tiles);
+    if parts == 2 && tiles % 2 == 1 {
+        let per_tile = n_states.div_ceil(tiles + 1);
+        let even = n_states.div_ceil(per_tile);
+        if even % 2 == 0 {
+            return (per_tile, even, parts);
+        }
+    }
+    (max_per_tile, tiles, parts)
+}
+
 impl<const S: usize, const A: usize, const H: usize> Default for BatchedTuner<S, A, H> {
     fn default() -> Self {
         Self::new()
@@ -292,9 +309,8 @@ impl<const S: usize, const A: usize, const H: usize> BatchedTuner<S, A, H> {
         let kk = cfg.flow_actions + 1;
         let kin = if cfg.form.observed_parent { 1 } else { kk };
         let n_states = batch.len() * LEN;
-        let per_tile = (self.tile_values / (H * (kin + kk))).max(1);
-        let tiles = n_states.div_ceil(per_tile);
-        let n_parts = parts_of(tiles);
+        let (per_tile, tiles, n_parts) =
+            tiling(n_states, (self.tile_values / (H * (kin + kk))).max(1));
         while self.parts.len() < n_parts {
             self.parts.push(Part::new());
         }

@@ -283,3 +283,28 @@ fn shares_of_an_update() {
         .collect();
     assert_eq!(got, [1, 1, 2, 2, 2, 2, 3, 7, 8, 8]);
 }
+
+/// Two shares get the same number of tiles, and every state is in a tile.
+#[test]
+fn tiles_of_two_shares_are_even() {
+    // H 32, 8 episodes of 50: 60 states per tile would give 7 tiles, 4 against 3.
+    assert_eq!(super::tiling(400, 60), (50, 8, 2));
+    assert_eq!(super::tiling(400, 50), (50, 8, 2));
+    // Layouts of one share, or of three and more, are left as they were.
+    assert_eq!(super::tiling(100, 60), (60, 2, 1));
+    assert_eq!(super::tiling(800, 30), (30, 27, 6));
+    for n in 1..300 {
+        for max in 1..40 {
+            let (per, tiles, parts) = super::tiling(n, max);
+            assert!(
+                per <= max && per * tiles >= n && per * (tiles - 1) < n,
+                "{n} {max}"
+            );
+            let before = n.div_ceil(max);
+            assert_eq!(parts, super::parts_of(before));
+            if parts != 2 || before % 2 == 0 {
+                assert_eq!((per, tiles), (max, before));
+            }
+        }
+    }
+}
