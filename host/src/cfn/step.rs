@@ -205,10 +205,10 @@ fn parts_of(tiles: usize) -> usize {
 fn tiling(n_states: usize, max_per_tile: usize) -> (usize, usize, usize) {
     let tiles = n_states.div_ceil(max_per_tile);
     let parts = parts_of(tiles);
-    if parts == 2 && tiles % 2 == 1 {
+    if parts == 2 && !tiles.is_multiple_of(2) {
         let per_tile = n_states.div_ceil(tiles + 1);
         let even = n_states.div_ceil(per_tile);
-        if even % 2 == 0 {
+        if even.is_multiple_of(2) {
             return (per_tile, even, parts);
         }
     }

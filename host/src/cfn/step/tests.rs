@@ -302,7 +302,7 @@ fn tiles_of_two_shares_are_even() {
             );
             let before = n.div_ceil(max);
             assert_eq!(parts, super::parts_of(before));
-            if parts != 2 || before % 2 == 0 {
+            if parts != 2 || before.is_multiple_of(2) {
                 assert_eq!((per, tiles), (max, before));
             }
         }
