@@ -84,6 +84,28 @@ fn parallelism(m: usize, k: usize, n: usize) -> gemm::Parallelism {
     }
 }
 
+/// Calls `f::<W>(…)` with `W` the row width `$w` when it is one the presets use (H 32, 56,
+/// 64, 256) and `W = 0` (the width read at run time, [`width`]) otherwise: with the width a
+/// constant the per-row loops of the narrow kernels unroll into registers instead of
+/// paying a loop and a remainder per row. Same operations in the same order either way.
+macro_rules! at_width {
+    ($w:expr, $f:ident($($a:expr),* $(,)?)) => {
+        match $w {
+            32 => $f::<32>($($a),*),
+            56 => $f::<56>($($a),*),
+            64 => $f::<64>($($a),*),
+            256 => $f::<256>($($a),*),
+            _ => $f::<0>($($a),*),
+        }
+    };
+}
+
+/// The row width inside an [`at_width`] kernel: `W`, or `n` when `W` is 0.
+#[inline(always)]
+fn width<const W: usize>(n: usize) -> usize {
+    if W == 0 { n } else { W }
+}
+
 /// Threads the host's batched kernels may use: `MATMUL_NUM_THREADS` (read once), else every
 /// core.
 pub fn threads() -> usize {
@@ -188,11 +210,25 @@ pub fn dense_forward_relu_1(
 ) {
     product(x, w, bias, inp, out, y);
     assert_eq!(w1.len(), out);
+    at_width!(out, bias_relu_1(out, y, bias, w1, b1, z));
+}
+
+/// The per-row part of [`dense_forward_relu_1`] at width `W` ([`at_width`]).
+#[inline(always)]
+fn bias_relu_1<const W: usize>(
+    out: usize,
+    y: &mut [f32],
+    bias: &[f32],
+    w1: &[f32],
+    b1: f32,
+    z: &mut [f32],
+) {
+    let out = width::<W>(out);
     for (row, zo) in y.chunks_exact_mut(out).zip(z.iter_mut()) {
-        for (v, b) in row.iter_mut().zip(bias) {
+        for (v, b) in row.iter_mut().zip(&bias[..out]) {
             *v = (*v + b).max(0.0);
         }
-        *zo = b1 + dot_lanes(row, w1);
+        *zo = b1 + dot_lanes(row, &w1[..out]);
     }
 }
 
@@ -264,6 +300,18 @@ pub fn narrow_backward(x: &[f32], dy: &[f32], inp: usize, out: usize, dw: &mut [
 /// [`narrow_backward`] into a transposed accumulator: `dwt[i][o] += Σ_b x[b][i]·dy[b][o]`.
 pub fn narrow_backward_t(x: &[f32], dy: &[f32], inp: usize, out: usize, dwt: &mut [f32]) {
     assert_eq!(dwt.len(), out * inp);
+    at_width!(out, narrow_backward_t_at(x, dy, inp, out, dwt));
+}
+
+#[inline(always)]
+fn narrow_backward_t_at<const W: usize>(
+    x: &[f32],
+    dy: &[f32],
+    inp: usize,
+    out: usize,
+    dwt: &mut [f32],
+) {
+    let out = width::<W>(out);
     for (xr, dr) in x.chunks_exact(inp).zip(dy.chunks_exact(out)) {
         for (xi, arow) in xr.iter().zip(dwt.chunks_exact_mut(out)) {
             for (a, d) in arow.iter_mut().zip(dr) {
@@ -275,7 +323,13 @@ pub fn narrow_backward_t(x: &[f32], dy: &[f32], inp: usize, out: usize, dwt: &mu
 
 /// A single-output layer: `y[b] = bias + x[b]·w` (a GEMM with one column is a poor fit).
 pub fn dense_forward_1(x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
-    let inp = w.len();
+    at_width!(w.len(), dense_forward_1_at(x, w, bias, y));
+}
+
+#[inline(always)]
+fn dense_forward_1_at<const W: usize>(x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
+    let inp = width::<W>(w.len());
+    let w = &w[..inp];
     for (xr, yo) in x.chunks_exact(inp).zip(y.iter_mut()) {
         *yo = bias + dot_lanes(xr, w);
     }
@@ -284,6 +338,7 @@ pub fn dense_forward_1(x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
 /// `Σ a·b` in [`LANES`] interleaved partial sums (summed pairwise at the end), so the
 /// compiler can keep them in one vector register: a single running sum is a chain of
 /// dependent adds that no compiler may reorder.
+#[inline(always)]
 fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let (ac, ar) = a.as_chunks::<LANES>();
@@ -342,6 +397,20 @@ pub fn spread_narrow_relu(
 ) {
     assert_eq!(wt.len(), out * inp);
     assert!(group > 0 && y.len() <= base.len() / out * group * out);
+    at_width!(out, spread_narrow_relu_at(base, group, x, wt, inp, out, y));
+}
+
+#[inline(always)]
+fn spread_narrow_relu_at<const W: usize>(
+    base: &[f32],
+    group: usize,
+    x: &[f32],
+    wt: &[f32],
+    inp: usize,
+    out: usize,
+    y: &mut [f32],
+) {
+    let out = width::<W>(out);
     for (r, (xr, yr)) in x.chunks_exact(inp).zip(y.chunks_exact_mut(out)).enumerate() {
         let b = &base[(r / group) * out..(r / group + 1) * out];
         yr.copy_from_slice(b);
@@ -352,6 +421,12 @@ pub fn spread_narrow_relu(
 /// `y[r] = relu(y[r] + x[r]·wt)`: [`narrow_accumulate_t`] and [`relu`] in one pass.
 pub fn narrow_relu(x: &[f32], wt: &[f32], inp: usize, out: usize, y: &mut [f32]) {
     assert_eq!(wt.len(), out * inp);
+    at_width!(out, narrow_relu_at(x, wt, inp, out, y));
+}
+
+#[inline(always)]
+fn narrow_relu_at<const W: usize>(x: &[f32], wt: &[f32], inp: usize, out: usize, y: &mut [f32]) {
+    let out = width::<W>(out);
     for (xr, yr) in x.chunks_exact(inp).zip(y.chunks_exact_mut(out)) {
         add_row_relu(xr, wt, yr);
     }
@@ -381,7 +456,20 @@ pub fn dense_backward_1_relu(
     dw: &mut [f32],
     db: &mut f32,
 ) {
-    let inp = w.len();
+    at_width!(w.len(), dense_backward_1_relu_at(x, dy, w, dx, dw, db));
+}
+
+#[inline(always)]
+fn dense_backward_1_relu_at<const W: usize>(
+    x: &[f32],
+    dy: &[f32],
+    w: &[f32],
+    dx: &mut [f32],
+    dw: &mut [f32],
+    db: &mut f32,
+) {
+    let inp = width::<W>(w.len());
+    let (w, dw) = (&w[..inp], &mut dw[..inp]);
     for ((xr, d), dxr) in x.chunks_exact(inp).zip(dy).zip(dx.chunks_exact_mut(inp)) {
         *db += d;
         for ((g, xi), (dxi, wi)) in dw.iter_mut().zip(xr).zip(dxr.iter_mut().zip(w)) {
