@@ -773,6 +773,52 @@ mod tests {
         assert_eq!(transposed(&dwt, a, out), dwa);
     }
 
+    /// The narrow kernels at a constant width ([`at_width`]) give the bits of the same loop
+    /// with the width read at run time, at every width the dispatch names.
+    #[test]
+    fn constant_widths_match_the_run_time_width() {
+        let mut g = SplitMix64::new(15);
+        let (b, a, group): (usize, usize, usize) = (23, 2, 4);
+        for out in [32, 56, 64, 256] {
+            let base = rand_vec(&mut g, b.div_ceil(group) * out);
+            let xa = rand_vec(&mut g, b * a);
+            let wt = rand_vec(&mut g, a * out);
+            let (mut y1, mut y2) = (vec![0.0; b * out], vec![0.0; b * out]);
+            spread_narrow_relu(&base, group, &xa, &wt, a, out, &mut y1);
+            spread_narrow_relu_at::<0>(&base, group, &xa, &wt, a, out, &mut y2);
+            assert_eq!(y1, y2, "spread, width {out}");
+            let mut y3 = rand_vec(&mut g, b * out);
+            let mut y4 = y3.clone();
+            narrow_relu(&xa, &wt, a, out, &mut y3);
+            narrow_relu_at::<0>(&xa, &wt, a, out, &mut y4);
+            assert_eq!(y3, y4, "narrow, width {out}");
+            let dy = rand_vec(&mut g, b * out);
+            let mut d1 = rand_vec(&mut g, a * out);
+            let mut d2 = d1.clone();
+            narrow_backward_t(&xa, &dy, a, out, &mut d1);
+            narrow_backward_t_at::<0>(&xa, &dy, a, out, &mut d2);
+            assert_eq!(d1, d2, "narrow backward, width {out}");
+
+            let (bias, w1) = (rand_vec(&mut g, out), rand_vec(&mut g, out));
+            let pre = rand_vec(&mut g, b * out);
+            let (mut h1, mut h2) = (pre.clone(), pre.clone());
+            let (mut z1, mut z2) = (vec![0.0; b], vec![0.0; b]);
+            at_width!(out, bias_relu_1(out, &mut h1, &bias, &w1, 0.4, &mut z1));
+            bias_relu_1::<0>(out, &mut h2, &bias, &w1, 0.4, &mut z2);
+            assert_eq!((&h1, &z1), (&h2, &z2), "bias, relu, output, width {out}");
+            dense_forward_1(&h1, &w1, 0.4, &mut z1);
+            dense_forward_1_at::<0>(&h1, &w1, 0.4, &mut z2);
+            assert_eq!(z1, z2, "single output, width {out}");
+            let dz = rand_vec(&mut g, b);
+            let (mut dx1, mut dx2) = (vec![0.0; b * out], vec![0.0; b * out]);
+            let (mut dw1, mut dw2) = (vec![0.1; out], vec![0.1; out]);
+            let (mut db1, mut db2) = (0.2f32, 0.2f32);
+            dense_backward_1_relu(&h1, &dz, &w1, &mut dx1, &mut dw1, &mut db1);
+            dense_backward_1_relu_at::<0>(&h1, &dz, &w1, &mut dx2, &mut dw2, &mut db2);
+            assert_eq!((dx1, dw1, db1), (dx2, dw2, db2), "backward, width {out}");
+        }
+    }
+
     /// The property [`split_rows`] and the per-critic [`serial`] GEMMs rest on: a product
     /// gives the same bits on one thread or two, for row halves or the whole, at the
     /// baselines' shapes (inner widths up to 400); and the fused bias + ReLU equals the
