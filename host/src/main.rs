@@ -95,8 +95,11 @@ fn main() -> ExitCode {
     // The command runs on a worker of the thread pool, not beside it: a parallel step
     // (a CFlowNet update's two shares, the twin critics) then runs one half on this thread
     // and hands the other to the second worker, instead of this thread handing both off
-    // and sleeping until they are done — a sleep and a wake-up fewer per update.
-    let result = match rayon::ThreadPoolBuilder::new().build() {
+    // and sleeping until they are done — a sleep and a wake-up fewer per update. Its
+    // threads get the main thread's usual 8 MiB of stack (the command's frames now live
+    // there), not a spawned thread's 2 MiB.
+    let pool = rayon::ThreadPoolBuilder::new().stack_size(8 << 20).build();
+    let result = match pool {
         Ok(pool) => pool.install(|| cli.command.run()),
         Err(_) => cli.command.run(),
     };
