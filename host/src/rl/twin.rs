@@ -168,17 +168,27 @@ mod tests {
     use super::*;
     use faultflow_core::SplitMix64;
 
+    /// Two critics and a regression batch of `b` rows, all drawn from `seed`: inputs `x`
+    /// (`b × (OBS + ACT)`) in `[-1, 1]`, targets `y` in `[-2, 0]`.
+    fn batch<const H1: usize, const H2: usize>(
+        seed: u64,
+        b: usize,
+    ) -> (Vec<Critic<H1, H2>>, Vec<f32>, Vec<f32>) {
+        let mut g = SplitMix64::new(seed);
+        let critics = (0..2).map(|_| Critic::init(&mut g)).collect();
+        let x = (0..b * (OBS + ACT))
+            .map(|_| g.uniform(-1.0, 1.0) as f32)
+            .collect();
+        let y = (0..b).map(|_| g.uniform(-2.0, 0.0) as f32).collect();
+        (critics, x, y)
+    }
+
     /// At a width where a lone critic's GEMMs run on two threads, the twin step (each
     /// critic's GEMMs on one thread) still equals each critic stepped alone, bit for bit.
     #[test]
     fn single_threaded_twin_gemms_equal_multi_threaded_lone_critic() {
-        let mut g = SplitMix64::new(6);
-        let critics: Vec<Critic<256, 256>> = (0..2).map(|_| Critic::init(&mut g)).collect();
         let b = 256;
-        let x: Vec<f32> = (0..b * (OBS + ACT))
-            .map(|_| g.uniform(-1.0, 1.0) as f32)
-            .collect();
-        let y: Vec<f32> = (0..b).map(|_| g.uniform(-2.0, 0.0) as f32).collect();
+        let (critics, x, y) = batch::<256, 256>(6, b);
         let cfg = faultflow_core::AdamConfig::DEFAULT;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
@@ -201,13 +211,8 @@ mod tests {
 
     #[test]
     fn parallel_critics_equal_one_at_a_time() {
-        let mut g = SplitMix64::new(5);
-        let critics: Vec<Critic<16, 16>> = (0..2).map(|_| Critic::init(&mut g)).collect();
         let b = 33;
-        let x: Vec<f32> = (0..b * (OBS + ACT))
-            .map(|_| g.uniform(-1.0, 1.0) as f32)
-            .collect();
-        let y: Vec<f32> = (0..b).map(|_| g.uniform(-2.0, 0.0) as f32).collect();
+        let (critics, x, y) = batch::<16, 16>(5, b);
         // The minimum, against the per-sample core code.
         let mut lanes = lanes::<16, 16>(0);
         let mut m = Vec::new();
