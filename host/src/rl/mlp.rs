@@ -34,6 +34,44 @@ impl Act {
     }
 }
 
+/// Arrays of a batch's rows (each `batch × width`, row-major) that split after row `half`
+/// into the rows before and the rows from it: what [`Mlp`]'s row halves hand to each thread.
+trait RowHalves: Sized + Send {
+    /// The first `half` of `batch` rows, and the rest.
+    fn split(self, batch: usize, half: usize) -> (Self, Self);
+}
+
+impl RowHalves for &[f32] {
+    fn split(self, batch: usize, half: usize) -> (Self, Self) {
+        self.split_at(self.len() / batch * half)
+    }
+}
+
+impl RowHalves for &mut [f32] {
+    fn split(self, batch: usize, half: usize) -> (Self, Self) {
+        self.split_at_mut(self.len() / batch * half)
+    }
+}
+
+impl<A: RowHalves, B: RowHalves, C: RowHalves> RowHalves for (A, B, C) {
+    fn split(self, batch: usize, half: usize) -> (Self, Self) {
+        let ((a0, a1), (b0, b1), (c0, c1)) = (
+            self.0.split(batch, half),
+            self.1.split(batch, half),
+            self.2.split(batch, half),
+        );
+        ((a0, b0, c0), (a1, b1, c1))
+    }
+}
+
+impl<A: RowHalves, B: RowHalves, C: RowHalves, D: RowHalves> RowHalves for (A, B, C, D) {
+    fn split(self, batch: usize, half: usize) -> (Self, Self) {
+        let ((a0, b0, c0), (a1, b1, c1)) = (self.0, self.1, self.2).split(batch, half);
+        let (d0, d1) = self.3.split(batch, half);
+        ((a0, b0, c0, d0), (a1, b1, c1, d1))
+    }
+}
+
 /// `I → H1 → H2 → O` with an activation after both hidden layers and a linear output.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Mlp<const I: usize, const H1: usize, const H2: usize, const O: usize> {
@@ -118,18 +156,11 @@ impl<const I: usize, const H1: usize, const H2: usize, const O: usize> Mlp<I, H1
         tr.h1.resize(batch * H1, 0.0);
         tr.h2.resize(batch * H2, 0.0);
         tr.y.resize(batch * O, 0.0);
-        if kernels::split_rows(batch, H1.min(H2)) {
-            let half = batch / 2;
-            let (x0, x1) = tr.x.split_at(half * I);
-            let (h10, h11) = tr.h1.split_at_mut(half * H1);
-            let (h20, h21) = tr.h2.split_at_mut(half * H2);
-            rayon::join(
-                || kernels::serial(|| self.hidden_rows(act, x0, h10, h20)),
-                || kernels::serial(|| self.hidden_rows(act, x1, h11, h21)),
-            );
-        } else {
-            self.hidden_rows(act, &tr.x, &mut tr.h1, &mut tr.h2);
-        }
+        Self::by_row_halves(
+            batch,
+            (&tr.x[..], &mut tr.h1[..], &mut tr.h2[..]),
+            |(x, h1, h2)| self.hidden_rows(act, x, h1, h2),
+        );
         kernels::dense_forward(
             &tr.h2,
             self.l3.w.as_flattened(),
@@ -138,6 +169,18 @@ impl<const I: usize, const H1: usize, const H2: usize, const O: usize> Mlp<I, H1
             O,
             &mut tr.y,
         );
+    }
+
+    /// Runs `f` on `rows` (arrays of `batch` rows each), or, for a batch wide enough to be
+    /// worth it ([`kernels::split_rows`]), on their two row halves side by side, each half's
+    /// GEMMs on one thread. Every row's arithmetic is the same either way.
+    fn by_row_halves<R: RowHalves>(batch: usize, rows: R, f: impl Fn(R) + Sync) {
+        if kernels::split_rows(batch, H1.min(H2)) {
+            let (a, b) = rows.split(batch, batch / 2);
+            rayon::join(|| kernels::serial(|| f(a)), || kernels::serial(|| f(b)));
+        } else {
+            f(rows);
+        }
     }
 
     /// The hidden layers of the rows of `x`; each layer's bias and activation are applied in
@@ -215,19 +258,11 @@ impl<const I: usize, const H1: usize, const H2: usize, const O: usize> Mlp<I, H1
                 // The narrow output layer whole, as in `forward`; the rest in row halves.
                 kernels::dense_backward_input(dy, w3, H2, O, &mut tr.d2);
                 act.backward(&tr.h2, &mut tr.d2);
-                if kernels::split_rows(batch, H1.min(H2)) {
-                    let half = batch / 2;
-                    let (h10, h11) = tr.h1.split_at(half * H1);
-                    let (d10, d11) = tr.d1.split_at_mut(half * H1);
-                    let (d20, d21) = tr.d2.split_at(half * H2);
-                    let (dx0, dx1) = dx.split_at_mut(half * I);
-                    rayon::join(
-                        || kernels::serial(|| self.input_grad_rows(act, d20, h10, d10, dx0)),
-                        || kernels::serial(|| self.input_grad_rows(act, d21, h11, d11, dx1)),
-                    );
-                } else {
-                    self.input_grad_rows(act, &tr.d2, &tr.h1, &mut tr.d1, dx);
-                }
+                Self::by_row_halves(
+                    batch,
+                    (&tr.d2[..], &tr.h1[..], &mut tr.d1[..], dx),
+                    |(d2, h1, d1, dx)| self.input_grad_rows(act, d2, h1, d1, dx),
+                );
             }
         }
     }
