@@ -60,35 +60,68 @@ pub fn default_max_steps(algo: Algo) -> u64 {
     }
 }
 
-/// Options of `bench ttq`.
-#[derive(Clone, Debug)]
+/// Options of `bench ttq`, and its flags (the field docs are their `--help`).
+#[derive(Clone, Debug, clap::Args)]
 pub struct TtqBench {
-    /// Our algorithms to train.
+    /// Our algorithms.
+    #[arg(long, value_delimiter = ',', default_value = "cfn,td3,sac,ddpg,ppo")]
     pub algos: Vec<Algo>,
-    /// Mean returns to time, ascending after parsing.
+    /// Mean returns to time (the v2, study's, return).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "-6,-5"
+    )]
     pub targets: Vec<f64>,
-    /// Evaluate every this many env steps.
+    /// Evaluate every this many env steps (both sides).
+    #[arg(long, default_value_t = 2000)]
     pub eval_every: u64,
-    /// Fixed episodes per evaluation.
+    /// Fixed episodes per evaluation (both sides).
+    #[arg(long, default_value_t = 100)]
     pub eval_episodes: usize,
-    /// Seed of the evaluation episodes.
+    /// Seed of our evaluation episodes.
+    #[arg(long, default_value_t = crate::eval::EVAL_SEED)]
     pub eval_seed: u64,
-    /// Seed of training.
+    /// Seed of training (both sides).
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Env-step budget of every algorithm (`None`: [`default_max_steps`]).
+    /// Env-step budget of each of ours (default: 100,000; PPO 1,000,000).
+    #[arg(long)]
     pub max_steps: Option<u64>,
-    /// Flags replacing an algorithm's [`preset`].
+    /// Replace an algorithm's preset flags, e.g. --args "cfn=--log-flow --hidden 32"
+    /// (repeatable; the presets: docs/speed.md).
+    #[arg(long = "args", value_name = "ALGO=FLAGS", value_parser = parse_algo_flags)]
     pub args: Vec<(Algo, String)>,
-    /// Peers to run (`sac`, `td3`); empty: none.
+    /// Peers to run (sac, td3; "none": skip them).
+    #[arg(long, value_delimiter = ',', default_value = "sac,td3")]
     pub peers: Vec<String>,
-    /// Python with stable-baselines3, torch, gymnasium and mujoco.
+    /// Python with stable-baselines3, torch, gymnasium and mujoco (else $FAULTFLOW_PYTHON,
+    /// else python3).
+    #[arg(long, default_value_t = default_python(), hide_default_value = true)]
     pub python: String,
-    /// Env-step budget of the peers.
+    /// Env-step budget of each peer.
+    #[arg(long, default_value_t = 60_000)]
     pub peer_max_steps: u64,
-    /// Keep the run folders here (default: a temporary folder, removed).
+    /// Keep our run folders here (default: a temporary folder, removed afterwards).
+    #[arg(long)]
     pub keep: Option<PathBuf>,
     /// No progress output.
+    #[arg(long)]
     pub quiet: bool,
+}
+
+/// `--python`'s default: `$FAULTFLOW_PYTHON`, else `python3`.
+fn default_python() -> String {
+    std::env::var("FAULTFLOW_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// `--args ALGO=FLAGS`.
+fn parse_algo_flags(s: &str) -> Result<(Algo, String)> {
+    let (a, f) = s
+        .split_once('=')
+        .ok_or_else(|| anyhow::anyhow!("expected ALGO=FLAGS, got {s:?}"))?;
+    Ok((Algo::parse(a.trim())?, f.trim().to_string()))
 }
 
 /// When one run first reached one target.
@@ -498,7 +531,9 @@ pub fn run(o: &TtqBench) -> Result<TtqReport> {
     if o.max_steps == Some(0) {
         bail!("--max-steps must be positive");
     }
-    for p in &o.peers {
+    // `--peers none` asks for no peers.
+    let peers: Vec<String> = o.peers.iter().filter(|p| *p != "none").cloned().collect();
+    for p in &peers {
         if p != "sac" && p != "td3" {
             bail!("unknown peer {p:?} (sac or td3)");
         }
@@ -508,6 +543,7 @@ pub fn run(o: &TtqBench) -> Result<TtqReport> {
     }
     let o = TtqBench {
         targets: targets.clone(),
+        peers,
         ..o.clone()
     };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

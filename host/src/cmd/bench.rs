@@ -85,52 +85,8 @@ enum BenchCmd {
         /// Print the JSON object (keys `ours`, `peers`, `ratios`, …) instead of a summary.
         #[arg(long)]
         json: bool,
-        /// Our algorithms.
-        #[arg(long, value_delimiter = ',', default_value = "cfn,td3,sac,ddpg,ppo")]
-        algos: Vec<Algo>,
-        /// Mean returns to time (the v2, study's, return).
-        #[arg(
-            long,
-            value_delimiter = ',',
-            allow_hyphen_values = true,
-            default_value = "-6,-5"
-        )]
-        targets: Vec<f64>,
-        /// Evaluate every this many env steps (both sides).
-        #[arg(long, default_value_t = 2000)]
-        eval_every: u64,
-        /// Fixed episodes per evaluation (both sides).
-        #[arg(long, default_value_t = 100)]
-        eval_episodes: usize,
-        /// Seed of our evaluation episodes.
-        #[arg(long, default_value_t = faultflow_host::eval::EVAL_SEED)]
-        eval_seed: u64,
-        /// Seed of training (both sides).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Env-step budget of each of ours (default: 100,000; PPO 1,000,000).
-        #[arg(long)]
-        max_steps: Option<u64>,
-        /// Replace an algorithm's preset flags, e.g. --args "cfn=--log-flow --hidden 32"
-        /// (repeatable; the presets: docs/speed.md).
-        #[arg(long = "args", value_name = "ALGO=FLAGS", value_parser = parse_algo_flags)]
-        args: Vec<(Algo, String)>,
-        /// Peers to run (sac, td3; "none": skip them).
-        #[arg(long, value_delimiter = ',', default_value = "sac,td3")]
-        peers: Vec<String>,
-        /// Python with stable-baselines3, torch, gymnasium and mujoco (else $FAULTFLOW_PYTHON,
-        /// else python3).
-        #[arg(long)]
-        python: Option<String>,
-        /// Env-step budget of each peer.
-        #[arg(long, default_value_t = 60_000)]
-        peer_max_steps: u64,
-        /// Keep our run folders here (default: a temporary folder, removed afterwards).
-        #[arg(long)]
-        keep: Option<std::path::PathBuf>,
-        /// No progress output.
-        #[arg(long)]
-        quiet: bool,
+        #[command(flatten)]
+        bench: bench::ttq::TtqBench,
     },
     /// Env steps per second of the simulator (one thread), vs gymnasium + MuJoCo.
     Sim {
@@ -150,13 +106,6 @@ enum BenchCmd {
         #[arg(long, default_value_t = 50_000)]
         gymnasium_steps: u64,
     },
-}
-
-fn parse_algo_flags(s: &str) -> Result<(Algo, String)> {
-    let (a, f) = s
-        .split_once('=')
-        .ok_or_else(|| anyhow::anyhow!("expected ALGO=FLAGS, got {s:?}"))?;
-    Ok((Algo::parse(a.trim())?, f.trim().to_string()))
 }
 
 /// Prints a bench report: its JSON with `--json`, else its own summary.
@@ -212,41 +161,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
             })?;
             emit(json, &r)?;
         }
-        BenchCmd::Ttq {
-            json,
-            algos,
-            targets,
-            eval_every,
-            eval_episodes,
-            eval_seed,
-            seed,
-            max_steps,
-            args,
-            peers,
-            python,
-            peer_max_steps,
-            keep,
-            quiet,
-        } => {
-            let python = python
-                .or_else(|| std::env::var("FAULTFLOW_PYTHON").ok())
-                .unwrap_or_else(|| "python3".into());
-            let peers = peers.into_iter().filter(|p| p != "none").collect();
-            let r = bench::ttq::run(&bench::ttq::TtqBench {
-                algos,
-                targets,
-                eval_every,
-                eval_episodes,
-                eval_seed,
-                seed,
-                max_steps,
-                args,
-                peers,
-                python,
-                peer_max_steps,
-                keep,
-                quiet,
-            })?;
+        BenchCmd::Ttq { json, bench } => {
+            let r = bench::ttq::run(&bench)?;
             emit(json, &r)?;
         }
         BenchCmd::Sim {
