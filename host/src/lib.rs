@@ -12,7 +12,8 @@
 //! - [`run`], [`atomic`], [`integrity`]: the run folder every trainer writes, atomically and
 //!   checksummed; [`run_config`]:
 //!   its typed `config.json` (a CFlowNet or a baseline run);
-//! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals;
+//! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals; [`model_file`]:
+//!   an exported model file of either kind, evaluated;
 //! - [`sweep`], [`pilot`], [`metrics`], [`report`]: experiment files, the severity pilot,
 //!   the study's metrics and tables;
 //! - [`check`]: `faultflow check`, what in a run, a sweep or a model file is sound;
@@ -30,6 +31,7 @@ pub mod eval;
 pub mod integrity;
 pub mod kernels;
 pub mod metrics;
+pub mod model_file;
 pub mod pilot;
 pub mod plot;
 pub mod reference;

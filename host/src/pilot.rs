@@ -12,13 +12,13 @@
 //! H and R(0) differ only by the fault. CFlowNet blobs use their own evaluation read-out
 //! (argmax over the blob's candidates), as Stage 3's step-0 evaluation does.
 
-use crate::cfn::policy::{Readout, ReadoutOpts, eval_model_from};
+use crate::cfn::policy::ReadoutOpts;
 use crate::env::parse_env;
-use crate::eval::{Evaluation, evaluate_from};
+use crate::eval::Evaluation;
 use crate::sweep::read_plan;
 use crate::train_loop::Algo;
 use anyhow::{Context, Result, bail};
-use faultflow_core::env::{EnvConfig, RewardConvention};
+use faultflow_core::env::RewardConvention;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -136,30 +136,16 @@ pub fn evaluate_file(
     episodes: usize,
     seed: u64,
 ) -> Result<Evaluation> {
-    let head =
-        std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
-    if head.starts_with(&faultflow_core::bundle::MAGIC) {
-        return eval_model_from(
-            model,
-            env,
-            RewardConvention::default(),
-            first,
-            episodes,
-            seed,
-            ReadoutOpts {
-                readout: Readout::Argmax,
-                candidates: None,
-                refine: 0,
-                refine_width: 0.25,
-            },
-        );
-    }
-    let mut policy = crate::rl::load_model(model)?;
-    let cfg = EnvConfig {
-        faults: parse_env(env)?,
-        ..Default::default()
-    };
-    evaluate_from(policy.as_mut(), &cfg, first, episodes, seed)
+    let (_, ev) = crate::model_file::evaluate(
+        model,
+        env,
+        RewardConvention::default(),
+        first,
+        episodes,
+        seed,
+        ReadoutOpts::default(),
+    )?;
+    Ok(ev)
 }
 
 /// The exported policy of a finished run folder.

@@ -130,6 +130,19 @@ pub struct ReadoutOpts {
     pub refine_width: f32,
 }
 
+impl Default for ReadoutOpts {
+    /// The blob's own evaluation read-out: argmax over its evaluation candidates, no
+    /// refinement (`faultflow eval`'s defaults).
+    fn default() -> Self {
+        Self {
+            readout: Readout::Argmax,
+            candidates: None,
+            refine: 0,
+            refine_width: 0.25,
+        }
+    }
+}
+
 /// Evaluates a model blob on `env`: the argmax policy over the blob's eval candidates
 /// unless `opts` says otherwise.
 pub fn eval_model(

@@ -1,9 +1,9 @@
 //! `faultflow eval`.
 
-use anyhow::{Context, Result, bail};
-use faultflow_host::cfn::policy::{Readout, ReadoutOpts, eval_model};
+use anyhow::{Result, bail};
+use faultflow_host::cfn::policy::{Readout, ReadoutOpts};
 use faultflow_host::env::{RewardArg, parse_env};
-use faultflow_host::rl;
+use faultflow_host::model_file::{self, Kind};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -61,49 +61,30 @@ pub fn run(args: Args) -> Result<ExitCode> {
         bail!("--episodes must be positive");
     }
     parse_env(&env)?;
-    let head =
-        std::fs::read(&model).with_context(|| format!("cannot read model {}", model.display()))?;
-    if head.starts_with(&faultflow_core::bundle::MAGIC) {
-        let ev = eval_model(
-            &model,
-            &env,
-            reward.into(),
-            episodes,
-            seed,
-            ReadoutOpts {
-                readout,
-                candidates,
-                refine,
-                refine_width,
-            },
-        )?;
-        if json {
-            println!("{}", serde_json::to_string_pretty(&ev)?);
-        } else {
-            println!(
-                "{} on {env}: return {:.2} ± {:.2} (95% CI, {episodes} episodes), final distance {:.3} m",
-                model.display(),
-                ev.ret.mean,
-                ev.ret.ci95,
-                ev.distance.mean
-            );
-        }
+    let opts = ReadoutOpts {
+        readout,
+        candidates,
+        refine,
+        refine_width,
+    };
+    let (kind, ev) = model_file::evaluate(&model, &env, reward.into(), 0, episodes, seed, opts)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&ev)?);
         return Ok(ExitCode::SUCCESS);
     }
-    let mut policy = rl::load_model(&model)?;
-    let cfg = faultflow_core::env::EnvConfig {
-        faults: parse_env(&env)?,
-        convention: reward.into(),
-        ..Default::default()
-    };
-    let e = faultflow_host::eval::evaluate(policy.as_mut(), &cfg, episodes, seed)?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&e)?);
-    } else {
-        println!(
+    // The two kinds have always had their own summary line (precision, the model named).
+    match kind {
+        Kind::Blob => println!(
+            "{} on {env}: return {:.2} ± {:.2} (95% CI, {episodes} episodes), final distance {:.3} m",
+            model.display(),
+            ev.ret.mean,
+            ev.ret.ci95,
+            ev.distance.mean
+        ),
+        Kind::Actor => println!(
             "{}: return {:.3} ± {:.3} (95% CI, {} episodes), final distance {:.4} m",
-            env, e.ret.mean, e.ret.ci95, episodes, e.distance.mean
-        );
+            env, ev.ret.mean, ev.ret.ci95, episodes, ev.distance.mean
+        ),
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1,0 +1,49 @@
+//! An exported policy file of either kind, told apart by its first bytes: a CFlowNet blob
+//! (`model.ffpb`, the core's `PolicyBundle`) or a baseline's actor (`model.json`). Every
+//! command that evaluates a model file (`eval`, the pilot, the report's recovery) goes
+//! through [`evaluate`], so both kinds are read the same way everywhere.
+
+use crate::cfn::policy::{ReadoutOpts, eval_model_from};
+use crate::eval::{Evaluation, evaluate_from};
+use anyhow::{Context, Result};
+use faultflow_core::env::{EnvConfig, RewardConvention};
+use std::path::Path;
+
+/// What a model file holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// A CFlowNet blob.
+    Blob,
+    /// A baseline's exported actor.
+    Actor,
+}
+
+/// Evaluates the model file `model` on `env` with `convention`, on episodes
+/// `first..first + episodes` of the evaluation stream of `seed`; a blob is read out as
+/// `opts` says (an actor has one read-out). Also says which kind the file was.
+pub fn evaluate(
+    model: &Path,
+    env: &str,
+    convention: RewardConvention,
+    first: usize,
+    episodes: usize,
+    seed: u64,
+    opts: ReadoutOpts,
+) -> Result<(Kind, Evaluation)> {
+    let head =
+        std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
+    if head.starts_with(&faultflow_core::bundle::MAGIC) {
+        let ev = eval_model_from(model, env, convention, first, episodes, seed, opts)?;
+        return Ok((Kind::Blob, ev));
+    }
+    let mut policy = crate::rl::load_model(model)?;
+    let cfg = EnvConfig {
+        faults: crate::env::parse_env(env)?,
+        convention,
+        ..Default::default()
+    };
+    Ok((
+        Kind::Actor,
+        evaluate_from(policy.as_mut(), &cfg, first, episodes, seed)?,
+    ))
+}
