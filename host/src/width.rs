@@ -14,7 +14,9 @@
 /// function (which returns `anyhow::Result`).
 ///
 /// Each family's list is written once, in its `@list` rule; the family's constant
-/// ([`CFN`], [`RL`]) is expanded from the same rule.
+/// ([`CFN`], [`RL`]) is expanded from the same rule. Exported (as `faultflow_host::with_width`)
+/// for the Python bindings, which load the same blobs.
+#[macro_export]
 macro_rules! with_width {
     // The one list of each family.
     (@list CFN, $($then:tt)*) => {
@@ -41,7 +43,7 @@ macro_rules! with_width {
         $crate::width::with_width!(@list RL, call ($h, $f $args))
     };
 }
-pub(crate) use with_width;
+pub use with_width;
 
 /// The built-in widths of a network family (`N` hidden sizes each) and how its messages name
 /// a width.

@@ -11,6 +11,7 @@ use faultflow_core::reacher::PlantState;
 use faultflow_core::{ACT, OBS, ReacherParams};
 use faultflow_host::cfn::policy::{FlowPolicy, Readout, decode_flow};
 use faultflow_host::eval::Policy as HostPolicy;
+use faultflow_host::with_width;
 use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArrayDyn};
 use pyo3::exceptions::PyValueError;
@@ -376,6 +377,18 @@ fn flow_policy<const H: usize>(
     Ok(Box::new(p))
 }
 
+/// [`flow_policy`] at the run-time width `h`: one of the CFlowNet widths built into
+/// `faultflow` (its one list, `faultflow_host::width::CFN`).
+fn flow_policy_of_width(
+    h: usize,
+    bytes: &[u8],
+    seed: u64,
+    readout: Readout,
+    m: Option<u32>,
+) -> anyhow::Result<Box<dyn HostPolicy>> {
+    with_width!(CFN, h, flow_policy(bytes, seed, readout, m))
+}
+
 fn load(path: &Path, seed: u64, readout: Readout, m: Option<u32>) -> anyhow::Result<Policy> {
     use anyhow::Context;
     let bytes =
@@ -390,17 +403,8 @@ fn load(path: &Path, seed: u64, readout: Readout, m: Option<u32>) -> anyhow::Res
     let (header, _) = faultflow_core::PolicyBundle::<OBS, ACT, 32, 32>::peek_header(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let h = header.dims.hidden as usize;
-    // The CFlowNet widths built into `faultflow` (host/src/width.rs, CFN).
-    let inner = match h {
-        16 => flow_policy::<16>(&bytes, seed, readout, m),
-        32 => flow_policy::<32>(&bytes, seed, readout, m),
-        56 => flow_policy::<56>(&bytes, seed, readout, m),
-        64 => flow_policy::<64>(&bytes, seed, readout, m),
-        128 => flow_policy::<128>(&bytes, seed, readout, m),
-        256 => flow_policy::<256>(&bytes, seed, readout, m),
-        w => Err(faultflow_host::width::CFN.not_built_in([w])),
-    }
-    .with_context(|| format!("cannot load {}", path.display()))?;
+    let inner = flow_policy_of_width(h, &bytes, seed, readout, m)
+        .with_context(|| format!("cannot load {}", path.display()))?;
     Ok(Policy {
         inner,
         kind: "cflownet",
