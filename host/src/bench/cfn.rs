@@ -1,6 +1,8 @@
 //! `faultflow bench cfn`: the host CFlowNet paths at the paper preset, the device presets
 //! (reference and log-flow form) and the reduced setting of `../shared/reference/peers.md`, beside the reference PyTorch
-//! figures measured on this machine (peers.md), as ratios.
+//! figures measured on this machine (peers.md), as ratios. Those are fixed times and this
+//! machine's speed drifts; `tools/peers/cfn-bracket.sh` times the same work in PyTorch
+//! (`tools/peers/torch_cfn.py`) before and after this bench for same-run ratios.
 
 use super::{Timing, time_repeats};
 use crate::cfn::config::CfnConfig;

@@ -7,6 +7,7 @@
 //! episodes every `eval_every` env steps, off the training clock (wall and CPU), the v2
 //! (study's) return, the run stopping at the last target. Both sides may use every core.
 
+use super::sim::speed_probe;
 use crate::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use crate::cfn::train::{RunOptions, train as cfn_train};
 use crate::env::RewardArg;
@@ -159,6 +160,9 @@ pub struct RunTtq {
     /// Cores' worth of CPU other processes used meanwhile (all-core busy time minus the
     /// measured process's own CPU, per wall second).
     pub other_processes_cores: Option<f64>,
+    /// The machine's speed just before and just after the run ([`speed_probe`], million
+    /// env steps/s): a ratio between two runs is only as good as these agree.
+    pub speed_probe: Option<[f64; 2]>,
     /// Every evaluation: env steps, training wall seconds, mean return.
     pub curve: Vec<(u64, f64, f64)>,
 }
@@ -185,6 +189,7 @@ impl RunTtq {
             env_steps_per_s: env_steps as f64 / train_wall_s.max(1e-9),
             cpu_busy_fraction: None,
             other_processes_cores: None,
+            speed_probe: None,
             curve: clock
                 .iter()
                 .zip(returns)
@@ -345,11 +350,13 @@ fn ours(o: &TtqBench, algo: Algo, root: &Path, cores: usize) -> Result<RunTtq> {
     if !o.quiet {
         eprintln!("== {}: {flags} (at most {steps} env steps)", algo.name());
     }
+    let probe0 = speed_probe();
     let (cpu0, t0, own0) = (CpuSample::now(), Instant::now(), process_cpu_s());
     let s = train_one(o, algo, &flags, steps, &out)?;
     let wall = t0.elapsed().as_secs_f64();
     let own = process_cpu_s().zip(own0).map(|(b, a)| b - a);
     let (busy, others) = load(cpu0, CpuSample::now(), own, wall, cores);
+    let probe = probe0.zip(speed_probe()).map(|(a, b)| [a, b]);
     let returns: Vec<f64> = s.evals.iter().map(|r| r.return_mean).collect();
     let mut r = RunTtq::from_curve(
         algo.name(),
@@ -360,6 +367,7 @@ fn ours(o: &TtqBench, algo: Algo, root: &Path, cores: usize) -> Result<RunTtq> {
         s.env_steps,
     );
     (r.cpu_busy_fraction, r.other_processes_cores) = (busy, others);
+    r.speed_probe = probe;
     Ok(r)
 }
 
@@ -391,6 +399,7 @@ fn peer(o: &TtqBench, algo: &str, cores: usize) -> Result<RunTtq> {
             o.peer_max_steps
         );
     }
+    let probe0 = speed_probe();
     let cpu0 = CpuSample::now();
     let mut cmd = Command::new(&o.python);
     cmd.args(["-c", PEER_SCRIPT, "--algo", algo, "--json"])
@@ -449,6 +458,7 @@ fn peer(o: &TtqBench, algo: &str, cores: usize) -> Result<RunTtq> {
         wall,
         cores,
     );
+    let probe = probe0.zip(speed_probe()).map(|(a, b)| [a, b]);
     let settings = v.get("settings").and_then(|s| s.as_str()).unwrap_or("");
     let mut r = RunTtq::from_curve(
         &format!("sb3 {algo}"),
@@ -459,6 +469,7 @@ fn peer(o: &TtqBench, algo: &str, cores: usize) -> Result<RunTtq> {
         clock.last().map_or(0, |c| c.env_steps),
     );
     (r.cpu_busy_fraction, r.other_processes_cores) = (busy, others);
+    r.speed_probe = probe;
     Ok(r)
 }
 
@@ -610,14 +621,16 @@ impl fmt::Display for TtqReport {
             writeln!(
                 f,
                 "  {:<8} best {:>7.3} after {:>7} steps, {:>7.1} s ({:.0} steps/s); other \
-                 processes {} cores",
+                 processes {} cores; machine speed {} M env steps/s before → after",
                 r.who,
                 r.best_return,
                 r.env_steps,
                 r.train_wall_s,
                 r.env_steps_per_s,
                 r.other_processes_cores
-                    .map_or("?".into(), |c| format!("{c:.2}"))
+                    .map_or("?".into(), |c| format!("{c:.2}")),
+                r.speed_probe
+                    .map_or("?".into(), |[a, b]| format!("{a:.2} → {b:.2}"))
             )?;
             for h in &r.reached {
                 writeln!(
@@ -695,6 +708,7 @@ mod tests {
             env_steps_per_s: 0.0,
             cpu_busy_fraction: None,
             other_processes_cores: None,
+            speed_probe: None,
             curve: vec![],
         };
         let ours = [

@@ -35,7 +35,8 @@ enum BenchCmd {
     },
     /// CFlowNet update and action selection at the paper preset, the device presets (reference
     /// and log-flow form) and the reduced setting of peers.md, vs the reference PyTorch code's
-    /// times measured there.
+    /// times measured there (fixed times: the machine's speed drifts, so for same-run ratios
+    /// run tools/peers/cfn-bracket.sh, PyTorch before and after this bench).
     Cfn {
         /// Print the JSON object (keys `update_ms_paper`, `select_ms_paper`,
         /// `update_ms_device`, `select_us_device`, `train_env_steps_per_s_device`,
