@@ -10,8 +10,9 @@
 //! for a width that is not built in ([`Family::not_built_in`]).
 
 /// `$f::<W…>(args…)` for the run-time width `$h` of family `CFN` (a `usize`) or `RL` (a
-/// `[usize; 2]`); a width not in the family's list returns its error from the calling
-/// function (which returns `anyhow::Result`).
+/// `[usize; 2]`), whose result is an `anyhow::Result`; a width not in the family's list is
+/// that result's `Err` (an expression, not an early return, so a caller's `.with_context`
+/// applies to it too).
 ///
 /// Each family's list is written once, in its `@list` rule; the family's constant
 /// ([`CFN`], [`RL`]) is expanded from the same rule. Exported (as `faultflow_host::with_width`)
@@ -33,7 +34,7 @@ macro_rules! with_width {
     (@ call ($h:expr, $f:ident $args:tt) $fam:ident $([$($w:literal),+])+) => {
         match $h {
             $([$($w),+] => $f::<$($w),+> $args,)+
-            w => return Err($crate::width::$fam.not_built_in(w)),
+            w => Err($crate::width::$fam.not_built_in(w)),
         }
     };
     (CFN, $h:expr, $f:ident $args:tt) => {
@@ -152,6 +153,20 @@ mod tests {
         assert_eq!(
             RL.not_built_in([7, 7]).to_string(),
             "hidden sizes 7,7 are not built in (built in: 256,256 400,300 64,64 32,32 16,16)"
+        );
+    }
+
+    /// An unlisted width is the dispatch's value, not an early return: context added to
+    /// it by the caller (e.g. which file was being evaluated) stays on the error.
+    #[test]
+    fn a_callers_context_reaches_the_width_error() {
+        use anyhow::Context;
+        let e = with_width!(CFN, 48, one())
+            .context("cannot evaluate m.ffpb")
+            .unwrap_err();
+        assert_eq!(
+            format!("{e:#}"),
+            "cannot evaluate m.ffpb: hidden width 48 is not built in (built in: 16 32 56 64 128 256)"
         );
     }
 }
