@@ -33,16 +33,20 @@ pub mod reference {
     pub const SELECT_REDUCED_SAMPLED_S: f64 = 184e-6;
 }
 
-/// What to run.
-#[derive(Clone, Debug)]
+/// What to run (`faultflow bench cfn`'s flags).
+#[derive(Clone, Debug, clap::Args)]
 pub struct CfnBench {
-    /// Repeats of each timing.
+    /// Repeats; the median and minimum are reported (paper update: at most 3).
+    #[arg(long, default_value_t = 5)]
     pub repeats: usize,
-    /// Skip the paper-preset update (≈ 0.7 TFLOP each).
+    /// Skip the paper-preset update (about 0.7 TFLOP each).
+    #[arg(long)]
     pub skip_paper_update: bool,
-    /// Env steps of the device-preset training loop measurement.
+    /// Env steps of the device-preset training-loop measurement.
+    #[arg(long, default_value_t = 3000)]
     pub train_steps: u64,
     /// Seed.
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
 

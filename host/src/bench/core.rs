@@ -15,14 +15,17 @@ use serde::Serialize;
 use std::fmt;
 use std::hint::black_box;
 
-/// What to measure.
-#[derive(Clone, Debug)]
+/// What to measure (`faultflow bench core`'s flags).
+#[derive(Clone, Debug, clap::Args)]
 pub struct CoreBench {
-    /// Candidates per selection.
+    /// Candidate actions per selection.
+    #[arg(long, default_value_t = faultflow_core::device::SELECT_CANDIDATES)]
     pub candidates: u32,
-    /// Repeats of each measurement (median and minimum reported).
+    /// Repeats; the median and minimum are reported.
+    #[arg(long, default_value_t = 15)]
     pub repeats: usize,
     /// Seed of the random weights and episodes.
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
 

@@ -227,8 +227,34 @@ impl fmt::Display for RlReport {
     }
 }
 
+/// What to run (`faultflow bench rl`'s flags).
+#[derive(Clone, Debug, clap::Args)]
+pub struct RlBench {
+    /// Algorithms to time.
+    #[arg(long, value_delimiter = ',', default_value = "td3,sac,ddpg,ppo")]
+    pub algos: Vec<Algo>,
+    /// Timed env steps per repeat (off-policy; PPO times whole rollouts of this many).
+    #[arg(long, default_value_t = 500)]
+    pub steps: u64,
+    /// Repeats; the median and minimum are reported.
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+    /// Also time TD3 with Stable-Baselines3's default 400-300 networks.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub sb3_td3: bool,
+}
+
 /// Times the requested algorithms.
-pub fn run(algos: &[Algo], steps: u64, repeats: usize, sb3_td3: bool) -> Result<RlReport> {
+pub fn run(o: &RlBench) -> Result<RlReport> {
+    let RlBench {
+        ref algos,
+        steps,
+        repeats,
+        sb3_td3,
+    } = *o;
+    if steps == 0 {
+        return Err(anyhow!("--steps must be positive"));
+    }
     let mut out = BTreeMap::new();
     let mut g = stream(0, Stream::Init, 0);
     for &algo in algos {

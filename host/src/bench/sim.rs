@@ -146,16 +146,20 @@ fn bench_gymnasium(steps: u64, repeats: usize) -> Option<(f64, f64, f64, String,
     ))
 }
 
-/// Options of `bench sim`.
-#[derive(Clone, Debug)]
+/// What to run (`faultflow bench sim`'s flags).
+#[derive(Clone, Debug, clap::Args)]
 pub struct SimBench {
     /// Env steps per repeat.
+    #[arg(long, default_value_t = 2_000_000)]
     pub steps: u64,
-    /// Repeats (median and min are reported).
+    /// Repeats; the median and minimum are reported.
+    #[arg(long, default_value_t = 7)]
     pub repeats: usize,
-    /// Also time gymnasium + MuJoCo through `python3` when importable.
-    pub gymnasium: bool,
+    /// Skip timing gymnasium + MuJoCo through python3 (the peers.md figure is used).
+    #[arg(long)]
+    pub no_gymnasium: bool,
     /// Env steps per gymnasium repeat.
+    #[arg(long, default_value_t = 50_000)]
     pub gymnasium_steps: u64,
 }
 
@@ -224,13 +228,16 @@ pub struct SimReport {
 
 /// Runs the benchmark.
 pub fn run(o: &SimBench) -> Result<SimReport> {
+    if o.steps == 0 {
+        anyhow::bail!("--steps must be positive");
+    }
     let t64 = bench_env::<f64>(o.steps, o.repeats)?;
     let t32 = bench_env::<f32>(o.steps, o.repeats)?;
     let tb = bench_batch::<BATCH_LANES>(o.steps, o.repeats)?;
     let rate = |t: &Timing| o.steps as f64 / t.median_s;
     let best = |t: &Timing| o.steps as f64 / t.min_s;
     let ours = rate(&t64);
-    let gym = if o.gymnasium {
+    let gym = if !o.no_gymnasium {
         bench_gymnasium(o.gymnasium_steps, 3)
     } else {
         None

@@ -1,10 +1,9 @@
-//! `faultflow bench ...`: the flags of each benchmark; the benchmarks and their typed
-//! reports (which print themselves) are in `faultflow_host::bench`.
+//! `faultflow bench ...`: one subcommand per benchmark; each benchmark's flags, its run and
+//! its typed report (which prints itself) are in `faultflow_host::bench`.
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Subcommand;
 use faultflow_host::bench;
-use faultflow_host::train_loop::Algo;
 use std::process::ExitCode;
 
 /// Throughput benchmarks.
@@ -23,15 +22,8 @@ enum BenchCmd {
         /// `finetune_flop`, ...) instead of a summary.
         #[arg(long)]
         json: bool,
-        /// Candidate actions per selection.
-        #[arg(long, default_value_t = faultflow_core::device::SELECT_CANDIDATES)]
-        candidates: u32,
-        /// Repeats; the median and minimum are reported.
-        #[arg(long, default_value_t = 15)]
-        repeats: usize,
-        /// Seed of the random weights and episodes.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        bench: bench::core::CoreBench,
     },
     /// CFlowNet update and action selection at the paper preset, the device presets (reference
     /// and log-flow form) and the reduced setting of peers.md, vs the reference PyTorch code's
@@ -44,36 +36,16 @@ enum BenchCmd {
         /// instead of a summary.
         #[arg(long)]
         json: bool,
-        /// Repeats; the median and minimum are reported (paper update: at most 3).
-        #[arg(long, default_value_t = 5)]
-        repeats: usize,
-        /// Skip the paper-preset update (about 0.7 TFLOP each).
-        #[arg(long)]
-        skip_paper_update: bool,
-        /// Env steps of the device-preset training-loop measurement.
-        #[arg(long, default_value_t = 3000)]
-        train_steps: u64,
-        /// Seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        bench: bench::cfn::CfnBench,
     },
     /// Training env steps per second of the baselines (one update per env step).
     Rl {
         /// Print a JSON object.
         #[arg(long)]
         json: bool,
-        /// Algorithms to time.
-        #[arg(long, value_delimiter = ',', default_value = "td3,sac,ddpg,ppo")]
-        algos: Vec<Algo>,
-        /// Timed env steps per repeat (off-policy; PPO times whole rollouts of this many).
-        #[arg(long, default_value_t = 500)]
-        steps: u64,
-        /// Repeats; the median and minimum are reported.
-        #[arg(long, default_value_t = 5)]
-        repeats: usize,
-        /// Also time TD3 with Stable-Baselines3's default 400-300 networks.
-        #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
-        sb3_td3: bool,
+        #[command(flatten)]
+        bench: bench::rl::RlBench,
     },
     /// Time to quality: trains each algorithm from scratch on the healthy arm at its preset
     /// until the mean return over --eval-episodes fixed episodes (evaluated every
@@ -94,18 +66,8 @@ enum BenchCmd {
         /// Print a JSON object (key `env_steps_per_s`) instead of a table.
         #[arg(long)]
         json: bool,
-        /// Env steps per repeat.
-        #[arg(long, default_value_t = 2_000_000)]
-        steps: u64,
-        /// Repeats; the median and minimum are reported.
-        #[arg(long, default_value_t = 7)]
-        repeats: usize,
-        /// Skip timing gymnasium + MuJoCo through python3 (the peers.md figure is used).
-        #[arg(long)]
-        no_gymnasium: bool,
-        /// Env steps per gymnasium repeat.
-        #[arg(long, default_value_t = 50_000)]
-        gymnasium_steps: u64,
+        #[command(flatten)]
+        bench: bench::sim::SimBench,
     },
 }
 
@@ -121,69 +83,11 @@ fn emit<R: serde::Serialize + std::fmt::Display>(json: bool, report: &R) -> Resu
 
 pub fn run(args: Args) -> Result<ExitCode> {
     match args.what {
-        BenchCmd::Rl {
-            json,
-            algos,
-            steps,
-            repeats,
-            sb3_td3,
-        } => {
-            if steps == 0 {
-                bail!("--steps must be positive");
-            }
-            let report = bench::rl::run(&algos, steps, repeats, sb3_td3)?;
-            emit(json, &report)?;
-        }
-        BenchCmd::Cfn {
-            json,
-            repeats,
-            skip_paper_update,
-            train_steps,
-            seed,
-        } => {
-            let r = bench::cfn::run(&bench::cfn::CfnBench {
-                repeats,
-                skip_paper_update,
-                train_steps,
-                seed,
-            })?;
-            emit(json, &r)?;
-        }
-        BenchCmd::Core {
-            json,
-            candidates,
-            repeats,
-            seed,
-        } => {
-            let r = bench::core::run(&bench::core::CoreBench {
-                candidates,
-                repeats,
-                seed,
-            })?;
-            emit(json, &r)?;
-        }
-        BenchCmd::Ttq { json, bench } => {
-            let r = bench::ttq::run(&bench)?;
-            emit(json, &r)?;
-        }
-        BenchCmd::Sim {
-            json,
-            steps,
-            repeats,
-            no_gymnasium,
-            gymnasium_steps,
-        } => {
-            if steps == 0 {
-                bail!("--steps must be positive");
-            }
-            let report = bench::sim::run(&bench::sim::SimBench {
-                steps,
-                repeats,
-                gymnasium: !no_gymnasium,
-                gymnasium_steps,
-            })?;
-            emit(json, &report)?;
-        }
+        BenchCmd::Rl { json, bench } => emit(json, &bench::rl::run(&bench)?)?,
+        BenchCmd::Cfn { json, bench } => emit(json, &bench::cfn::run(&bench)?)?,
+        BenchCmd::Core { json, bench } => emit(json, &bench::core::run(&bench)?)?,
+        BenchCmd::Ttq { json, bench } => emit(json, &bench::ttq::run(&bench)?)?,
+        BenchCmd::Sim { json, bench } => emit(json, &bench::sim::run(&bench)?)?,
     }
     Ok(ExitCode::SUCCESS)
 }
