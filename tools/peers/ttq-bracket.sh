@@ -48,9 +48,12 @@ for i, (sw, ss) in enumerate(s):
                  "ratio": ratio})
     print(f"{ours} vs sb3 {peer} to -6.0: ours {left} / {right} s either side, SB3 {sw} s "
           f"({ss} env steps) -> {ratio and round(ratio, 2)}x")
+probes = [json.load(open(f"{out}/probe-{i}.json"))["env_steps_per_s_best"] / 1e6
+          for i in range(1, 7)]
+print("machine speed between runs (M env steps/s): " + ", ".join(f"{p:.2f}" for p in probes))
 summary = {"ours": ours, "peer": f"sb3 {peer}", "target": -6.0,
            "ours_wall_s": [x[0] for x in o], "ours_env_steps": [x[1] for x in o],
-           "brackets": rows}
+           "brackets": rows, "speed_probe_between_runs": probes}
 json.dump(summary, open(f"{out}/summary.json", "w"), indent=1)
 PY
 echo "outputs in $out"
