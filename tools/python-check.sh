@@ -4,7 +4,7 @@
 #   python/tests/check_faultflow.py   check_env on every preset, vector env, errors, policies
 #   tools/gym_crosscheck.py           step for step vs gymnasium+MuJoCo Reacher-v5 (1e-9), and
 #                                     a CFlowNet blob and a TD3 actor in MuJoCo vs `faultflow eval`
-# Needs: cargo, python3 with pip (numpy, gymnasium, mujoco are installed when missing).
+# Needs: cargo, python3 with pip (numpy, gymnasium[mujoco] are installed when missing).
 # Exits non-zero on any failure.
 #   tools/python-check.sh    (CARGO_TARGET_DIR and CARGO_BUILD_JOBS are honoured; default ./target)
 set -euo pipefail
@@ -19,10 +19,11 @@ py="$tmp/venv/bin/python"
 # Its own maturin: the system's (if any) has no script inside the venv.
 "$py" -m pip install -q --ignore-installed 'maturin>=1.5,<2'
 # A fresh machine may lack them: install into the venv (the system's are used when present).
-"$py" -c 'import numpy, gymnasium, mujoco' 2>/dev/null ||
-    "$py" -m pip install -q numpy 'gymnasium>=1.0' mujoco
-"$py" -c 'import numpy, gymnasium, mujoco' || {
-    echo "python-check: needs numpy, gymnasium and mujoco (pip install numpy gymnasium mujoco)" >&2
+# gymnasium's MuJoCo envs also import imageio and packaging (its `mujoco` extra).
+"$py" -c 'import numpy, gymnasium, mujoco, imageio, packaging' 2>/dev/null ||
+    "$py" -m pip install -q numpy 'gymnasium[mujoco]>=1.0'
+"$py" -c 'import numpy, gymnasium, mujoco, imageio, packaging' || {
+    echo "python-check: needs numpy, gymnasium and mujoco (pip install numpy 'gymnasium[mujoco]')" >&2
     exit 1
 }
 
