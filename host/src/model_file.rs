@@ -3,7 +3,7 @@
 //! command that evaluates a model file (`eval`, the pilot, the report's recovery) goes
 //! through [`evaluate`], so both kinds are read the same way everywhere.
 
-use crate::cfn::policy::{ReadoutOpts, eval_model_from};
+use crate::cfn::policy::{ReadoutOpts, eval_blob};
 use crate::eval::{Evaluation, evaluate_from};
 use anyhow::{Context, Result};
 use faultflow_core::env::{EnvConfig, RewardConvention};
@@ -30,18 +30,19 @@ pub fn evaluate(
     seed: u64,
     opts: ReadoutOpts,
 ) -> Result<(Kind, Evaluation)> {
-    let head =
+    // Read once: the kind, then the model, from the same bytes.
+    let bytes =
         std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
-    if head.starts_with(&faultflow_core::bundle::MAGIC) {
-        let ev = eval_model_from(model, env, convention, first, episodes, seed, opts)?;
-        return Ok((Kind::Blob, ev));
-    }
-    let mut policy = crate::rl::load_model(model)?;
     let cfg = EnvConfig {
         faults: crate::env::parse_env(env)?,
         convention,
         ..Default::default()
     };
+    if bytes.starts_with(&faultflow_core::bundle::MAGIC) {
+        let ev = eval_blob(&bytes, model, &cfg, first, episodes, seed, opts)?;
+        return Ok((Kind::Blob, ev));
+    }
+    let mut policy = crate::rl::model_from_bytes(model, &bytes)?;
     Ok((
         Kind::Actor,
         evaluate_from(policy.as_mut(), &cfg, first, episodes, seed)?,

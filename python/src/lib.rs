@@ -394,7 +394,7 @@ fn load(path: &Path, seed: u64, readout: Readout, m: Option<u32>) -> anyhow::Res
     let bytes =
         std::fs::read(path).with_context(|| format!("cannot read model {}", path.display()))?;
     if !bytes.starts_with(&faultflow_core::bundle::MAGIC) {
-        let inner = faultflow_host::rl::load_model(path)?;
+        let inner = faultflow_host::rl::model_from_bytes(path, &bytes)?;
         return Ok(Policy {
             inner,
             kind: "actor",

@@ -8,7 +8,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use faultflow_core::SplitMix64;
 use faultflow_core::bundle::{BundleError, PolicyBundle, SamplerParams};
 use faultflow_core::env::EPISODE_LEN as LEN;
-use faultflow_core::env::{EnvConfig, RewardConvention};
+use faultflow_core::env::EnvConfig;
 use faultflow_core::nn::FlowNet;
 use faultflow_core::sampler::{ActionBox, SampleMode};
 use faultflow_core::{ACT, FlowForm, OBS};
@@ -143,25 +143,14 @@ impl Default for ReadoutOpts {
     }
 }
 
-/// Evaluates a model blob on `env`: the argmax policy over the blob's eval candidates
-/// unless `opts` says otherwise.
-pub fn eval_model(
-    model: &Path,
-    env: &str,
-    convention: RewardConvention,
-    episodes: usize,
-    seed: u64,
-    opts: ReadoutOpts,
-) -> Result<crate::eval::Evaluation> {
-    eval_model_from(model, env, convention, 0, episodes, seed, opts)
-}
-
-/// [`eval_model`] on episodes `first..first + episodes` of the evaluation stream of `seed`
-/// (e.g. the fresh episodes of a run's `final_eval.json`).
-pub fn eval_model_from(
-    model: &Path,
-    env: &str,
-    convention: RewardConvention,
+/// Evaluates the blob `bytes` (read from `path`, which errors name) on `cfg`, on episodes
+/// `first..first + episodes` of the evaluation stream of `seed`: the argmax policy over the
+/// blob's eval candidates unless `opts` says otherwise. Model files of either kind go
+/// through [`crate::model_file::evaluate`], which reads the file once and calls this.
+pub fn eval_blob(
+    bytes: &[u8],
+    path: &Path,
+    cfg: &EnvConfig,
     first: usize,
     episodes: usize,
     seed: u64,
@@ -173,22 +162,15 @@ pub fn eval_model_from(
     if !(opts.refine_width > 0.0 && opts.refine_width.is_finite()) {
         bail!("--refine-width must be positive");
     }
-    let bytes =
-        std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
-    let (header, _) = PolicyBundle::<OBS, ACT, 32, 32>::peek_header(&bytes)
-        .map_err(|e| anyhow!("{}: {e}", model.display()))?;
-    let cfg = EnvConfig {
-        faults: crate::env::parse_env(env)?,
-        convention,
-        ..EnvConfig::default()
-    };
+    let (header, _) = PolicyBundle::<OBS, ACT, 32, 32>::peek_header(bytes)
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let h = header.dims.hidden as usize;
     with_width!(
         CFN,
         h,
-        eval_h(&bytes, model, &cfg, first, episodes, seed, opts)
+        eval_h(bytes, path, cfg, first, episodes, seed, opts)
     )
-    .with_context(|| format!("cannot evaluate {}", model.display()))
+    .with_context(|| format!("cannot evaluate {}", path.display()))
 }
 
 pub(super) fn eval_h<const H: usize>(

@@ -1,6 +1,6 @@
 //! The exported actor (`model.json`, format [`ACTOR_FORMAT`]): what each learner writes
 //! ([`Exportable`]; PPO's [`Ppo::export`](super::ppo::Ppo::export)) and how `faultflow eval`
-//! loads it back as a policy ([`load_model`]).
+//! loads it back as a policy ([`model_from_bytes`]).
 
 use super::buffer::{ACT, OBS};
 use super::mlp::{Act, Mlp};
@@ -96,11 +96,12 @@ fn load_exported<const H1: usize, const H2: usize>(
     })
 }
 
-/// Loads an exported actor (`model.json`) as a policy.
-pub fn load_model(path: &Path) -> Result<Box<dyn Policy>> {
+/// An exported actor (`model.json`) as a policy, from the file's bytes (read once by the
+/// caller, which has looked at them to tell the file's kind; `path` names it in errors).
+pub fn model_from_bytes(path: &Path, bytes: &[u8]) -> Result<Box<dyn Policy>> {
     let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    parse_model(&path.display().to_string(), &text)
+        std::str::from_utf8(bytes).with_context(|| format!("cannot read {}", path.display()))?;
+    parse_model(&path.display().to_string(), text)
 }
 
 /// Parses the text of an exported actor (`what` names it in errors).

@@ -33,7 +33,9 @@ pub mod train;
 pub mod twin;
 pub mod warmup;
 
-pub use actor::{ACTOR_FORMAT, ActorExport, Exportable, ExportedPolicy, load_model, parse_model};
+pub use actor::{
+    ACTOR_FORMAT, ActorExport, Exportable, ExportedPolicy, model_from_bytes, parse_model,
+};
 pub use hyper::{Hyper, HyperArgs, OffCommon};
 pub use loop_config::{LoopConfig, fast_forward_env};
 pub use sac::sac_defaults;
