@@ -91,8 +91,9 @@ fn bench_env<R: Real>(steps: u64, repeats: usize) -> Result<Timing> {
 /// drifts by 2× and more over tens of minutes, outside the VM and invisible to the load
 /// figures; benches that compare runs made minutes apart record it beside each run.
 pub fn speed_probe() -> Option<f64> {
-    let t = bench_env::<f64>(300_000, 3).ok()?;
-    Some(0.3 / t.min_s.max(1e-9))
+    const STEPS: u64 = 300_000;
+    let t = bench_env::<f64>(STEPS, 3).ok()?;
+    Some(STEPS as f64 / 1e6 / t.min_s.max(1e-9))
 }
 
 const GYM_SCRIPT: &str = r#"
