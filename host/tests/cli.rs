@@ -166,6 +166,12 @@ fn bench_sim_json_has_the_rate() {
     let rate = v["env_steps_per_s"].as_f64().unwrap();
     assert!(rate.is_finite() && rate > 0.0);
     assert_eq!(v["timing_f64"]["samples_s"].as_array().unwrap().len(), 3);
+    // Which machine: the figures compare only on the same hardware.
+    assert!(
+        v["machine"]["cores"].as_u64().is_some_and(|n| n >= 1),
+        "{v}"
+    );
+    assert!(v["machine"]["built_for"].is_array(), "{v}");
 }
 
 #[test]

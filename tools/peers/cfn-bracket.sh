@@ -12,7 +12,8 @@ ff=${2:-faultflow}
 out=${3:-$(mktemp -d)}
 here=$(cd "$(dirname "$0")" && pwd)
 mkdir -p "$out"
-: > "$out/times.txt"
+. "$here/machine.sh"
+machine_line > "$out/times.txt"
 torch() {
     echo "torch-$1 $(date -u +%FT%TZ)" >> "$out/times.txt"
     "$py" "$here/torch_cfn.py" --repeats 5 --json > "$out/torch-$1.json"

@@ -19,7 +19,9 @@ sb3() {
             > "$out/sb3-$a-$1.json"
     done
 }
-date -u +%FT%TZ > "$out/times.txt"
+. "$here/machine.sh"
+machine_line > "$out/times.txt"
+date -u +%FT%TZ >> "$out/times.txt"
 sb3 before
 date -u +%FT%TZ >> "$out/times.txt"
 "$ff" bench rl --repeats 3 --json > "$out/bench-rl.json"

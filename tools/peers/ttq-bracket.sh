@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Time to −6.0 for one of ours against one SB3 peer, with the machine's drift bracketed:
-# ours, SB3, ours, SB3, ours, back to back. This machine's speed drifts by up to 2x over
-# tens of minutes (outside the VM, invisible to the load figures), and `bench ttq` runs the
+# ours, SB3, ours, SB3, ours, back to back. This machine's speed has drifted by 2x within
+# twenty minutes (outside the VM, invisible to the load figures), and `bench ttq` runs the
 # peers after all of ours, so its ratios can be off by that much; here each SB3 run has one
-# of ours on either side, and the ratio is taken against the mean of its neighbours.
+# of ours on either side, and the ratio is taken against the mean of its neighbours. The
+# first line of times.txt names the CPU and the boot time: a ratio holds on one machine.
 #
 # usage: tools/peers/ttq-bracket.sh PYTHON-WITH-SB3 [FAULTFLOW] [OUT-DIR] [OURS] [PEER]
 #   OURS: a `bench ttq --algos` name (default cfn, at its preset); PEER: sac or td3 (default sac)
@@ -15,7 +16,8 @@ ours=${4:-cfn}
 peer=${5:-sac}
 here=$(cd "$(dirname "$0")" && pwd)
 mkdir -p "$out"
-: > "$out/times.txt"
+. "$here/machine.sh"
+machine_line > "$out/times.txt"
 # The machine's speed between runs (the one-env plant, M env steps/s; `bench ttq` records the
 # same probe around each of its runs).
 probe() {

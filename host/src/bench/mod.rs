@@ -1,8 +1,10 @@
 //! `faultflow bench`: throughput measurements reported as medians and minima over repeats,
-//! with how busy the machine was, so contended figures are recognisable.
+//! with how busy the machine was, so contended figures are recognisable, and which machine
+//! it was ([`machine`]), so figures from other hardware are too.
 
 pub mod cfn;
 pub mod core;
+pub mod machine;
 pub mod rl;
 pub mod sim;
 pub mod ttq;

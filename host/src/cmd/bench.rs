@@ -71,11 +71,15 @@ enum BenchCmd {
     },
 }
 
-/// Prints a bench report: its JSON with `--json`, else its own summary.
+/// Prints a bench report with the machine it ran on: its JSON with `--json` (the report's
+/// keys and `machine`), else the machine's line and the report's own summary.
 fn emit<R: serde::Serialize + std::fmt::Display>(json: bool, report: &R) -> Result<()> {
+    let machine = bench::machine::Machine::now();
     if json {
-        println!("{}", serde_json::to_string_pretty(report)?);
+        let stamped = bench::machine::Stamped { report, machine };
+        println!("{}", serde_json::to_string_pretty(&stamped)?);
     } else {
+        println!("{machine}");
         print!("{report}");
     }
     Ok(())
