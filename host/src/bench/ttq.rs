@@ -41,11 +41,13 @@ pub fn preset(algo: Algo) -> &'static str {
         // −6.0 as H 64 (docs/speed.md, three seeds each) at under half the cost per update.
         // Its greedy policy takes the argmax of 4,096 candidates (the study evaluates with
         // 10,000), off the clock like every evaluation: the same training reads as −6.0 at
-        // 64k env steps where 256 candidates read it at 78k.
+        // 64k env steps where 256 candidates read it at 78k. Updates start after the first
+        // episode instead of the 20th: −6.0 at 52k / 60k / 62k env steps on seeds 0 / 1 / 2,
+        // against 64k / 90k / 56k (docs/speed.md, fourth round).
         Algo::Cfn => {
             "--log-flow --residual --time-feature --observed-parent --update-every 1 \
              --step-beta 30 --terminal-reward exp:30 --hidden 32 --flow-lr 2e-3 \
-             --batch-episodes 8 --ema 0.99 --eval-candidates 4096"
+             --batch-episodes 8 --ema 0.99 --eval-candidates 4096 --warmup-episodes 1"
         }
         // 64-64 networks at Stable-Baselines3's learning rates (SAC 3e-4, TD3 1e-3; ours
         // default to the TD3 paper's 3e-4 and 1e-4 for SAC).
