@@ -87,9 +87,10 @@ fn bench_env<R: Real>(steps: u64, repeats: usize) -> Result<Timing> {
 }
 
 /// The machine's speed now: million env steps per second of the one-env f64 plant on one
-/// thread (this bench's loop, 300,000 steps, best of 3; about 0.2 s). This machine's speed
-/// drifts by 2× and more over tens of minutes, outside the VM and invisible to the load
-/// figures; benches that compare runs made minutes apart record it beside each run.
+/// thread (this bench's loop, 300,000 steps, best of 3; about 0.2 s). This
+/// machine's speed has drifted by up to 2× within twenty minutes, outside the VM and
+/// invisible to the load figures (a change of hardware shows in the report's `machine`
+/// instead); benches that compare runs made minutes apart record it beside each run.
 pub fn speed_probe() -> Option<f64> {
     const STEPS: u64 = 300_000;
     let t = bench_env::<f64>(STEPS, 3).ok()?;
