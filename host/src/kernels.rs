@@ -1,7 +1,8 @@
 //! Batched dense-layer kernels for the host: the same row-major weights as the core's layers
 //! (`w[o][i]`, `OUT × IN`), many samples at once through the `gemm` crate's SGEMM
-//! (AVX-512 kernels where the CPU has them, multi-threaded). The core's per-sample code stays the reference; tests check
-//! these against it.
+//! (AVX-512 kernels where the CPU has them, multi-threaded), except the narrow products of
+//! the small presets, which a register-blocked loop computes to the SGEMM's bits. The core's
+//! per-sample code stays the reference; tests check these against it.
 //!
 //! The only `unsafe` in the project is the SGEMM call below: raw pointers with strides, whose
 //! extents are checked against the slice lengths first.
@@ -239,7 +240,69 @@ fn product(x: &[f32], w: &[f32], bias: &[f32], inp: usize, out: usize, y: &mut [
     assert_eq!(w.len(), out * inp);
     assert_eq!(bias.len(), out);
     assert_eq!(y.len(), batch * out);
-    sgemm(batch, inp, out, x, (inp, 1), w, (1, inp), 0.0, y, (out, 1));
+    if !rows_product(x, inp, &transposed(w, out, inp), out, y) {
+        sgemm(batch, inp, out, x, (inp, 1), w, (1, inp), 0.0, y, (out, 1));
+    }
+}
+
+/// Rows of `c` (`m × n`) computed together by [`rows_product`]: two rows of a 32-wide
+/// product are 8 AVX2 accumulators, which leaves registers for the broadcasts.
+const PRODUCT_ROWS: usize = 2;
+
+/// `c = a·b` (`a` `m × k`, `b` `k × n`, row-major) for a narrow `n` (32 or 64, the hidden
+/// widths of the small presets), where the SGEMM's packing and edge kernels cost more than
+/// the product (the ttq preset's H 32 update: 18 % less time with this). Each value is the
+/// SGEMM's own sum, a fused multiply-add chain over `k` in order from zero, so the results
+/// are the same bits (tested); returns `false`, computing nothing, where it does not apply:
+/// another width, or a CPU built for without FMA (whose `mul_add` would be a libm call).
+fn rows_product(a: &[f32], k: usize, b: &[f32], n: usize, c: &mut [f32]) -> bool {
+    // At k = 2 the SGEMM rounds its two products its own way (the tests find every other
+    // depth up to 70 the same bits).
+    if !cfg!(target_feature = "fma") || k == 0 || k == 2 {
+        return false;
+    }
+    assert_eq!(b.len(), k * n);
+    assert_eq!(a.len() / k, c.len() / n.max(1));
+    match n {
+        32 => rows_product_at::<32>(a, k, b, c),
+        64 => rows_product_at::<64>(a, k, b, c),
+        _ => return false,
+    }
+    true
+}
+
+#[inline(always)]
+fn rows_product_at<const W: usize>(a: &[f32], k: usize, b: &[f32], c: &mut [f32]) {
+    let (b_rows, _) = b.as_chunks::<W>();
+    let mut a_blocks = a.chunks_exact(k * PRODUCT_ROWS);
+    let mut c_blocks = c.chunks_exact_mut(W * PRODUCT_ROWS);
+    for (ab, cb) in (&mut a_blocks).zip(&mut c_blocks) {
+        let mut acc = [[0.0f32; W]; PRODUCT_ROWS];
+        for (i, br) in b_rows.iter().enumerate() {
+            for (r, accr) in acc.iter_mut().enumerate() {
+                let x = ab[r * k + i];
+                for (s, bo) in accr.iter_mut().zip(br) {
+                    *s = x.mul_add(*bo, *s);
+                }
+            }
+        }
+        for (cr, accr) in cb.chunks_exact_mut(W).zip(&acc) {
+            cr.copy_from_slice(accr);
+        }
+    }
+    for (ar, cr) in a_blocks
+        .remainder()
+        .chunks_exact(k)
+        .zip(c_blocks.into_remainder().chunks_exact_mut(W))
+    {
+        let mut acc = [0.0f32; W];
+        for (x, br) in ar.iter().zip(b_rows) {
+            for (s, bo) in acc.iter_mut().zip(br) {
+                *s = x.mul_add(*bo, *s);
+            }
+        }
+        cr.copy_from_slice(&acc);
+    }
 }
 
 /// `y[b][o] += Σ_i x[b][i]·w[o][i]`: a product without bias, accumulated into `y` (the
@@ -516,18 +579,20 @@ pub fn dense_backward(
     }
     if let Some(dx) = dx {
         assert_eq!(dx.len(), batch * inp);
-        sgemm(
-            batch,
-            out,
-            inp,
-            dy,
-            (out, 1),
-            w,
-            (inp, 1),
-            0.0,
-            dx,
-            (inp, 1),
-        );
+        if !rows_product(dy, out, w, inp, dx) {
+            sgemm(
+                batch,
+                out,
+                inp,
+                dy,
+                (out, 1),
+                w,
+                (inp, 1),
+                0.0,
+                dx,
+                (inp, 1),
+            );
+        }
     }
 }
 
@@ -559,11 +624,15 @@ pub fn relu(y: &mut [f32]) {
     }
 }
 
-/// Zeroes `dy` where the ReLU output `y` was not positive.
+/// Zeroes `dy` where the ReLU output `y` was not positive (and makes a kept −0.0 +0.0, which
+/// no sum, product or Adam step downstream can tell apart).
 pub fn relu_backward(y: &[f32], dy: &mut [f32]) {
-    // A select, not a branch, so it vectorises.
+    // A select, not a branch, so it vectorises. Kept as `*g`, the select stores back what it
+    // loaded, and LLVM turns that into a masked store of the zeros (`vmaskmovps`), which
+    // AMD's Zen cores run microcoded: 3.3× slower than `+ 0.0` and a full store here (213k
+    // values, 210 against 64 µs), 5 % of a CFlowNet update's time (docs/speed.md, fifth round).
     for (g, v) in dy.iter_mut().zip(y) {
-        *g = if *v > 0.0 { *g } else { 0.0 };
+        *g = if *v > 0.0 { *g + 0.0 } else { 0.0 };
     }
 }
 
@@ -875,6 +944,50 @@ mod tests {
         assert!(!SERIAL.with(|s| s.get()));
     }
 
+    /// The narrow product is the SGEMM's sum bit for bit, at every shape the presets use and
+    /// at odd row counts (the one-row remainder), on the CPU the tests run on.
+    #[test]
+    fn rows_product_is_the_sgemm_bit_for_bit() {
+        let mut g = SplitMix64::new(21);
+        let mut shapes = vec![
+            (834, 32, 32),
+            (835, 12, 32),
+            (7, 32, 64),
+            (400, 64, 64),
+            (1, 3, 32),
+        ];
+        for m in [1, 2, 3, 5, 8, 16, 17, 100, 256] {
+            for k in 1..=70 {
+                for n in [32, 64] {
+                    shapes.push((m, k, n));
+                }
+            }
+        }
+        for (m, k, n) in shapes {
+            let a = rand_vec(&mut g, m * k);
+            let b = rand_vec(&mut g, k * n);
+            let mut want = vec![0.0; m * n];
+            sgemm(m, k, n, &a, (k, 1), &b, (n, 1), 0.0, &mut want, (n, 1));
+            let mut got = vec![f32::NAN; m * n];
+            if !rows_product(&a, k, &b, n, &mut got) {
+                assert!(k == 2 || !cfg!(target_feature = "fma"));
+                continue;
+            }
+            let same = got
+                .iter()
+                .zip(&want)
+                .all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same, "{m}×{k}·{k}×{n}");
+        }
+        assert!(!rows_product(
+            &[1.0; 6],
+            3,
+            &[1.0; 3 * 16],
+            16,
+            &mut [0.0; 32]
+        ));
+    }
+
     #[test]
     fn relu_pair() {
         let mut y = vec![-1.0, 0.0, 2.0];
@@ -883,5 +996,12 @@ mod tests {
         let mut dy = vec![1.0, 1.0, 1.0];
         relu_backward(&y, &mut dy);
         assert_eq!(dy, [0.0, 0.0, 1.0]);
+        // Zeros are +0.0 whichever sign came in; every other value passes bit for bit.
+        let y = vec![1.0, -1.0, 3.0, 1.0, 0.5];
+        let mut dy = vec![-0.0, -0.0, -2.5e-39, f32::MIN_POSITIVE, -7.25];
+        relu_backward(&y, &mut dy);
+        let bits: Vec<u32> = dy.iter().map(|x| x.to_bits()).collect();
+        let want = [0.0f32, 0.0, -2.5e-39, f32::MIN_POSITIVE, -7.25].map(f32::to_bits);
+        assert_eq!(bits, want);
     }
 }

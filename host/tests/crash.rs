@@ -70,8 +70,18 @@ enum Kill {
 }
 
 /// Runs `args` to completion through interruptions: first the in-write exits listed, then
-/// kills after seeded delays, then once more uninterrupted. Returns the kills that landed.
-fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64) -> Vec<Kill> {
+/// `timed` kills after seeded delays, then once more uninterrupted. The delays are fractions
+/// of `whole`, an uninterrupted run's time, adding up to under 90 % of it, so every kill
+/// lands while the run is still going however fast the machine is (fixed delays of up to
+/// 420 ms missed most runs once one took half a second). Returns the kills that landed and
+/// how long the last, uninterrupted part took.
+fn run_through_kills(
+    args: &[String],
+    in_writes: &[u64],
+    timed: usize,
+    seed: u64,
+    whole: Duration,
+) -> (Vec<Kill>, Duration) {
     let mut landed = Vec::new();
     let mut rng = SplitMix64::new(seed);
     for &n in in_writes {
@@ -87,7 +97,8 @@ fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64
         }
     }
     for _ in 0..timed {
-        let delay = Duration::from_millis(20 + rng.below(400));
+        let share = 0.02 + rng.uniform(0.0, 0.88) / timed as f64;
+        let delay = whole.mul_f64(share);
         let mut child = Command::new(bin())
             .args(args)
             .stdout(Stdio::null())
@@ -101,7 +112,7 @@ fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64
                 finished = true;
                 break;
             }
-            std::thread::sleep(Duration::from_millis(2));
+            std::thread::sleep(Duration::from_millis(1));
         }
         if !finished {
             // An already exited child makes kill fail; wait reaps it either way.
@@ -112,6 +123,7 @@ fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64
             landed.push(Kill::Timed(delay));
         }
     }
+    let t = Instant::now();
     let st = Command::new(bin())
         .args(args)
         .stdout(Stdio::null())
@@ -123,7 +135,7 @@ fn run_through_kills(args: &[String], in_writes: &[u64], timed: usize, seed: u64
         "{args:?}: {}",
         String::from_utf8_lossy(&st.stderr)
     );
-    landed
+    (landed, t.elapsed())
 }
 
 impl std::fmt::Debug for Kill {
@@ -164,9 +176,9 @@ fn killed_runs_resume_to_identical_artifacts() {
         ])
     };
     let whole = d.join("train-whole");
-    run_through_kills(&train(&whole), &[], 0, 0);
+    let (_, took) = run_through_kills(&train(&whole), &[], 0, 0, Duration::ZERO);
     let cut = d.join("train-cut");
-    let mut kills = run_through_kills(&train(&cut), &[2, 5, 9, 14], 6, 1);
+    let (mut kills, _) = run_through_kills(&train(&cut), &[2, 5, 9, 14], 6, 1, took);
     assert_eq!(artifacts(&whole), artifacts(&cut), "train");
     for (i, t) in ["none", "params", "params+buffer"].iter().enumerate() {
         let adapt = |out: &Path| {
@@ -193,9 +205,10 @@ fn killed_runs_resume_to_identical_artifacts() {
             ])
         };
         let a = d.join(format!("adapt-{i}-whole"));
-        run_through_kills(&adapt(&a), &[], 0, 0);
+        let (_, took) = run_through_kills(&adapt(&a), &[], 0, 0, Duration::ZERO);
         let b = d.join(format!("adapt-{i}-cut"));
-        kills.extend(run_through_kills(&adapt(&b), &[3, 7], 3, 10 + i as u64));
+        let (cut, _) = run_through_kills(&adapt(&b), &[3, 7], 3, 10 + i as u64, took);
+        kills.extend(cut);
         assert_eq!(artifacts(&a), artifacts(&b), "adapt {t}");
     }
     let in_write = kills
@@ -240,15 +253,16 @@ train_args = ["--hidden", "16,16", "--start-steps", "300"]
     };
     let mut kills = Vec::new();
     let mut outs = Vec::new();
+    let mut took = Duration::ZERO;
     for (k, name) in [(false, "whole"), (true, "cut")] {
         let out = d.join(name);
         let file = d.join(format!("{name}.toml"));
         std::fs::write(&file, toml(&out)).unwrap();
         let args = s(&["sweep", file.to_str().unwrap(), "--jobs", "1"]);
         if k {
-            kills = run_through_kills(&args, &[], 5, 7);
+            kills = run_through_kills(&args, &[], 5, 7, took).0;
         } else {
-            run_through_kills(&args, &[], 0, 0);
+            took = run_through_kills(&args, &[], 0, 0, Duration::ZERO).1;
         }
         outs.push(out);
     }
