@@ -240,35 +240,40 @@ fn product(x: &[f32], w: &[f32], bias: &[f32], inp: usize, out: usize, y: &mut [
     assert_eq!(w.len(), out * inp);
     assert_eq!(bias.len(), out);
     assert_eq!(y.len(), batch * out);
-    if !rows_product(x, inp, &transposed(w, out, inp), out, y) {
+    if narrow(inp, out) {
+        rows_product(x, inp, &transposed(w, out, inp), out, y);
+    } else {
         sgemm(batch, inp, out, x, (inp, 1), w, (1, inp), 0.0, y, (out, 1));
     }
 }
+
+/// Whether a product of depth `k` and width `n` goes to [`rows_product`]: width 32 (the
+/// small presets' hidden layers), on a CPU built for with FMA (elsewhere `mul_add` is a libm
+/// call), at every depth but 2, where the SGEMM rounds its two products its own way (the
+/// tests find every other depth up to 70 the same bits). At width 64 two rows are 16
+/// accumulators, every AVX2 register, and the loop spilled: `bench cfn`'s H 64 update ran
+/// 1.15–2.2× slower than with the SGEMM (two paired runs), so wider products stay with it.
+fn narrow(k: usize, n: usize) -> bool {
+    cfg!(target_feature = "fma") && k != 0 && k != 2 && n == NARROW
+}
+
+/// The one width [`rows_product`] is compiled for.
+const NARROW: usize = 32;
 
 /// Rows of `c` (`m × n`) computed together by [`rows_product`]: two rows of a 32-wide
 /// product are 8 AVX2 accumulators, which leaves registers for the broadcasts.
 const PRODUCT_ROWS: usize = 2;
 
-/// `c = a·b` (`a` `m × k`, `b` `k × n`, row-major) for a narrow `n` (32 or 64, the hidden
-/// widths of the small presets), where the SGEMM's packing and edge kernels cost more than
-/// the product (the ttq preset's H 32 update: 18 % less time with this). Each value is the
-/// SGEMM's own sum, a fused multiply-add chain over `k` in order from zero, so the results
-/// are the same bits (tested); returns `false`, computing nothing, where it does not apply:
-/// another width, or a CPU built for without FMA (whose `mul_add` would be a libm call).
-fn rows_product(a: &[f32], k: usize, b: &[f32], n: usize, c: &mut [f32]) -> bool {
-    // At k = 2 the SGEMM rounds its two products its own way (the tests find every other
-    // depth up to 70 the same bits).
-    if !cfg!(target_feature = "fma") || k == 0 || k == 2 {
-        return false;
-    }
+/// `c = a·b` (`a` `m × k`, `b` `k × n`, row-major) for a product [`narrow`] allows, where
+/// the SGEMM's packing and edge kernels cost more than the product (the ttq preset's H 32
+/// update: 18 % less time with this). Each value is the SGEMM's own sum, a fused
+/// multiply-add chain over `k` in order from zero, so the results are the same bits
+/// (tested).
+fn rows_product(a: &[f32], k: usize, b: &[f32], n: usize, c: &mut [f32]) {
+    assert!(narrow(k, n), "rows_product: {k}×{n} is not narrow");
     assert_eq!(b.len(), k * n);
-    assert_eq!(a.len() / k, c.len() / n.max(1));
-    match n {
-        32 => rows_product_at::<32>(a, k, b, c),
-        64 => rows_product_at::<64>(a, k, b, c),
-        _ => return false,
-    }
-    true
+    assert_eq!(a.len() / k, c.len() / n);
+    rows_product_at::<NARROW>(a, k, b, c);
 }
 
 #[inline(always)]
@@ -579,7 +584,9 @@ pub fn dense_backward(
     }
     if let Some(dx) = dx {
         assert_eq!(dx.len(), batch * inp);
-        if !rows_product(dy, out, w, inp, dx) {
+        if narrow(out, inp) {
+            rows_product(dy, out, w, inp, dx);
+        } else {
             sgemm(
                 batch,
                 out,
@@ -969,23 +976,18 @@ mod tests {
             let mut want = vec![0.0; m * n];
             sgemm(m, k, n, &a, (k, 1), &b, (n, 1), 0.0, &mut want, (n, 1));
             let mut got = vec![f32::NAN; m * n];
-            if !rows_product(&a, k, &b, n, &mut got) {
-                assert!(k == 2 || !cfg!(target_feature = "fma"));
+            if !narrow(k, n) {
+                assert!(k == 2 || n != 32 || !cfg!(target_feature = "fma"));
                 continue;
             }
+            rows_product(&a, k, &b, n, &mut got);
             let same = got
                 .iter()
                 .zip(&want)
                 .all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same, "{m}×{k}·{k}×{n}");
         }
-        assert!(!rows_product(
-            &[1.0; 6],
-            3,
-            &[1.0; 3 * 16],
-            16,
-            &mut [0.0; 32]
-        ));
+        assert!(!narrow(3, 16) && !narrow(32, 64) && !narrow(2, 32));
     }
 
     #[test]
