@@ -325,6 +325,26 @@ impl<const N: usize> BatchPlant<N> {
         ctrl: &[[f64; ACT]; N],
         active: &[bool; N],
     ) -> [Result<(), PlantError>; N] {
+        // Eight lanes take the step compiled in this crate ([`step_lanes_8`]).
+        let plant: &mut dyn core::any::Any = self;
+        if let (Some(p), Ok(c), Ok(a)) = (
+            plant.downcast_mut::<BatchPlant<8>>(),
+            <&[[f64; ACT]; 8]>::try_from(ctrl.as_slice()),
+            <&[bool; 8]>::try_from(active.as_slice()),
+        ) {
+            let res = step_lanes_8(p, c, a);
+            return core::array::from_fn(|l| res.get(l).copied().unwrap_or(Ok(())));
+        }
+        self.step_lanes_here(ctrl, active)
+    }
+
+    /// [`Self::step_lanes`], compiled in the crate that instantiates it.
+    #[inline(always)]
+    fn step_lanes_here(
+        &mut self,
+        ctrl: &[[f64; ACT]; N],
+        active: &[bool; N],
+    ) -> [Result<(), PlantError>; N] {
         let mut res = [Ok(()); N];
         let frame_skip = self.models.first().map_or(0, |m| m.frame_skip);
         // Lanes the vector code leaves alone: inactive, refused, or another frame_skip.
@@ -435,6 +455,20 @@ impl<const N: usize> BatchPlant<N> {
         }
         res
     }
+}
+
+/// The 8-lane step, compiled once, here: a generic step is compiled in the crate that uses
+/// it, and in the host's release build (four codegen units, crate-local ThinLTO) LLVM left
+/// its lane loops, the sin/cos among them, scalar for AVX2, while in one codegen unit they
+/// vectorise, the same bits (docs/speed.md, "Many arms at once"). The core is built in one
+/// unit (`Cargo.toml`), so every user of `BatchPlant<8>` gets the vector code.
+#[inline(never)]
+fn step_lanes_8(
+    plant: &mut BatchPlant<8>,
+    ctrl: &[[f64; ACT]; 8],
+    active: &[bool; 8],
+) -> [Result<(), PlantError>; 8] {
+    plant.step_lanes_here(ctrl, active)
 }
 
 #[cfg(test)]
@@ -562,6 +596,26 @@ mod tests {
         // The test exercised what it claims to.
         assert!(contacts > 1000, "{contacts}");
         assert!(refused > 200, "{refused}");
+    }
+
+    /// Another lane count takes the generic step, not [`step_lanes_8`]: the same bits.
+    #[test]
+    fn three_lanes_match_scalar_plants_bit_for_bit() {
+        let mut rng = SplitMix64::new(5);
+        let eight = plants(&mut rng);
+        let mut single = [eight[0].clone(), eight[1].clone(), eight[5].clone()];
+        let mut batch = BatchPlant::<3>::from_plants(&single);
+        for step in 0..2000 {
+            let ctrl: [[f64; ACT]; 3] =
+                core::array::from_fn(|_| [rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0)]);
+            let got = batch.step(&ctrl);
+            for l in 0..3 {
+                assert_eq!(got[l], single[l].step(ctrl[l]), "step {step} lane {l}");
+                let (sb, ss) = (batch.state(l).unwrap(), single[l].state());
+                assert!(same_bits(&sb.qpos, &ss.qpos), "step {step} lane {l}");
+                assert!(same_bits(&sb.qvel, &ss.qvel), "step {step} lane {l}");
+            }
+        }
     }
 
     #[test]
