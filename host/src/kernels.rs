@@ -583,23 +583,7 @@ pub fn dense_backward(
         }
     }
     if let Some(dx) = dx {
-        assert_eq!(dx.len(), batch * inp);
-        if narrow(out, inp) {
-            rows_product(dy, out, w, inp, dx);
-        } else {
-            sgemm(
-                batch,
-                out,
-                inp,
-                dy,
-                (out, 1),
-                w,
-                (inp, 1),
-                0.0,
-                dx,
-                (inp, 1),
-            );
-        }
+        dense_backward_input(dy, w, inp, out, dx);
     }
 }
 
@@ -610,18 +594,22 @@ pub fn dense_backward_input(dy: &[f32], w: &[f32], inp: usize, out: usize, dx: &
     assert_eq!(dy.len(), batch * out);
     assert_eq!(w.len(), out * inp);
     assert_eq!(dx.len(), batch * inp);
-    sgemm(
-        batch,
-        out,
-        inp,
-        dy,
-        (out, 1),
-        w,
-        (inp, 1),
-        0.0,
-        dx,
-        (inp, 1),
-    );
+    if narrow(out, inp) {
+        rows_product(dy, out, w, inp, dx);
+    } else {
+        sgemm(
+            batch,
+            out,
+            inp,
+            dy,
+            (out, 1),
+            w,
+            (inp, 1),
+            0.0,
+            dx,
+            (inp, 1),
+        );
+    }
 }
 
 /// ReLU in place.
