@@ -273,11 +273,7 @@ fn rows_product(a: &[f32], k: usize, b: &[f32], n: usize, c: &mut [f32]) {
     assert!(narrow(k, n), "rows_product: {k}×{n} is not narrow");
     assert_eq!(b.len(), k * n);
     assert_eq!(a.len() / k, c.len() / n);
-    rows_product_at::<NARROW>(a, k, b, c);
-}
-
-#[inline(always)]
-fn rows_product_at<const W: usize>(a: &[f32], k: usize, b: &[f32], c: &mut [f32]) {
+    const W: usize = NARROW;
     let (b_rows, _) = b.as_chunks::<W>();
     let mut a_blocks = a.chunks_exact(k * PRODUCT_ROWS);
     let mut c_blocks = c.chunks_exact_mut(W * PRODUCT_ROWS);
@@ -939,23 +935,16 @@ mod tests {
         assert!(!SERIAL.with(|s| s.get()));
     }
 
-    /// The narrow product is the SGEMM's sum bit for bit, at every shape the presets use and
-    /// at odd row counts (the one-row remainder), on the CPU the tests run on.
+    /// The narrow product is the SGEMM's sum bit for bit, at every depth up to 70 and at odd
+    /// row counts (the one-row remainder), on the CPU the tests run on; wider products are
+    /// not narrow.
     #[test]
     fn rows_product_is_the_sgemm_bit_for_bit() {
         let mut g = SplitMix64::new(21);
-        let mut shapes = vec![
-            (834, 32, 32),
-            (835, 12, 32),
-            (7, 32, 64),
-            (400, 64, 64),
-            (1, 3, 32),
-        ];
+        let mut shapes = vec![(834, 32, 32), (835, 12, 32), (1, 3, 32)];
         for m in [1, 2, 3, 5, 8, 16, 17, 100, 256] {
             for k in 1..=70 {
-                for n in [32, 64] {
-                    shapes.push((m, k, n));
-                }
+                shapes.push((m, k, 32));
             }
         }
         for (m, k, n) in shapes {
@@ -965,7 +954,7 @@ mod tests {
             sgemm(m, k, n, &a, (k, 1), &b, (n, 1), 0.0, &mut want, (n, 1));
             let mut got = vec![f32::NAN; m * n];
             if !narrow(k, n) {
-                assert!(k == 2 || n != 32 || !cfg!(target_feature = "fma"));
+                assert!(k == 2 || !cfg!(target_feature = "fma"));
                 continue;
             }
             rows_product(&a, k, &b, n, &mut got);
