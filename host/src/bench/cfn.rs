@@ -10,6 +10,7 @@ use crate::cfn::episodes::{EpisodeRing, episode_ring, minibatch};
 use crate::cfn::select::BatchedSampler;
 use crate::cfn::step::{BatchedTuner, StepConfig};
 use crate::cfn::train::{RunOptions, train};
+use crate::kernels;
 use crate::usage::{CpuSample, peak_rss_mb};
 use anyhow::Result;
 use faultflow_core::nn::{FlowNet, RetrievalNet};
@@ -124,6 +125,37 @@ fn select<const H: usize>(repeats: usize, m: u32, mode: SampleMode, seed: u64) -
     t.per(per)
 }
 
+/// The SGEMM ceiling the issue asks a selection to be measured against: the paper
+/// selection's hidden layer (`m × H → H`, 95 % of its FLOP) as a plain SGEMM, without bias,
+/// activation or sampling, timed two ways — one GEMM over all `m` rows on every core, and in
+/// `tile`-row tiles spread over the cores with each tile's GEMM single-threaded (the
+/// selection's own layout, activations in L2). Returns both timings and the product's FLOP.
+fn select_sgemm<const H: usize>(
+    repeats: usize,
+    m: usize,
+    tile: usize,
+    seed: u64,
+) -> (Timing, Timing, u64) {
+    use rayon::prelude::*;
+    let mut rng = SplitMix64::new(seed);
+    let mut fill =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.uniform(-0.1, 0.1) as f32).collect() };
+    let (x, w) = (fill(m * H), fill(H * H));
+    let mut y = vec![0.0f32; m * H];
+    let threads = kernels::threads();
+    let whole = time_repeats(repeats, threads, || {
+        kernels::dense_accumulate(&x, &w, H, H, &mut y);
+        std::hint::black_box(&y);
+    });
+    let tiled = time_repeats(repeats, threads, || {
+        x.par_chunks(tile * H)
+            .zip(y.par_chunks_mut(tile * H))
+            .for_each(|(x, y)| kernels::serial(|| kernels::dense_accumulate(x, &w, H, H, y)));
+        std::hint::black_box(&y);
+    });
+    (whole, tiled, 2 * (m * H * H) as u64)
+}
+
 fn ratio(reference: f64, ours: f64) -> f64 {
     reference / ours
 }
@@ -133,7 +165,17 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
     let r = o.repeats.max(1);
     let sel_paper = select::<256>(r, 10_000, SampleMode::Proportional, o.seed);
     let sel_paper_arg = select::<256>(r, 10_000, SampleMode::Argmax, o.seed);
-    let sel_flop_paper = 10_000.0 * FlowNet::<f32, OBS, ACT, 256>::FORWARD_FLOP as f64;
+    // The state's columns are computed once per selection, the rest once per candidate.
+    type PaperNet = FlowNet<f32, OBS, ACT, 256>;
+    let sel_flop_paper = PaperNet::STATE_FLOP as f64 + 10_000.0 * PaperNet::CANDIDATE_FLOP as f64;
+    let (sgemm_whole, sgemm_tiled, sgemm_flop_paper) =
+        select_sgemm::<256>(r, 10_000, crate::cfn::select::TILE, o.seed);
+    // The ceiling: the faster of the two layouts.
+    let sgemm_paper = if sgemm_tiled.median_s < sgemm_whole.median_s {
+        &sgemm_tiled
+    } else {
+        &sgemm_whole
+    };
     let paper = if o.skip_paper_update {
         None
     } else {
@@ -208,6 +250,12 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
         select_ms_paper_argmax: sel_paper_arg.median_s * 1e3,
         select_gflop_per_s_paper: sel_flop_paper / sel_paper.median_s / 1e9,
         select_speedup_vs_pytorch_paper: ratio(reference::SELECT_PAPER_S, sel_paper.median_s),
+        select_sgemm_ms_paper: sgemm_paper.median_s * 1e3,
+        select_sgemm_one_call_ms_paper: sgemm_whole.median_s * 1e3,
+        select_sgemm_tiled_ms_paper: sgemm_tiled.median_s * 1e3,
+        select_sgemm_gflop_per_s_paper: sgemm_flop_paper as f64 / sgemm_paper.median_s / 1e9,
+        select_share_of_sgemm_paper: (sel_flop_paper / sel_paper.median_s)
+            / (sgemm_flop_paper as f64 / sgemm_paper.median_s),
         update_ms_reduced: reduced.update.median_s * 1e3,
         update_speedup_vs_pytorch_reduced: ratio(
             reference::UPDATE_REDUCED_S,
@@ -304,6 +352,14 @@ pub struct CfnReport {
     pub select_ms_paper_argmax: f64,
     pub select_gflop_per_s_paper: f64,
     pub select_speedup_vs_pytorch_paper: f64,
+    /// The selection's hidden layer alone as a plain SGEMM (`select_sgemm`): the faster
+    /// of one call over all candidates and the selection's tiles one per core, and each.
+    pub select_sgemm_ms_paper: f64,
+    pub select_sgemm_one_call_ms_paper: f64,
+    pub select_sgemm_tiled_ms_paper: f64,
+    pub select_sgemm_gflop_per_s_paper: f64,
+    /// The selection's GFLOP/s over the SGEMM's: the share of the ceiling reached.
+    pub select_share_of_sgemm_paper: f64,
     pub update_ms_reduced: f64,
     pub update_speedup_vs_pytorch_reduced: f64,
     pub select_us_reduced_argmax: f64,
@@ -342,8 +398,13 @@ impl fmt::Display for CfnReport {
         )?;
         writeln!(
             f,
-            "paper select     {:>10.2} ms  ({:.2}x PyTorch)",
-            self.select_ms_paper, self.select_speedup_vs_pytorch_paper
+            "paper select     {:>10.2} ms  ({:.2}x PyTorch, {:.0} GFLOP/s = {:.0} % of its \
+             hidden layer's plain SGEMM, {:.0} GFLOP/s)",
+            self.select_ms_paper,
+            self.select_speedup_vs_pytorch_paper,
+            self.select_gflop_per_s_paper,
+            100.0 * self.select_share_of_sgemm_paper,
+            self.select_sgemm_gflop_per_s_paper
         )?;
         writeln!(
             f,

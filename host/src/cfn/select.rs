@@ -16,7 +16,7 @@ const CHUNK: usize = 2048;
 
 /// Rows of a tile of candidates one thread scores at once: its two activations (2 × 256 ×
 /// H floats, 512 KB at H 256) stay in a core's L2.
-const TILE: usize = 256;
+pub const TILE: usize = 256;
 
 /// Narrowest flow network whose candidates are spread over the threads: below it a tile is
 /// too little work for a hand-off.
