@@ -1,0 +1,59 @@
+//! The batched plant alone, without the env around it: million env steps per second of
+//! `BatchPlant<N>` (8 and 16 lanes, f64, one thread), best of 5 runs, repeated `ROUNDS`
+//! times so a drifting machine shows. `bench sim` times the whole env step (observations,
+//! rewards, resets); this isolates the physics, for the bound measured in `docs/speed.md`
+//! ("Many arms at once").
+//!
+//! `cargo run --release -p faultflow-core --example batch_plant_speed [-- --no-limits]`
+//! (`--no-limits`: both joints unlimited, so no lane ever takes the scalar contact path).
+
+use faultflow_core::reacher::PlantState;
+use faultflow_core::{BatchPlant, Plant, ReacherModel, ReacherParams, SplitMix64};
+use std::time::Instant;
+
+const STEPS: u64 = 4_000_000;
+const ROUNDS: usize = 3;
+
+/// `STEPS` env steps of `N` healthy arms from random angles under 1,024 random controls.
+fn rate<const N: usize>(params: &ReacherParams) -> Result<f64, String> {
+    let mut rng = SplitMix64::new(5);
+    let model = ReacherModel::new(params).map_err(|e| format!("{e:?}"))?;
+    let mut plants = Vec::with_capacity(N);
+    for _ in 0..N {
+        let s = PlantState {
+            qpos: [rng.uniform(-3.0, 3.0), rng.uniform(-0.5, 0.5), 0.1, 0.1],
+            qvel: [0.0; 4],
+        };
+        plants.push(Plant::new(model, s).map_err(|e| format!("{e:?}"))?);
+    }
+    let plants: [Plant<f64>; N] = plants.try_into().map_err(|_| "lanes".to_string())?;
+    let mut batch = BatchPlant::<N>::from_plants(&plants);
+    let ctrls: Vec<[[f64; 2]; N]> = (0..1024)
+        .map(|_| core::array::from_fn(|_| [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)]))
+        .collect();
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t = Instant::now();
+        for i in 0..STEPS / N as u64 {
+            std::hint::black_box(batch.step(&ctrls[i as usize % ctrls.len()]));
+        }
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    std::hint::black_box(batch.distances());
+    Ok(STEPS as f64 / best / 1e6)
+}
+
+fn main() -> Result<(), String> {
+    let mut params = ReacherParams::HEALTHY;
+    if std::env::args().any(|a| a == "--no-limits") {
+        params.joint_range = [None, None];
+    }
+    for _ in 0..ROUNDS {
+        println!(
+            "8 lanes {:6.2} M env steps/s   16 lanes {:6.2} M env steps/s",
+            rate::<8>(&params)?,
+            rate::<16>(&params)?
+        );
+    }
+    Ok(())
+}
