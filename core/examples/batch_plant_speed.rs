@@ -1,5 +1,6 @@
 //! The batched plant alone, without the env around it: million env steps per second of
-//! `BatchPlant<N>` (8 and 16 lanes, f64, one thread), best of 5 runs, repeated `ROUNDS`
+//! `BatchPlant<N>` (8 and 16 lanes, f64, one thread; episodes of 50 steps from the env's
+//! initial-state law), best of 5 runs, repeated `ROUNDS`
 //! times so a drifting machine shows. `bench sim` times the whole env step (observations,
 //! rewards, resets); this isolates the physics, for the bound measured in `docs/speed.md`
 //! ("Many arms at once").
@@ -14,28 +15,50 @@ use std::time::Instant;
 const STEPS: u64 = 4_000_000;
 const ROUNDS: usize = 3;
 
-/// `STEPS` env steps of `N` healthy arms from random angles under 1,024 random controls.
+/// Env steps per episode: every lane restarts from a new random state this often, as the
+/// env's episodes do (without restarts the unlimited joint winds up, and fdlibm's rare
+/// cancellation path, scalar libm, becomes common).
+const EPISODE: u64 = 50;
+
+/// `STEPS` env steps of `N` arms from random states under 1,024 random controls.
 fn rate<const N: usize>(params: &ReacherParams) -> Result<f64, String> {
     let mut rng = SplitMix64::new(5);
     let model = ReacherModel::new(params).map_err(|e| format!("{e:?}"))?;
-    let mut plants = Vec::with_capacity(N);
-    for _ in 0..N {
+    let mut starts = Vec::with_capacity(256);
+    for _ in 0..256 {
         let s = PlantState {
-            qpos: [rng.uniform(-3.0, 3.0), rng.uniform(-0.5, 0.5), 0.1, 0.1],
-            qvel: [0.0; 4],
+            qpos: [
+                rng.uniform(-0.1, 0.1),
+                rng.uniform(-0.1, 0.1),
+                rng.uniform(-0.2, 0.2),
+                rng.uniform(-0.2, 0.2),
+            ],
+            qvel: [
+                rng.uniform(-0.005, 0.005),
+                rng.uniform(-0.005, 0.005),
+                0.0,
+                0.0,
+            ],
         };
-        plants.push(Plant::new(model, s).map_err(|e| format!("{e:?}"))?);
+        starts.push(Plant::new(model, s).map_err(|e| format!("{e:?}"))?);
     }
-    let plants: [Plant<f64>; N] = plants.try_into().map_err(|_| "lanes".to_string())?;
-    let mut batch = BatchPlant::<N>::from_plants(&plants);
+    let first: [Plant<f64>; N] = core::array::from_fn(|l| starts[l].clone());
+    let mut batch = BatchPlant::<N>::from_plants(&first);
     let ctrls: Vec<[[f64; 2]; N]> = (0..1024)
         .map(|_| core::array::from_fn(|_| [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)]))
         .collect();
     let mut best = f64::INFINITY;
+    let mut next = 0;
     for _ in 0..5 {
         let t = Instant::now();
         for i in 0..STEPS / N as u64 {
             std::hint::black_box(batch.step(&ctrls[i as usize % ctrls.len()]));
+            if i % EPISODE == EPISODE - 1 {
+                for l in 0..N {
+                    batch.set_lane(l, &starts[next % starts.len()]);
+                    next += 1;
+                }
+            }
         }
         best = best.min(t.elapsed().as_secs_f64());
     }
