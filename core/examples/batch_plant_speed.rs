@@ -1,6 +1,6 @@
 //! The batched plant alone, without the env around it: million env steps per second of
 //! `BatchPlant<N>` (8 and 16 lanes, f64, one thread; episodes of 50 steps from the env's
-//! initial-state law), best of 5 runs, repeated `ROUNDS`
+//! initial-state law), best of `RUNS` runs, repeated `ROUNDS`
 //! times so a drifting machine shows. `bench sim` times the whole env step (observations,
 //! rewards, resets); this isolates the physics, for the bound measured in `docs/speed.md`
 //! ("Many arms at once").
@@ -12,8 +12,10 @@ use faultflow_core::reacher::PlantState;
 use faultflow_core::{BatchPlant, Plant, ReacherModel, ReacherParams, SplitMix64};
 use std::time::Instant;
 
-const STEPS: u64 = 4_000_000;
+const STEPS: u64 = 2_000_000;
 const ROUNDS: usize = 3;
+/// Runs of `STEPS` per figure, the best kept: this machine has seconds-long slow spells.
+const RUNS: usize = 10;
 
 /// Env steps per episode: every lane restarts from a new random state this often, as the
 /// env's episodes do (without restarts the unlimited joint winds up, and fdlibm's rare
@@ -49,7 +51,7 @@ fn rate<const N: usize>(params: &ReacherParams) -> Result<f64, String> {
         .collect();
     let mut best = f64::INFINITY;
     let mut next = 0;
-    for _ in 0..5 {
+    for _ in 0..RUNS {
         let t = Instant::now();
         for i in 0..STEPS / N as u64 {
             std::hint::black_box(batch.step(&ctrls[i as usize % ctrls.len()]));
