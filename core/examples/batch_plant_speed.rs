@@ -8,7 +8,7 @@
 //! `cargo run --release -p faultflow-core --example batch_plant_speed [-- --no-limits]`
 //! (`--no-limits`: both joints unlimited, so no lane ever takes the scalar contact path).
 
-use faultflow_core::reacher::PlantState;
+use faultflow_core::env::{EnvConfig, ReacherEnv};
 use faultflow_core::{BatchPlant, Plant, ReacherModel, ReacherParams, SplitMix64};
 use std::time::Instant;
 
@@ -22,26 +22,17 @@ const RUNS: usize = 10;
 /// cancellation path, scalar libm, becomes common).
 const EPISODE: u64 = 50;
 
-/// `STEPS` env steps of `N` arms from random states under 1,024 random controls.
+/// `STEPS` env steps of `N` arms from the env's random start states under 1,024 random
+/// controls.
 fn rate<const N: usize>(params: &ReacherParams) -> Result<f64, String> {
     let mut rng = SplitMix64::new(5);
     let model = ReacherModel::new(params).map_err(|e| format!("{e:?}"))?;
+    // Start states from the env's own reset law (gymnasium's), on this model.
+    let mut env = ReacherEnv::<f64>::new(EnvConfig::default(), 5).map_err(|e| format!("{e:?}"))?;
     let mut starts = Vec::with_capacity(256);
     for _ in 0..256 {
-        let s = PlantState {
-            qpos: [
-                rng.uniform(-0.1, 0.1),
-                rng.uniform(-0.1, 0.1),
-                rng.uniform(-0.2, 0.2),
-                rng.uniform(-0.2, 0.2),
-            ],
-            qvel: [
-                rng.uniform(-0.005, 0.005),
-                rng.uniform(-0.005, 0.005),
-                0.0,
-                0.0,
-            ],
-        };
+        env.reset();
+        let s = env.plant().state();
         starts.push(Plant::new(model, s).map_err(|e| format!("{e:?}"))?);
     }
     let first: [Plant<f64>; N] = core::array::from_fn(|l| starts[l].clone());
