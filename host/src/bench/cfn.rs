@@ -176,6 +176,8 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
     } else {
         &sgemm_whole
     };
+    let sel_gflops_paper = sel_flop_paper / sel_paper.median_s / 1e9;
+    let sgemm_gflops_paper = sgemm_flop_paper as f64 / sgemm_paper.median_s / 1e9;
     let paper = if o.skip_paper_update {
         None
     } else {
@@ -248,14 +250,13 @@ pub fn run(o: &CfnBench) -> Result<CfnReport> {
         select_ms_paper: sel_paper.median_s * 1e3,
         select_ms_paper_best: sel_paper.min_s * 1e3,
         select_ms_paper_argmax: sel_paper_arg.median_s * 1e3,
-        select_gflop_per_s_paper: sel_flop_paper / sel_paper.median_s / 1e9,
+        select_gflop_per_s_paper: sel_gflops_paper,
         select_speedup_vs_pytorch_paper: ratio(reference::SELECT_PAPER_S, sel_paper.median_s),
         select_sgemm_ms_paper: sgemm_paper.median_s * 1e3,
         select_sgemm_one_call_ms_paper: sgemm_whole.median_s * 1e3,
         select_sgemm_tiled_ms_paper: sgemm_tiled.median_s * 1e3,
-        select_sgemm_gflop_per_s_paper: sgemm_flop_paper as f64 / sgemm_paper.median_s / 1e9,
-        select_share_of_sgemm_paper: (sel_flop_paper / sel_paper.median_s)
-            / (sgemm_flop_paper as f64 / sgemm_paper.median_s),
+        select_sgemm_gflop_per_s_paper: sgemm_gflops_paper,
+        select_share_of_sgemm_paper: sel_gflops_paper / sgemm_gflops_paper,
         update_ms_reduced: reduced.update.median_s * 1e3,
         update_speedup_vs_pytorch_reduced: ratio(
             reference::UPDATE_REDUCED_S,
