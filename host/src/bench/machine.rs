@@ -34,7 +34,10 @@ impl Machine {
             cpu: cpuinfo.as_deref().and_then(cpu_model),
             cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
             cpu_features: FEATURES.into_iter().filter(|f| detected(f)).collect(),
-            built_for: FEATURES.into_iter().filter(|f| compiled(f)).collect(),
+            built_for: BUILT_FOR
+                .into_iter()
+                .filter_map(|(f, on)| on.then_some(f))
+                .collect(),
             booted_unix_s: stat.as_deref().and_then(boot_time),
         }
     }
@@ -131,15 +134,16 @@ fn detected(_: &str) -> bool {
     false
 }
 
-fn compiled(feature: &str) -> bool {
-    match feature {
-        "avx512f" => cfg!(target_feature = "avx512f"),
-        "avx2" => cfg!(target_feature = "avx2"),
-        "fma" => cfg!(target_feature = "fma"),
-        "sse4.2" => cfg!(target_feature = "sse4.2"),
-        _ => false,
-    }
-}
+/// Of [`FEATURES`], whether the build enables each (`cfg!` is a constant per target CPU).
+/// A table rather than a `match`: with every feature on (an AVX-512 build) or off, a
+/// `match` of constants reads to clippy as `matches!`, and the lint verdict would follow the
+/// CPU that builds (`.ci/run` lints under two target CPUs to keep it so).
+const BUILT_FOR: [(&str, bool); 4] = [
+    ("avx512f", cfg!(target_feature = "avx512f")),
+    ("avx2", cfg!(target_feature = "avx2")),
+    ("fma", cfg!(target_feature = "fma")),
+    ("sse4.2", cfg!(target_feature = "sse4.2")),
+];
 
 #[cfg(test)]
 mod tests {
@@ -178,5 +182,7 @@ mod tests {
             }
         }
         assert!(m.to_string().starts_with("machine: "));
+        let built_names: Vec<_> = BUILT_FOR.iter().map(|&(f, _)| f).collect();
+        assert_eq!(built_names, FEATURES, "one list of features, in one order");
     }
 }
