@@ -13,6 +13,7 @@
 //! | [`real`]    | scalar of the plant (f32/f64 through libm)                          |
 //! | [`rng`]     | seeded SplitMix64                                                   |
 //! | [`reacher`], [`fault`], [`env`] | plant, faults, episodes                         |
+//! | [`context`] | the fault context `c`: the arm parameters faults change, normalised |
 //! | [`batch_env`] | `N` envs on one batched plant (vectorised, bit-identical per lane) |
 //! | [`math`]    | scalar of the networks; libm or `micromath`                         |
 //! | [`nn`]      | dense layers, ReLU/softplus, Adam, the flow and retrieval networks  |
@@ -31,6 +32,7 @@ extern crate std;
 
 pub mod batch_env;
 pub mod bundle;
+pub mod context;
 pub mod device;
 pub mod env;
 pub mod fault;
@@ -46,6 +48,7 @@ pub mod sampler;
 
 pub use batch_env::{BatchEnv, BatchOutcome};
 pub use bundle::{BundleError, PolicyBundle};
+pub use context::{CTX, Context};
 pub use device::{DeviceAdapter, DeviceBundle};
 pub use env::{Observation, ReacherEnv, RewardConvention, RewardKind, StepOutcome};
 pub use fault::{Change, Fault, FaultKind, FaultSpec, Preset, Targets};
