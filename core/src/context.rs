@@ -39,6 +39,10 @@ use core::f64::consts::{FRAC_PI_2, PI};
 /// Components of the context.
 pub const CTX: usize = 12;
 
+/// Inputs of a conditioned network's state part: the (normalised, form-observed) observation
+/// followed by the context.
+pub const CONDITIONED_STATE: usize = crate::reacher::OBS + CTX;
+
 /// The layout's identifier, stored in a conditioned blob: a firmware refuses a blob whose
 /// context it does not compute.
 pub const LAYOUT: u16 = 1;
