@@ -309,14 +309,8 @@ mod tests {
         ] {
             let c = ctx(spec);
             let back = Context::of(&c.arm(&base).unwrap());
-            for i in 0..CTX {
-                assert!(
-                    (back.0[i] - c.0[i]).abs() < 2e-5,
-                    "{spec}: component {} {} -> {}",
-                    NAMES[i],
-                    c.0[i],
-                    back.0[i]
-                );
+            for ((name, a), b) in NAMES.iter().zip(c.0).zip(back.0) {
+                assert!((b - a).abs() < 2e-5, "{spec}: component {name} {a} -> {b}");
             }
         }
     }
@@ -326,7 +320,13 @@ mod tests {
         // Faults made of fields the context holds come back as the same arm's dynamics.
         use crate::reacher::{Plant, PlantState, ReacherModel};
         let base = ReacherParams::HEALTHY;
-        for spec in ["rom", "damping-xml", "actuator", "structural", "gear[1]=-100"] {
+        for spec in [
+            "rom",
+            "damping-xml",
+            "actuator",
+            "structural",
+            "gear[1]=-100",
+        ] {
             let truth = FaultSpec::parse(spec).unwrap().params_at(&base, 0);
             let rebuilt = Context::of(&truth).arm(&base).unwrap();
             let s = PlantState {

@@ -15,6 +15,7 @@
 //! | [`reacher`], [`fault`], [`env`] | plant, faults, episodes                         |
 //! | [`context`] | the fault context `c`: the arm parameters faults change, normalised |
 //! | [`batch_env`] | `N` envs on one batched plant (vectorised, bit-identical per lane) |
+//! | [`identify`] | `ĉ` from the arm's own transitions; the change detector       |
 //! | [`math`]    | scalar of the networks; libm or `micromath`                         |
 //! | [`nn`]      | dense layers, ReLU/softplus, Adam, the flow and retrieval networks  |
 //! | [`form`]    | how a flow network is read and trained (reference, log-flow forms)  |
@@ -38,6 +39,7 @@ pub mod env;
 pub mod fault;
 pub mod finetune;
 pub mod form;
+pub mod identify;
 pub mod math;
 pub mod nn;
 pub mod reacher;
