@@ -6,6 +6,7 @@
 //! - [`kernels`]: batched GEMM forward/backward of the core's layers;
 //! - [`cfn`]: CFlowNet pre-training, training, adaptation and export;
 //! - [`demo`]: `faultflow demo`, the device blob through the firmware on the desktop board;
+//!   [`identify`]: `faultflow identify`, the on-device identifier and detector on the host;
 //! - [`rl`]: the TD3, DDPG, SAC and PPO baselines;
 //! - [`train_loop`]: what the CFlowNet and baseline loops share (algorithms, transfers,
 //!   evaluation rows, progress, the run summary); [`width`]: the built-in network widths;
@@ -28,6 +29,7 @@ pub mod check;
 pub mod demo;
 pub mod env;
 pub mod eval;
+pub mod identify;
 pub mod integrity;
 pub mod kernels;
 pub mod metrics;

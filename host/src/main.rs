@@ -49,6 +49,7 @@ commands! {
     Eval => eval,
     Export => export,
     Demo => demo,
+    Identify => identify,
     PretrainRetrieval => pretrain_retrieval,
     Plot => plot,
     Sweep => sweep,

@@ -8,6 +8,7 @@ pub mod demo;
 pub mod env;
 pub mod eval;
 pub mod export;
+pub mod identify;
 pub mod pilot;
 pub mod plot;
 pub mod pretrain_retrieval;
