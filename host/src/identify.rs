@@ -13,7 +13,7 @@ use crate::width::with_width;
 use anyhow::{Context as _, Result, anyhow};
 use faultflow_core::context::{CTX, Context, NAMES};
 use faultflow_core::env::{EPISODE_LEN, EnvConfig, ReacherEnv};
-use faultflow_core::identify::{IdentifyConfig, Identifier, Reading};
+use faultflow_core::identify::{Identifier, IdentifyConfig, Reading};
 use faultflow_core::{ACT, FaultSpec, OBS, PolicyBundle, ReacherParams, SplitMix64};
 use std::fmt::Write as _;
 
@@ -83,8 +83,8 @@ fn reading(env: &ReacherEnv<f32>) -> Reading {
 /// Runs the study with the blob's policy read as the device reads it (argmax over 64
 /// candidates, then the flow-weighted mean of 32 in a ±0.3 box).
 pub fn run(blob: &[u8], study: &Study) -> Result<Outcome> {
-    let (header, _) = PolicyBundle::<OBS, ACT, 32, 32>::peek_header(blob)
-        .map_err(|e| anyhow!("blob: {e}"))?;
+    let (header, _) =
+        PolicyBundle::<OBS, ACT, 32, 32>::peek_header(blob).map_err(|e| anyhow!("blob: {e}"))?;
     let h = header.dims.hidden as usize;
     with_width!(CFN, h, run_h(blob, study))
 }
@@ -136,8 +136,8 @@ fn one(
     study: &Study,
 ) -> Result<FaultRun> {
     let cfg = &study.cfg;
-    let mut env = ReacherEnv::<f32>::new(EnvConfig::default(), seed)
-        .map_err(|e| anyhow!("env: {e}"))?;
+    let mut env =
+        ReacherEnv::<f32>::new(EnvConfig::default(), seed).map_err(|e| anyhow!("env: {e}"))?;
     let mut id = Identifier::new(ReacherParams::HEALTHY, Context::healthy(), cfg)
         .map_err(|e| anyhow!("identifier: {e}"))?;
     let len = EPISODE_LEN as u64;
@@ -182,10 +182,7 @@ fn one(
         if o.done {
             // Whole episodes after the one the fault came in.
             let done_after = (step / len).saturating_sub(out.injected_at / len + 1);
-            if step > out.injected_at
-                && CHECKPOINTS.contains(&(done_after as u32))
-                && step % len == 0
-            {
+            if step > out.injected_at && CHECKPOINTS.contains(&(done_after as u32)) {
                 out.estimates.push((done_after as u32, id.context().0));
             }
             obs = env.reset();
@@ -214,7 +211,8 @@ pub fn detection(outcome: &Outcome, fault: &str) -> (Option<u64>, Option<u64>, u
 
 /// `detection.csv`: one row per fault and seed.
 pub fn detection_csv(o: &Outcome) -> String {
-    let mut s = String::from("fault,seed,injected_at,detected_after_ticks,false_alarms,later_alarms\n");
+    let mut s =
+        String::from("fault,seed,injected_at,detected_after_ticks,false_alarms,later_alarms\n");
     for r in &o.runs {
         let d = r.detected_after.map_or(String::new(), |d| d.to_string());
         let _ = writeln!(
@@ -256,7 +254,12 @@ pub fn table(o: &Outcome, faults: &[String]) -> String {
     );
     for f in faults {
         let (med, worst, missed) = detection(o, f);
-        let fa: u32 = o.runs.iter().filter(|r| &r.fault == f).map(|r| r.false_alarms).sum();
+        let fa: u32 = o
+            .runs
+            .iter()
+            .filter(|r| &r.fault == f)
+            .map(|r| r.false_alarms)
+            .sum();
         let errs: Vec<String> = CHECKPOINTS
             .iter()
             .map(|&n| {
@@ -264,7 +267,12 @@ pub fn table(o: &Outcome, faults: &[String]) -> String {
                     .runs
                     .iter()
                     .filter(|r| &r.fault == f)
-                    .filter_map(|r| r.estimates.iter().find(|(k, _)| *k == n).map(|(_, c)| (c, r)))
+                    .filter_map(|r| {
+                        r.estimates
+                            .iter()
+                            .find(|(k, _)| *k == n)
+                            .map(|(_, c)| (c, r))
+                    })
                     .map(|(c, r)| {
                         c.iter()
                             .zip(&r.truth)
@@ -320,7 +328,10 @@ mod tests {
             assert_eq!(r.false_alarms, 0);
             assert!(r.detected_after.is_some_and(|d| d <= 50), "{r:?}");
             let (_, c) = r.estimates.iter().find(|(n, _)| *n == 5).unwrap();
-            assert!((c[0] - 0.5).abs() < 0.05 && (c[1] - 0.5).abs() < 0.05, "{c:?}");
+            assert!(
+                (c[0] - 0.5).abs() < 0.05 && (c[1] - 0.5).abs() < 0.05,
+                "{c:?}"
+            );
         }
         assert!(detection_csv(&o).lines().count() == 3);
         assert!(table(&o, &study.faults).contains("| actuator |"));
