@@ -72,12 +72,7 @@ pub struct Outcome {
 pub const CHECKPOINTS: [u32; 3] = [1, 5, 20];
 
 fn reading(env: &ReacherEnv<f32>) -> Reading {
-    let s = env.plant().state();
-    Reading {
-        q: [s.qpos[0], s.qpos[1]],
-        v: [s.qvel[0], s.qvel[1]],
-        tip: env.plant().fingertip(),
-    }
+    Reading::of(env.plant())
 }
 
 /// Runs the study with the blob's policy read as the device reads it (argmax over 64

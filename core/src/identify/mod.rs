@@ -58,6 +58,18 @@ pub struct Reading {
     pub tip: [f32; 2],
 }
 
+impl Reading {
+    /// What a simulated arm's sensors read: its angles, velocities and fingertip.
+    pub fn of(plant: &Plant<f32>) -> Self {
+        let s = plant.state();
+        Self {
+            q: [s.qpos[0], s.qpos[1]],
+            v: [s.qvel[0], s.qvel[1]],
+            tip: plant.fingertip(),
+        }
+    }
+}
+
 /// The identifier's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

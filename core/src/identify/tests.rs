@@ -7,12 +7,7 @@ use crate::fault::FaultSpec;
 use crate::rng::SplitMix64;
 
 fn reading(env: &ReacherEnv<f32>) -> Reading {
-    let s = env.plant().state();
-    Reading {
-        q: [s.qpos[0], s.qpos[1]],
-        v: [s.qvel[0], s.qvel[1]],
-        tip: env.plant().fingertip(),
-    }
+    Reading::of(env.plant())
 }
 
 /// What a run of the identifier on an arm gave.
