@@ -93,9 +93,12 @@ impl LimitEvidence {
         }
     }
 
-    /// Forgets every stop (after a detected change).
+    /// Forgets where the joints moved freely (after a detected change: a range may have
+    /// shrunk inside it). The stops themselves stay: each contact with a limit raises an
+    /// alarm of its own, and clearing them there would keep a limit the arm only touches in
+    /// passing from ever gathering its stops.
     pub fn clear(&mut self) {
-        *self = Self::new();
+        self.extent = [[f32::NAN; 2]; 2];
     }
 
     /// Judges joint `j`'s transition: predicted next velocity `pred_v`, observed `obs_v` and
@@ -107,15 +110,16 @@ impl LimitEvidence {
         let s = pred_v.signum();
         let [lo, hi] = self.extent[j];
         let stopped = pred_v.abs() >= MOVING && s * obs_v <= KEPT * s * pred_v;
-        if !stopped || lo.is_nan() {
-            let e = &mut self.extent[j];
-            *e = if lo.is_nan() {
-                [q, q]
-            } else {
-                [lo.min(q), hi.max(q)]
-            };
+        if lo.is_nan() {
+            // The first angle after the evidence was cleared is the frontier itself.
+            self.extent[j] = [q, q];
+        } else if !stopped {
+            self.extent[j] = [lo.min(q), hi.max(q)];
+        }
+        if !stopped {
             return LimitNews::None;
         }
+        let [lo, hi] = self.extent[j];
         let frontier = if s > 0.0 {
             q >= hi - FRONTIER
         } else {
@@ -135,10 +139,12 @@ impl LimitEvidence {
     /// cluster it could not pass.
     pub fn moved_past(&mut self, j: usize, q: f32) {
         for (dir, st) in self.stops[j].iter_mut().enumerate() {
+            // The newest `n` stops are at the end of the window.
+            let recent = &st.at[STOPS - st.n.min(STOPS)..];
             let past = if dir == 1 {
-                st.at[..st.n.min(STOPS)].iter().any(|&a| q > a + CLUSTER)
+                recent.iter().any(|&a| q > a + CLUSTER)
             } else {
-                st.at[..st.n.min(STOPS)].iter().any(|&a| q < a - CLUSTER)
+                recent.iter().any(|&a| q < a - CLUSTER)
             };
             if past {
                 *st = Stops::new();
@@ -178,7 +184,19 @@ mod tests {
             e.push(0, -2.0, -2.0, q - 0.2);
         }
         assert_eq!(e.push(0, -2.0, -0.1, 1.0), LimitNews::None, "inside");
-        // Moving past a stop clears it.
+        // Moving away from a stop keeps it; moving past it clears it.
+        let mut e = LimitEvidence::new();
+        e.push(1, 2.0, 2.0, 1.0);
+        e.push(1, 2.0, 0.0, 1.0);
+        e.moved_past(1, -0.5);
+        e.push(1, 2.0, 0.0, 1.0);
+        assert_eq!(
+            e.push(1, 2.0, 0.0, 1.0),
+            LimitNews::Limit {
+                upper: true,
+                at: 1.0
+            }
+        );
         let mut e = LimitEvidence::new();
         e.push(1, 2.0, 2.0, 1.0);
         e.push(1, 2.0, 0.0, 1.0);

@@ -223,6 +223,11 @@ impl Identifier {
         &self.counters
     }
 
+    /// The joint-limit evidence (recent stops, where the joints moved freely).
+    pub fn limit_evidence(&self) -> &LimitEvidence {
+        &self.stops
+    }
+
     /// The detector (its sum shows how close an alarm is).
     pub fn detector(&self) -> &Detector {
         &self.detector
