@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Build the faultflow firmware for the STM32F405 (thumbv7em-none-eabihf), check its flash and
-# RAM against the budget, run it under QEMU (netduinoplus2) — healthy episodes, an announced
-# fault, twice on the same episodes: frozen, then with on-device adaptation (the JSON's
-# return_after_adaptation vs return_frozen_same_episodes, and `recovers`) — then boot a
-# corrupted blob and expect safe mode. The firmware fails the run on an overrun of the tick or
+# RAM against the budget, run it under QEMU (netduinoplus2) — healthy episodes, then a fault
+# injected mid-episode and never announced, twice on the same episodes: frozen, then with
+# on-device adaptation (the JSON's return_after_adaptation vs return_frozen_same_episodes, and
+# `recovers`) — then boot a corrupted blob and expect safe mode. The firmware fails the run on
+# an overrun of the tick, when its detector never notices the fault (`detection_tick` −1), or
 # when adaptation does not recover (`recovers` false).
 # Installs what it needs when missing (rustup target, qemu-system-arm, arm-none-eabi-size).
 # Exit status: the firmware's (0 = behaved as expected), or 1 when a check fails.

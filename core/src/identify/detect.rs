@@ -24,15 +24,20 @@ pub struct DetectConfig {
     pub refractory: u32,
 }
 
+impl DetectConfig {
+    /// The defaults: two consecutive large errors alarm, a steady error of 1 never does.
+    pub const DEFAULT: Self = Self {
+        drift: 3.0,
+        cap: 20.0,
+        threshold: 30.0,
+        baseline_rate: 0.002,
+        refractory: 10,
+    };
+}
+
 impl Default for DetectConfig {
     fn default() -> Self {
-        Self {
-            drift: 3.0,
-            cap: 20.0,
-            threshold: 30.0,
-            baseline_rate: 0.002,
-            refractory: 10,
-        }
+        Self::DEFAULT
     }
 }
 

@@ -45,6 +45,8 @@ const N: usize = DYN.len();
 /// Standard deviation of gears and damping (context units) below which the dynamics count
 /// as identified and stops are judged as joint limits.
 pub const SETTLED: f64 = 0.03;
+/// Change of a `ĉ` component (context units) below which the model is not rebuilt.
+pub const REBUILD: f32 = 1e-5;
 
 /// One reading of the arm as the identifier needs it (the firmware's sensor frame).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -92,17 +94,22 @@ pub struct IdentifyConfig {
     pub detect: DetectConfig,
 }
 
+impl IdentifyConfig {
+    /// The defaults (what the firmware runs).
+    pub const DEFAULT: Self = Self {
+        sigma_v: 1e-2,
+        sigma_tip: 1e-3,
+        prior_std: [1.0, 1.0, 1.0, 1.0],
+        process_std: 1e-4,
+        kin_lambda: 0.995,
+        kin_ridge: 1e-4,
+        detect: DetectConfig::DEFAULT,
+    };
+}
+
 impl Default for IdentifyConfig {
     fn default() -> Self {
-        Self {
-            sigma_v: 1e-2,
-            sigma_tip: 1e-3,
-            prior_std: [1.0, 1.0, 1.0, 1.0],
-            process_std: 1e-4,
-            kin_lambda: 0.995,
-            kin_ridge: 1e-4,
-            detect: DetectConfig::default(),
-        }
+        Self::DEFAULT
     }
 }
 
@@ -141,6 +148,9 @@ pub struct Identifier {
     /// `(gear0, gear1)/200, (damping0, damping1)/10`, the filter's state (`ĉ`'s indices 0–3).
     theta: [f64; N],
     model: ReacherModel<f32>,
+    /// The `ĉ` the model was built from: the build (f64, soft float on the chip) is most of
+    /// a transition's cost, and `ĉ` settles.
+    built_from: Context,
     /// Covariance of the [`DYN`] components (f64: the innovation of a nearly rank-one
     /// Jacobian cancels in f32).
     p: [[f64; N]; N],
@@ -198,6 +208,7 @@ impl Identifier {
             ctx,
             theta,
             model,
+            built_from: ctx,
             p: [[0.0; N]; N],
             kin: Kinematics::new(kin_of(&ctx)),
             stops: LimitEvidence::new(),
@@ -490,8 +501,13 @@ impl Identifier {
         }
     }
 
-    /// The model of `ĉ` (kept as it was when `ĉ` describes no simulable arm).
+    /// The model of `ĉ` once it has moved by more than [`REBUILD`] in some component (kept
+    /// as it was when `ĉ` describes no simulable arm).
     fn rebuild(&mut self) {
+        if worst_error(&self.ctx, &self.built_from).1 <= REBUILD {
+            return;
+        }
+        self.built_from = self.ctx;
         match self.ctx.arm(&self.base).and_then(|p| ReacherModel::new(&p)) {
             Ok(m) => self.model = m,
             Err(_) => self.counters.failures += 1,

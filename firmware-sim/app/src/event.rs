@@ -80,6 +80,16 @@ pub enum Event {
         /// Episodes kept in the replay ring (0 when it was cleared).
         replay_kept: u32,
     },
+    /// The firmware's change detector alarmed: the arm no longer moves as its model of it
+    /// says (no one announced anything).
+    FaultDetected {
+        /// Episode (0-based) of the alarm.
+        episode: u32,
+        /// Command of that episode after which the alarming reading came.
+        tick: u32,
+        /// Alarms so far.
+        count: u32,
+    },
     /// An episode ended.
     Episode(EpisodeReport),
     /// A fine-tuning update completed.
@@ -160,6 +170,15 @@ impl fmt::Display for Event {
             } => write!(
                 f,
                 "fault announced in episode {episode}; adapting, {replay_kept} episodes kept"
+            ),
+            Self::FaultDetected {
+                episode,
+                tick,
+                count,
+            } => write!(
+                f,
+                "fault detected in episode {episode} at tick {tick} (alarm {count}): \
+                 the arm moves unlike its model"
             ),
             Self::Episode(e) => write!(
                 f,

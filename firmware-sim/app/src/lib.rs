@@ -39,6 +39,8 @@ pub mod status;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_detect;
+#[cfg(test)]
 mod tests_injected;
 #[cfg(test)]
 mod tests_persist;

@@ -2,8 +2,9 @@
 //! Used by the desktop runner, by the Cortex-M4F binary (the plant runs on the emulated chip)
 //! and by the tests.
 //!
-//! The fault is injected at the start of a chosen episode and announced from then on (the
-//! study assumes detection and diagnosis happen elsewhere). The clock is logical: it jumps to
+//! The fault is injected at a chosen tick of a chosen episode and, if the setup says so,
+//! announced from then on (the study assumes detection and diagnosis happen elsewhere; the
+//! firmware's identifier does not need it). The clock is logical: it jumps to
 //! each deadline, so the firmware's time checks see the tick start; the compute realism of a
 //! tick comes from [`FirmwareConfig::slice_flop`](crate::FirmwareConfig::slice_flop), derived
 //! from instruction counts measured on the emulated chip (see the README).
@@ -26,8 +27,14 @@ pub struct SimSetup {
     pub seed: u64,
     /// The fault to inject (healthy: no injection).
     pub fault: FaultSpec,
-    /// Episode (0-based) at whose start the fault is injected and announced; `None`: never.
+    /// Episode (0-based) in which the fault is injected; `None`: never.
     pub fault_at_episode: Option<u32>,
+    /// Commands of that episode after which the fault comes in (0 = at its start; from 1 to
+    /// `EPISODE_LEN − 1`: mid-episode, as a real fault does; larger: never).
+    pub fault_at_tick: u32,
+    /// Whether the board raises the fault input from the injection on (the study's
+    /// assumption). Without it the firmware must notice the fault itself.
+    pub announce: bool,
     /// Replace every reading of this tick number (counted from 0) by a NaN angle, to test
     /// the firmware's sensor checks.
     pub nan_at_tick: Option<u64>,
@@ -77,7 +84,9 @@ pub struct SimBoard<'b, L: FnMut(&Event), F: Flash = NoFlash> {
     now_us: u64,
     ticks: u64,
     episode: u32,
-    announced: bool,
+    /// Ticks of the current episode so far.
+    ep_ticks: u32,
+    injected: bool,
     ep_return: f32,
     last_distance: f32,
     finished: Option<SimEpisode>,
@@ -98,7 +107,8 @@ impl<'b, L: FnMut(&Event)> SimBoard<'b, L, NoFlash> {
             now_us: 0,
             ticks: 0,
             episode: 0,
-            announced: false,
+            ep_ticks: 0,
+            injected: false,
             ep_return: 0.0,
             last_distance: 0.0,
             finished: None,
@@ -121,7 +131,8 @@ impl<'b, L: FnMut(&Event), F: Flash> SimBoard<'b, L, F> {
             now_us: self.now_us,
             ticks: self.ticks,
             episode: self.episode,
-            announced: self.announced,
+            ep_ticks: self.ep_ticks,
+            injected: self.injected,
             ep_return: self.ep_return,
             last_distance: self.last_distance,
             finished: self.finished,
@@ -141,12 +152,24 @@ impl<'b, L: FnMut(&Event), F: Flash> SimBoard<'b, L, F> {
     }
 
     fn maybe_inject(&mut self) {
-        if self.setup.fault_at_episode == Some(self.episode) && !self.announced {
+        let due = self.setup.fault_at_episode == Some(self.episode)
+            && self.ep_ticks == self.setup.fault_at_tick;
+        if due && !self.injected {
             if self.env.inject(self.setup.fault).is_err() {
                 self.env_errors += 1;
             }
-            self.announced = true;
+            self.injected = true;
         }
+    }
+
+    /// True once the fault is in the plant (announced or not).
+    pub fn fault_injected(&self) -> bool {
+        self.injected
+    }
+
+    /// Board ticks (commands) since boot.
+    pub fn ticks(&self) -> u64 {
+        self.ticks
     }
 
     /// The episode that ended at the last [`Board::new_episode`], once.
@@ -273,6 +296,8 @@ impl<L: FnMut(&Event), F: Flash> Board for SimBoard<'_, L, F> {
             Err(_) => self.env_errors += 1,
         }
         self.ticks += 1;
+        self.ep_ticks += 1;
+        self.maybe_inject();
     }
 
     fn now_us(&self) -> u64 {
@@ -288,7 +313,7 @@ impl<L: FnMut(&Event), F: Flash> Board for SimBoard<'_, L, F> {
     }
 
     fn fault_announced(&self) -> bool {
-        self.announced
+        self.setup.announce && self.injected
     }
 
     fn new_episode(&mut self) {
@@ -296,10 +321,11 @@ impl<L: FnMut(&Event), F: Flash> Board for SimBoard<'_, L, F> {
             index: self.episode,
             dense_return: self.ep_return,
             final_distance: self.last_distance,
-            faulted: self.announced,
+            faulted: self.injected,
         });
         self.ep_return = 0.0;
         self.episode += 1;
+        self.ep_ticks = 0;
         self.env.reset();
         self.maybe_inject();
     }

@@ -42,6 +42,8 @@ pub(crate) fn setup(fault_at: Option<u32>) -> SimSetup {
         fault: FaultSpec::parse("actuator").expect("spec"),
         fault_at_episode: fault_at,
         nan_at_tick: None,
+        fault_at_tick: 0,
+        announce: true,
     }
 }
 

@@ -39,6 +39,8 @@ fn run(
         fault: FaultSpec::parse(fault).expect("spec"),
         fault_at_episode: fault_at,
         nan_at_tick: None,
+        fault_at_tick: 0,
+        announce: true,
     };
     let board = SimBoard::new(setup, SHIPPED, |_: &Event| {}).expect("board");
     let mut board = FaultInjector::new(board, faults);

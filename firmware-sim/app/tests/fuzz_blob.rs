@@ -597,6 +597,8 @@ fn an_action_box_of_infinite_width_is_refused() {
         fault: FaultSpec::parse("actuator").unwrap(),
         fault_at_episode: None,
         nan_at_tick: None,
+        fault_at_tick: 0,
+        announce: true,
     };
     let mut board = SimBoard::new(setup, &bad, |_: &Event| {}).unwrap();
     // Persistence off: the refusal must not depend on how the flash writes are sized for

@@ -24,6 +24,7 @@ use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use faultflow_core::device::{ACTION, EPISODE_LEN, HIDDEN, STATE};
+use faultflow_core::identify::{Identifier, Reading};
 use faultflow_core::sampler::select_flop;
 use faultflow_core::{FaultSpec, Params, SampleMode, SliceOutcome, SplitMix64, select_action_in};
 use faultflow_firmware::board::{Board, MotorCommand};
@@ -73,7 +74,10 @@ fn flash_blob() -> &'static [u8] {
 const HEALTHY: u32 = 10;
 /// Episodes in the whole run (100 after the fault).
 const EPISODES: u32 = 110;
-/// The fault announced after the healthy episodes, set at build time by `FAULTFLOW_FAULT`
+/// Commands into the first faulted episode after which the fault comes in, unannounced: the
+/// firmware's detector must notice it.
+const FAULT_AT_TICK: u32 = 23;
+/// The fault injected after the healthy episodes, set at build time by `FAULTFLOW_FAULT`
 /// (any env name: kinds, presets, edits, e.g. `FAULTFLOW_FAULT=damping-xml
 /// tools/qemu-firmware.sh`). The default, all four at the study's severity 1, costs the
 /// frozen device policy half its healthy return on the desktop board (`faultflow demo`,
@@ -290,6 +294,8 @@ fn main() -> ! {
         },
         fault_at_episode: Some(HEALTHY),
         nan_at_tick: None,
+        fault_at_tick: FAULT_AT_TICK,
+        announce: false,
     };
     let new_board = || {
         let Ok(sim) = SimBoard::new(setup, flash_blob(), log_event) else {
@@ -389,6 +395,51 @@ fn main() -> ! {
     }
     let select_insn = (clock.instructions() - t0) / 20;
 
+    // The detector's first alarm, in ticks from the injection (the run's alarms and the
+    // identifier's state are read before the measurements below touch anything).
+    let detection_tick = fw.first_detection().map_or(-1, |(ep, tick)| {
+        (ep as i64 - HEALTHY as i64) * EPISODE_LEN as i64 + tick as i64 - FAULT_AT_TICK as i64
+    });
+    let alarms = fw.identifier().map_or(0, |id| id.counters().alarms);
+    // Cost of one transition as the firmware runs it in steady state: a fresh identifier of
+    // the healthy arm fed the healthy plant's own transitions (an alarm or a moving ĉ costs
+    // more: the model is rebuilt in f64; `run_instructions` has the run's real mix).
+    let id_insn = {
+        let idc = fw.config().identify;
+        let healthy = faultflow_core::ReacherParams::HEALTHY;
+        let model = faultflow_core::ReacherModel::<f32>::new(&healthy);
+        let id = Identifier::new(healthy, faultflow_core::Context::healthy(), &idc);
+        match (model, id) {
+            (Ok(model), Ok(mut id)) => {
+                let state = faultflow_core::reacher::PlantState {
+                    qpos: [0.3, -0.4, 0.1, 0.1],
+                    qvel: [1.2, -0.7, 0.0, 0.0],
+                };
+                let mut plant = faultflow_core::Plant::new(model, state).ok();
+                let mut total = 0u64;
+                let mut n = 0u64;
+                for k in 0..40 {
+                    let Some(p) = plant.as_mut() else { break };
+                    let prev = Reading::of(p);
+                    let u = [0.3 * faultflow_core::Real::sin_cos(k as f32 * 0.7).0, -0.2];
+                    if p.step(u).is_err() {
+                        break;
+                    }
+                    let next = Reading::of(p);
+                    let t0 = clock.instructions();
+                    sink += id.transition(&idc, &prev, u, &next).z.min(1.0);
+                    // The first transitions settle the filter; count the rest.
+                    if k >= 20 {
+                        total += clock.instructions() - t0;
+                        n += 1;
+                    }
+                }
+                total / n.max(1)
+            }
+            _ => 0,
+        }
+    };
+
     // Cost of one fine-tuning slice and of one whole step, on the ring the run filled.
     let cfg = *fw.config();
     let a = fw.adapter_mut();
@@ -440,7 +491,9 @@ fn main() -> ! {
     let adapted = mean(returns, n - LAST, n);
     let frozen_last = mean(frozen, n - LAST, n);
     let recovers = adapted > after_fault && adapted > frozen_last;
+    // The fault came in unannounced: adapting at all needs the detector.
     let ok = finite
+        && detection_tick >= 0
         && ok_step
         && !matches!(fw.mode(), Mode::Safe(_))
         && sink.is_finite()
@@ -448,6 +501,8 @@ fn main() -> ! {
         && recovers;
     hprintln!(
         "RESULT \"episodes\": {}, \"fault\": \"{}\", \"fault_at_episode\": {}, \
+         \"fault_at_tick\": {}, \"announced\": false, \"detection_tick\": {}, \
+         \"alarms\": {}, \"identify_instructions\": {}, \
          \"return_before_fault\": {:.3}, \"return_after_fault\": {:.3}, \
          \"return_after_adaptation\": {:.3}, \"return_frozen_after_fault\": {:.3}, \
          \"return_frozen_same_episodes\": {:.3}, \"last_episodes\": {}, \"recovers\": {}, \
@@ -460,6 +515,10 @@ fn main() -> ! {
         n,
         FAULT,
         h,
+        FAULT_AT_TICK,
+        detection_tick,
+        alarms,
+        id_insn,
         mean(returns, h.saturating_sub(10), h),
         after_fault,
         adapted,

@@ -70,9 +70,17 @@ struct Cli {
     /// arm file stands for.
     #[arg(long, default_value = "rom", value_name = "SPEC")]
     fault: String,
-    /// Episode (0-based) at whose start the fault is injected and announced.
+    /// Episode (0-based) in which the fault is injected (at its start unless --fault-at-tick).
     #[arg(long, default_value_t = 20, value_name = "N")]
     fault_at_episode: u32,
+    /// Commands into that episode after which the fault comes in (0: at its start; 1–49:
+    /// mid-episode, as a real fault does).
+    #[arg(long, default_value_t = 0, value_name = "TICKS")]
+    fault_at_tick: u32,
+    /// Do not raise the board's fault input: the firmware's own detector must notice the
+    /// fault (its alarms are logged as "fault detected").
+    #[arg(long)]
+    unannounced: bool,
     /// Episodes in the whole run (healthy + after the fault).
     #[arg(long, default_value_t = 420, value_name = "N")]
     episodes: u32,
@@ -217,6 +225,8 @@ fn run(
             | Event::Restored { .. }
             | Event::Persisted { .. }
             | Event::PersistFailed { .. } => true,
+            // The first alarm only: a fault being re-identified alarms again.
+            Event::FaultDetected { count, .. } => *count == 1,
             Event::SlotRejected { reason, .. } => *reason != SlotError::Empty,
             Event::RolledBack { cause, .. } => !matches!(
                 cause,
@@ -322,6 +332,8 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
         fault: FaultSpec::HEALTHY,
         fault_at_episode: None,
         nan_at_tick: None,
+        fault_at_tick: 0,
+        announce: true,
     };
     let mut fw = None;
     let out = run(
@@ -426,6 +438,13 @@ fn real_main() -> Result<()> {
     });
     let fault = FaultSpec::parse(&cli.fault)
         .map_err(|e| anyhow!("--fault {:?}: {}", cli.fault, e.in_context(&cli.fault)))?;
+    if cli.fault_at_tick as usize >= faultflow_core::device::EPISODE_LEN {
+        bail!(
+            "--fault-at-tick {} must be below the episode length {}",
+            cli.fault_at_tick,
+            faultflow_core::device::EPISODE_LEN
+        );
+    }
     if cli.episodes == 0 || cli.fault_at_episode >= cli.episodes {
         bail!(
             "--fault-at-episode ({}) must be below --episodes ({})",
@@ -455,6 +474,8 @@ fn real_main() -> Result<()> {
         fault,
         fault_at_episode: Some(cli.fault_at_episode),
         nan_at_tick: None,
+        fault_at_tick: cli.fault_at_tick,
+        announce: !cli.unannounced,
     };
     let mut flash = cli.flash.as_deref().map(read_flash).transpose()?;
     let adapted = run(

@@ -79,6 +79,8 @@ pub(super) fn healthy_trace(blob: &[u8], seed: u64, episodes: u32) -> Result<Vec
         fault: FaultSpec::HEALTHY,
         fault_at_episode: None,
         nan_at_tick: None,
+        fault_at_tick: 0,
+        announce: true,
     };
     let cfg = firmware_config(seed, AdaptWhen::Never, true);
     Ok(returns(&firmware_run(blob, setup, cfg, episodes)?.0))
@@ -100,6 +102,8 @@ pub(super) fn traces(
         fault,
         fault_at_episode: Some(healthy),
         nan_at_tick: None,
+        fault_at_tick: 0,
+        announce: true,
     };
     let (adapted, updates) = firmware_run(
         blob,
@@ -152,6 +156,8 @@ pub fn healthy_quality(blob: &[u8]) -> Result<Quality> {
         fault: FaultSpec::HEALTHY,
         fault_at_episode: None,
         nan_at_tick: None,
+        fault_at_tick: 0,
+        announce: true,
     };
     let cfg = firmware_config(QUALITY_SEED, AdaptWhen::Never, true);
     let (eps, _) = firmware_run(blob, setup, cfg, QUALITY_EPISODES)?;

@@ -40,6 +40,8 @@ pub fn find_severities(d: &Demo, threshold: f64) -> Result<Vec<Severity>> {
                     fault: spec,
                     fault_at_episode: Some(d.healthy),
                     nan_at_tick: None,
+                    fault_at_tick: 0,
+                    announce: true,
                 };
                 firmware_run(
                     &blob,

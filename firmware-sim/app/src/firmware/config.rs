@@ -4,6 +4,7 @@ use crate::persist;
 use crate::sensor::SensorLimits;
 use faultflow_core::device::{ACTION, DeviceFlowNet, EPISODE_LEN};
 use faultflow_core::finetune::FineTuneConfig;
+use faultflow_core::identify::IdentifyConfig;
 use faultflow_core::nn::AdamConfig;
 use faultflow_core::{ActionBox, FlowForm, SampleMode};
 
@@ -39,6 +40,12 @@ pub enum StoredReward {
 pub struct FirmwareConfig {
     /// Seed of every random draw (candidates, minibatches).
     pub seed: u64,
+    /// Watch for faults: the identifier fits the context `ĉ` to every transition and its
+    /// change detector's alarm starts adaptation as the fault input would (which stays an
+    /// optional hint). Off: only the fault input does.
+    pub detect: bool,
+    /// The identifier's and the detector's settings.
+    pub identify: IdentifyConfig,
     /// Control period (µs); the env's is 20 ms.
     pub tick_us: u32,
     /// Candidates `M` per action selection; 0 takes the blob's `explore_candidates`.
@@ -156,6 +163,8 @@ impl FirmwareConfig {
     /// saturating both motors all episode scores, so it only fires on a real collapse).
     pub const DEFAULT: Self = Self {
         seed: 0,
+        detect: true,
+        identify: IdentifyConfig::DEFAULT,
         tick_us: 20_000,
         candidates: CANDIDATES_DEFAULT,
         mode: SampleMode::Argmax,

@@ -3,9 +3,13 @@
 //!
 //! # One tick (20 ms of robot time)
 //!
-//! 1. Poll the fault input; on its rising edge latch it, keep or clear the replay ring
-//!    ([`FirmwareConfig::keep_replay_on_fault`]: the study's `params+buffer` or `params`),
-//!    snapshot the flow network as last-good and start adapting.
+//! 1. Poll the fault input (an optional hint); on its rising edge latch the fault, keep or
+//!    clear the replay ring ([`FirmwareConfig::keep_replay_on_fault`]: the study's
+//!    `params+buffer` or `params`), snapshot the flow network as last-good and start adapting.
+//!    The firmware does not need the input: with [`FirmwareConfig::detect`] (the default)
+//!    every reading closes the transition from the last one under the command sent after it,
+//!    the identifier ([`faultflow_core::identify`]) fits the fault context `ĉ` to it, and its
+//!    change detector's alarm latches the fault the same way ([`Event::FaultDetected`]).
 //! 2. Read and check the sensors ([`SensorLimits`]). A rejected reading is counted and
 //!    logged, the motors get zero torque for this tick and the current episode is no
 //!    longer recorded (its transition chain is broken). Too many in a row: safe mode.
@@ -101,6 +105,7 @@ const DRIVEN: f32 = 0.05;
 use crate::status::{BootSource, Counters, Mode, RollbackCause, SafeReason};
 use faultflow_core::bundle::ObsNorm;
 use faultflow_core::device::{ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, STATE};
+use faultflow_core::identify::{Identifier, Reading};
 use faultflow_core::{
     ActionBox, DeviceAdapter, DeviceBundle, Params, SampleMode, SplitMix64, select_action_in,
 };
@@ -150,6 +155,14 @@ pub struct Firmware {
     /// Episode at which the last flash write started (since boot).
     last_persist_episode: Option<u32>,
     boot_source: BootSource,
+    /// The identifier of the arm (built at boot on the healthy arm; `None` before, or with
+    /// [`FirmwareConfig::detect`] off).
+    identifier: Option<Identifier>,
+    /// The last reading and the command sent after it: the next reading closes the
+    /// transition (`None` after an episode boundary or a rejected reading).
+    last_reading: Option<(Reading, [f32; ACTION])>,
+    /// The first alarm after boot: (episode, tick).
+    first_detection: Option<(u32, u32)>,
 }
 
 impl Firmware {
@@ -185,6 +198,9 @@ impl Firmware {
             persist: SlotWriter::new(),
             last_persist_episode: None,
             boot_source: BootSource::Factory,
+            identifier: None,
+            last_reading: None,
+            first_detection: None,
         }
     }
 
@@ -208,6 +224,17 @@ impl Firmware {
         };
         a.tuner.reset();
         a.replay.clear();
+        // The factory arm is the healthy one; the identifier starts from its context.
+        self.identifier = if self.cfg.detect {
+            Identifier::new(
+                faultflow_core::ReacherParams::HEALTHY,
+                faultflow_core::Context::healthy(),
+                &self.cfg.identify,
+            )
+            .ok()
+        } else {
+            None
+        };
         self.obs_norm = info.obs_norm;
         self.actions = info.sampler.action_box();
         // The loss must train the network in the form it is read in; the sampler and the
@@ -286,6 +313,8 @@ impl Firmware {
         self.persist = SlotWriter::new();
         self.last_persist_episode = None;
         self.boot_source = BootSource::Factory;
+        self.last_reading = None;
+        self.first_detection = None;
     }
 
     /// The adaptation state (networks, ring, optimiser).
@@ -298,6 +327,16 @@ impl Firmware {
     /// here can make it panic.
     pub fn adapter_mut(&mut self) -> &mut DeviceAdapter {
         &mut self.adapter
+    }
+
+    /// The identifier (its `ĉ`, counters and detector), when detection is on.
+    pub fn identifier(&self) -> Option<&Identifier> {
+        self.identifier.as_ref()
+    }
+
+    /// The first alarm of the change detector since boot: (episode, tick of the episode).
+    pub fn first_detection(&self) -> Option<(u32, u32)> {
+        self.first_detection
     }
 
     /// The last-good copy of the flow network.
@@ -344,22 +383,28 @@ impl Firmware {
         }
         self.poll_fault(board);
         let mut obs = self.read(board);
-        if let Some((o, d)) = obs {
+        if let Some((o, d, r)) = obs {
             self.complete_transition(&o, d);
+            self.identify(board, &r);
         }
         if self.t == EPISODE_LEN {
             report.episode = Some(self.finish_episode(board));
             board.new_episode();
             // The task moved the arm and the target: nothing to judge the next reading by.
             self.history.clear();
+            self.last_reading = None;
             self.poll_fault(board);
             obs = self.read(board);
+            if let Some((_, _, r)) = obs {
+                self.identify(board, &r);
+            }
         }
-        let Some((o, d)) = obs else {
+        let Some((o, d, reading)) = obs else {
             // No usable state: zero torque, and the episode is no longer recorded.
             self.recording = false;
             self.have_prev = false;
             self.driven = false;
+            self.last_reading = None;
             self.t += 1;
             self.finish_tick(board, MotorCommand::ZERO, deadline);
             return report;
@@ -382,6 +427,7 @@ impl Firmware {
             }
         };
         self.t += 1;
+        self.last_reading = Some((reading, cmd.0));
         self.driven = cmd.0.iter().any(|c| faultflow_core::Real::abs(*c) > DRIVEN);
         report.command = cmd;
         // The command goes out before the slice: adaptation only uses the time left.
@@ -434,9 +480,19 @@ impl Firmware {
         if self.fault_latched || !board.fault_announced() {
             return;
         }
+        let replay_kept = self.latch_fault(board);
+        board.log(&Event::FaultAnnounced {
+            episode: self.episode,
+            replay_kept,
+        });
+    }
+
+    /// A fault, announced or detected: a fresh optimiser for the new dynamics (a step in
+    /// progress is abandoned), the ring kept or cleared, last-good snapshotted, adaptation
+    /// on. Returns the episodes kept in the ring.
+    fn latch_fault<B: Board>(&mut self, board: &mut B) -> u32 {
         self.fault_latched = true;
         let a = &mut self.adapter;
-        // A fresh optimiser for the new dynamics; a step in progress is abandoned.
         a.tuner.reset();
         if !self.cfg.keep_replay_on_fault {
             a.replay.clear();
@@ -446,20 +502,48 @@ impl Firmware {
             self.last_good.copy_from(&a.flow);
             self.last_good_changed(board, false);
         }
-        let a = &mut self.adapter;
         self.recent.clear();
         self.best_recent = f32::NEG_INFINITY;
         if self.cfg.adapt != AdaptWhen::Never {
             self.mode = Mode::Adapting;
         }
-        board.log(&Event::FaultAnnounced {
-            episode: self.episode,
-            replay_kept: a.replay.len() as u32,
-        });
+        self.adapter.replay.len() as u32
     }
 
-    /// Reads and checks the sensors; the normalised observation and the distance.
-    fn read<B: Board>(&mut self, board: &mut B) -> Option<([f32; STATE], f32)> {
+    /// Feeds the reading to the identifier: with the last reading and the command sent after
+    /// it, a transition; else (an episode's first reading, after a gap) the geometry only. An
+    /// alarm latches the fault.
+    fn identify<B: Board>(&mut self, board: &mut B, r: &Reading) {
+        let Some(id) = self.identifier.as_mut() else {
+            return;
+        };
+        let cfg = &self.cfg.identify;
+        let alarm = match self.last_reading.take() {
+            Some((prev, u)) => id.transition(cfg, &prev, u, r).alarm,
+            None => {
+                id.observe(cfg, r);
+                false
+            }
+        };
+        if !alarm {
+            return;
+        }
+        let count = id.counters().alarms;
+        let tick = self.t as u32;
+        self.first_detection.get_or_insert((self.episode, tick));
+        board.log(&Event::FaultDetected {
+            episode: self.episode,
+            tick,
+            count,
+        });
+        if !self.fault_latched {
+            self.latch_fault(board);
+        }
+    }
+
+    /// Reads and checks the sensors; the normalised observation, the distance and the
+    /// reading as the identifier takes it.
+    fn read<B: Board>(&mut self, board: &mut B) -> Option<([f32; STATE], f32, Reading)> {
         let dt = self.cfg.tick_us as f32 * 1e-6;
         let (limits, driven) = (self.cfg.limits, self.driven);
         let frame = board
@@ -476,7 +560,19 @@ impl Firmware {
                 self.cfg.fine_tune.form.observe(&mut o, self.t, EPISODE_LEN);
                 let d = f.distance();
                 if o.iter().all(|x| x.is_finite()) && d.is_finite() {
-                    return Some((o, d));
+                    let tip = [
+                        f.tip_minus_target[0] + f.target[0],
+                        f.tip_minus_target[1] + f.target[1],
+                    ];
+                    return Some((
+                        o,
+                        d,
+                        Reading {
+                            q: f.q,
+                            v: f.qdot,
+                            tip,
+                        },
+                    ));
                 }
                 self.reject(board, Rejection::Unavailable);
                 None
