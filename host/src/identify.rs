@@ -34,6 +34,10 @@ pub struct Study {
     pub healthy_episodes: u32,
     /// The identifier's settings.
     pub cfg: IdentifyConfig,
+    /// Standard deviation of seeded Gaussian sensor noise on what the identifier reads:
+    /// angles (rad), velocities (rad/s), fingertip (m). Zero: the simulator's exact readings.
+    /// (The policy acts on the exact observation either way.)
+    pub noise: [f32; 3],
 }
 
 /// One fault and seed.
@@ -71,8 +75,17 @@ pub struct Outcome {
 /// Episodes after the fault at which `ĉ` is recorded.
 pub const CHECKPOINTS: [u32; 3] = [1, 5, 20];
 
-fn reading(env: &ReacherEnv<f32>) -> Reading {
-    Reading::of(env.plant())
+fn reading(env: &ReacherEnv<f32>, noise: &[f32; 3], rng: &mut SplitMix64) -> Reading {
+    let mut r = Reading::of(env.plant());
+    if noise.iter().any(|&s| s > 0.0) {
+        let mut n = |s: f32| s * crate::rl::noise::normal(rng);
+        for i in 0..2 {
+            r.q[i] += n(noise[0]);
+            r.v[i] += n(noise[1]);
+            r.tip[i] += n(noise[2]);
+        }
+    }
+    r
 }
 
 /// Runs the study with the blob's policy read as the device reads it (argmax over 64
@@ -137,6 +150,8 @@ fn one(
         .map_err(|e| anyhow!("identifier: {e}"))?;
     let len = EPISODE_LEN as u64;
     let mut rng = SplitMix64::new(seed).fork(0x1de);
+    let mut noise_rng = SplitMix64::new(seed).fork(0x5e5);
+    let noise = study.noise;
     let injected_at = u64::from(study.before) * len + rng.below(len);
     let total = u64::from(study.before + study.after) * len;
     let truth = Context::of(&spec.params_at(&ReacherParams::HEALTHY, u64::MAX)).0;
@@ -152,7 +167,7 @@ fn one(
     };
     let mut step = 0u64;
     let mut obs = env.reset();
-    let mut prev = reading(&env);
+    let mut prev = reading(&env, &noise, &mut noise_rng);
     id.observe(cfg, &prev);
     while step < total {
         if step == out.injected_at {
@@ -160,7 +175,7 @@ fn one(
         }
         let u = pol.act(&obs);
         let o = env.step(u).map_err(|e| anyhow!("step {step}: {e}"))?;
-        let next = reading(&env);
+        let next = reading(&env, &noise, &mut noise_rng);
         let up = id.transition(cfg, &prev, u, &next);
         if up.alarm {
             if step < out.injected_at {
@@ -181,7 +196,7 @@ fn one(
                 out.estimates.push((done_after as u32, id.context().0));
             }
             obs = env.reset();
-            prev = reading(&env);
+            prev = reading(&env, &noise, &mut noise_rng);
             id.observe(cfg, &prev);
         }
     }
@@ -316,6 +331,7 @@ mod tests {
             healthy_seeds: 1,
             healthy_episodes: 10,
             cfg: IdentifyConfig::default(),
+            noise: [0.0; 3],
         };
         let o = run(crate::demo::SHIPPED_BLOB, &study).unwrap();
         assert_eq!(o.healthy_alarms, 0);

@@ -42,9 +42,17 @@ pub struct Args {
     /// Episodes per seed of the healthy-only run.
     #[arg(long, default_value_t = 100, value_name = "N")]
     healthy_episodes: u32,
-    /// Expected velocity prediction error under the right model (rad/s).
+    /// Expected velocity prediction error under the right model (rad/s; default the
+    /// firmware's).
     #[arg(long, value_name = "RAD_PER_S")]
     sigma_v: Option<f32>,
+    /// Expected fingertip prediction error (m; default the firmware's).
+    #[arg(long, value_name = "M")]
+    sigma_tip: Option<f32>,
+    /// Sensor noise on what the identifier reads, as `ANGLE,VELOCITY,TIP` standard
+    /// deviations (rad, rad/s, m), seeded; default exact readings.
+    #[arg(long, value_name = "Q,V,TIP", value_delimiter = ',')]
+    noise: Option<Vec<f32>>,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
@@ -57,6 +65,19 @@ pub fn run(args: Args) -> Result<ExitCode> {
         anyhow::ensure!(s > 0.0 && s.is_finite(), "--sigma-v must be positive");
         cfg.sigma_v = s;
     }
+    if let Some(s) = args.sigma_tip {
+        anyhow::ensure!(s > 0.0 && s.is_finite(), "--sigma-tip must be positive");
+        cfg.sigma_tip = s;
+    }
+    let noise = match args.noise.as_deref() {
+        None => [0.0; 3],
+        Some(&[q, v, t]) => [q, v, t],
+        Some(_) => anyhow::bail!("--noise takes three values: angle, velocity, tip"),
+    };
+    anyhow::ensure!(
+        noise.iter().all(|x| x.is_finite() && *x >= 0.0),
+        "--noise values must be finite and not negative"
+    );
     anyhow::ensure!(args.seeds > 0, "--seeds must be at least 1");
     let study = Study {
         faults: args.faults,
@@ -66,6 +87,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         healthy_seeds: args.healthy_seeds,
         healthy_episodes: args.healthy_episodes,
         cfg,
+        noise,
     };
     eprintln!(
         "identify: {} faults x {} seeds, then {} healthy episodes",
