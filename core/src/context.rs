@@ -106,11 +106,13 @@ fn link_mass(p: &ReacherParams) -> f64 {
     m0 + m1 + p.density * 4.0 / 3.0 * PI * rf * rf * rf
 }
 
-fn damping_code(d: f64) -> f64 {
+/// A damping (N·m·s/rad) in the context's code (indices 2, 3).
+pub fn damping_code(d: f64) -> f64 {
     (libm::log2(1.0 + d.max(0.0)) - 1.0) / 2.0
 }
 
-fn damping_of_code(x: f64) -> f64 {
+/// The damping a code stands for (the inverse of [`damping_code`]).
+pub fn damping_of_code(x: f64) -> f64 {
     (libm::exp2(2.0 * x + 1.0) - 1.0).max(0.0)
 }
 

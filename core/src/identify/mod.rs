@@ -32,7 +32,7 @@ pub use detect::{DetectConfig, Detector};
 pub use kinematics::Kinematics;
 pub use limits::{LimitEvidence, LimitNews};
 
-use crate::context::{CTX, Context};
+use crate::context::{CTX, Context, damping_code, damping_of_code};
 use crate::reacher::{ParamError, Plant, PlantState, ReacherModel, ReacherParams};
 use core::f64::consts::PI;
 
@@ -42,9 +42,6 @@ use core::f64::consts::PI;
 /// along that alias; the gears and damping it then finds act the same.)
 pub const DYN: [usize; 4] = [0, 1, 2, 3];
 const N: usize = DYN.len();
-/// Standard deviation of gears and damping (context units) below which the dynamics count
-/// as identified and stops are judged as joint limits.
-pub const SETTLED: f64 = 0.03;
 /// Change of a `ĉ` component (context units) below which the model is not rebuilt.
 pub const REBUILD: f32 = 1e-5;
 
@@ -195,8 +192,8 @@ impl Identifier {
     ) -> Result<Self, ParamError> {
         let mut ctx = start;
         ctx.clamp();
-        let model = ReacherModel::new(&ctx.arm(&base)?)?;
         let p = ctx.arm(&base)?;
+        let model = ReacherModel::new(&p)?;
         let theta = [
             p.gear[0] / 200.0,
             p.gear[1] / 200.0,
@@ -290,7 +287,8 @@ impl Identifier {
         let jac = self.jacobian(prev, u, pred_v);
         let var_v = f64::from(cfg.sigma_v) * f64::from(cfg.sigma_v);
         let r64 = r.map(f64::from);
-        let e_dyn = match self.innovation(&jac, var_v) {
+        let mut s_inv = self.innovation(&jac, var_v);
+        let e_dyn = match s_inv {
             Some(s_inv) => quad(&s_inv, r64) as f32,
             None => {
                 // No usable innovation: no evidence either way.
@@ -303,6 +301,10 @@ impl Identifier {
         let e_kin = (dx * dx + dy * dy) / (cfg.sigma_tip * cfg.sigma_tip);
         up.z = (e_dyn + e_kin) / 4.0;
         up.alarm = self.alarm(cfg, up.z);
+        if up.alarm {
+            // The alarm re-opened the covariance: the update uses the opened one.
+            s_inv = self.innovation(&jac, var_v);
+        }
 
         // Ranges first: a stop at the frontier of where the joint moved stays out of the
         // dynamics fit.
@@ -319,7 +321,7 @@ impl Identifier {
         }
         if stopped {
             self.counters.stops += 1;
-        } else if let Some(s_inv) = self.innovation(&jac, var_v) {
+        } else if let Some(s_inv) = s_inv {
             self.kalman(cfg, &jac, &s_inv, r64);
         }
         self.kin
@@ -327,11 +329,6 @@ impl Identifier {
         self.sync_kinematics();
         self.rebuild();
         up
-    }
-
-    /// True once the gears and damping are known to within [`SETTLED`].
-    pub fn settled(&self) -> bool {
-        (0..4).all(|i| self.p[i][i] < SETTLED * SETTLED)
     }
 
     fn alarm(&mut self, cfg: &IdentifyConfig, z: f32) -> bool {
@@ -412,13 +409,12 @@ impl Identifier {
         }
         // Into the context's bounds, and θ back from what was kept.
         let mut c = self.ctx;
-        let code = |d: f64| (libm::log2(1.0 + d.max(0.0)) - 1.0) / 2.0;
         c.0[0] = theta[0] as f32;
         c.0[1] = theta[1] as f32;
-        c.0[2] = code(10.0 * theta[2]) as f32;
-        c.0[3] = code(10.0 * theta[3]) as f32;
+        c.0[2] = damping_code(10.0 * theta[2]) as f32;
+        c.0[3] = damping_code(10.0 * theta[3]) as f32;
         c.clamp();
-        let decode = |x: f32| (libm::exp2(2.0 * f64::from(x) + 1.0) - 1.0).max(0.0) / 10.0;
+        let decode = |x: f32| damping_of_code(f64::from(x)) / 10.0;
         theta = [
             f64::from(c.0[0]),
             f64::from(c.0[1]),
