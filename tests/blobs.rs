@@ -69,7 +69,12 @@ fn checked_in_blobs_load_in_their_forms() {
     assert_eq!(log32.form.log_scale(), 30.0);
 
     let (h3, _) = DeviceBundle::peek_header(DEVICE).expect("device header");
-    assert_eq!(h3.version, faultflow_core::bundle::FORMAT_VERSION);
+    // The device blob is unconditioned: the version this build still writes for one.
+    assert_eq!(
+        h3.version,
+        faultflow_core::bundle::FORMAT_VERSION_UNCONDITIONED
+    );
+    assert_eq!(h3.version, DeviceBundle::VERSION);
     assert_eq!((h3.dims.hidden, h3.dims.retrieval_hidden), (56, 0));
     let dev = DeviceBundle::decode(DEVICE).expect("device blob");
     assert!(dev.form.observed_parent && dev.form.log_flow && dev.form.residual);

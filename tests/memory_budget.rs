@@ -65,6 +65,7 @@ fn model_blob_fits_64_kib() {
         flow: FlowNet::zeroed(),
         retrieval: RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     });
     b.flow.init(&mut faultflow_core::SplitMix64::new(1));
     b.retrieval.init(&mut faultflow_core::SplitMix64::new(2));

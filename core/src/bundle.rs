@@ -9,9 +9,10 @@
 //! ```
 //!
 //! The header starts with the 4 raw magic bytes and records the format version, the network
-//! dimensions, the body length, the sampler's hyperparameters and (from version 2) the
-//! [`FlowForm`] the networks were trained in, so a loader can reject a blob for the wrong
-//! firmware *before* decoding any weights. The CRC covers header and body. The body is every
+//! dimensions, the body length, the sampler's hyperparameters, (from version 2) the
+//! [`FlowForm`] the networks were trained in and (from version 4) the fault context the flow
+//! network is conditioned on, so a loader can reject a blob for the wrong firmware *before*
+//! decoding any weights. The CRC covers header and body. The body is every
 //! weight as 4 little-endian bytes, each network's parameter blocks in order, then the
 //! normalisation's mean and scale (the layout postcard gives these structs, which wrote it
 //! before), so it is exactly `4 × (flow params + retrieval params + 2·S)` bytes.
@@ -20,7 +21,46 @@
 //! |---|---|---|
 //! | 1 | first | the reference form, both networks `H` wide |
 //! | 2 | the flow form in the header | both networks `H` wide |
-//! | 3 | the retrieval network's own width `HR` in [`Dims`] | written now |
+//! | 3 | the retrieval network's own width `HR` in [`Dims`] | written now for a bundle without a context |
+//! | 4 | the context ([`ContextInfo`]: its layout and the range trained on), `None` for none | written now for a conditioned bundle |
+//!
+//! A version is written only when the bundle needs it: an unconditioned bundle is still
+//! written as version 3, byte for byte as before version 4 existed, so firmware built before
+//! it loads every unconditioned blob this build writes.
+//!
+//! # Conditioned bundles
+//!
+//! A bundle type whose state is [`CONDITIONED_STATE`] wide is conditioned: the flow network's
+//! state input is the observation followed by the fault context `c` ([`crate::context`]), and
+//! its blob must carry a [`ContextInfo`] of this build's [`LAYOUT`]. A bundle type of any
+//! other state width carries none. A blob that differs — another layout, a context where the
+//! loader feeds none, or none where it feeds one — is refused with
+//! [`BundleError::ContextMismatch`] before its dimensions are compared, so the message names
+//! the context, not the state width. Loading a conditioned blob on a device:
+//!
+//! ```
+//! use faultflow_core::bundle::{ContextInfo, ObsNorm, PolicyBundle, SamplerParams};
+//! use faultflow_core::context::{BOUNDS, CONDITIONED_STATE, Context, LAYOUT};
+//! use faultflow_core::nn::{FlowNet, RetrievalNet};
+//! use faultflow_core::{ACT, FlowForm, ReacherParams};
+//!
+//! type Conditioned = PolicyBundle<CONDITIONED_STATE, ACT, 56, 0>;
+//! let b = Conditioned {
+//!     sampler: SamplerParams::DEFAULT,
+//!     form: FlowForm::LOG_RESIDUAL,
+//!     flow: FlowNet::zeroed(),
+//!     retrieval: RetrievalNet::zeroed(),
+//!     obs_norm: ObsNorm::IDENTITY,
+//!     context: Some(ContextInfo { layout: LAYOUT, bounds: BOUNDS }),
+//! };
+//! let mut blob = vec![0u8; Conditioned::MAX_ENCODED_LEN];
+//! let n = b.encode(&mut blob)?;
+//! let back = Conditioned::decode(&blob[..n])?;
+//! // The identifier's estimate, clamped into the range the network was trained on.
+//! let mut c = Context::of(&ReacherParams::HEALTHY);
+//! c.clamp_to(&back.context.map_or(BOUNDS, |x| x.bounds));
+//! # Ok::<(), faultflow_core::BundleError>(())
+//! ```
 //!
 //! `HR = 0` is a bundle without a retrieval network (its type keeps only a constant output
 //! bias, 4·S bytes): the observed-parent form never reads one, and on the device its
@@ -31,9 +71,10 @@
 //! caller's networks in place (a device's static ones); [`PolicyBundle::decode`] is it into
 //! a new bundle. Neither panics: every byte string yields a bundle or a [`BundleError`],
 //! checked in this order: truncated/bad magic, header decoding, version, length
-//! (truncated/trailing bytes), CRC, dimensions, hyperparameters and form, finiteness of
-//! every weight. The body's layout is defined once, for the encoder and the decoder.
+//! (truncated/trailing bytes), CRC, context layout, dimensions, hyperparameters, form and
+//! context range, finiteness of every weight. The body's layout is defined once, for the encoder and the decoder.
 
+use crate::context::{BOUNDS, CONDITIONED_STATE, CTX, LAYOUT};
 use crate::form::FlowForm;
 use crate::nn::{FlowNet, Params, RetrievalNet};
 use crate::sampler::{ActionBox, SampleMode};
@@ -43,13 +84,19 @@ use serde_with::serde_as;
 
 /// First four bytes of every bundle.
 pub const MAGIC: [u8; 4] = *b"FFPB";
-/// The format version this build writes (it reads it and every version down to
-/// [`FORMAT_VERSION_MIN`]).
-pub const FORMAT_VERSION: u16 = 3;
+/// The newest format version this build writes (it reads it and every version down to
+/// [`FORMAT_VERSION_MIN`]); only conditioned bundles need it ([`PolicyBundle::VERSION`]).
+pub const FORMAT_VERSION: u16 = 4;
+/// The version this build writes for a bundle without a context: the newest before the
+/// context existed, so older firmware keeps loading unconditioned blobs.
+pub const FORMAT_VERSION_UNCONDITIONED: u16 = 3;
 /// The oldest version this build reads (no flow form: the reference form).
 pub const FORMAT_VERSION_MIN: u16 = 1;
-/// Upper bound of an encoded header (postcard varints of its fields).
+/// Upper bound of an encoded header without a context (postcard varints of its fields).
 pub const HEADER_MAX: usize = 96;
+/// What a context adds to a header at most: the `Some` tag, the layout's varint and the
+/// `2·CTX` bounds.
+pub const CONTEXT_HEADER_MAX: usize = 1 + 3 + 4 * 2 * CTX;
 
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
 
@@ -120,6 +167,49 @@ pub struct BundleHeader {
     pub sampler: SamplerParams,
     /// How the networks are read and were trained (version 1: the reference).
     pub form: FlowForm,
+    /// The context the flow network is conditioned on (`None` before version 4, and for an
+    /// unconditioned bundle). Skipped by this struct's own serde form, which is version 3's
+    /// layout: version 4 writes it after that layout ([`HeaderV4`]).
+    #[serde(skip)]
+    pub context: Option<ContextInfo>,
+}
+
+/// What a conditioned flow network's context input was trained on (version 4).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ContextInfo {
+    /// The layout of `c` ([`LAYOUT`] in this build): which arm parameter each input is.
+    pub layout: u16,
+    /// Per component `[lo, hi]`, inside [`BOUNDS`]: the range of `c` the network was trained
+    /// on. A loader clamps the `c` it feeds into it ([`crate::Context::clamp_to`]), so an
+    /// estimate never leaves what the network has seen.
+    pub bounds: [[f32; 2]; CTX],
+}
+
+impl ContextInfo {
+    /// This build's layout with the widest range, [`BOUNDS`].
+    pub const WIDEST: Self = Self {
+        layout: LAYOUT,
+        bounds: BOUNDS,
+    };
+
+    /// True when every range is finite, ordered and inside [`BOUNDS`].
+    pub fn is_valid(&self) -> bool {
+        self.bounds
+            .iter()
+            .zip(&BOUNDS)
+            .all(|(&[lo, hi], &[blo, bhi])| {
+                lo.is_finite() && hi.is_finite() && blo <= lo && lo <= hi && hi <= bhi
+            })
+    }
+}
+
+/// The header of version 4: version 3's layout ([`BundleHeader`]'s serde form), then the
+/// context.
+#[derive(Serialize, Deserialize)]
+struct HeaderV4 {
+    head: BundleHeader,
+    context: Option<ContextInfo>,
 }
 
 /// The header of version 2: version 1's, then the form (postcard lays a nested struct out as
@@ -149,6 +239,7 @@ impl HeaderV1 {
             body_len: self.body_len,
             sampler: self.sampler,
             form,
+            context: None,
         }
     }
 }
@@ -258,6 +349,14 @@ pub enum BundleError {
     NonFinite,
     /// The form takes parents from a retrieval network, and the bundle has none (`HR = 0`).
     NeedsRetrieval,
+    /// The blob's context is not the one the loader feeds: another layout, a context where
+    /// the loader is unconditioned, or none where it is conditioned (`None`: no context).
+    ContextMismatch {
+        /// The layout the loader computes (`None`: an unconditioned loader).
+        expected: Option<u16>,
+        /// The layout in the blob (`None`: an unconditioned blob).
+        found: Option<u16>,
+    },
     /// The output buffer is too small to encode into.
     BufferTooSmall,
 }
@@ -298,6 +397,23 @@ impl fmt::Display for BundleError {
             Self::NeedsRetrieval => f.write_str(
                 "bundle's flow form reads retrieved parents but it has no retrieval network",
             ),
+            Self::ContextMismatch { expected, found } => match (expected, found) {
+                (Some(e), Some(x)) => write!(
+                    f,
+                    "bundle is conditioned on context layout {x}, this loader computes layout {e}"
+                ),
+                (None, Some(x)) => write!(
+                    f,
+                    "bundle is conditioned on a fault context (layout {x}) and this loader feeds \
+                     none: load it as a conditioned network (state {CONDITIONED_STATE})"
+                ),
+                (Some(e), None) => write!(
+                    f,
+                    "bundle has no fault context and this loader feeds one (layout {e}): load it \
+                     as an unconditioned network"
+                ),
+                (None, None) => f.write_str("bundle context mismatch"),
+            },
             Self::BufferTooSmall => f.write_str("output buffer too small for the bundle"),
         }
     }
@@ -323,6 +439,7 @@ impl core::error::Error for BundleError {}
 ///     flow: FlowNet::zeroed(),
 ///     retrieval: RetrievalNet::zeroed(),
 ///     obs_norm: ObsNorm::IDENTITY,
+///     context: None,
 /// };
 /// b.flow.init(&mut SplitMix64::new(7));
 /// let mut blob = [0u8; Bundle::MAX_ENCODED_LEN];
@@ -352,6 +469,9 @@ pub struct PolicyBundle<const S: usize, const A: usize, const H: usize, const HR
     pub retrieval: RetrievalNet<f32, S, A, HR>,
     /// Observation normalisation.
     pub obs_norm: ObsNorm<S>,
+    /// The context the flow network is conditioned on: `Some` exactly when `S` is
+    /// [`CONDITIONED_STATE`] (see the module docs).
+    pub context: Option<ContextInfo>,
 }
 
 /// What a bundle carries besides the weights: what [`PolicyBundle::decode_into`] returns.
@@ -363,6 +483,8 @@ pub struct BundleMeta<const S: usize> {
     pub form: FlowForm,
     /// Observation normalisation.
     pub obs_norm: ObsNorm<S>,
+    /// The context the flow network is conditioned on (`None`: unconditioned).
+    pub context: Option<ContextInfo>,
 }
 
 /// Which networks [`PolicyBundle::decode_into`] writes.
@@ -439,25 +561,75 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
     /// Exact body size in bytes.
     pub const BODY_LEN: usize =
         4 * (FlowNet::<f32, S, A, H>::PARAMS + RetrievalNet::<f32, S, A, HR>::PARAMS + 2 * S);
+    /// The context layout this type's blobs carry (`None`: unconditioned): [`LAYOUT`] when
+    /// `S` is [`CONDITIONED_STATE`].
+    pub const CONTEXT_LAYOUT: Option<u16> = if S == CONDITIONED_STATE {
+        Some(LAYOUT)
+    } else {
+        None
+    };
+    /// The format version this type's blobs are written in: [`FORMAT_VERSION`] when
+    /// conditioned, else [`FORMAT_VERSION_UNCONDITIONED`].
+    pub const VERSION: u16 = if Self::CONTEXT_LAYOUT.is_some() {
+        FORMAT_VERSION
+    } else {
+        FORMAT_VERSION_UNCONDITIONED
+    };
     /// An upper bound of the encoded size (a buffer this large always suffices).
-    pub const MAX_ENCODED_LEN: usize = HEADER_MAX + Self::BODY_LEN + 4;
+    pub const MAX_ENCODED_LEN: usize = HEADER_MAX
+        + if Self::CONTEXT_LAYOUT.is_some() {
+            CONTEXT_HEADER_MAX
+        } else {
+            0
+        }
+        + Self::BODY_LEN
+        + 4;
 
-    /// Writes the blob into `buf`, returning its length.
+    /// [`BundleError::ContextMismatch`] unless `found` is the layout this type carries.
+    fn check_context(found: Option<u16>) -> Result<(), BundleError> {
+        if found == Self::CONTEXT_LAYOUT {
+            Ok(())
+        } else {
+            Err(BundleError::ContextMismatch {
+                expected: Self::CONTEXT_LAYOUT,
+                found,
+            })
+        }
+    }
+
+    /// Writes the blob into `buf`, returning its length. Refuses what the decoder would: a
+    /// form that needs the missing retrieval network, a context that does not match `S`
+    /// ([`BundleError::ContextMismatch`]) or a context range outside [`BOUNDS`]
+    /// ([`BundleError::Malformed`]).
     pub fn encode(&self, buf: &mut [u8]) -> Result<usize, BundleError> {
         if !self.form.runs_with_retrieval_width(HR) {
             return Err(BundleError::NeedsRetrieval);
         }
+        Self::check_context(self.context.map(|c| c.layout))?;
+        if self.context.is_some_and(|c| !c.is_valid()) {
+            return Err(BundleError::Malformed);
+        }
         let header = BundleHeader {
             magic: MAGIC,
-            version: FORMAT_VERSION,
+            version: Self::VERSION,
             dims: Self::DIMS,
             body_len: u32::try_from(Self::BODY_LEN).map_err(|_| BundleError::BufferTooSmall)?,
             sampler: self.sampler,
             form: self.form,
+            context: self.context,
         };
-        let head_len = postcard::to_slice(&header, buf)
-            .map_err(|_| BundleError::BufferTooSmall)?
-            .len();
+        let written = match self.context {
+            // Version 3 has no context field at all: the bytes of before version 4.
+            None => postcard::to_slice(&header, buf),
+            Some(_) => postcard::to_slice(
+                &HeaderV4 {
+                    head: header,
+                    context: header.context,
+                },
+                buf,
+            ),
+        };
+        let head_len = written.map_err(|_| BundleError::BufferTooSmall)?.len();
         let content = head_len + Self::BODY_LEN;
         let mut body = buf
             .get_mut(head_len..content)
@@ -497,9 +669,15 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
         let ((_, version), _) =
             postcard::take_from_bytes::<([u8; 4], u16)>(bytes).map_err(malformed)?;
         let (header, rest) = match version {
-            FORMAT_VERSION => {
-                postcard::take_from_bytes::<BundleHeader>(bytes).map_err(malformed)?
+            4 => {
+                let (h, rest) = postcard::take_from_bytes::<HeaderV4>(bytes).map_err(malformed)?;
+                let head = BundleHeader {
+                    context: h.context,
+                    ..h.head
+                };
+                (head, rest)
             }
+            3 => postcard::take_from_bytes::<BundleHeader>(bytes).map_err(malformed)?,
             2 => {
                 let (h, rest) = postcard::take_from_bytes::<HeaderV2>(bytes).map_err(malformed)?;
                 (h.v1.with_form(h.form), rest)
@@ -514,8 +692,9 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
     }
 
     /// The checks of every decoder, in order: the header ([`peek_header`](Self::peek_header)),
-    /// the length, the CRC, the dimensions, the hyperparameters and the form; returns the
-    /// header and the body, whose length is then [`BODY_LEN`](Self::BODY_LEN).
+    /// the length, the CRC, the context's layout, the dimensions, the hyperparameters, the
+    /// form and the context's range; returns the header and the body, whose length is then
+    /// [`BODY_LEN`](Self::BODY_LEN).
     fn check_frame(bytes: &[u8]) -> Result<(BundleHeader, &[u8]), BundleError> {
         let (header, head_len) = Self::peek_header(bytes)?;
         let body_len = header.body_len as usize;
@@ -537,13 +716,19 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
         if stored != computed {
             return Err(BundleError::CrcMismatch { stored, computed });
         }
+        // Before the dimensions: a conditioned blob also has another state width, and the
+        // context is what the caller needs to hear about.
+        Self::check_context(header.context.map(|c| c.layout))?;
         if header.dims != Self::DIMS {
             return Err(BundleError::DimensionMismatch {
                 expected: Self::DIMS,
                 found: header.dims,
             });
         }
-        if body_len != Self::BODY_LEN || !header.sampler.is_valid() || header.form.check().is_err()
+        if body_len != Self::BODY_LEN
+            || !header.sampler.is_valid()
+            || header.form.check().is_err()
+            || header.context.is_some_and(|c| !c.is_valid())
         {
             return Err(BundleError::Malformed);
         }
@@ -564,6 +749,7 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
             flow,
             retrieval,
             obs_norm: meta.obs_norm,
+            context: meta.context,
         })
     }
 
@@ -594,6 +780,7 @@ impl<const S: usize, const A: usize, const H: usize, const HR: usize> PolicyBund
             sampler: header.sampler,
             form: header.form,
             obs_norm,
+            context: header.context,
         })
     }
 }

@@ -326,7 +326,13 @@ mod tests {
         // Faults made of fields the context holds come back as the same arm's dynamics.
         use crate::reacher::{Plant, PlantState, ReacherModel};
         let base = ReacherParams::HEALTHY;
-        for spec in ["rom", "damping-xml", "actuator", "structural", "gear[1]=-100"] {
+        for spec in [
+            "rom",
+            "damping-xml",
+            "actuator",
+            "structural",
+            "gear[1]=-100",
+        ] {
             let truth = FaultSpec::parse(spec).unwrap().params_at(&base, 0);
             let rebuilt = Context::of(&truth).arm(&base).unwrap();
             let s = PlantState {

@@ -13,6 +13,7 @@ fn bundle(seed: u64) -> Box<DeviceBundle> {
         flow: faultflow_core::nn::FlowNet::zeroed(),
         retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     });
     b.flow.init(&mut rng);
     b.retrieval.init(&mut rng);
@@ -94,6 +95,7 @@ fn each_error_is_typed() {
         flow: faultflow_core::nn::FlowNet::zeroed(),
         retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     };
     other.flow.init(&mut SplitMix64::new(3));
     let mut buf = vec![0u8; PolicyBundle::<OBS, ACT, 16, 16>::MAX_ENCODED_LEN];
@@ -133,6 +135,7 @@ fn fuzzed_blobs_never_panic() {
             Err(BundleError::Malformed) => "malformed",
             Err(BundleError::NonFinite) => "nonfinite",
             Err(BundleError::NeedsRetrieval) => "needs-retrieval",
+            Err(BundleError::ContextMismatch { .. }) => "context",
             Err(BundleError::BufferTooSmall) => "buffer",
         };
         *seen.entry(key).or_insert(0u32) += 1;
@@ -234,6 +237,7 @@ fn version_1_and_2_blobs_load() {
             flow: faultflow_core::nn::FlowNet::zeroed(),
             retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
             obs_norm: ObsNorm::IDENTITY,
+            context: None,
         });
         b.flow.init(&mut rng);
         b.retrieval.init(&mut rng);
@@ -300,6 +304,7 @@ fn bundles_without_a_retrieval_network() {
         flow: faultflow_core::nn::FlowNet::zeroed(),
         retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     });
     assert!(b.form.observed_parent);
     b.flow.init(&mut SplitMix64::new(11));
@@ -392,6 +397,7 @@ fn the_body_is_postcards_layout_of_the_networks() {
             flow: faultflow_core::nn::FlowNet::zeroed(),
             retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
             obs_norm: ObsNorm::IDENTITY,
+            context: None,
         });
         b.flow.init(&mut rng);
         b.retrieval.init(&mut rng);
@@ -416,4 +422,269 @@ fn the_body_is_postcards_layout_of_the_networks() {
     check::<8, 8>(1);
     check::<8, 5>(2);
     check::<12, 0>(3);
+}
+
+/// A conditioned bundle: the flow network's state is the observation and the context `c`
+/// (`CONDITIONED_STATE` inputs), no retrieval network, the range of `c` trained on.
+type Conditioned = PolicyBundle<{ faultflow_core::context::CONDITIONED_STATE }, ACT, 16, 0>;
+
+fn conditioned(seed: u64) -> Box<Conditioned> {
+    use faultflow_core::bundle::ContextInfo;
+    use faultflow_core::context::{BOUNDS, LAYOUT};
+    let mut b = Box::new(Conditioned {
+        sampler: SamplerParams::DEFAULT,
+        form: faultflow_core::FlowForm::LOG_RESIDUAL,
+        flow: faultflow_core::nn::FlowNet::zeroed(),
+        retrieval: faultflow_core::nn::RetrievalNet::zeroed(),
+        obs_norm: ObsNorm::IDENTITY,
+        context: Some(ContextInfo {
+            layout: LAYOUT,
+            bounds: BOUNDS,
+        }),
+    });
+    b.flow.init(&mut SplitMix64::new(seed));
+    if let Some(c) = b.context.as_mut() {
+        // A trained range narrower than BOUNDS, one component a single point.
+        c.bounds[0] = [-1.5, 1.25];
+        c.bounds[3] = [0.0, 1.75];
+        c.bounds[8] = [0.0, 0.0];
+    }
+    b
+}
+
+fn encode_any<const S: usize, const H: usize, const HR: usize>(
+    b: &PolicyBundle<S, ACT, H, HR>,
+) -> Vec<u8> {
+    let mut buf = vec![0u8; PolicyBundle::<S, ACT, H, HR>::MAX_ENCODED_LEN];
+    let n = b.encode(&mut buf).unwrap();
+    buf.truncate(n);
+    buf
+}
+
+/// The version-3 and version-4 headers, written independently of the loader.
+mod v4 {
+    use faultflow_core::FlowForm;
+    use faultflow_core::bundle::{ContextInfo, Dims, SamplerParams};
+
+    #[derive(serde::Serialize)]
+    pub struct HeaderV3 {
+        pub magic: [u8; 4],
+        pub version: u16,
+        pub dims: Dims,
+        pub body_len: u32,
+        pub sampler: SamplerParams,
+        pub form: FlowForm,
+    }
+
+    #[derive(serde::Serialize)]
+    pub struct HeaderV4 {
+        pub magic: [u8; 4],
+        pub version: u16,
+        pub dims: Dims,
+        pub body_len: u32,
+        pub sampler: SamplerParams,
+        pub form: FlowForm,
+        pub context: Option<ContextInfo>,
+    }
+}
+
+/// `blob` re-framed with a version-4 header whose context is `context` (CRC fixed).
+fn as_v4<const S: usize, const H: usize, const HR: usize>(
+    blob: &[u8],
+    context: Option<faultflow_core::bundle::ContextInfo>,
+) -> Vec<u8> {
+    let (h, head_len) = PolicyBundle::<S, ACT, H, HR>::peek_header(blob).unwrap();
+    let header = v4::HeaderV4 {
+        magic: h.magic,
+        version: 4,
+        dims: h.dims,
+        body_len: h.body_len,
+        sampler: h.sampler,
+        form: h.form,
+        context,
+    };
+    let mut head = [0u8; 256];
+    let mut out = postcard::to_slice(&header, &mut head).unwrap().to_vec();
+    out.extend_from_slice(&blob[head_len..blob.len() - 4]);
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI).checksum(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// A conditioned bundle round-trips in version 4 with its context; the header records the
+/// layout and range; the encoding is deterministic and fits `MAX_ENCODED_LEN`.
+#[test]
+fn version_4_round_trip() {
+    use faultflow_core::bundle::FORMAT_VERSION;
+    let b = conditioned(21);
+    let blob = encode_any(&*b);
+    assert!(blob.len() <= Conditioned::MAX_ENCODED_LEN);
+    let (h, head_len) = Conditioned::peek_header(&blob).unwrap();
+    assert_eq!((h.version, Conditioned::VERSION), (FORMAT_VERSION, 4));
+    assert_eq!(h.context, b.context);
+    assert_eq!(h.dims.state, 22);
+    let back = Conditioned::decode(&blob).unwrap();
+    assert_eq!(back, *b);
+    assert_eq!(blob, encode_any(&back));
+    // The header is version 3's fields and then the context, as the format table says.
+    let mut want = [0u8; 256];
+    let want = postcard::to_slice(
+        &v4::HeaderV4 {
+            magic: h.magic,
+            version: 4,
+            dims: h.dims,
+            body_len: h.body_len,
+            sampler: h.sampler,
+            form: h.form,
+            context: b.context,
+        },
+        &mut want,
+    )
+    .unwrap();
+    assert_eq!(&blob[..head_len], &want[..]);
+    // In place, the meta carries the context.
+    let (mut flow, mut retrieval) = (
+        faultflow_core::nn::FlowNet::zeroed(),
+        faultflow_core::nn::RetrievalNet::zeroed(),
+    );
+    let meta = Conditioned::decode_into(
+        &blob,
+        &mut flow,
+        &mut retrieval,
+        faultflow_core::bundle::Target::Both,
+    )
+    .unwrap();
+    assert_eq!((meta.context, &flow), (b.context, &b.flow));
+}
+
+/// A blob conditioned on another context layout is refused with `ContextMismatch`, and so are
+/// a conditioned blob given to an unconditioned loader and the other way round; each message
+/// says which.
+#[test]
+fn context_layout_mismatches_are_typed() {
+    use faultflow_core::context::LAYOUT;
+    let b = conditioned(22);
+    let blob = encode_any(&*b);
+    // Another layout, every other check passing (valid CRC, dimensions, range).
+    let mut other = b.context.unwrap();
+    other.layout = LAYOUT + 1;
+    let forged = as_v4::<22, 16, 0>(&blob, Some(other));
+    let e = BundleError::ContextMismatch {
+        expected: Some(LAYOUT),
+        found: Some(LAYOUT + 1),
+    };
+    assert_eq!(Conditioned::decode(&forged), Err(e));
+    let msg = e.to_string();
+    assert!(
+        msg.contains("layout 2") && msg.contains("layout 1"),
+        "{msg}"
+    );
+    // A conditioned blob into the device's (unconditioned) type: the context is named before
+    // the state width.
+    let e = DeviceBundle::decode(&blob).unwrap_err();
+    assert_eq!(
+        e,
+        BundleError::ContextMismatch {
+            expected: None,
+            found: Some(LAYOUT)
+        }
+    );
+    assert!(e.to_string().contains("feeds none"), "{e}");
+    // An unconditioned blob into the conditioned type, in version 3 and in version 4 with no
+    // context.
+    let plain = encode(&bundle(23));
+    let plain_v4 = as_v4::<OBS, { faultflow_core::device::HIDDEN }, 0>(&plain, None);
+    assert_eq!(
+        DeviceBundle::decode(&plain_v4).unwrap(),
+        DeviceBundle::decode(&plain).unwrap()
+    );
+    for blob in [&plain, &plain_v4] {
+        let e = Conditioned::decode(blob).unwrap_err();
+        assert_eq!(
+            e,
+            BundleError::ContextMismatch {
+                expected: Some(LAYOUT),
+                found: None
+            }
+        );
+        assert!(e.to_string().contains("no fault context"), "{e}");
+    }
+    // A conditioned body under a version-4 header without its context.
+    let stripped = as_v4::<22, 16, 0>(&blob, None);
+    assert!(matches!(
+        Conditioned::decode(&stripped),
+        Err(BundleError::ContextMismatch { found: None, .. })
+    ));
+}
+
+/// The encoder refuses what the decoder would: a context that does not match the state
+/// width, and a range outside `BOUNDS` (which a forged blob also gets refused for).
+#[test]
+fn contexts_that_do_not_fit_are_refused_both_ways() {
+    use faultflow_core::context::BOUNDS;
+    let mut b = conditioned(24);
+    let good = b.context;
+    b.context = None;
+    let mut buf = vec![0u8; Conditioned::MAX_ENCODED_LEN];
+    assert!(matches!(
+        b.encode(&mut buf),
+        Err(BundleError::ContextMismatch { found: None, .. })
+    ));
+    let mut plain = bundle(25);
+    plain.context = good;
+    assert!(matches!(
+        plain.encode(&mut vec![0u8; DeviceBundle::MAX_ENCODED_LEN + 200]),
+        Err(BundleError::ContextMismatch { expected: None, .. })
+    ));
+    let blob = {
+        b.context = good;
+        encode_any(&*b)
+    };
+    for (i, bad) in [
+        [BOUNDS[0][0] - 0.5, 0.0],
+        [0.5, -0.5],
+        [f32::NAN, 0.0],
+        [0.0, f32::INFINITY],
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut c = good.unwrap();
+        c.bounds[i] = bad;
+        b.context = Some(c);
+        assert_eq!(b.encode(&mut buf), Err(BundleError::Malformed), "{bad:?}");
+        let forged = as_v4::<22, 16, 0>(&blob, Some(c));
+        assert_eq!(Conditioned::decode(&forged), Err(BundleError::Malformed));
+    }
+}
+
+/// Unconditioned bundles are written exactly as before version 4: a version-3 header, byte
+/// for byte the version-3 layout, and the same bytes read back as before.
+#[test]
+fn unconditioned_bundles_stay_version_3() {
+    use faultflow_core::bundle::FORMAT_VERSION_UNCONDITIONED;
+    let b = bundle(26);
+    let blob = encode(&b);
+    let (h, head_len) = DeviceBundle::peek_header(&blob).unwrap();
+    assert_eq!((h.version, FORMAT_VERSION_UNCONDITIONED), (3, 3));
+    assert_eq!(h.context, None);
+    let mut want = [0u8; 128];
+    let want = postcard::to_slice(
+        &v4::HeaderV3 {
+            magic: h.magic,
+            version: 3,
+            dims: h.dims,
+            body_len: h.body_len,
+            sampler: h.sampler,
+            form: h.form,
+        },
+        &mut want,
+    )
+    .unwrap();
+    assert_eq!(&blob[..head_len], &want[..]);
+    assert_eq!(
+        DeviceBundle::MAX_ENCODED_LEN,
+        96 + DeviceBundle::BODY_LEN + 4
+    );
+    assert_eq!(*b, DeviceBundle::decode(&blob).unwrap());
 }

@@ -95,6 +95,7 @@ mod tests {
             flow: DeviceFlowNet::zeroed(),
             retrieval: DeviceRetrievalNet::zeroed(),
             obs_norm: ObsNorm::IDENTITY,
+            context: None,
         };
         b.flow.init(&mut rng);
         b.retrieval.init(&mut rng);

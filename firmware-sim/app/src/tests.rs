@@ -27,6 +27,7 @@ fn blob_in(seed: u64, form: faultflow_core::FlowForm) -> Vec<u8> {
         flow: DeviceFlowNet::zeroed(),
         retrieval: DeviceRetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     };
     b.flow.init(&mut rng);
     b.retrieval.init(&mut rng);

@@ -9,7 +9,9 @@
 
 mod fuzz_gen;
 
-use faultflow_core::bundle::{Dims, FORMAT_VERSION, FORMAT_VERSION_MIN, SamplerParams};
+use faultflow_core::bundle::{
+    Dims, FORMAT_VERSION, FORMAT_VERSION_MIN, FORMAT_VERSION_UNCONDITIONED, SamplerParams,
+};
 use faultflow_core::device::{
     ACTION, DeviceFlowNet, DeviceRetrievalNet, HIDDEN, RETRIEVAL_HIDDEN, STATE,
 };
@@ -115,12 +117,14 @@ fn checked_in_blobs_load_through_both_loaders_or_are_refused_by_dimensions() {
             1 => assert_eq!(b.form, FlowForm::REFERENCE, "{name}"),
             _ => assert_eq!(b.form, h.form, "{name}"),
         }
-        // It re-encodes in this build's format to the same bundle.
+        // It re-encodes in this build's format to the same bundle: an unconditioned one is
+        // written as version 3, whatever the newest version.
         let again = fuzz_gen::encode(&b);
         assert_eq!(
             DeviceBundle::peek_header(&again).unwrap().0.version,
-            FORMAT_VERSION
+            DeviceBundle::VERSION
         );
+        assert_eq!(DeviceBundle::VERSION, FORMAT_VERSION_UNCONDITIONED);
         assert_eq!(*load_both(&again), *b);
         loaded.push(b);
     }

@@ -27,7 +27,10 @@
 
 mod fuzz_gen;
 
-use faultflow_core::bundle::{BundleHeader, FORMAT_VERSION, FORMAT_VERSION_MIN, SamplerParams};
+use faultflow_core::bundle::{
+    BundleHeader, ContextInfo, FORMAT_VERSION, FORMAT_VERSION_MIN, SamplerParams,
+};
+use faultflow_core::context::{BOUNDS, CONDITIONED_STATE, LAYOUT};
 use faultflow_core::device::{
     ACTION, DeviceFlowNet, DeviceRetrievalNet, HIDDEN, RETRIEVAL_HIDDEN, STATE,
 };
@@ -78,13 +81,15 @@ fn variant(r: &Result<(), BundleError>) -> &'static str {
         Err(BundleError::Malformed) => "Malformed",
         Err(BundleError::NonFinite) => "NonFinite",
         Err(BundleError::NeedsRetrieval) => "NeedsRetrieval",
+        Err(BundleError::ContextMismatch { .. }) => "ContextMismatch",
         Err(BundleError::BufferTooSmall) => "BufferTooSmall",
     }
 }
 
 /// The variants past the CRC check.
-const DEEP: [&str; 5] = [
+const DEEP: [&str; 6] = [
     "Ok",
+    "ContextMismatch",
     "DimensionMismatch",
     "Malformed",
     "NeedsRetrieval",
@@ -122,14 +127,29 @@ fn retrieval_ok(hr: usize, f: &FlowForm) -> bool {
     hr != 0 || f.observed_parent
 }
 
-/// Whether a decoded bundle is valid: the above and finite weights and normalisation.
+/// Whether a context range is what the format promises: finite, ordered, inside `BOUNDS`.
+fn context_valid(c: &ContextInfo) -> bool {
+    c.bounds
+        .iter()
+        .zip(&BOUNDS)
+        .all(|(&[lo, hi], &[blo, bhi])| blo <= lo && lo <= hi && hi <= bhi)
+}
+
+/// Whether a decoded bundle is valid: the above, finite weights and normalisation, and the
+/// context of its type (this build's layout when `S` is the conditioned width, else none).
 fn valid<const S: usize, const A: usize, const H: usize, const HR: usize>(
     b: &PolicyBundle<S, A, H, HR>,
 ) -> bool {
     let mut finite = true;
     let mut b2 = b.clone();
     fuzz_gen::for_each_weight(&mut b2, |w| finite &= w.is_finite());
-    finite && sampler_valid(&b.sampler) && form_valid(&b.form) && retrieval_ok(HR, &b.form)
+    let want = (S == CONDITIONED_STATE).then_some(LAYOUT);
+    finite
+        && sampler_valid(&b.sampler)
+        && form_valid(&b.form)
+        && retrieval_ok(HR, &b.form)
+        && b.context.map(|c| c.layout) == want
+        && b.context.as_ref().is_none_or(context_valid)
 }
 
 /// The histogram key of an outcome: the variant, for `Malformed` and `Truncated` with the
@@ -148,6 +168,8 @@ fn outcome_key(
                 "Malformed (sampler)"
             } else if !form_valid(&h.form) {
                 "Malformed (form)"
+            } else if h.context.as_ref().is_some_and(|c| !context_valid(c)) {
+                "Malformed (context)"
             } else {
                 "Malformed (body)"
             }
@@ -195,6 +217,13 @@ fn check_decode<const S: usize, const A: usize, const H: usize, const HR: usize>
         }
         Ok((h, _)) if !(FORMAT_VERSION_MIN..=FORMAT_VERSION).contains(&h.version) => {
             return Err(format!("peek_header accepted version {}", h.version));
+        }
+        // Before version 4 the header has no context.
+        Ok((h, _)) if h.version < 4 && h.context.is_some() => {
+            return Err(format!(
+                "a version-{} header read with a context",
+                h.version
+            ));
         }
         // Before version 3 the header has no retrieval width: it reads as `HR = H`.
         Ok((h, _)) if h.version < 3 && h.dims.retrieval_hidden != h.dims.hidden => {
@@ -471,6 +500,7 @@ fn assert_coverage(what: &str, hist: &Hist, cases: u64, hr: usize, firmware: boo
         "Malformed (sampler)",
         "Malformed (form)",
         "NonFinite",
+        "ContextMismatch",
     ];
     if hr == 0 {
         required.push("NeedsRetrieval");

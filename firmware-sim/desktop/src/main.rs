@@ -293,6 +293,7 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
         flow: DeviceFlowNet::zeroed(),
         retrieval: DeviceRetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     };
     init.flow.init(&mut rng);
     init.retrieval.init(&mut rng);

@@ -67,6 +67,7 @@ impl<const H: usize> Agent<H> {
                 flow: self.policy_flow().clone(),
                 retrieval: RetrievalNet::zeroed(),
                 obs_norm: ObsNorm::IDENTITY,
+                context: None,
             });
             return encode_bundle(&*b);
         }
@@ -76,6 +77,7 @@ impl<const H: usize> Agent<H> {
             flow: self.policy_flow().clone(),
             retrieval: (*self.retrieval).clone(),
             obs_norm: ObsNorm::IDENTITY,
+            context: None,
         });
         encode_bundle(&*b)
     }

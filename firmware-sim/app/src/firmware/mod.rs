@@ -323,6 +323,7 @@ impl Firmware {
             flow: self.adapter.flow.clone(),
             retrieval: self.adapter.retrieval.clone(),
             obs_norm: self.obs_norm,
+            context: None,
         }
     }
 

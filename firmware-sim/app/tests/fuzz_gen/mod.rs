@@ -13,7 +13,8 @@
 
 #![allow(dead_code)] // each test file uses a part
 
-use faultflow_core::bundle::{BundleHeader, FORMAT_VERSION, ObsNorm, SamplerParams};
+use faultflow_core::bundle::{BundleHeader, ContextInfo, FORMAT_VERSION, ObsNorm, SamplerParams};
+use faultflow_core::context::{CTX, LAYOUT};
 use faultflow_core::device::BLOB_BUDGET;
 use faultflow_core::{
     BundleError, DeviceBundle, FlowForm, FlowNet, Params, PolicyBundle, RetrievalNet, SampleMode,
@@ -152,13 +153,16 @@ pub enum Layout {
     V1,
     /// Version 2: three dimensions and the flow form.
     V2,
-    /// Version 3 (this build's [`BundleHeader`]): four dimensions (`retrieval_hidden` too).
+    /// Version 3 ([`BundleHeader`]'s own serde form): four dimensions (`retrieval_hidden`
+    /// too).
     V3,
+    /// Version 4: version 3's, then the context (`Option<ContextInfo>`).
+    V4,
 }
 
 impl Layout {
     /// All layouts, oldest first.
-    pub const ALL: [Layout; 3] = [Layout::V1, Layout::V2, Layout::V3];
+    pub const ALL: [Layout; 4] = [Layout::V1, Layout::V2, Layout::V3, Layout::V4];
 }
 
 /// Dimensions of versions 1 and 2.
@@ -207,11 +211,28 @@ struct HeaderV3 {
     form: FlowForm,
 }
 
+#[derive(Serialize)]
+struct HeaderV4 {
+    magic: [u8; 4],
+    version: u16,
+    dims: DimsV3,
+    body_len: u32,
+    sampler: SamplerParams,
+    form: FlowForm,
+    context: Option<ContextInfo>,
+}
+
 /// Serialises `h` in `layout` (whatever `h.version` says; V1 drops the form, V1 and V2 drop
-/// `retrieval_hidden`).
+/// `retrieval_hidden`, all but V4 the context).
 pub fn encode_header(h: &BundleHeader, layout: Layout) -> Vec<u8> {
     let mut buf = [0u8; 256];
     let d = h.dims;
+    let dims_v3 = DimsV3 {
+        state: d.state,
+        action: d.action,
+        hidden: d.hidden,
+        retrieval_hidden: d.retrieval_hidden,
+    };
     let dims_v1 = DimsV1 {
         state: d.state,
         action: d.action,
@@ -243,15 +264,22 @@ pub fn encode_header(h: &BundleHeader, layout: Layout) -> Vec<u8> {
             &HeaderV3 {
                 magic: h.magic,
                 version: h.version,
-                dims: DimsV3 {
-                    state: d.state,
-                    action: d.action,
-                    hidden: d.hidden,
-                    retrieval_hidden: d.retrieval_hidden,
-                },
+                dims: dims_v3,
                 body_len: h.body_len,
                 sampler: h.sampler,
                 form: h.form,
+            },
+            &mut buf,
+        ),
+        Layout::V4 => postcard::to_slice(
+            &HeaderV4 {
+                magic: h.magic,
+                version: h.version,
+                dims: dims_v3,
+                body_len: h.body_len,
+                sampler: h.sampler,
+                form: h.form,
+                context: h.context,
             },
             &mut buf,
         ),
@@ -267,8 +295,31 @@ pub fn layout_of(version: u16) -> Layout {
     match version {
         1 => Layout::V1,
         2 => Layout::V2,
+        4 => Layout::V4,
         _ => Layout::V3,
     }
+}
+
+/// A context worth trying in a header: none, this build's layout with a valid or an invalid
+/// range, or another layout.
+pub fn random_context(rng: &mut SplitMix64) -> Option<ContextInfo> {
+    let mut c = ContextInfo::WIDEST;
+    match rng.below(5) {
+        0 => return None,
+        1 => {}
+        2 => c.layout = interesting_u32(rng, LAYOUT as u32) as u16,
+        _ => {
+            let i = rng.below(CTX as u64) as usize;
+            let j = rng.below(2) as usize;
+            c.bounds[i][j] = if chance(rng, 1, 2) {
+                interesting_f32(rng)
+            } else {
+                // Inside BOUNDS, maybe inverted.
+                c.bounds[i][1 - j]
+            };
+        }
+    }
+    Some(c)
 }
 
 /// The header of `blob` as `peek_header` reads it (the same for every bundle type).
@@ -423,6 +474,7 @@ pub fn random_bundle<const S: usize, const A: usize, const H: usize, const HR: u
         flow: FlowNet::zeroed(),
         retrieval: RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     });
     let mut init = rng.fork(1);
     b.flow.init(&mut init);
@@ -492,6 +544,7 @@ pub fn blob_of<const S: usize, const A: usize, const H: usize, const HR: usize>(
         flow: FlowNet::zeroed(),
         retrieval: RetrievalNet::zeroed(),
         obs_norm: ObsNorm::IDENTITY,
+        context: None,
     });
     if encode_refuses(&b) {
         b.form = FlowForm::LOG_RESIDUAL;
@@ -510,6 +563,7 @@ pub fn reframe(blob: &[u8], layout: Layout) -> Vec<u8> {
         Layout::V1 => 1,
         Layout::V2 => 2,
         Layout::V3 => 3,
+        Layout::V4 => 4,
     };
     let head = encode_header(&h, layout);
     assemble(&head, &blob[head_len..blob.len() - 4])
@@ -767,7 +821,7 @@ fn edit_header<const S: usize, const A: usize, const H: usize, const HR: usize>(
     let mut layout = layout_of(h.version);
     let mut body = v[head_len..v.len() - 4].to_vec();
     for _ in 0..1 + rng.below(3) {
-        match rng.below(11) {
+        match rng.below(12) {
             0 => {
                 h.version = match rng.below(7) {
                     0 => 0,
@@ -843,6 +897,15 @@ fn edit_header<const S: usize, const A: usize, const H: usize, const HR: usize>(
             8 | 9 => {
                 edit_form(rng, &mut h.form);
                 ops.push("form");
+            }
+            10 => {
+                // A context, in version 4's layout (else a layout confusion).
+                h.context = random_context(rng);
+                if chance(rng, 3, 4) {
+                    layout = Layout::V4;
+                    h.version = 4;
+                }
+                ops.push("context");
             }
             _ => {
                 h.magic[rng.below(4) as usize] ^= 1 << rng.below(8);
