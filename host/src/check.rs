@@ -41,7 +41,11 @@ pub fn model(path: &Path) -> Finding {
         if bytes.starts_with(&faultflow_core::bundle::MAGIC) {
             let (h, _) = PolicyBundle::<OBS, ACT, 32, 32>::peek_header(&bytes)?;
             let hidden = h.dims.hidden as usize;
-            with_width!(CFN, hidden, blob_decodes(&bytes))?;
+            if h.context.is_some() {
+                with_width!(CFN, hidden, conditioned_blob_decodes(&bytes))?;
+            } else {
+                with_width!(CFN, hidden, blob_decodes(&bytes))?;
+            }
             Ok(State::Sound)
         } else {
             let text = String::from_utf8(bytes)?;
@@ -62,7 +66,13 @@ fn sealed_state(text: &str) -> State {
 }
 
 fn blob_decodes<const H: usize>(bytes: &[u8]) -> anyhow::Result<()> {
-    decode_flow::<H>(bytes)?;
+    decode_flow::<OBS, H>(bytes)?;
+    Ok(())
+}
+
+/// A blob conditioned on the fault context (format version 4).
+fn conditioned_blob_decodes<const H: usize>(bytes: &[u8]) -> anyhow::Result<()> {
+    decode_flow::<{ faultflow_core::context::CONDITIONED_STATE }, H>(bytes)?;
     Ok(())
 }
 

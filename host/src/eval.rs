@@ -9,7 +9,7 @@
 use crate::stats::{Summary, summarize};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
-use faultflow_core::{ACT, BatchEnv, OBS, SplitMix64};
+use faultflow_core::{ACT, BatchEnv, OBS, ReacherParams, SplitMix64};
 
 /// The default seed of the evaluation episodes, for every algorithm and every command that
 /// evaluates (`train`, `adapt`, `eval`, the demo): one seed, so CFlowNets and the baselines
@@ -26,6 +26,16 @@ pub trait Policy {
     fn stateless(&self) -> bool {
         false
     }
+
+    /// True when the policy reads the arm it acts on ([`see_arm`](Self::see_arm)): a
+    /// conditioned policy told its fault context by an oracle.
+    fn wants_arm(&self) -> bool {
+        false
+    }
+
+    /// The arm the next `act`'s action will move (called before every `act` when
+    /// [`wants_arm`](Self::wants_arm); a ramping fault changes it from step to step).
+    fn see_arm(&mut self, _arm: &ReacherParams) {}
 }
 
 /// Zero torque: the study's weakest reference point.
@@ -98,7 +108,7 @@ pub fn evaluate_from(
     }
     // Without a ramping fault the episodes are independent; a stateless policy cannot tell
     // their order, so they can run [`EVAL_LANES`] at a time on the batched plant.
-    if policy.stateless() && cfg.faults.settle_steps() == 0 {
+    if policy.stateless() && !policy.wants_arm() && cfg.faults.settle_steps() == 0 {
         return evaluate_batched(policy, env, episodes);
     }
     let mut returns = Vec::with_capacity(episodes);
@@ -112,6 +122,12 @@ pub fn evaluate_from(
         let mut ret = 0.0;
         loop {
             let o32 = obs.map(|x| x as f32);
+            if policy.wants_arm() {
+                // The arm of the step about to run: `step` rebuilds a ramping fault's model
+                // at the current step count first.
+                let c = env.config();
+                policy.see_arm(&c.faults.params_at(&c.base, env.steps_since_onset()));
+            }
             let a = policy.act(&o32);
             let out = env
                 .step(a.map(f64::from))

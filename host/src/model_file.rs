@@ -5,9 +5,28 @@
 
 use crate::cfn::policy::{ReadoutOpts, eval_blob};
 use crate::eval::{Evaluation, evaluate_from};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use faultflow_core::env::{EnvConfig, RewardConvention};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// The model file `path` names: itself, or for a run folder its `model.ffpb` (a CFlowNet
+/// run) or `model.json` (a baseline's).
+pub fn resolve(path: &Path) -> Result<PathBuf> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    for name in ["model.ffpb", "model.json"] {
+        let p = path.join(name);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    bail!(
+        "{} is a folder without model.ffpb or model.json (a finished run has one; \
+         `faultflow export --run` writes it from a checkpoint)",
+        path.display()
+    )
+}
 
 /// What a model file holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,6 +60,12 @@ pub fn evaluate(
     if bytes.starts_with(&faultflow_core::bundle::MAGIC) {
         let ev = eval_blob(&bytes, model, &cfg, first, episodes, seed, opts)?;
         return Ok((Kind::Blob, ev));
+    }
+    if opts.context.is_some() {
+        bail!(
+            "--context is for a conditioned CFlowNet model; {} is a baseline's actor",
+            model.display()
+        );
     }
     let mut policy = crate::rl::model_from_bytes(model, &bytes)?;
     Ok((

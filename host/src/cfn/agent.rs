@@ -1,29 +1,30 @@
 //! The learner of a CFlowNet run: its networks, optimiser state and replay, and what a
-//! checkpoint stores of it.
+//! checkpoint stores of it. Generic over the state width `S`: [`faultflow_core::OBS`], or the observation
+//! and the fault context for a conditioned run ([`super::conditioned`]).
 
 use super::config::CfnConfig;
 use super::episodes::{EpisodeRing, from_flat, to_flat};
 use super::step::BatchedTuner;
 use anyhow::{Result, anyhow};
+use faultflow_core::ACT;
 use faultflow_core::SplitMix64;
-use faultflow_core::bundle::{ObsNorm, PolicyBundle, SamplerParams};
+use faultflow_core::bundle::{ContextInfo, ObsNorm, PolicyBundle, SamplerParams};
 use faultflow_core::nn::{FlowNet, Params, RetrievalNet};
-use faultflow_core::{ACT, OBS};
 use serde::{Deserialize, Serialize};
 
-/// Networks and optimiser state of one width.
-pub struct Agent<const H: usize> {
+/// Networks and optimiser state of one state width `S` and hidden width `H`.
+pub struct Agent<const S: usize, const H: usize> {
     /// Edge-flow network.
-    pub flow: Box<FlowNet<f32, OBS, ACT, H>>,
+    pub flow: Box<FlowNet<f32, S, ACT, H>>,
     /// Retrieval network.
-    pub retrieval: Box<RetrievalNet<f32, OBS, ACT, H>>,
+    pub retrieval: Box<RetrievalNet<f32, S, ACT, H>>,
     /// Optimisers and buffers of the batched step.
-    pub tuner: BatchedTuner<OBS, ACT, H>,
+    pub tuner: BatchedTuner<S, ACT, H>,
     /// Polyak average of `flow` ([`CfnConfig::ema`]), when on.
-    pub ema: Option<Box<FlowNet<f32, OBS, ACT, H>>>,
+    pub ema: Option<Box<FlowNet<f32, S, ACT, H>>>,
 }
 
-impl<const H: usize> Agent<H> {
+impl<const S: usize, const H: usize> Agent<S, H> {
     /// Fresh networks (PyTorch's default initialisation) from `seed`.
     pub fn new(seed: u64) -> Self {
         let mut rng = SplitMix64::new(seed);
@@ -40,14 +41,14 @@ impl<const H: usize> Agent<H> {
     }
 
     /// The flow network that is evaluated and exported: the average when there is one.
-    pub fn policy_flow(&self) -> &FlowNet<f32, OBS, ACT, H> {
+    pub fn policy_flow(&self) -> &FlowNet<f32, S, ACT, H> {
         self.ema.as_deref().unwrap_or(&self.flow)
     }
 
     /// `w̄ ← τ·w̄ + (1 − τ)·w` (after an update).
     pub(super) fn average(&mut self, tau: f32) {
         if let Some(ema) = self.ema.as_deref_mut() {
-            for i in 0..<FlowNet<f32, OBS, ACT, H> as Params<f32>>::BLOCKS {
+            for i in 0..<FlowNet<f32, S, ACT, H> as Params<f32>>::BLOCKS {
                 let w = self.flow.block(i);
                 for (a, &x) in ema.block_mut(i).iter_mut().zip(w) {
                     *a = tau * *a + (1.0 - tau) * x;
@@ -56,28 +57,29 @@ impl<const H: usize> Agent<H> {
         }
     }
 
-    /// The model blob of these networks. An observed-parent form never reads the retrieval
-    /// network, so its blob has none (`HR = 0`, format version 3): that is what lets the
-    /// device spend the memory on a wider flow network.
-    pub fn bundle_bytes(&self, cfg: &CfnConfig) -> Result<Vec<u8>> {
+    /// The model blob of these networks, conditioned on `context` (`Some` exactly for a
+    /// conditioned `S`; format version 4, else 3). An observed-parent form never reads the
+    /// retrieval network, so its blob has none (`HR = 0`): that is what lets the device spend
+    /// the memory on a wider flow network.
+    pub fn bundle_bytes(&self, cfg: &CfnConfig, context: Option<ContextInfo>) -> Result<Vec<u8>> {
         if cfg.step.form.observed_parent {
-            let b = Box::new(PolicyBundle::<OBS, ACT, H, 0> {
+            let b = Box::new(PolicyBundle::<S, ACT, H, 0> {
                 sampler: self.sampler_params(cfg),
                 form: cfg.step.form,
                 flow: self.policy_flow().clone(),
                 retrieval: RetrievalNet::zeroed(),
                 obs_norm: ObsNorm::IDENTITY,
-                context: None,
+                context,
             });
             return encode_bundle(&*b);
         }
-        let b = Box::new(PolicyBundle::<OBS, ACT, H, H> {
+        let b = Box::new(PolicyBundle::<S, ACT, H, H> {
             sampler: self.sampler_params(cfg),
             form: cfg.step.form,
             flow: self.policy_flow().clone(),
             retrieval: (*self.retrieval).clone(),
             obs_norm: ObsNorm::IDENTITY,
-            context: None,
+            context,
         });
         encode_bundle(&*b)
     }
@@ -93,10 +95,10 @@ impl<const H: usize> Agent<H> {
     }
 }
 
-pub(super) fn encode_bundle<const H: usize, const HR: usize>(
-    b: &PolicyBundle<OBS, ACT, H, HR>,
+pub(super) fn encode_bundle<const S: usize, const H: usize, const HR: usize>(
+    b: &PolicyBundle<S, ACT, H, HR>,
 ) -> Result<Vec<u8>> {
-    let mut buf = vec![0u8; PolicyBundle::<OBS, ACT, H, HR>::MAX_ENCODED_LEN];
+    let mut buf = vec![0u8; PolicyBundle::<S, ACT, H, HR>::MAX_ENCODED_LEN];
     let n = b
         .encode(&mut buf)
         .map_err(|e| anyhow!("cannot encode model: {e}"))?;
@@ -108,9 +110,9 @@ pub(super) fn encode_bundle<const H: usize, const HR: usize>(
 /// average of the flow network.
 #[derive(Serialize, Deserialize)]
 #[serde(bound = "")]
-pub struct State<const H: usize> {
-    pub(super) base: Saved<H>,
-    pub(super) ema: Option<Box<FlowNet<f32, OBS, ACT, H>>>,
+pub struct State<const S: usize, const H: usize> {
+    pub(super) base: Saved<S, H>,
+    pub(super) ema: Option<Box<FlowNet<f32, S, ACT, H>>>,
 }
 
 /// The trainer's state, all that checkpoints held before [`CfnConfig::ema`] existed. postcard
@@ -119,14 +121,14 @@ pub struct State<const H: usize> {
 /// fields).
 #[derive(Serialize, Deserialize)]
 #[serde(bound = "")]
-pub(super) struct Saved<const H: usize> {
-    pub(super) flow: Box<FlowNet<f32, OBS, ACT, H>>,
-    pub(super) retrieval: Box<RetrievalNet<f32, OBS, ACT, H>>,
-    pub(super) flow_m: Box<FlowNet<f32, OBS, ACT, H>>,
-    pub(super) flow_v: Box<FlowNet<f32, OBS, ACT, H>>,
+pub(super) struct Saved<const S: usize, const H: usize> {
+    pub(super) flow: Box<FlowNet<f32, S, ACT, H>>,
+    pub(super) retrieval: Box<RetrievalNet<f32, S, ACT, H>>,
+    pub(super) flow_m: Box<FlowNet<f32, S, ACT, H>>,
+    pub(super) flow_v: Box<FlowNet<f32, S, ACT, H>>,
     pub(super) flow_t: u32,
-    pub(super) retrieval_m: Box<RetrievalNet<f32, OBS, ACT, H>>,
-    pub(super) retrieval_v: Box<RetrievalNet<f32, OBS, ACT, H>>,
+    pub(super) retrieval_m: Box<RetrievalNet<f32, S, ACT, H>>,
+    pub(super) retrieval_v: Box<RetrievalNet<f32, S, ACT, H>>,
     pub(super) retrieval_t: u32,
     pub(super) store: Vec<Vec<f32>>,
     pub(super) episode: u64,
@@ -136,8 +138,8 @@ pub(super) struct Saved<const H: usize> {
     pub(super) last: Option<LastStats>,
 }
 
-impl<const H: usize> From<Saved<H>> for State<H> {
-    fn from(base: Saved<H>) -> Self {
+impl<const S: usize, const H: usize> From<Saved<S, H>> for State<S, H> {
+    fn from(base: Saved<S, H>) -> Self {
         Self { base, ema: None }
     }
 }
@@ -153,8 +155,8 @@ pub struct LastStats {
     pub retrieval_loss: f64,
 }
 
-impl<const H: usize> State<H> {
-    pub(super) fn capture(agent: &Agent<H>, store: &EpisodeRing, c: Counters) -> Self {
+impl<const S: usize, const H: usize> State<S, H> {
+    pub(super) fn capture(agent: &Agent<S, H>, store: &EpisodeRing<S>, c: Counters) -> Self {
         let base = Saved {
             flow: agent.flow.clone(),
             retrieval: agent.retrieval.clone(),
@@ -179,9 +181,9 @@ impl<const H: usize> State<H> {
 
     pub(super) fn restore(
         self,
-        agent: &mut Agent<H>,
+        agent: &mut Agent<S, H>,
         cap: usize,
-    ) -> Result<(EpisodeRing, Counters)> {
+    ) -> Result<(EpisodeRing<S>, Counters)> {
         agent.ema = self.ema;
         let saved = self.base;
         agent.flow = saved.flow;

@@ -1,6 +1,8 @@
 //! Command-line flags of the CFlowNet runs. Every hyperparameter is a flag; unset flags take
 //! the preset's value, and the resolved values are written to the run's `config.json`.
 
+use super::arms::{ArmDistribution, Family};
+use super::conditioned::ContextFeed;
 use super::config::{CfnConfig, parse_terminal};
 use super::train::{RunOptions, train};
 use crate::train_loop::Transfer;
@@ -14,7 +16,9 @@ pub struct CfnArgs {
     /// 16 episodes per batch; trains in minutes), `device-log` (the device's recipe: the
     /// log-flow form that learns Reacher, --log-flow --residual --observed-parent
     /// --time-feature, β_s 30, exp:30, one update per env step, at the device's H 56 with
-    /// --ema 0.999; its blob loads on the firmware as exported) or `paper` (the study's: H 256, K 99,
+    /// --ema 0.999; its blob loads on the firmware as exported), `device-ctx` (device-log
+    /// conditioned on the fault context over the study's arms: --arms study --context
+    /// noisy:0.05; under 30 minutes here, docs/conditioned.md) or `paper` (the study's: H 256, K 99,
     /// M 10,000, 128 episodes per batch, 2,000-episode buffer, lr 3e-4 / 3e-5, update every 7
     /// steps, 150 warm-up episodes). Default: `device` for train, `device-log` for demo; adapt
     /// without --preset starts from the source run's config (its preset and every flag it was
@@ -99,6 +103,23 @@ pub struct CfnArgs {
     /// exported blob and a transfer use the average.
     #[arg(long, value_name = "TAU")]
     pub ema: Option<f32>,
+    /// Training arms: `study` (every episode a fresh arm from the study distribution: healthy,
+    /// the four faults at a random severity, the coded presets, combinations and random
+    /// edits; docs/conditioned.md), `none` (every episode on --env), or env names separated by
+    /// `;`, one drawn uniformly per episode. With a distribution, --env is the evaluations'
+    /// arm. adapt trains on its --env unless given --arms.
+    #[arg(long, value_name = "study|none|ENV;ENV...")]
+    pub arms: Option<String>,
+    /// Leave one fault family out of `--arms study` (its kind, preset and edits), for an
+    /// out-of-distribution test.
+    #[arg(long, value_enum, value_name = "FAMILY")]
+    pub leave_out: Option<Family>,
+    /// Condition the flow network on the fault context c (its state: the observation, then
+    /// c): `true` (the arm's true c), `noisy:SIGMA` (plus Gaussian noise of std SIGMA per
+    /// episode and per step), `robust` (always the healthy c: the same network without the
+    /// context), or `none` (unconditioned). Needs --observed-parent.
+    #[arg(long, value_name = "none|true|noisy:SIGMA|robust")]
+    pub context: Option<String>,
 }
 
 /// Run settings every algorithm shares.
@@ -177,6 +198,21 @@ pub fn config(
     if c.step.form.terminal_beta > 0.0 {
         // R = exp(β·r) needs no shift.
         c.step.reward_shift = 0.0;
+    }
+    if from.is_some() && a.arms.is_none() {
+        // Stage 3 adapts to its fault, not to the source's distribution.
+        c.arms = None;
+    }
+    if let Some(arms) = &a.arms {
+        c.arms = ArmDistribution::parse(arms, a.leave_out)?;
+    } else if let Some(l) = a.leave_out {
+        match &mut c.arms {
+            Some(ArmDistribution::Study { leave_out }) => *leave_out = Some(l),
+            _ => anyhow::bail!("--leave-out needs --arms study"),
+        }
+    }
+    if let Some(x) = &a.context {
+        c.context = ContextFeed::parse(x)?;
     }
     c.transfer = transfer;
     c.from = from;

@@ -1,5 +1,7 @@
 //! A CFlowNet run's hyperparameters (`config.json`), its presets and their checks.
 
+use super::arms::{ArmDistribution, ArmSampler};
+use super::conditioned::ContextFeed;
 use super::step::StepConfig;
 use crate::train_loop::Transfer;
 use crate::width::{self};
@@ -69,7 +71,22 @@ pub struct CfnConfig {
     /// the whole budget). Left out of `config.json` when unset, like `ema`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stop_at_return: Option<f64>,
+    /// Training arms (`--arms`): with a distribution every episode draws a fresh arm from a
+    /// stream of the seed and the episode index ([`super::arms`]), and `env` is only the
+    /// evaluations' arm; `None`: every episode on `env`. Left out of `config.json` when
+    /// unset, like `ema`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arms: Option<ArmDistribution>,
+    /// The fault context the flow network is conditioned on (`--context`): `Some` makes its
+    /// state the observation followed by `c` ([`super::conditioned`]), fed as this says;
+    /// `None`: an unconditioned network. Left out of `config.json` when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub context: Option<ContextFeed>,
 }
+
+/// Env steps of the `device-ctx` preset: measured to finish in under 30 minutes on this
+/// workplace's two shared cores (`docs/conditioned.md`).
+pub const DEVICE_CTX_STEPS: u64 = 1_000_000;
 
 pub(super) fn is_off(x: &f32) -> bool {
     *x == 0.0
@@ -107,6 +124,8 @@ impl CfnConfig {
             from: None,
             ema: 0.0,
             stop_at_return: None,
+            arms: None,
+            context: None,
         }
     }
 
@@ -147,6 +166,21 @@ impl CfnConfig {
         c
     }
 
+    /// The device recipe ([`device_log`](Self::device_log)) conditioned on the fault context,
+    /// trained over the study distribution of arms ([`super::arms`]) with `c` noisy by
+    /// σ = 0.05 per episode and per step (`docs/conditioned.md`), for [`DEVICE_CTX_STEPS`]
+    /// env steps: under 30 minutes on two cores.
+    pub fn device_ctx() -> Self {
+        let mut c = Self::device_log();
+        c.preset = "device-ctx".into();
+        c.arms = Some(ArmDistribution::Study { leave_out: None });
+        c.context = Some(ContextFeed::Noisy(0.05));
+        c.steps = DEVICE_CTX_STEPS;
+        c.eval_every = 20_000;
+        c.checkpoint_episodes = 200;
+        c
+    }
+
     /// The config in the `config.json` of the run folder `dir` (read as JSON `v`).
     pub fn from_json(dir: &Path, v: serde_json::Value) -> Result<Self> {
         serde_json::from_value(v)
@@ -159,7 +193,10 @@ impl CfnConfig {
             "paper" => Ok(Self::paper()),
             "device" => Ok(Self::device()),
             "device-log" => Ok(Self::device_log()),
-            _ => bail!("unknown preset {name:?} (expected paper, device or device-log)"),
+            "device-ctx" => Ok(Self::device_ctx()),
+            _ => {
+                bail!("unknown preset {name:?} (expected paper, device, device-log or device-ctx)")
+            }
         }
     }
 
@@ -186,7 +223,28 @@ impl CfnConfig {
         if (form.residual || form.observed_parent) && !form.log_flow {
             bail!("--residual and --observed-parent need --log-flow");
         }
+        if let Some(a) = &self.arms {
+            ArmSampler::new(a)?;
+        }
+        if let Some(f) = &self.context {
+            f.check()?;
+            if !form.observed_parent {
+                // Its retrieval network would have to predict contexts too; nothing needs it.
+                bail!(
+                    "--context needs --observed-parent (a conditioned network has no retrieval network)"
+                );
+            }
+        }
         Ok(())
+    }
+
+    /// The state width of the run's flow network: [`faultflow_core::OBS`], or
+    /// [`faultflow_core::context::CONDITIONED_STATE`] when conditioned.
+    pub fn state_width(&self) -> usize {
+        match self.context {
+            None => faultflow_core::OBS,
+            Some(_) => faultflow_core::context::CONDITIONED_STATE,
+        }
     }
 
     /// The env every evaluation of the run plays (dense reward).

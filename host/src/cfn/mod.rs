@@ -3,6 +3,8 @@
 //! evaluation and export. Their networks' widths are [`crate::width::CFN`].
 //!
 //! - [`config`]: a run's hyperparameters and presets; [`cli`]: the flags that make one;
+//! - [`arms`]: the distributions of training arms; [`conditioned`]: the fault context a
+//!   conditioned network's state carries;
 //! - [`step`]: the batched flow-matching step; [`select`]: the batched sampler;
 //! - [`episodes`]: the run's episode ring (the core's, on the heap); [`pretrain`]: the
 //!   retrieval network's pre-training;
@@ -10,7 +12,9 @@
 //!   evaluation and decoding of blobs; [`train`](mod@train): the loop, resume and export.
 
 pub mod agent;
+pub mod arms;
 pub mod cli;
+pub mod conditioned;
 pub mod config;
 pub mod episodes;
 pub mod policy;

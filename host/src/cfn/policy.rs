@@ -1,19 +1,32 @@
 //! A flow network as a policy: the read-outs (argmax, flow-weighted mean), evaluating a
-//! blob, and decoding one for the host.
+//! blob, and decoding one for the host. A conditioned network ([`super::conditioned`]) also
+//! reads the fault context, from the arm it acts on or the healthy one ([`ContextSource`]).
 
+use super::conditioned::compose;
 use super::select::BatchedSampler;
 use crate::eval::Policy;
 use crate::width::with_width;
-use anyhow::{Context, Result, anyhow, bail};
-use faultflow_core::SplitMix64;
-use faultflow_core::bundle::{BundleError, PolicyBundle, SamplerParams};
+use anyhow::{Context as _, Result, anyhow, bail};
+use faultflow_core::bundle::{BundleError, ContextInfo, PolicyBundle, SamplerParams};
+use faultflow_core::context::{BOUNDS, CONDITIONED_STATE, CTX, Context};
 use faultflow_core::env::EPISODE_LEN as LEN;
 use faultflow_core::env::EnvConfig;
 use faultflow_core::nn::FlowNet;
 use faultflow_core::sampler::{ActionBox, SampleMode};
-use faultflow_core::{ACT, FlowForm, OBS};
+use faultflow_core::{ACT, FlowForm, OBS, ReacherParams, SplitMix64};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// Where a conditioned policy's context `c` comes from in an evaluation (`--context`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ContextSource {
+    /// The true `c` of the arm the env runs, at every step (a progressive fault moves it):
+    /// what a perfect identifier would feed.
+    Oracle,
+    /// The healthy arm's `c`: what a conditioned policy does when never told of the fault.
+    Healthy,
+}
 
 /// How the evaluation policy reads an action out of the flow.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -27,9 +40,11 @@ pub enum Readout {
     Sample,
 }
 
-/// The CFlowNet policy for evaluation (argmax over `m` candidates unless told otherwise).
-pub struct FlowPolicy<'a, const H: usize> {
-    net: &'a FlowNet<f32, OBS, ACT, H>,
+/// The CFlowNet policy for evaluation (argmax over `m` candidates unless told otherwise),
+/// of a network with `S`-wide states: [`OBS`], or [`CONDITIONED_STATE`] for a conditioned one,
+/// which reads the context as [`context`](Self::context) says (the oracle by default).
+pub struct FlowPolicy<'a, const S: usize, const H: usize> {
+    net: &'a FlowNet<f32, S, ACT, H>,
     /// Read-out of the action.
     pub readout: Readout,
     sampler: BatchedSampler,
@@ -46,11 +61,17 @@ pub struct FlowPolicy<'a, const H: usize> {
     pub refine: u32,
     /// Half-width of the refinement box.
     pub refine_width: f32,
+    /// Where `c` comes from (conditioned networks).
+    source: ContextSource,
+    /// The range `c` is clamped into: the blob's trained range.
+    bounds: [[f32; 2]; CTX],
+    /// The `c` the next action reads.
+    c: [f32; CTX],
 }
 
-impl<'a, const H: usize> FlowPolicy<'a, H> {
+impl<'a, const S: usize, const H: usize> FlowPolicy<'a, S, H> {
     /// Argmax over `m` candidates, candidates drawn from `seed`.
-    pub fn new(net: &'a FlowNet<f32, OBS, ACT, H>, m: u32, seed: u64) -> Self {
+    pub fn new(net: &'a FlowNet<f32, S, ACT, H>, m: u32, seed: u64) -> Self {
         Self {
             net,
             readout: Readout::Argmax,
@@ -62,25 +83,57 @@ impl<'a, const H: usize> FlowPolicy<'a, H> {
             t: 0,
             refine: 0,
             refine_width: 0.25,
+            source: ContextSource::Oracle,
+            bounds: BOUNDS,
+            c: Context::healthy().0,
         }
     }
 }
 
-impl<const H: usize> FlowPolicy<'_, H> {
+impl<const S: usize, const H: usize> FlowPolicy<'_, S, H> {
     /// Reads the network in the form it was trained in (log-flow, residual, time step).
     pub fn flow_form(mut self, form: &FlowForm) -> Self {
         self.sampler = BatchedSampler::for_form(form);
         self.form = *form;
         self
     }
+
+    /// A conditioned network's `c`: from `source`, clamped into `bounds` (a blob's trained
+    /// range, so the network never reads a `c` it was not trained on).
+    pub fn context(mut self, source: ContextSource, bounds: [[f32; 2]; CTX]) -> Self {
+        self.source = source;
+        self.bounds = bounds;
+        let mut c = Context::healthy();
+        c.clamp_to(&bounds);
+        self.c = c.0;
+        self
+    }
+
+    /// The `c` the next action reads.
+    pub fn current_context(&self) -> [f32; CTX] {
+        self.c
+    }
 }
 
-impl<const H: usize> Policy for FlowPolicy<'_, H> {
+impl<const S: usize, const H: usize> Policy for FlowPolicy<'_, S, H> {
+    fn wants_arm(&self) -> bool {
+        S == CONDITIONED_STATE && self.source == ContextSource::Oracle
+    }
+
+    fn see_arm(&mut self, arm: &ReacherParams) {
+        if self.wants_arm() {
+            let mut c = Context::of(arm);
+            c.clamp_to(&self.bounds);
+            self.c = c.0;
+        }
+    }
+
     fn act(&mut self, obs: &[f32; OBS]) -> [f32; ACT] {
         let boxa = ActionBox::uniform(-1.0, 1.0);
         let mut obs = *obs;
         self.form.observe(&mut obs, self.t, LEN);
-        let obs = &obs;
+        let state = compose::<S>(&obs, &self.c);
+        let obs = &state;
         self.t = (self.t + 1) % LEN;
         let mode = match self.readout {
             Readout::Sample => SampleMode::Proportional,
@@ -128,17 +181,21 @@ pub struct ReadoutOpts {
     pub refine: u32,
     /// Half-width of the refinement box.
     pub refine_width: f32,
+    /// Where a conditioned blob's context comes from (`None`: the oracle); refused for an
+    /// unconditioned blob.
+    pub context: Option<ContextSource>,
 }
 
 impl Default for ReadoutOpts {
     /// The blob's own evaluation read-out: argmax over its evaluation candidates, no
-    /// refinement (`faultflow eval`'s defaults).
+    /// refinement, a conditioned blob told its arm (`faultflow eval`'s defaults).
     fn default() -> Self {
         Self {
             readout: Readout::Argmax,
             candidates: None,
             refine: 0,
             refine_width: 0.25,
+            context: None,
         }
     }
 }
@@ -165,15 +222,31 @@ pub fn eval_blob(
     let (header, _) = PolicyBundle::<OBS, ACT, 32, 32>::peek_header(bytes)
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let h = header.dims.hidden as usize;
-    with_width!(
-        CFN,
-        h,
-        eval_h(bytes, path, cfg, first, episodes, seed, opts)
-    )
-    .with_context(|| format!("cannot evaluate {}", path.display()))
+    let conditioned = header.context.is_some();
+    if opts.context.is_some() && !conditioned {
+        bail!(
+            "--context is for a conditioned model; {} is unconditioned (it reads no fault \
+             context)",
+            path.display()
+        );
+    }
+    let run = if conditioned {
+        with_width!(
+            CFN,
+            h,
+            eval_conditioned(bytes, path, cfg, first, episodes, seed, opts)
+        )
+    } else {
+        with_width!(
+            CFN,
+            h,
+            eval_plain(bytes, path, cfg, first, episodes, seed, opts)
+        )
+    };
+    run.with_context(|| format!("cannot evaluate {}", path.display()))
 }
 
-pub(super) fn eval_h<const H: usize>(
+fn eval_plain<const H: usize>(
     bytes: &[u8],
     path: &Path,
     cfg: &EnvConfig,
@@ -182,27 +255,75 @@ pub(super) fn eval_h<const H: usize>(
     seed: u64,
     opts: ReadoutOpts,
 ) -> Result<crate::eval::Evaluation> {
-    let (flow, sampler, form) =
-        decode_flow::<H>(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    let m = opts.candidates.unwrap_or(sampler.eval_candidates);
-    let mut pol = FlowPolicy::new(&flow, m, seed ^ 0x5eed).flow_form(&form);
+    eval_h::<OBS, H>(bytes, path, cfg, first, episodes, seed, opts)
+}
+
+fn eval_conditioned<const H: usize>(
+    bytes: &[u8],
+    path: &Path,
+    cfg: &EnvConfig,
+    first: usize,
+    episodes: usize,
+    seed: u64,
+    opts: ReadoutOpts,
+) -> Result<crate::eval::Evaluation> {
+    eval_h::<CONDITIONED_STATE, H>(bytes, path, cfg, first, episodes, seed, opts)
+}
+
+pub(super) fn eval_h<const S: usize, const H: usize>(
+    bytes: &[u8],
+    path: &Path,
+    cfg: &EnvConfig,
+    first: usize,
+    episodes: usize,
+    seed: u64,
+    opts: ReadoutOpts,
+) -> Result<crate::eval::Evaluation> {
+    let d = decode_flow::<S, H>(bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let m = opts.candidates.unwrap_or(d.sampler.eval_candidates);
+    let mut pol = FlowPolicy::new(&d.flow, m, seed ^ 0x5eed).flow_form(&d.form);
+    if let Some(ctx) = d.context {
+        pol = pol.context(opts.context.unwrap_or(ContextSource::Oracle), ctx.bounds);
+    }
     pol.readout = opts.readout;
     pol.refine = opts.refine;
     pol.refine_width = opts.refine_width;
     crate::eval::evaluate_from(&mut pol, cfg, first, episodes, seed)
 }
 
-/// The flow network, sampler parameters and form of a blob with or without a retrieval
-/// network (`HR = H`, or 0 for observed-parent forms).
-pub fn decode_flow<const H: usize>(
+/// A blob's flow network and what reads it.
+pub struct DecodedFlow<const S: usize, const H: usize> {
+    /// The flow network.
+    pub flow: Box<FlowNet<f32, S, ACT, H>>,
+    /// Sampler parameters.
+    pub sampler: SamplerParams,
+    /// The flow form.
+    pub form: FlowForm,
+    /// The context it is conditioned on (`Some` exactly for `S = CONDITIONED_STATE`).
+    pub context: Option<ContextInfo>,
+}
+
+/// The flow network, sampler parameters, form and context of a blob with or without a
+/// retrieval network (`HR = H`, or 0 for observed-parent forms).
+pub fn decode_flow<const S: usize, const H: usize>(
     bytes: &[u8],
-) -> Result<(Box<FlowNet<f32, OBS, ACT, H>>, SamplerParams, FlowForm), BundleError> {
-    let (header, _) = PolicyBundle::<OBS, ACT, H, 0>::peek_header(bytes)?;
+) -> Result<DecodedFlow<S, H>, BundleError> {
+    let (header, _) = PolicyBundle::<S, ACT, H, 0>::peek_header(bytes)?;
     if header.dims.retrieval_hidden == 0 {
-        let b = Box::new(PolicyBundle::<OBS, ACT, H, 0>::decode(bytes)?);
-        Ok((Box::new(b.flow), b.sampler, b.form))
+        let b = Box::new(PolicyBundle::<S, ACT, H, 0>::decode(bytes)?);
+        Ok(DecodedFlow {
+            flow: Box::new(b.flow),
+            sampler: b.sampler,
+            form: b.form,
+            context: b.context,
+        })
     } else {
-        let b = Box::new(PolicyBundle::<OBS, ACT, H, H>::decode(bytes)?);
-        Ok((Box::new(b.flow), b.sampler, b.form))
+        let b = Box::new(PolicyBundle::<S, ACT, H, H>::decode(bytes)?);
+        Ok(DecodedFlow {
+            flow: Box::new(b.flow),
+            sampler: b.sampler,
+            form: b.form,
+            context: b.context,
+        })
     }
 }

@@ -41,16 +41,19 @@ pub fn observe(cfg: &StepConfig, mut obs: [f32; OBS], t: usize, len: usize) -> [
     obs
 }
 
-/// Dense reward of the transition `(p, a)` ([`faultflow_core::dense_reward`]; slices of
-/// other lengths than the Reacher layout's give no distance term).
+/// Dense reward of the transition `(p, a)` ([`faultflow_core::dense_reward`]; slices
+/// shorter than the Reacher layout give no distance term).
 pub fn transition_reward(p: &[f32], a: &[f32]) -> f32 {
     reward_at(state_distance(p), a)
 }
 
-/// The state's part of [`transition_reward`]: the fingertip's distance to the target, 0 for
-/// another layout.
+/// The state's part of [`transition_reward`]: the fingertip's distance to the target, read
+/// from the state's first [`OBS`] values as the core reads it (a conditioned state carries the
+/// context after them), 0 for a shorter state.
 fn state_distance(p: &[f32]) -> f32 {
-    <&[f32; OBS]>::try_from(p).map_or(0.0, faultflow_core::form::fingertip_distance)
+    p.get(..OBS)
+        .and_then(|o| <&[f32; OBS]>::try_from(o).ok())
+        .map_or(0.0, faultflow_core::form::fingertip_distance)
 }
 
 /// [`transition_reward`] from its state's part `d`, with the same bits.

@@ -1,16 +1,17 @@
 //! `faultflow eval`.
 
 use anyhow::{Result, bail};
-use faultflow_host::cfn::policy::{Readout, ReadoutOpts};
+use faultflow_host::cfn::policy::{ContextSource, Readout, ReadoutOpts};
 use faultflow_host::env::{RewardArg, parse_env};
 use faultflow_host::model_file::{self, Kind};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// Evaluate an exported actor (model.json): mean dense return with a 95% interval.
+/// Evaluate an exported model (a CFlowNet blob or a baseline's model.json, or a run folder's
+/// model): mean dense return with a 95% interval.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Exported model.
+    /// Exported model, or a run folder (its model.ffpb or model.json).
     #[arg(long)]
     model: PathBuf,
     /// Env name.
@@ -42,6 +43,11 @@ pub struct Args {
     /// Half-width of the refinement box around the argmax (clipped to the action box).
     #[arg(long, value_name = "W", default_value_t = 0.25)]
     refine_width: f32,
+    /// Conditioned CFlowNet models: the fault context they read, clamped to the range they
+    /// were trained on: oracle (the default: the true context of the env's arm at every step,
+    /// so a progressive fault moves it) or healthy (the healthy arm's: the policy never told).
+    #[arg(long, value_enum)]
+    context: Option<ContextSource>,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
@@ -56,6 +62,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         candidates,
         refine,
         refine_width,
+        context,
     } = args;
     if episodes == 0 {
         bail!("--episodes must be positive");
@@ -66,7 +73,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
         candidates,
         refine,
         refine_width,
+        context,
     };
+    let model = model_file::resolve(&model)?;
     let (kind, ev) = model_file::evaluate(&model, &env, reward.into(), 0, episodes, seed, opts)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&ev)?);

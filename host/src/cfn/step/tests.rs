@@ -6,12 +6,12 @@ use faultflow_core::replay::{EpisodeHandle, Replay};
 use rand_core::Rng;
 
 const LEN: usize = 6;
-type Ring = Replay<f32, OBS, ACT, LEN, 6>;
+type Ring<const S: usize = OBS> = Replay<f32, S, ACT, LEN, 6>;
 
-fn ring(rng: &mut SplitMix64) -> Box<Ring> {
-    let mut r = Box::new(Ring::new());
+fn ring<const S: usize>(rng: &mut SplitMix64) -> Box<Ring<S>> {
+    let mut r = Box::new(Ring::<S>::new());
     for _ in 0..6 {
-        let mut ep = Episode::<f32, OBS, ACT, LEN>::zeroed();
+        let mut ep = Episode::<f32, S, ACT, LEN>::zeroed();
         ep.first_obs = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
         for t in 0..LEN {
             ep.next_obs[t] = core::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
@@ -58,16 +58,19 @@ fn matches_the_core_fine_tuner() {
 
 fn matches_the_core_in(cfg: StepConfig) {
     // One tile for the whole minibatch, and one state per tile (18 tiles in 4 parts).
-    matches_the_core_tiled(cfg, TILE_VALUES);
-    matches_the_core_tiled(cfg, 1);
+    matches_the_core_tiled::<OBS>(cfg, TILE_VALUES);
+    matches_the_core_tiled::<OBS>(cfg, 1);
+    // A conditioned state (the observation, then the context): the dense reward still reads
+    // the observation's fingertip − target vector, as the core's does.
+    matches_the_core_tiled::<{ faultflow_core::context::CONDITIONED_STATE }>(cfg, TILE_VALUES);
 }
 
-fn matches_the_core_tiled(cfg: StepConfig, tile_values: usize) {
+fn matches_the_core_tiled<const S: usize>(cfg: StepConfig, tile_values: usize) {
     let form = cfg.form;
     let mut rng = SplitMix64::new(1);
-    let ring = ring(&mut rng);
-    let mut flow = Box::new(FlowNet::<f32, OBS, ACT, 16>::zeroed());
-    let mut retr = Box::new(RetrievalNet::<f32, OBS, ACT, 16>::zeroed());
+    let ring = ring::<S>(&mut rng);
+    let mut flow = Box::new(FlowNet::<f32, S, ACT, 16>::zeroed());
+    let mut retr = Box::new(RetrievalNet::<f32, S, ACT, 16>::zeroed());
     flow.init(&mut rng);
     retr.init(&mut rng);
 
@@ -75,7 +78,7 @@ fn matches_the_core_tiled(cfg: StepConfig, tile_values: usize) {
     core_cfg.form = form;
     core_cfg.flow_adam.lr = 1e-3;
     core_cfg.retrieval_adam.lr = 1e-3;
-    let mut tuner = Box::new(FineTuner::<f32, OBS, ACT, 16, 16, LEN, 3, 5>::new());
+    let mut tuner = Box::new(FineTuner::<f32, S, ACT, 16, 16, LEN, 3, 5>::new());
     let (mut f1, mut r1) = (flow.clone(), retr.clone());
     let s1 = tuner
         .step(&core_cfg, &mut f1, &mut r1, &ring, &mut SplitMix64::new(9))
@@ -87,7 +90,7 @@ fn matches_the_core_tiled(cfg: StepConfig, tile_values: usize) {
     ring.sample_batch(&mut step_rng, &mut handles).unwrap();
     let seed = SplitMix64::new(step_rng.next_u64());
     let batch: Vec<_> = handles.iter().map(|h| ring.episode(*h).unwrap()).collect();
-    let mut bt = BatchedTuner::<OBS, ACT, 16>::new();
+    let mut bt = BatchedTuner::<S, ACT, 16>::new();
     bt.tile_values = tile_values;
     let (mut f2, mut r2) = (flow.clone(), retr.clone());
     let s2 = bt.step(&cfg, &mut f2, &mut r2, &batch, seed).unwrap();
@@ -136,7 +139,7 @@ fn matches_the_core_tiled(cfg: StepConfig, tile_values: usize) {
 #[test]
 fn step_reward_weights_change_the_loss_only_when_enabled() {
     let mut rng = SplitMix64::new(2);
-    let ring = ring(&mut rng);
+    let ring = ring::<OBS>(&mut rng);
     let mut flow = Box::new(FlowNet::<f32, OBS, ACT, 8>::zeroed());
     let mut retr = Box::new(RetrievalNet::<f32, OBS, ACT, 8>::zeroed());
     flow.init(&mut rng);
@@ -180,7 +183,7 @@ fn loss_and_grad(
 #[test]
 fn log_flow_gradients_match_finite_differences() {
     let mut rng = SplitMix64::new(4);
-    let ring = ring(&mut rng);
+    let ring = ring::<OBS>(&mut rng);
     let mut flow = Box::new(FlowNet::<f32, OBS, ACT, 8>::zeroed());
     let mut retr = Box::new(RetrievalNet::<f32, OBS, ACT, 8>::zeroed());
     flow.init(&mut rng);
@@ -247,7 +250,7 @@ fn log_flow_gradients_match_finite_differences() {
 #[test]
 fn threads_do_not_change_the_numbers() {
     let mut rng = SplitMix64::new(6);
-    let ring = ring(&mut rng);
+    let ring = ring::<OBS>(&mut rng);
     let mut flow = Box::new(FlowNet::<f32, OBS, ACT, 16>::zeroed());
     let mut retr = Box::new(RetrievalNet::<f32, OBS, ACT, 16>::zeroed());
     flow.init(&mut rng);
