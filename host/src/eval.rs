@@ -272,6 +272,39 @@ mod tests {
         }
     }
 
+    /// A policy that reads its arm is shown, before every action, the arm that action moves:
+    /// a ramping fault's arm changes step by step, and is the settled one from the ramp's end.
+    #[test]
+    fn a_policy_that_reads_its_arm_sees_a_ramp() {
+        struct Recorder(Vec<f64>);
+        impl Policy for Recorder {
+            fn act(&mut self, _obs: &[f32; OBS]) -> [f32; ACT] {
+                [0.0; ACT]
+            }
+            fn stateless(&self) -> bool {
+                true
+            }
+            fn wants_arm(&self) -> bool {
+                true
+            }
+            fn see_arm(&mut self, arm: &ReacherParams) {
+                self.0.push(arm.gear[0]);
+            }
+        }
+        let cfg = EnvConfig {
+            faults: faultflow_core::FaultSpec::parse("actuator~60").unwrap(),
+            ..EnvConfig::default()
+        };
+        let mut r = Recorder(Vec::new());
+        evaluate(&mut r, &cfg, 2, 3).unwrap();
+        assert_eq!(r.0.len(), 100);
+        // gear 200 → 100 over 60 steps: 200 at the first step, 100 from step 60 on.
+        assert_eq!(r.0[0], 200.0);
+        assert!((r.0[30] - 150.0).abs() < 1e-9, "{}", r.0[30]);
+        assert!(r.0.windows(2).all(|w| w[1] <= w[0]));
+        assert!(r.0[60..].iter().all(|&g| (g - 100.0).abs() < 1e-9));
+    }
+
     /// The batched evaluation of a stateless policy gives the sequential loop's figures
     /// bit for bit (and its error), on faulted arms with joint-limit contact, reachable
     /// targets, a partial last batch and a skipped start.
