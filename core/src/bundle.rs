@@ -169,7 +169,7 @@ pub struct BundleHeader {
     pub form: FlowForm,
     /// The context the flow network is conditioned on (`None` before version 4, and for an
     /// unconditioned bundle). Skipped by this struct's own serde form, which is version 3's
-    /// layout: version 4 writes it after that layout ([`HeaderV4`]).
+    /// layout: version 4 writes it after that layout.
     #[serde(skip)]
     pub context: Option<ContextInfo>,
 }

@@ -309,11 +309,10 @@ mod tests {
         ] {
             let c = ctx(spec);
             let back = Context::of(&c.arm(&base).unwrap());
-            for i in 0..CTX {
+            for (i, name) in NAMES.iter().enumerate() {
                 assert!(
                     (back.0[i] - c.0[i]).abs() < 2e-5,
-                    "{spec}: component {} {} -> {}",
-                    NAMES[i],
+                    "{spec}: component {name} {} -> {}",
                     c.0[i],
                     back.0[i]
                 );

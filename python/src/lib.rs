@@ -365,14 +365,15 @@ fn flow_policy<const H: usize>(
     readout: Readout,
     candidates: Option<u32>,
 ) -> anyhow::Result<Box<dyn HostPolicy>> {
-    let (flow, sampler, form) = decode_flow::<H>(bytes)?;
-    let m = candidates.unwrap_or(sampler.eval_candidates);
+    // Unconditioned blobs only: a conditioned one (format 4) is refused by its context.
+    let d = decode_flow::<OBS, H>(bytes)?;
+    let m = candidates.unwrap_or(d.sampler.eval_candidates);
     // FlowPolicy borrows its network; a loaded policy keeps it for the life of the process
     // (a few hundred KB at most, and scripts load a handful).
-    let net: &'static FlowNet<f32, OBS, ACT, H> = Box::leak(flow);
+    let net: &'static FlowNet<f32, OBS, ACT, H> = Box::leak(d.flow);
     // `seed ^ 0x5eed` is the candidate stream `faultflow eval --seed` gives the policy
     // (host/src/cfn/policy.rs, eval_h), so the same seed reads the same actions.
-    let mut p = FlowPolicy::new(net, m, seed ^ 0x5eed).flow_form(&form);
+    let mut p = FlowPolicy::new(net, m, seed ^ 0x5eed).flow_form(&d.form);
     p.readout = readout;
     Ok(Box::new(p))
 }
