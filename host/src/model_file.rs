@@ -61,9 +61,10 @@ pub fn evaluate(
         let ev = eval_blob(&bytes, model, &cfg, first, episodes, seed, opts)?;
         return Ok((Kind::Blob, ev));
     }
-    if opts.context.is_some() {
+    if opts.context.is_some() || opts.context_noise != 0.0 {
         bail!(
-            "--context is for a conditioned CFlowNet model; {} is a baseline's actor",
+            "--context and --context-noise are for a conditioned CFlowNet model; {} is a \
+             baseline's actor",
             model.display()
         );
     }

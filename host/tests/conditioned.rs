@@ -180,6 +180,13 @@ fn conditioned_run_resumes_bit_identically_and_exports_version_4() {
         oracle["returns"], healthy["returns"],
         "the context changes the actions"
     );
+    // An identification error moves the actions, deterministically.
+    let noisy = eval_json(&model, "gear=-200", &["--context-noise", "0.2"]);
+    assert_ne!(oracle["returns"], noisy["returns"]);
+    assert_eq!(
+        noisy,
+        eval_json(&model, "gear=-200", &["--context-noise", "0.2"])
+    );
     // On the healthy arm the two are the same context.
     assert_eq!(
         eval_json(&model, "normal", &[])["returns"],
@@ -214,6 +221,14 @@ fn conditioned_run_resumes_bit_identically_and_exports_version_4() {
         plain.join("model.ffpb").to_str().unwrap(),
         "--context",
         "healthy",
+    ]);
+    fails_with(&o, "unconditioned");
+    let o = faultflow(&[
+        "eval",
+        "--model",
+        plain.join("model.ffpb").to_str().unwrap(),
+        "--context-noise",
+        "0.1",
     ]);
     fails_with(&o, "unconditioned");
     // An unconditioned source cannot be adapted into a conditioned run.

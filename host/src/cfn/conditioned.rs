@@ -95,6 +95,7 @@ pub struct Feeder {
     feed: ContextFeed,
     offset: [f32; CTX],
     rng: SplitMix64,
+    healthy: [f32; CTX],
 }
 
 impl Feeder {
@@ -105,14 +106,19 @@ impl Feeder {
             ContextFeed::Noisy(s) => core::array::from_fn(|_| s * gaussian(&mut rng) as f32),
             _ => [0.0; CTX],
         };
-        Self { feed, offset, rng }
+        Self {
+            feed,
+            offset,
+            rng,
+            healthy: Context::healthy().0,
+        }
     }
 
     /// The `c` to feed at a step whose arm has the true context `truth`.
     pub fn next(&mut self, truth: &Context) -> [f32; CTX] {
         match self.feed {
             ContextFeed::True => truth.0,
-            ContextFeed::Robust => Context::healthy().0,
+            ContextFeed::Robust => self.healthy,
             ContextFeed::Noisy(s) => {
                 let mut c = truth.0;
                 for (x, o) in c.iter_mut().zip(&self.offset) {

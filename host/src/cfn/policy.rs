@@ -2,7 +2,7 @@
 //! blob, and decoding one for the host. A conditioned network ([`super::conditioned`]) also
 //! reads the fault context, from the arm it acts on or the healthy one ([`ContextSource`]).
 
-use super::conditioned::compose;
+use super::conditioned::{ContextFeed, Feeder, compose};
 use super::select::BatchedSampler;
 use crate::eval::Policy;
 use crate::width::with_width;
@@ -65,8 +65,14 @@ pub struct FlowPolicy<'a, const S: usize, const H: usize> {
     source: ContextSource,
     /// The range `c` is clamped into: the blob's trained range.
     bounds: [[f32; 2]; CTX],
-    /// The `c` the next action reads.
+    /// The `c` the next action reads (before any noise).
     c: [f32; CTX],
+    /// Std of the identification error added to `c` (0: none), and its stream.
+    noise: f32,
+    noise_rng: SplitMix64,
+    /// Episodes begun (each draws its own noise offset).
+    episode: u64,
+    feeder: Option<Feeder>,
 }
 
 impl<'a, const S: usize, const H: usize> FlowPolicy<'a, S, H> {
@@ -86,6 +92,10 @@ impl<'a, const S: usize, const H: usize> FlowPolicy<'a, S, H> {
             source: ContextSource::Oracle,
             bounds: BOUNDS,
             c: Context::healthy().0,
+            noise: 0.0,
+            noise_rng: SplitMix64::new(seed ^ 0xc0_7e47),
+            episode: 0,
+            feeder: None,
         }
     }
 }
@@ -109,9 +119,34 @@ impl<const S: usize, const H: usize> FlowPolicy<'_, S, H> {
         self
     }
 
-    /// The `c` the next action reads.
+    /// An identification error on `c`: Gaussian noise of std `sigma` as a conditioned run's
+    /// `noisy:SIGMA` feed draws it (an offset per episode and a jitter per step), from a
+    /// stream of the policy's seed.
+    pub fn context_noise(mut self, sigma: f32) -> Self {
+        self.noise = sigma;
+        self
+    }
+
+    /// The `c` the next action reads, before any noise.
     pub fn current_context(&self) -> [f32; CTX] {
         self.c
+    }
+
+    /// The `c` fed to the network at this step: `c`, or with noise `c` plus its error,
+    /// clamped into the range.
+    fn fed_context(&mut self) -> [f32; CTX] {
+        if self.noise == 0.0 || S != CONDITIONED_STATE {
+            return self.c;
+        }
+        if self.t == 0 || self.feeder.is_none() {
+            let rng = self.noise_rng.fork(self.episode);
+            self.feeder = Some(Feeder::new(ContextFeed::Noisy(self.noise), rng));
+            self.episode += 1;
+        }
+        let truth = Context(self.c);
+        let mut c = Context(self.feeder.as_mut().map_or(self.c, |f| f.next(&truth)));
+        c.clamp_to(&self.bounds);
+        c.0
     }
 }
 
@@ -132,7 +167,8 @@ impl<const S: usize, const H: usize> Policy for FlowPolicy<'_, S, H> {
         let boxa = ActionBox::uniform(-1.0, 1.0);
         let mut obs = *obs;
         self.form.observe(&mut obs, self.t, LEN);
-        let state = compose::<S>(&obs, &self.c);
+        let c = self.fed_context();
+        let state = compose::<S>(&obs, &c);
         let obs = &state;
         self.t = (self.t + 1) % LEN;
         let mode = match self.readout {
@@ -184,6 +220,9 @@ pub struct ReadoutOpts {
     /// Where a conditioned blob's context comes from (`None`: the oracle); refused for an
     /// unconditioned blob.
     pub context: Option<ContextSource>,
+    /// A conditioned blob's identification error: std of the noise on its `c` (0: none;
+    /// [`FlowPolicy::context_noise`]).
+    pub context_noise: f32,
 }
 
 impl Default for ReadoutOpts {
@@ -196,6 +235,7 @@ impl Default for ReadoutOpts {
             refine: 0,
             refine_width: 0.25,
             context: None,
+            context_noise: 0.0,
         }
     }
 }
@@ -223,12 +263,15 @@ pub fn eval_blob(
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let h = header.dims.hidden as usize;
     let conditioned = header.context.is_some();
-    if opts.context.is_some() && !conditioned {
+    if (opts.context.is_some() || opts.context_noise != 0.0) && !conditioned {
         bail!(
-            "--context is for a conditioned model; {} is unconditioned (it reads no fault \
-             context)",
+            "--context and --context-noise are for a conditioned model; {} is unconditioned \
+             (it reads no fault context)",
             path.display()
         );
+    }
+    if !(opts.context_noise.is_finite() && opts.context_noise >= 0.0) {
+        bail!("--context-noise must be finite and ≥ 0");
     }
     let run = if conditioned {
         with_width!(
@@ -283,7 +326,9 @@ pub(super) fn eval_h<const S: usize, const H: usize>(
     let m = opts.candidates.unwrap_or(d.sampler.eval_candidates);
     let mut pol = FlowPolicy::new(&d.flow, m, seed ^ 0x5eed).flow_form(&d.form);
     if let Some(ctx) = d.context {
-        pol = pol.context(opts.context.unwrap_or(ContextSource::Oracle), ctx.bounds);
+        pol = pol
+            .context(opts.context.unwrap_or(ContextSource::Oracle), ctx.bounds)
+            .context_noise(opts.context_noise);
     }
     pol.readout = opts.readout;
     pol.refine = opts.refine;

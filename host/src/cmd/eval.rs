@@ -48,6 +48,11 @@ pub struct Args {
     /// so a progressive fault moves it) or healthy (the healthy arm's: the policy never told).
     #[arg(long, value_enum)]
     context: Option<ContextSource>,
+    /// Conditioned CFlowNet models: an identification error on the context, Gaussian noise
+    /// of this std (normalised units) drawn per episode and per step, as `--context
+    /// noisy:SIGMA` trains with (0: none).
+    #[arg(long, value_name = "SIGMA", default_value_t = 0.0)]
+    context_noise: f32,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
@@ -63,6 +68,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         refine,
         refine_width,
         context,
+        context_noise,
     } = args;
     if episodes == 0 {
         bail!("--episodes must be positive");
@@ -74,6 +80,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         refine,
         refine_width,
         context,
+        context_noise,
     };
     let model = model_file::resolve(&model)?;
     let (kind, ev) = model_file::evaluate(&model, &env, reward.into(), 0, episodes, seed, opts)?;
