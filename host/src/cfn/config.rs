@@ -86,7 +86,7 @@ pub struct CfnConfig {
 
 /// Env steps of the `device-ctx` preset: measured to finish in under 30 minutes on this
 /// workplace's two shared cores (`docs/conditioned.md`).
-pub const DEVICE_CTX_STEPS: u64 = 1_000_000;
+pub const DEVICE_CTX_STEPS: u64 = 400_000;
 
 pub(super) fn is_off(x: &f32) -> bool {
     *x == 0.0
