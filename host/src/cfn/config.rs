@@ -176,7 +176,6 @@ impl CfnConfig {
         c.arms = Some(ArmDistribution::Study { leave_out: None });
         c.context = Some(ContextFeed::Noisy(0.05));
         c.steps = DEVICE_CTX_STEPS;
-        c.eval_every = 20_000;
         c.checkpoint_episodes = 200;
         c
     }

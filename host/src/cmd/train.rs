@@ -9,6 +9,9 @@ use faultflow_host::train_loop::{Algo, Transfer};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// Env steps of a run without `--steps` (a CFlowNet preset may have its own budget).
+const DEFAULT_STEPS: u64 = 100_000;
+
 /// Train a policy on an env (Stage 1) into a run folder.
 ///
 /// The folder gets config.json, evals.csv (a greedy evaluation every --eval-every env
@@ -25,9 +28,9 @@ pub struct Args {
     /// Seed (networks, exploration, episodes).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Env steps.
-    #[arg(long, default_value_t = 100_000)]
-    steps: u64,
+    /// Env steps [default: 100000; the cfn preset device-ctx: its own budget, 400000]
+    #[arg(long)]
+    steps: Option<u64>,
     #[command(flatten)]
     folder: RunFolderArgs,
     #[command(flatten)]
@@ -94,7 +97,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
             let common = Common {
                 env: stored_env(&env)?,
                 seed,
-                steps: Some(steps),
+                // None: the preset's budget (100,000 but for device-ctx).
+                steps,
                 eval_every: Some(eval.eval_every),
                 eval_episodes: Some(eval.eval_episodes),
                 eval_seed: Some(eval.eval_seed),
@@ -111,22 +115,25 @@ pub fn run(args: Args) -> Result<ExitCode> {
             cfn_cli::run(&cfg, &cfn, &out, resume, quiet)?;
             return Ok(ExitCode::SUCCESS);
         }
-        Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => RunSpec {
-            algo,
-            env: stored_env(&env)?,
-            reward: eval.reward,
-            seed,
-            steps,
-            eval_every: eval.eval_every,
-            eval_episodes: eval.eval_episodes,
-            eval_seed: eval.eval_seed,
-            final_episodes: eval.final_episodes,
-            hyper: hyper.resolve(algo, steps)?,
-            from: None,
-            transfer: None,
-            faultflow_version: env!("CARGO_PKG_VERSION").into(),
-            stop_at_return: eval.stop_at_return,
-        },
+        Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => {
+            let steps = steps.unwrap_or(DEFAULT_STEPS);
+            RunSpec {
+                algo,
+                env: stored_env(&env)?,
+                reward: eval.reward,
+                seed,
+                steps,
+                eval_every: eval.eval_every,
+                eval_episodes: eval.eval_episodes,
+                eval_seed: eval.eval_seed,
+                final_episodes: eval.final_episodes,
+                hyper: hyper.resolve(algo, steps)?,
+                from: None,
+                transfer: None,
+                faultflow_version: env!("CARGO_PKG_VERSION").into(),
+                stop_at_return: eval.stop_at_return,
+            }
+        }
     };
     rl::train(&spec, &out, resume, quiet)?.print();
     Ok(ExitCode::SUCCESS)
