@@ -100,3 +100,112 @@ fn checked_in_blobs_load_in_their_forms() {
     assert!(r2 > -10.0, "H 32 log-flow blob {r2}");
     assert!(r3 > -10.0, "device blob {r3}");
 }
+
+/// The conditioned blobs of `docs/results/conditioned/` (format 4, state 22: the observation
+/// and the fault context) load as the core's conditioned bundle, are refused by the device's
+/// unconditioned type for their context, and act on the arm through the core's sampler with
+/// the arm's context, clamped to the range each was trained on: what a firmware does with
+/// them. The robust one's range is the healthy point (it was always told the healthy arm).
+#[test]
+fn conditioned_blobs_load_in_the_core_and_act() {
+    use faultflow_core::ReacherParams;
+    use faultflow_core::context::{CONDITIONED_STATE, Context, LAYOUT};
+    type Conditioned = PolicyBundle<CONDITIONED_STATE, 2, 56, 0>;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results/conditioned");
+    let mut seen = 0;
+    // The preset's run (the true context), the noisy-context and the robust comparisons.
+    for name in [
+        "device-ctx-s0.ffpb",
+        "device-ctx-noisy-s0.ffpb",
+        "device-ctx-robust-s0.ffpb",
+    ] {
+        let blob = std::fs::read(dir.join(name)).expect(name);
+        seen += 1;
+        let (h, _) = Conditioned::peek_header(&blob).expect("header");
+        assert_eq!((h.version, h.dims.state), (4, 22), "{name}");
+        let b = Box::new(Conditioned::decode(&blob).expect(name));
+        let ctx = b.context.expect("a conditioned blob has a context");
+        assert_eq!(ctx.layout, LAYOUT);
+        assert!(matches!(
+            DeviceBundle::decode(&blob),
+            Err(BundleError::ContextMismatch {
+                expected: None,
+                found: Some(LAYOUT)
+            })
+        ));
+        let healthy = Context::healthy().0;
+        if name.contains("robust") {
+            assert!(
+                ctx.bounds
+                    .iter()
+                    .zip(&healthy)
+                    .all(|(b, h)| b[0] == *h && b[1] == *h)
+            );
+        } else {
+            // Trained over the study's arms: reversed and weak motors, bends, heavy links.
+            assert!(
+                ctx.bounds[0][0] < 0.0 && ctx.bounds[0][1] > 1.0,
+                "{:?}",
+                ctx.bounds
+            );
+            assert!(ctx.bounds[8][0] < 0.0 && ctx.bounds[8][1] > 1.0);
+            assert!(ctx.bounds[11][1] > 1.0);
+        }
+        // Acting on the study's actuator fault with its context.
+        let faults = faultflow_core::FaultSpec::parse("actuator").unwrap();
+        let cfg = EnvConfig {
+            faults,
+            ..EnvConfig::default()
+        };
+        let mut c = Context::of(&faults.params_at(&ReacherParams::HEALTHY, 0));
+        c.clamp_to(&ctx.bounds);
+        let r = conditioned_return(&b.flow, &b.form, &c.0, &cfg, 10);
+        println!("{name}: greedy return on actuator over 10 episodes {r:.2}");
+        assert!(r > -11.4, "{name}: {r} is not better than zero torque");
+    }
+    assert_eq!(seen, 3);
+}
+
+/// Mean dense return of the argmax policy (256 candidates) of a conditioned network told the
+/// context `c` at every step.
+fn conditioned_return<const H: usize>(
+    flow: &FlowNet<f32, 22, 2, H>,
+    form: &FlowForm,
+    c: &[f32; 12],
+    cfg: &EnvConfig,
+    episodes: usize,
+) -> f64 {
+    let mut env = ReacherEnv::<f64>::new(*cfg, 7).expect("env");
+    let mut scratch = SamplerScratch::new();
+    let mut rng = SplitMix64::new(8);
+    let mut total = 0.0;
+    for ep in 0..episodes {
+        let mut obs = if ep == 0 {
+            env.plant().observation()
+        } else {
+            env.reset()
+        };
+        for t in 0..50 {
+            let mut o = obs.map(|x| x as f32);
+            form.observe(&mut o, t, 50);
+            let mut s = [0.0f32; 22];
+            s[..10].copy_from_slice(&o);
+            s[10..].copy_from_slice(c);
+            let sel = select_action_in(
+                form,
+                flow,
+                &mut scratch,
+                &s,
+                &faultflow_core::sampler::ActionBox::uniform(-1.0, 1.0),
+                256,
+                SampleMode::Argmax,
+                &mut rng,
+            )
+            .expect("select");
+            let out = env.step(sel.action.map(f64::from)).expect("step");
+            total += out.reward;
+            obs = out.obs;
+        }
+    }
+    total / episodes as f64
+}

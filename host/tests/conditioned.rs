@@ -47,7 +47,8 @@ fn evals(dir: &Path) -> Vec<String> {
         .collect()
 }
 
-/// The device recipe's form at a tiny size, conditioned, over the study's arms.
+/// The device recipe's form at a tiny size, conditioned (with a noisy context), over the
+/// study's arms.
 const TINY_CTX: &[&str] = &[
     "--quiet",
     "--preset",
@@ -74,6 +75,9 @@ const TINY_CTX: &[&str] = &[
     "7",
     "--seed",
     "5",
+    // The noisy feed: its draws must resume bit-identically too.
+    "--context",
+    "noisy:0.05",
 ];
 
 fn train(out: &Path, steps: &str, extra: &[&str]) -> Output {

@@ -17,8 +17,8 @@ pub struct CfnArgs {
     /// log-flow form that learns Reacher, --log-flow --residual --observed-parent
     /// --time-feature, β_s 30, exp:30, one update per env step, at the device's H 56 with
     /// --ema 0.999; its blob loads on the firmware as exported), `device-ctx` (device-log
-    /// conditioned on the fault context over the study's arms: --arms study --context
-    /// noisy:0.05; under 30 minutes here, docs/conditioned.md) or `paper` (the study's: H 256, K 99,
+    /// conditioned on the fault context over the study's arms: --arms study --context true,
+    /// 400,000 env steps; under 30 minutes here, docs/conditioned.md) or `paper` (the study's: H 256, K 99,
     /// M 10,000, 128 episodes per batch, 2,000-episode buffer, lr 3e-4 / 3e-5, update every 7
     /// steps, 150 warm-up episodes). Default: `device` for train, `device-log` for demo; adapt
     /// without --preset starts from the source run's config (its preset and every flag it was

@@ -167,14 +167,15 @@ impl CfnConfig {
     }
 
     /// The device recipe ([`device_log`](Self::device_log)) conditioned on the fault context,
-    /// trained over the study distribution of arms ([`super::arms`]) with `c` noisy by
-    /// σ = 0.05 per episode and per step (`docs/conditioned.md`), for [`DEVICE_CTX_STEPS`]
-    /// env steps: under 30 minutes on two cores.
+    /// trained over the study distribution of arms ([`super::arms`]) with the arms' true `c`,
+    /// for [`DEVICE_CTX_STEPS`] env steps: under 30 minutes on two cores. The true `c`, not a
+    /// noisy one: `noisy:0.05` trained a network that scored worse everywhere, even under a
+    /// σ 0.1 identification error, and barely read `c` (`docs/conditioned.md`).
     pub fn device_ctx() -> Self {
         let mut c = Self::device_log();
         c.preset = "device-ctx".into();
         c.arms = Some(ArmDistribution::Study { leave_out: None });
-        c.context = Some(ContextFeed::Noisy(0.05));
+        c.context = Some(ContextFeed::True);
         c.steps = DEVICE_CTX_STEPS;
         c.checkpoint_episodes = 200;
         c
