@@ -98,7 +98,8 @@ pub fn run(blob: &[u8], study: &Study) -> Result<Outcome> {
 }
 
 fn run_h<const H: usize>(blob: &[u8], study: &Study) -> Result<Outcome> {
-    let (flow, _, form) = decode_flow::<H>(blob).map_err(|e| anyhow!("blob: {e}"))?;
+    let d = decode_flow::<OBS, H>(blob).map_err(|e| anyhow!("blob: {e}"))?;
+    let (flow, form) = (d.flow, d.form);
     let policy = |seed: u64| {
         let mut p = FlowPolicy::new(&flow, 64, seed ^ 0x1d).flow_form(&form);
         p.readout = Readout::Mean;
