@@ -19,6 +19,7 @@
 //! | [`math`]    | scalar of the networks; libm or `micromath`                         |
 //! | [`nn`]      | dense layers, ReLU/softplus, Adam, the flow and retrieval networks  |
 //! | [`form`]    | how a flow network is read and trained (reference, log-flow forms)  |
+//! | [`plan`]    | MPPI on the identified plant: the flow proposes, the model scores   |
 //! | [`sampler`] | streamed CFlowNet action selection                                  |
 //! | [`replay`]  | ring of whole episodes                                              |
 //! | [`finetune`] | the on-device fine-tuner: the flow-matching step, sliced           |
@@ -42,6 +43,7 @@ pub mod form;
 pub mod identify;
 pub mod math;
 pub mod nn;
+pub mod plan;
 pub mod reacher;
 pub mod real;
 pub mod replay;

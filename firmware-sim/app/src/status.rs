@@ -137,6 +137,10 @@ pub struct Counters {
     pub persist_failures: u32,
     /// Flash writes begun again because the last-good copy changed under them.
     pub persist_restarts: u32,
+    /// Ticks whose command the planner chose.
+    pub planned_ticks: u32,
+    /// Ticks the planner could not plan (the proposal was sent).
+    pub plan_failures: u32,
 }
 
 impl Counters {
@@ -162,5 +166,7 @@ impl Counters {
         persist_writes: 0,
         persist_failures: 0,
         persist_restarts: 0,
+        planned_ticks: 0,
+        plan_failures: 0,
     };
 }

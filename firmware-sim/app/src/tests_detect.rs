@@ -70,6 +70,7 @@ fn the_healthy_arm_raises_no_alarm_and_detection_can_be_off() {
     // Off: a fault nobody announces is not noticed.
     let off = FirmwareConfig {
         detect: false,
+        plan: None,
         ..FirmwareConfig::DEFAULT
     };
     let (alarms, mode, _) = run(unannounced("actuator", 4, 17), off, 4);

@@ -4,7 +4,7 @@
 
 use crate::event::Event;
 use crate::fault_injector::{FaultInjector, InjectedFaults, Late, Spikes, Window};
-use crate::firmware::{AdaptWhen, Firmware, FirmwareConfig};
+use crate::firmware::{Firmware, FirmwareConfig};
 use crate::sensor::Rejection;
 use crate::sim::{SimBoard, SimSetup};
 use crate::status::{Counters, Mode, SafeReason};
@@ -213,10 +213,7 @@ fn a_motor_wired_backwards_adapting_never_ends_worse_than_frozen() {
     // frozen firmware on the same episodes.
     let fault = "gear[0]=-200";
     let episodes = 45;
-    let frozen_cfg = FirmwareConfig {
-        adapt: AdaptWhen::Never,
-        ..FirmwareConfig::DEFAULT
-    };
+    let frozen_cfg = FirmwareConfig::FROZEN;
     let frozen = run(
         InjectedFaults::default(),
         fault,

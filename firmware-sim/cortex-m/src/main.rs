@@ -59,6 +59,12 @@ const fn corrupt() -> [u8; BLOB_LEN] {
     out
 }
 
+/// R* of the default fault: the shipped blob's training run adapted on the host to all four
+/// faults at 1 (`docs/results/device/rstar/`), run frozen on the same episodes for `y`.
+static RSTAR_ALL: &[u8] = include_bytes!("../../../docs/results/device/rstar/all1.ffpb");
+/// The fault `RSTAR_ALL` was made for.
+const RSTAR_FAULT: &str = "rom+damping+actuator+structural";
+
 fn flash_blob() -> &'static [u8] {
     #[cfg(feature = "corrupt-blob")]
     {
@@ -235,6 +241,18 @@ fn run_episodes<B: Board>(fw: &mut Firmware, board: &mut B, out: &mut [f32]) {
     }
 }
 
+/// A number for the JSON line, or `null`.
+struct Shown(Option<f32>);
+
+impl core::fmt::Display for Shown {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            Some(x) => write!(f, "{x:.3}"),
+            None => f.write_str("null"),
+        }
+    }
+}
+
 fn mean(xs: &[f32], lo: usize, hi: usize) -> f32 {
     let s = xs.get(lo..hi.min(xs.len())).unwrap_or(&[]);
     if s.is_empty() {
@@ -263,9 +281,12 @@ fn main() -> ! {
     });
     static mut RETURNS: [f32; EPISODES as usize] = [0.0; EPISODES as usize];
     static mut FROZEN: [f32; EPISODES as usize] = [0.0; EPISODES as usize];
+    static mut RSTAR: [f32; EPISODES as usize] = [0.0; EPISODES as usize];
     let fw: &'static mut Firmware = FIRMWARE;
     let returns: &'static mut [f32; EPISODES as usize] = RETURNS;
     let frozen: &'static mut [f32; EPISODES as usize] = FROZEN;
+    let rstar: &'static mut [f32; EPISODES as usize] = RSTAR;
+    let mut have_rstar = false;
 
     let Some(mut cp) = cortex_m::Peripherals::take() else {
         finish(false)
@@ -297,8 +318,8 @@ fn main() -> ! {
         fault_at_tick: FAULT_AT_TICK,
         announce: false,
     };
-    let new_board = || {
-        let Ok(sim) = SimBoard::new(setup, flash_blob(), log_event) else {
+    let board_with = |blob: &'static [u8]| {
+        let Ok(sim) = SimBoard::new(setup, blob, log_event) else {
             finish(false)
         };
         ChipBoard {
@@ -310,12 +331,14 @@ fn main() -> ! {
             min_sp: Cell::new(u32::MAX),
         }
     };
+    let new_board = || board_with(flash_blob());
 
-    // The reference: the same blob and episodes, never adapted.
+    // The reference: the same blob and episodes, frozen (never adapted, no planning).
     let adapting = *fw.config();
     if !cfg!(feature = "corrupt-blob") {
         fw.set_config(FirmwareConfig {
             adapt: AdaptWhen::Never,
+            plan: None,
             ..adapting
         });
         let mut board = new_board();
@@ -324,6 +347,14 @@ fn main() -> ! {
             finish(false);
         }
         run_episodes(fw, &mut board, frozen);
+        // R*, frozen the same way, when this build's fault is the one it was made for.
+        if FAULT == RSTAR_FAULT {
+            let mut board = board_with(RSTAR_ALL);
+            if fw.boot(&mut board).is_ok() {
+                run_episodes(fw, &mut board, rstar);
+                have_rstar = true;
+            }
+        }
         fw.set_config(adapting);
     }
 
@@ -440,6 +471,31 @@ fn main() -> ! {
         }
     };
 
+    // Cost of one tick's planning at the default settings, on the healthy model from a
+    // moving state (`samples × horizon` plant steps; the mean over 10 ticks of one episode).
+    let plan_cfg = faultflow_core::plan::PlanConfig::DEFAULT;
+    let plan_insn = {
+        let healthy = faultflow_core::ReacherParams::HEALTHY;
+        match faultflow_core::ReacherModel::<f32>::new(&healthy) {
+            Ok(model) => {
+                let mut planner = faultflow_core::plan::Planner::new(7);
+                let mut state = faultflow_core::reacher::PlantState {
+                    qpos: [0.3, -0.4, 0.1, 0.1],
+                    qvel: [1.2, -0.7, 0.0, 0.0],
+                };
+                let t0 = clock.instructions();
+                for k in 0..10u32 {
+                    if let Ok(out) = planner.plan(&plan_cfg, &model, state, [0.1, -0.1], 50 - k) {
+                        sink += out.action[0];
+                        state.qvel[0] += 0.01 * out.action[0];
+                    }
+                }
+                (clock.instructions() - t0) / 10
+            }
+            Err(_) => 0,
+        }
+    };
+
     // Cost of one fine-tuning slice and of one whole step, on the ring the run filled.
     let cfg = *fw.config();
     let a = fw.adapter_mut();
@@ -490,7 +546,16 @@ fn main() -> ! {
     let after_fault = mean(returns, h, h + 10);
     let adapted = mean(returns, n - LAST, n);
     let frozen_last = mean(frozen, n - LAST, n);
-    let recovers = adapted > after_fault && adapted > frozen_last;
+    // y against R* on the same episodes (issue 32: recovers means y >= 0.8); without R* (a
+    // build for another fault) the old test: better than right after the fault and frozen.
+    let y = have_rstar.then(|| {
+        let r = mean(rstar, n - LAST, n);
+        (adapted - frozen_last) / (r - frozen_last)
+    });
+    let recovers = match y {
+        Some(y) => y >= 0.8,
+        None => adapted > after_fault && adapted > frozen_last,
+    };
     // The fault came in unannounced: adapting at all needs the detector.
     let ok = finite
         && detection_tick >= 0
@@ -503,9 +568,11 @@ fn main() -> ! {
         "RESULT \"episodes\": {}, \"fault\": \"{}\", \"fault_at_episode\": {}, \
          \"fault_at_tick\": {}, \"announced\": false, \"detection_tick\": {}, \
          \"alarms\": {}, \"identify_instructions\": {}, \
+         \"plan_samples\": {}, \"plan_horizon\": {}, \"plan_instructions\": {}, \
          \"return_before_fault\": {:.3}, \"return_after_fault\": {:.3}, \
          \"return_after_adaptation\": {:.3}, \"return_frozen_after_fault\": {:.3}, \
-         \"return_frozen_same_episodes\": {:.3}, \"last_episodes\": {}, \"recovers\": {}, \
+         \"return_frozen_same_episodes\": {:.3}, \"return_rstar_same_episodes\": {}, \"y\": {}, \
+         \"last_episodes\": {}, \"recovers\": {}, \
          \"refine\": {}, \"updates\": {}, \"rollbacks\": {}, \
          \"late_slices\": {}, \"overruns\": {}, \"episodes_recorded\": {}, \
          \"episodes_skipped\": {}, \"candidates\": {}, \"select_flop\": {}, \
@@ -519,11 +586,16 @@ fn main() -> ! {
         detection_tick,
         alarms,
         id_insn,
+        plan_cfg.samples,
+        plan_cfg.horizon,
+        plan_insn,
         mean(returns, h.saturating_sub(10), h),
         after_fault,
         adapted,
         mean(frozen, h, h + 10),
         frozen_last,
+        Shown(have_rstar.then(|| mean(rstar, n - LAST, n))),
+        Shown(y),
         LAST,
         recovers,
         refine,

@@ -10,12 +10,13 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, ValueEnum};
 use faultflow_core::bundle::{ObsNorm, SamplerParams};
 use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
+use faultflow_core::plan::PlanConfig;
 use faultflow_core::{DeviceBundle, FaultSpec, SampleMode, SplitMix64};
 use faultflow_firmware::firmware::{CANDIDATES_DEFAULT, SLICE_FLOP_DEFAULT};
 use faultflow_firmware::persist::{DEVICE_SLOT_LEN, DeviceFlash, SLOTS};
 use faultflow_firmware::{
-    AdaptWhen, BootSource, Event, Firmware, FirmwareConfig, Flash, Mode, RollbackCause, SimBoard,
-    SimSetup, SlotError, StoredReward, run_episodes,
+    AdaptWhen, BootSource, Event, Firmware, FirmwareConfig, Flash, Mode, PlanWhen, RollbackCause,
+    SimBoard, SimSetup, SlotError, StoredReward, run_episodes,
 };
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -151,6 +152,38 @@ struct Cli {
     /// Episodes between two flash writes (the first snapshot after boot is always written).
     #[arg(long, default_value_t = FirmwareConfig::DEFAULT.persist_every, value_name = "N")]
     persist_every: u32,
+    /// Do not plan in the adapted run. By default (the firmware's) the flow's action is a
+    /// proposal and MPPI rollouts of the identifier's model under ĉ choose the command; the
+    /// frozen baseline never plans.
+    #[arg(long)]
+    no_plan: bool,
+    /// Plan only after the fault (announced or detected), not every tick.
+    #[arg(long)]
+    plan_after_fault: bool,
+    /// Rollouts per tick.
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.samples, value_name = "K")]
+    plan_samples: u32,
+    /// Steps per rollout
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.horizon, value_name = "H")]
+    plan_horizon: u32,
+    /// Half-width of a rollout's sustained offset
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.noise, value_name = "W")]
+    plan_noise: f32,
+    /// Half-width of the per-step jitter
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.jitter, value_name = "W")]
+    plan_jitter: f32,
+    /// MPPI temperature, cost units
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.temperature, value_name = "T")]
+    plan_temperature: f32,
+    /// Weight of a rollout's final distance
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.terminal, value_name = "W")]
+    plan_terminal: f32,
+    /// RK4 steps per 20 ms in the rollouts (0: the arm's own, 2; 1 halves the cost).
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.substeps, value_name = "N")]
+    plan_substeps: u32,
+    /// No fine-tuning in the adapted run (identification and planning only).
+    #[arg(long)]
+    no_fine_tune: bool,
 }
 
 /// What the local refinement acts with.
@@ -206,6 +239,33 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
     cfg.fine_tune.flow_adam.lr = cli.lr;
     cfg.fine_tune.retrieval_adam.lr = cli.lr;
     cfg
+}
+
+/// The adapted run's configuration: fine-tuning after the fault unless --no-fine-tune, and
+/// the planner unless --no-plan.
+fn adapted_config(cli: &Cli) -> FirmwareConfig {
+    let adapt = if cli.no_fine_tune {
+        AdaptWhen::Never
+    } else {
+        AdaptWhen::AfterFault
+    };
+    FirmwareConfig {
+        plan: (!cli.no_plan).then_some(PlanConfig {
+            samples: cli.plan_samples,
+            horizon: cli.plan_horizon,
+            noise: cli.plan_noise,
+            jitter: cli.plan_jitter,
+            temperature: cli.plan_temperature,
+            terminal: cli.plan_terminal,
+            substeps: cli.plan_substeps,
+        }),
+        plan_when: if cli.plan_after_fault {
+            PlanWhen::AfterFault
+        } else {
+            PlanWhen::Always
+        },
+        ..config(cli, adapt)
+    }
 }
 
 /// Runs the firmware on a fresh simulated board for `episodes` episodes (with the flash
@@ -480,7 +540,7 @@ fn real_main() -> Result<()> {
     };
     let mut flash = cli.flash.as_deref().map(read_flash).transpose()?;
     let adapted = run(
-        config(&cli, AdaptWhen::AfterFault),
+        adapted_config(&cli),
         setup,
         &blob,
         cli.episodes,
@@ -494,7 +554,11 @@ fn real_main() -> Result<()> {
         None
     } else {
         Some(run(
-            config(&cli, AdaptWhen::Never),
+            // Frozen: the blob as shipped, neither fine-tuned nor planning.
+            FirmwareConfig {
+                plan: None,
+                ..config(&cli, AdaptWhen::Never)
+            },
             setup,
             &blob,
             cli.episodes,

@@ -30,13 +30,23 @@ pub(super) struct Traces {
     pub(super) updates: u32,
 }
 
-/// The firmware's defaults with `seed`, adapting after the fault or never.
+/// The tick of the fault episode at which the fault is injected (unannounced).
+pub(super) const FAULT_AT_TICK: u32 = 23;
+
+/// The firmware's defaults with `seed`, adapting after the fault or never. Planning on the
+/// identified plant (a default) stays on when adapting; a run that never adapts is the frozen
+/// reference ([`FirmwareConfig::FROZEN`]: no planning either).
 pub(super) fn firmware_config(seed: u64, adapt: AdaptWhen, keep_replay: bool) -> FirmwareConfig {
+    let base = if adapt == AdaptWhen::Never {
+        FirmwareConfig::FROZEN
+    } else {
+        FirmwareConfig::DEFAULT
+    };
     FirmwareConfig {
         seed,
         adapt,
         keep_replay_on_fault: keep_replay,
-        ..FirmwareConfig::DEFAULT
+        ..base
     }
 }
 
@@ -102,8 +112,9 @@ pub(super) fn traces(
         fault,
         fault_at_episode: Some(healthy),
         nan_at_tick: None,
-        fault_at_tick: 0,
-        announce: true,
+        // Mid-episode and never announced: the firmware has to notice it.
+        fault_at_tick: FAULT_AT_TICK,
+        announce: false,
     };
     let (adapted, updates) = firmware_run(
         blob,
@@ -159,7 +170,11 @@ pub fn healthy_quality(blob: &[u8]) -> Result<Quality> {
         fault_at_tick: 0,
         announce: true,
     };
-    let cfg = firmware_config(QUALITY_SEED, AdaptWhen::Never, true);
+    // The firmware's defaults on a healthy arm (no fault: nothing to fine-tune on).
+    let cfg = FirmwareConfig {
+        seed: QUALITY_SEED,
+        ..FirmwareConfig::DEFAULT
+    };
     let (eps, _) = firmware_run(blob, setup, cfg, QUALITY_EPISODES)?;
     Ok(Quality {
         episodes: QUALITY_EPISODES,

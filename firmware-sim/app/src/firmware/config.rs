@@ -6,6 +6,7 @@ use faultflow_core::device::{ACTION, DeviceFlowNet, EPISODE_LEN};
 use faultflow_core::finetune::FineTuneConfig;
 use faultflow_core::identify::IdentifyConfig;
 use faultflow_core::nn::AdamConfig;
+use faultflow_core::plan::PlanConfig;
 use faultflow_core::{ActionBox, FlowForm, SampleMode};
 
 /// Largest [`FirmwareConfig::guard_window`].
@@ -19,6 +20,16 @@ pub enum AdaptWhen {
     /// From the fault announcement on (the study's on-device adaptation).
     AfterFault,
     /// Always (pre-training on the healthy arm with the very same loop).
+    Always,
+}
+
+/// When the firmware plans (with [`FirmwareConfig::plan`] set).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlanWhen {
+    /// From the fault on (announced or detected): before it the policy is the healthy arm's
+    /// specialist.
+    AfterFault,
+    /// Every tick.
     Always,
 }
 
@@ -46,6 +57,13 @@ pub struct FirmwareConfig {
     pub detect: bool,
     /// The identifier's and the detector's settings.
     pub identify: IdentifyConfig,
+    /// Planning with the identified plant ([`faultflow_core::plan`]): the flow's action is
+    /// the proposal, rollouts of the identifier's model under `ĉ` choose the command.
+    /// `None` acts on the proposal. Needs [`detect`](Self::detect) (the model is the
+    /// identifier's).
+    pub plan: Option<PlanConfig>,
+    /// When planning runs: after a fault (announced or detected), or always.
+    pub plan_when: PlanWhen,
     /// Control period (µs); the env's is 20 ms.
     pub tick_us: u32,
     /// Candidates `M` per action selection; 0 takes the blob's `explore_candidates`.
@@ -165,6 +183,8 @@ impl FirmwareConfig {
         seed: 0,
         detect: true,
         identify: IdentifyConfig::DEFAULT,
+        plan: Some(PlanConfig::DEFAULT),
+        plan_when: PlanWhen::Always,
         tick_us: 20_000,
         candidates: CANDIDATES_DEFAULT,
         mode: SampleMode::Argmax,
@@ -212,7 +232,24 @@ impl FirmwareConfig {
         persist_every: PERSIST_EVERY_DEFAULT,
     };
 
+    /// The shipped policy as it left the host: [`DEFAULT`](Self::DEFAULT) without fine-tuning
+    /// and without planning (the identifier still runs and may detect). What "frozen" means
+    /// in every comparison.
+    pub const FROZEN: Self = Self {
+        adapt: AdaptWhen::Never,
+        plan: None,
+        ..Self::DEFAULT
+    };
+
     pub(super) fn check(&self) -> Result<(), &'static str> {
+        if let Some(p) = &self.plan {
+            if !p.is_valid() {
+                return Err("plan settings out of range");
+            }
+            if !self.detect {
+                return Err("plan needs detect (it plans on the identifier's model)");
+            }
+        }
         if self.tick_us == 0 {
             return Err("tick_us is 0");
         }

@@ -102,10 +102,14 @@ use crate::sensor::{ReadingHistory, Rejection};
 
 /// A command above this on some joint drives the arm (a stuck sensor can only show then).
 const DRIVEN: f32 = 0.05;
+/// Seeds the planner's perturbations apart from the sampler's stream.
+const PLAN_STREAM: u64 = 0x706c_616e;
 use crate::status::{BootSource, Counters, Mode, RollbackCause, SafeReason};
 use faultflow_core::bundle::ObsNorm;
 use faultflow_core::device::{ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, STATE};
 use faultflow_core::identify::{Identifier, Reading};
+use faultflow_core::plan::Planner;
+use faultflow_core::reacher::PlantState;
 use faultflow_core::{
     ActionBox, DeviceAdapter, DeviceBundle, Params, SampleMode, SplitMix64, select_action_in,
 };
@@ -163,6 +167,10 @@ pub struct Firmware {
     last_reading: Option<(Reading, [f32; ACTION])>,
     /// The first alarm after boot: (episode, tick).
     first_detection: Option<(u32, u32)>,
+    /// The planner over the identifier's model ([`FirmwareConfig::plan`]).
+    planner: Planner,
+    /// The target of the last accepted reading (the planner's cost reads it).
+    target: [f32; 2],
 }
 
 impl Firmware {
@@ -201,6 +209,8 @@ impl Firmware {
             identifier: None,
             last_reading: None,
             first_detection: None,
+            planner: Planner::new(cfg.seed ^ PLAN_STREAM),
+            target: [0.0; 2],
         }
     }
 
@@ -209,6 +219,7 @@ impl Firmware {
     pub fn boot<B: Board>(&mut self, board: &mut B) -> Result<(), SafeReason> {
         self.reset_bookkeeping();
         self.rng = SplitMix64::new(self.cfg.seed);
+        self.planner = Planner::new(self.cfg.seed ^ PLAN_STREAM);
         if let Err(e) = self.cfg.check() {
             return Err(self.enter_safe(board, SafeReason::Config(e)));
         }
@@ -412,8 +423,9 @@ impl Firmware {
         };
         if self.t == 0 {
             self.begin_episode(&o);
+            self.planner.reset();
         }
-        let cmd = match self.select(board, &o) {
+        let cmd = match self.select(board, &o).map(|a| self.plan(&reading, a)) {
             Some(a) => {
                 self.prev_action = a;
                 self.prev_distance = d;
@@ -561,6 +573,7 @@ impl Firmware {
                 self.cfg.fine_tune.form.observe(&mut o, self.t, EPISODE_LEN);
                 let d = f.distance();
                 if o.iter().all(|x| x.is_finite()) && d.is_finite() {
+                    self.target = f.target;
                     let tip = [
                         f.tip_minus_target[0] + f.target[0],
                         f.tip_minus_target[1] + f.target[1],
@@ -652,6 +665,32 @@ impl Firmware {
             self.guard_return(board, report.dense_return);
         }
         report
+    }
+
+    /// The command for the policy's `proposal`: the planner's on the identifier's model when
+    /// planning is on and engaged, else the proposal (also when planning fails, counted).
+    fn plan(&mut self, r: &Reading, proposal: [f32; ACTION]) -> [f32; ACTION] {
+        let (Some(cfg), Some(id)) = (&self.cfg.plan, &self.identifier) else {
+            return proposal;
+        };
+        if self.cfg.plan_when == PlanWhen::AfterFault && !self.fault_latched {
+            return proposal;
+        }
+        let state = PlantState {
+            qpos: [r.q[0], r.q[1], self.target[0], self.target[1]],
+            qvel: [r.v[0], r.v[1], 0.0, 0.0],
+        };
+        let left = EPISODE_LEN.saturating_sub(self.t) as u32;
+        match self.planner.plan(cfg, id.model(), state, proposal, left) {
+            Ok(out) => {
+                self.counters.planned_ticks += 1;
+                out.action
+            }
+            Err(_) => {
+                self.counters.plan_failures += 1;
+                proposal
+            }
+        }
     }
 
     /// The action for `o`, retrying once after a rollback if the flow network is broken.
