@@ -49,10 +49,11 @@ pub struct PlanConfig {
 }
 
 impl PlanConfig {
-    /// The default: 16 sequences of 10 steps (160 plant steps a tick).
+    /// The default: 16 sequences of 12 steps (192 plant steps a tick; 10 steps score 0.1
+    /// better on the single faults and 0.5 worse with weak motors, gears 50).
     pub const DEFAULT: Self = Self {
         samples: 16,
-        horizon: 10,
+        horizon: 12,
         noise: 0.5,
         jitter: 0.1,
         temperature: 0.05,

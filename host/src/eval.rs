@@ -9,6 +9,7 @@
 use crate::stats::{Summary, summarize};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv, RewardKind};
+use faultflow_core::reacher::PlantState;
 use faultflow_core::{ACT, BatchEnv, OBS, ReacherParams, SplitMix64};
 
 /// The default seed of the evaluation episodes, for every algorithm and every command that
@@ -36,6 +37,16 @@ pub trait Policy {
     /// The arm the next `act`'s action will move (called before every `act` when
     /// [`wants_arm`](Self::wants_arm); a ramping fault changes it from step to step).
     fn see_arm(&mut self, _arm: &ReacherParams) {}
+
+    /// True when the policy reads the arm's sensors beside the observation
+    /// ([`see_state`](Self::see_state)): joint angles as encoders give them, unwrapped.
+    fn wants_state(&self) -> bool {
+        false
+    }
+
+    /// The plant's state and fingertip before the next `act` (when
+    /// [`wants_state`](Self::wants_state)).
+    fn see_state(&mut self, _state: &PlantState<f64>, _tip: [f64; 2]) {}
 }
 
 /// Zero torque: the study's weakest reference point.
@@ -108,7 +119,11 @@ pub fn evaluate_from(
     }
     // Without a ramping fault the episodes are independent; a stateless policy cannot tell
     // their order, so they can run [`EVAL_LANES`] at a time on the batched plant.
-    if policy.stateless() && !policy.wants_arm() && cfg.faults.settle_steps() == 0 {
+    if policy.stateless()
+        && !policy.wants_arm()
+        && !policy.wants_state()
+        && cfg.faults.settle_steps() == 0
+    {
         return evaluate_batched(policy, env, episodes);
     }
     let mut returns = Vec::with_capacity(episodes);
@@ -127,6 +142,9 @@ pub fn evaluate_from(
                 // at the current step count first.
                 let c = env.config();
                 policy.see_arm(&c.faults.params_at(&c.base, env.steps_since_onset()));
+            }
+            if policy.wants_state() {
+                policy.see_state(&env.plant().state(), env.plant().fingertip());
             }
             let a = policy.act(&o32);
             let out = env

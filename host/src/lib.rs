@@ -14,7 +14,8 @@
 //!   checksummed; [`run_config`]:
 //!   its typed `config.json` (a CFlowNet or a baseline run);
 //! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals; [`model_file`]:
-//!   an exported model file of either kind, evaluated;
+//!   an exported model file of either kind, evaluated; [`planned`]: any policy with the
+//!   device's identification and planning around it (`eval --plan`);
 //! - [`sweep`], [`pilot`], [`metrics`], [`report`]: experiment files, the severity pilot,
 //!   the study's metrics and tables;
 //! - [`check`]: `faultflow check`, what in a run, a sweep or a model file is sound;
@@ -35,6 +36,7 @@ pub mod kernels;
 pub mod metrics;
 pub mod model_file;
 pub mod pilot;
+pub mod planned;
 pub mod plot;
 pub mod reference;
 pub mod report;

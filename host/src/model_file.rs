@@ -4,7 +4,7 @@
 //! through [`evaluate`], so both kinds are read the same way everywhere.
 
 use crate::cfn::policy::{ReadoutOpts, eval_blob};
-use crate::eval::{Evaluation, evaluate_from};
+use crate::eval::Evaluation;
 use anyhow::{Context, Result, bail};
 use faultflow_core::env::{EnvConfig, RewardConvention};
 use std::path::{Path, PathBuf};
@@ -71,6 +71,6 @@ pub fn evaluate(
     let mut policy = crate::rl::model_from_bytes(model, &bytes)?;
     Ok((
         Kind::Actor,
-        evaluate_from(policy.as_mut(), &cfg, first, episodes, seed)?,
+        crate::planned::evaluate_with(policy.as_mut(), opts.plan, &cfg, first, episodes, seed)?,
     ))
 }

@@ -107,10 +107,13 @@ fn a_sensor_stuck_for_good_puts_the_firmware_in_safe_mode() {
     };
     let o = healthy(faults, 8);
     assert_eq!(o.mode, Mode::Safe(SafeReason::Sensors(Rejection::Stuck)));
-    assert_eq!(
-        o.counters.stuck_readings,
-        FirmwareConfig::DEFAULT.max_rejections
-    );
+    // Safe mode needs max_rejections in a row. A repeat counts only while driven, and the
+    // planner holds an arm that reads as resting at its target with commands below the
+    // driven threshold, so an episode boundary (which clears the history) may come first:
+    // more stuck readings in all than the run of them that ends it.
+    let need = FirmwareConfig::DEFAULT.max_rejections;
+    assert!(o.counters.stuck_readings >= need, "{:?}", o.counters);
+    assert!(o.counters.stuck_readings <= 2 * need, "{:?}", o.counters);
 }
 
 #[test]

@@ -223,6 +223,9 @@ pub struct ReadoutOpts {
     /// A conditioned blob's identification error: std of the noise on its `c` (0: none;
     /// [`FlowPolicy::context_noise`]).
     pub context_noise: f32,
+    /// Identification and planning around the policy, as the firmware does (`None`: the
+    /// policy acts alone).
+    pub plan: Option<crate::planned::PlanEval>,
 }
 
 impl Default for ReadoutOpts {
@@ -236,6 +239,7 @@ impl Default for ReadoutOpts {
             refine_width: 0.25,
             context: None,
             context_noise: 0.0,
+            plan: None,
         }
     }
 }
@@ -333,7 +337,7 @@ pub(super) fn eval_h<const S: usize, const H: usize>(
     pol.readout = opts.readout;
     pol.refine = opts.refine;
     pol.refine_width = opts.refine_width;
-    crate::eval::evaluate_from(&mut pol, cfg, first, episodes, seed)
+    crate::planned::evaluate_with(&mut pol, opts.plan, cfg, first, episodes, seed)
 }
 
 /// A blob's flow network and what reads it.

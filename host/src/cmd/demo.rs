@@ -42,7 +42,8 @@ pub struct Args {
     episodes: u32,
     /// R* blob of a fault, as FAULT=FILE (repeatable): the run of the blob adapted on the
     /// host to that arm (`faultflow adapt --from RUN --env FAULT --transfer params+buffer`,
-    /// its model.ffpb). Built in for the shipped blob at the default faults.
+    /// its model.ffpb). Built in for the shipped blob at the default faults, structural@2,
+    /// rom-xml, damping-xml and actuator-xml.
     #[arg(long, value_name = "FAULT=FILE", value_parser = parse_rstar)]
     rstar: Vec<(String, PathBuf)>,
     /// Instead: find each kind's smallest severity where the frozen blob loses at least

@@ -1,9 +1,11 @@
 //! `faultflow eval`.
 
 use anyhow::{Result, bail};
+use faultflow_core::plan::PlanConfig;
 use faultflow_host::cfn::policy::{ContextSource, Readout, ReadoutOpts};
 use faultflow_host::env::{RewardArg, parse_env};
 use faultflow_host::model_file::{self, Kind};
+use faultflow_host::planned::{PlanEval, PlanModel};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -53,6 +55,17 @@ pub struct Args {
     /// noisy:SIGMA` trains with (0: none).
     #[arg(long, value_name = "SIGMA", default_value_t = 0.0)]
     context_noise: f32,
+    /// Any model: act as the firmware does, the model's action a proposal to the planner
+    /// on the identified plant (identified: the core's identifier from the arm's own
+    /// transitions, starting from the healthy arm; oracle: the arm's true model).
+    #[arg(long, value_enum, value_name = "MODEL")]
+    plan: Option<PlanModel>,
+    /// With --plan: rollouts per tick.
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.samples, value_name = "K")]
+    plan_samples: u32,
+    /// With --plan: steps per rollout.
+    #[arg(long, default_value_t = PlanConfig::DEFAULT.horizon, value_name = "H")]
+    plan_horizon: u32,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
@@ -69,11 +82,20 @@ pub fn run(args: Args) -> Result<ExitCode> {
         refine_width,
         context,
         context_noise,
+        plan,
+        plan_samples,
+        plan_horizon,
     } = args;
     if episodes == 0 {
         bail!("--episodes must be positive");
     }
     parse_env(&env)?;
+    if plan.is_none()
+        && (plan_samples != PlanConfig::DEFAULT.samples
+            || plan_horizon != PlanConfig::DEFAULT.horizon)
+    {
+        bail!("--plan-samples and --plan-horizon need --plan identified|oracle");
+    }
     let opts = ReadoutOpts {
         readout,
         candidates,
@@ -81,6 +103,15 @@ pub fn run(args: Args) -> Result<ExitCode> {
         refine_width,
         context,
         context_noise,
+        plan: plan.map(|model| PlanEval {
+            plan: PlanConfig {
+                samples: plan_samples,
+                horizon: plan_horizon,
+                ..PlanConfig::DEFAULT
+            },
+            model,
+            seed: seed ^ 0x706c_616e,
+        }),
     };
     let model = model_file::resolve(&model)?;
     let (kind, ev) = model_file::evaluate(&model, &env, reward.into(), 0, episodes, seed, opts)?;

@@ -10,11 +10,12 @@ use faultflow_core::DeviceBundle;
 /// The device's shipped blob (`firmware-sim/blobs/README.md` says what made it).
 pub const SHIPPED_BLOB: &[u8] = faultflow_firmware::blob::SHIPPED;
 
-/// R\* of the shipped blob at the default faults: the blob's training run adapted on the host
-/// to each faulted arm for 100k steps (`faultflow adapt --from RUN --env FAULT --transfer
+/// R\* of the shipped blob at the default faults, at `structural@2` and at the study's coded
+/// `rom-xml`, `damping-xml`, `actuator-xml`: the blob's training run adapted on the host to
+/// each faulted arm for 100k steps (`faultflow adapt --from RUN --env FAULT --transfer
 /// params+buffer --steps 100000 --seed 0`; configs and curves beside the blobs in
-/// `docs/results/device/rstar/`).
-pub const RSTAR: [(&str, &[u8]); 5] = [
+/// `docs/results/device/rstar/`). Found by the fault's name as `--faults` spells it.
+pub const RSTAR: [(&str, &[u8]); 9] = [
     (
         "rom@1",
         include_bytes!("../../../docs/results/device/rstar/rom1.ffpb"),
@@ -34,6 +35,22 @@ pub const RSTAR: [(&str, &[u8]); 5] = [
     (
         "rom+damping+actuator+structural",
         include_bytes!("../../../docs/results/device/rstar/all1.ffpb"),
+    ),
+    (
+        "structural@2",
+        include_bytes!("../../../docs/results/device/rstar/structural2.ffpb"),
+    ),
+    (
+        "rom-xml",
+        include_bytes!("../../../docs/results/device/rstar/romxml.ffpb"),
+    ),
+    (
+        "damping-xml",
+        include_bytes!("../../../docs/results/device/rstar/dampingxml.ffpb"),
+    ),
+    (
+        "actuator-xml",
+        include_bytes!("../../../docs/results/device/rstar/actuatorxml.ffpb"),
     ),
 ];
 
@@ -95,4 +112,19 @@ pub(super) fn device_blob(d: &Demo) -> Result<(Vec<u8>, String)> {
     };
     check_blob(&blob, &source)?;
     Ok((blob, source))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every built-in R\* blob is a device blob, its fault name parses and names it once.
+    #[test]
+    fn built_in_rstar_blobs_decode_and_their_faults_parse() {
+        for (i, (fault, bytes)) in RSTAR.iter().enumerate() {
+            check_blob(bytes, fault).expect("R* blob");
+            crate::env::parse_env(fault).expect("R* fault name");
+            assert!(RSTAR[..i].iter().all(|(f, _)| f != fault), "{fault} twice");
+        }
+    }
 }
