@@ -16,14 +16,19 @@ const DEVICE: &[u8] = include_bytes!("../firmware-sim/blobs/reacher-h56-log.ffpb
 
 type H32 = PolicyBundle<10, 2, 32, 32>;
 
-/// Mean dense return of the argmax policy (M candidates) over `episodes` seeded episodes.
-fn greedy_return<const H: usize>(
-    flow: &FlowNet<f32, 10, 2, H>,
+/// Mean dense return of the argmax policy (M candidates) over `episodes` seeded episodes of
+/// `cfg`; a conditioned network (`S` = 10 + `c.len()`) reads the context `c` after the
+/// observation at every step, an unconditioned one gets `c = []`.
+fn greedy_return<const S: usize, const H: usize>(
+    flow: &FlowNet<f32, S, 2, H>,
     form: &FlowForm,
+    c: &[f32],
+    cfg: &EnvConfig,
     m: u32,
     episodes: usize,
 ) -> f64 {
-    let mut env = ReacherEnv::<f64>::new(EnvConfig::default(), 7).expect("env");
+    assert_eq!(S, 10 + c.len(), "state width");
+    let mut env = ReacherEnv::<f64>::new(*cfg, 7).expect("env");
     let mut scratch = SamplerScratch::new();
     let mut rng = SplitMix64::new(8);
     let mut total = 0.0;
@@ -36,11 +41,14 @@ fn greedy_return<const H: usize>(
         for t in 0..50 {
             let mut o = obs.map(|x| x as f32);
             form.observe(&mut o, t, 50);
+            let mut s = [0.0f32; S];
+            s[..10].copy_from_slice(&o);
+            s[10..].copy_from_slice(c);
             let sel = select_action_in(
                 form,
                 flow,
                 &mut scratch,
-                &o,
+                &s,
                 &faultflow_core::sampler::ActionBox::uniform(-1.0, 1.0),
                 m,
                 SampleMode::Argmax,
@@ -89,9 +97,16 @@ fn checked_in_blobs_load_in_their_forms() {
 
     // The zero-action policy scores about −11.4 (peers.md); the log-flow blobs must beat it
     // (the reference blob, trained with the reference recipe, does not: about −66).
-    let r1 = greedy_return(&v1.flow, &v1.form, 256, 10);
-    let r2 = greedy_return(&log32.flow, &log32.form, 256, 10);
-    let r3 = greedy_return(&dev.flow, &dev.form, 256, 10);
+    let r1 = greedy_return(&v1.flow, &v1.form, &[], &EnvConfig::default(), 256, 10);
+    let r2 = greedy_return(
+        &log32.flow,
+        &log32.form,
+        &[],
+        &EnvConfig::default(),
+        256,
+        10,
+    );
+    let r3 = greedy_return(&dev.flow, &dev.form, &[], &EnvConfig::default(), 256, 10);
     println!(
         "greedy return over 10 episodes: v1 reference blob {r1:.2}, H 32 log-flow blob {r2:.2}, \
          device blob {r3:.2}"
@@ -159,53 +174,9 @@ fn conditioned_blobs_load_in_the_core_and_act() {
         };
         let mut c = Context::of(&faults.params_at(&ReacherParams::HEALTHY, 0));
         c.clamp_to(&ctx.bounds);
-        let r = conditioned_return(&b.flow, &b.form, &c.0, &cfg, 10);
+        let r = greedy_return(&b.flow, &b.form, &c.0, &cfg, 256, 10);
         println!("{name}: greedy return on actuator over 10 episodes {r:.2}");
         assert!(r > -11.4, "{name}: {r} is not better than zero torque");
     }
     assert_eq!(seen, 3);
-}
-
-/// Mean dense return of the argmax policy (256 candidates) of a conditioned network told the
-/// context `c` at every step.
-fn conditioned_return<const H: usize>(
-    flow: &FlowNet<f32, 22, 2, H>,
-    form: &FlowForm,
-    c: &[f32; 12],
-    cfg: &EnvConfig,
-    episodes: usize,
-) -> f64 {
-    let mut env = ReacherEnv::<f64>::new(*cfg, 7).expect("env");
-    let mut scratch = SamplerScratch::new();
-    let mut rng = SplitMix64::new(8);
-    let mut total = 0.0;
-    for ep in 0..episodes {
-        let mut obs = if ep == 0 {
-            env.plant().observation()
-        } else {
-            env.reset()
-        };
-        for t in 0..50 {
-            let mut o = obs.map(|x| x as f32);
-            form.observe(&mut o, t, 50);
-            let mut s = [0.0f32; 22];
-            s[..10].copy_from_slice(&o);
-            s[10..].copy_from_slice(c);
-            let sel = select_action_in(
-                form,
-                flow,
-                &mut scratch,
-                &s,
-                &faultflow_core::sampler::ActionBox::uniform(-1.0, 1.0),
-                256,
-                SampleMode::Argmax,
-                &mut rng,
-            )
-            .expect("select");
-            let out = env.step(sel.action.map(f64::from)).expect("step");
-            total += out.reward;
-            obs = out.obs;
-        }
-    }
-    total / episodes as f64
 }

@@ -25,6 +25,10 @@ use core::fmt;
 /// The longest plan a [`Planner`] holds (steps of 20 ms).
 pub const MAX_HORIZON: usize = 32;
 
+/// XORed into a run's seed for its planner, so the perturbations are a stream of their own
+/// (the firmware and `faultflow eval --plan` both seed theirs so).
+pub const STREAM: u64 = 0x706c_616e;
+
 /// How a tick plans.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -259,9 +263,7 @@ impl Planner {
             rollouts,
         })
     }
-}
 
-impl Planner {
     /// The rollouts' model for `model` (`substeps` as [`PlanConfig::substeps`]), built again
     /// only when its parameters or the substeps changed.
     fn rollout_model(

@@ -94,12 +94,10 @@ impl Policy for Planned<'_> {
             v: [state.qvel[0], state.qvel[1]],
             tip,
         };
-        match self.last.take() {
-            Some((prev, u)) if t > 0 => {
-                self.identifier.transition(&self.id_cfg, &prev, u, &reading);
-            }
-            _ => self.identifier.observe(&self.id_cfg, &reading),
-        }
+        // An episode's first reading closes no transition (the task moved the arm).
+        let last = self.last.take().filter(|_| t > 0);
+        self.identifier
+            .read(&self.id_cfg, last.as_ref().map(|(p, u)| (p, *u)), &reading);
         if t == 0 {
             self.planner.reset();
         }

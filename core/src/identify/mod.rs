@@ -262,6 +262,24 @@ impl Identifier {
         }
     }
 
+    /// The next reading `r`, with the last reading and the command sent after it when both
+    /// are known (`None` at an episode's first reading or after a gap): a
+    /// [`transition`](Self::transition), else an [`observe`](Self::observe) (no alarm).
+    pub fn read(
+        &mut self,
+        cfg: &IdentifyConfig,
+        last: Option<(&Reading, [f32; 2])>,
+        r: &Reading,
+    ) -> Update {
+        match last {
+            Some((prev, u)) => self.transition(cfg, prev, u, r),
+            None => {
+                self.observe(cfg, r);
+                Update::default()
+            }
+        }
+    }
+
     /// One transition: `prev`, the command `u` that was applied (as sent; the plant clips it),
     /// `next`.
     pub fn transition(

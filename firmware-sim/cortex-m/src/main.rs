@@ -471,13 +471,14 @@ fn main() -> ! {
         }
     };
 
-    // Cost of one tick's planning at the default settings, on the healthy model from a
-    // moving state (`samples × horizon` plant steps; the mean over 10 ticks of one episode).
-    let plan_cfg = faultflow_core::plan::PlanConfig::DEFAULT;
+    // Cost of one tick's planning at the firmware's settings, on the healthy model from a
+    // moving state (`samples × horizon` plant steps; the mean over 10 ticks of one episode;
+    // 0 when planning is off).
+    let plan_cfg = adapting.plan;
     let plan_insn = {
         let healthy = faultflow_core::ReacherParams::HEALTHY;
-        match faultflow_core::ReacherModel::<f32>::new(&healthy) {
-            Ok(model) => {
+        match (plan_cfg, faultflow_core::ReacherModel::<f32>::new(&healthy)) {
+            (Some(plan_cfg), Ok(model)) => {
                 let mut planner = faultflow_core::plan::Planner::new(7);
                 let mut state = faultflow_core::reacher::PlantState {
                     qpos: [0.3, -0.4, 0.1, 0.1],
@@ -492,7 +493,7 @@ fn main() -> ! {
                 }
                 (clock.instructions() - t0) / 10
             }
-            Err(_) => 0,
+            _ => 0,
         }
     };
 
@@ -586,8 +587,8 @@ fn main() -> ! {
         detection_tick,
         alarms,
         id_insn,
-        plan_cfg.samples,
-        plan_cfg.horizon,
+        plan_cfg.map_or(0, |p| p.samples),
+        plan_cfg.map_or(0, |p| p.horizon),
         plan_insn,
         mean(returns, h.saturating_sub(10), h),
         after_fault,

@@ -110,7 +110,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 ..PlanConfig::DEFAULT
             },
             model,
-            seed: seed ^ 0x706c_616e,
+            seed: seed ^ faultflow_core::plan::STREAM,
         }),
     };
     let model = model_file::resolve(&model)?;

@@ -102,8 +102,6 @@ use crate::sensor::{ReadingHistory, Rejection};
 
 /// A command above this on some joint drives the arm (a stuck sensor can only show then).
 const DRIVEN: f32 = 0.05;
-/// Seeds the planner's perturbations apart from the sampler's stream.
-const PLAN_STREAM: u64 = 0x706c_616e;
 use crate::status::{BootSource, Counters, Mode, RollbackCause, SafeReason};
 use faultflow_core::bundle::ObsNorm;
 use faultflow_core::device::{ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, STATE};
@@ -209,7 +207,7 @@ impl Firmware {
             identifier: None,
             last_reading: None,
             first_detection: None,
-            planner: Planner::new(cfg.seed ^ PLAN_STREAM),
+            planner: Planner::new(cfg.seed ^ faultflow_core::plan::STREAM),
             target: [0.0; 2],
         }
     }
@@ -219,7 +217,7 @@ impl Firmware {
     pub fn boot<B: Board>(&mut self, board: &mut B) -> Result<(), SafeReason> {
         self.reset_bookkeeping();
         self.rng = SplitMix64::new(self.cfg.seed);
-        self.planner = Planner::new(self.cfg.seed ^ PLAN_STREAM);
+        self.planner = Planner::new(self.cfg.seed ^ faultflow_core::plan::STREAM);
         if let Err(e) = self.cfg.check() {
             return Err(self.enter_safe(board, SafeReason::Config(e)));
         }
@@ -531,13 +529,8 @@ impl Firmware {
             return;
         };
         let cfg = &self.cfg.identify;
-        let alarm = match self.last_reading.take() {
-            Some((prev, u)) => id.transition(cfg, &prev, u, r).alarm,
-            None => {
-                id.observe(cfg, r);
-                false
-            }
-        };
+        let last = self.last_reading.take();
+        let alarm = id.read(cfg, last.as_ref().map(|(p, u)| (p, *u)), r).alarm;
         if !alarm {
             return;
         }
