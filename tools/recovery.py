@@ -7,12 +7,12 @@ adapted (the firmware with the given flags) against frozen (the same blob, no
 adaptation, no planning: the runner's baseline) and R* (the fault's host-adapted specialist,
 frozen on the board, on the same episodes). y = (adapted - frozen) / (R* - frozen).
 
-  tools/recovery.py --out DIR [--seeds 5] [--faults rom@1,...] -- [desktop flags ...]
+  tools/recovery.py --out DIR [--seeds 5] [--first-seed 0] [--faults rom@1,...] -- [desktop flags ...]
 
 Writes DIR/runs.csv (a row per fault and seed) and DIR/table.csv (a row per fault) and
 prints the table. Needs `cargo build --release -p faultflow-firmware-desktop`.
 """
-import argparse, csv, os, subprocess, sys, statistics
+import argparse, csv, json, os, subprocess, sys, statistics
 from concurrent.futures import ThreadPoolExecutor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -49,13 +49,18 @@ def run(args, out, fault, seed, extra, blob=None, baseline=True):
     a = statistics.fmean(float(r["return_adapted"]) for r in sl)
     b = statistics.fmean(float(r["return_unadapted"]) for r in sl) if baseline else None
     healthy = statistics.fmean(float(r["return_adapted"]) for r in rows[:args.fault_at])
-    return a, b, healthy, tick
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    fb = summary.get("fallback_episode")
+    # Episodes after the fault's episode at which the fine-tuning fallback started.
+    fallback = None if fb is None else fb - args.fault_at
+    return a, b, healthy, tick, fallback
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True)
     p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--first-seed", type=int, default=0, help="seeds FIRST .. FIRST+SEEDS-1")
     p.add_argument("--faults", default=",".join(FAULTS))
     p.add_argument("--fault-at", type=int, default=20, help="episode of the fault")
     p.add_argument("--start", type=int, default=5, help="first scored episode after the fault")
@@ -69,16 +74,17 @@ def main():
         for f in faults:
             stem = FAULTS.get(f)
             blob = os.path.join(RSTAR, f"{stem}.ffpb") if stem else None
-            for s in range(args.seeds):
+            for s in range(args.first_seed, args.first_seed + args.seeds):
                 d = os.path.join(args.out, "runs", f"{f}-s{s}")
                 ja = ex.submit(run, args, d, f, s, args.extra)
                 jr = ex.submit(run, args, d + "-rstar", f, s, [], blob, False) if blob and os.path.exists(blob) else None
                 jobs.append((f, s, ja, jr))
         rows = []
         for f, s, ja, jr in jobs:
-            a, b, h, tick = ja.result()
+            a, b, h, tick, fb = ja.result()
             r = jr.result()[0] if jr else None
-            rows.append(dict(fault=f, seed=s, fault_tick=tick, healthy=h, adapted=a, frozen=b, rstar=r))
+            rows.append(dict(fault=f, seed=s, fault_tick=tick, healthy=h, adapted=a, frozen=b, rstar=r,
+                             fallback_after=fb))
     with open(os.path.join(args.out, "runs.csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
@@ -90,15 +96,17 @@ def main():
         a, b, r = m("adapted"), m("frozen"), m("rstar")
         y = (a - b) / (r - b) if r is not None and abs(r - b) >= 0.2 else None
         better = sum(x["adapted"] > x["frozen"] for x in rs)
+        fbs = [x["fallback_after"] for x in rs if x["fallback_after"] is not None]
         table.append(dict(fault=f, healthy=m("healthy"), adapted=a, frozen=b, rstar=r,
-                          gap=None if r is None else r - b, y=y, seeds_better=f"{better}/{len(rs)}"))
+                          gap=None if r is None else r - b, y=y, seeds_better=f"{better}/{len(rs)}",
+                          fallback=f"{len(fbs)}/{len(rs)}" + (f" (after {statistics.median(fbs):g})" if fbs else "")))
     with open(os.path.join(args.out, "table.csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(table[0]))
         w.writeheader()
         w.writerows(table)
     fmt = lambda x: "" if x is None else (f"{x:.2f}" if isinstance(x, float) else str(x))
-    print("| fault | healthy | adapted | frozen | R* | R*-frozen | y | better |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| fault | healthy | adapted | frozen | R* | R*-frozen | y | better | fine-tuning fallback |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for t in table:
         print("| " + " | ".join(fmt(v) for v in t.values()) + " |")
 

@@ -54,12 +54,16 @@ pub struct PlanConfig {
 
 impl PlanConfig {
     /// The default: 16 sequences of 12 steps (192 plant steps a tick; 10 steps score 0.1
-    /// better on the single faults and 0.5 worse with weak motors, gears 50).
+    /// better on the single faults and 0.5 worse with weak motors, gears 50). Offsets of std
+    /// 0.4 with a per-step jitter of 0.05 (smooth sequences): on the desktop board, 9 faults,
+    /// 5 seeds not used to choose them (5–9), episodes 5–25 after the fault, they beat the
+    /// first choice (0.5, 0.1) on every fault by 0.05–0.23 and on the four magnitudes past
+    /// them by 0–0.31; jitter 0.2 lost on every fault (`docs/results/planning/`).
     pub const DEFAULT: Self = Self {
         samples: 16,
         horizon: 12,
-        noise: 0.5,
-        jitter: 0.1,
+        noise: 0.4,
+        jitter: 0.05,
         temperature: 0.05,
         substeps: 0,
         terminal: 1.0,

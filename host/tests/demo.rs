@@ -39,12 +39,18 @@ fn demo_adapts_on_the_firmware_and_writes_its_files() {
     let report = run(&d).expect("demo");
     let r = &report.faults[0];
     // The fault hurts, R* (the host's policy for this arm) is known for the shipped blob and
-    // is better than frozen, on-device adaptation wins part of it back.
+    // is better than frozen; the firmware notices the unannounced fault within a second,
+    // identifies the arm and, planning on it, wins most of it back within 20 s, as the oracle
+    // (the true arm) does; the identified model explains the arm, so the fine-tuning
+    // fallback never starts.
     assert!(r.frozen < r.healthy - 1.0, "{r:?}");
     let rstar = r.rstar.expect("R* for the shipped blob");
     assert!(rstar > r.frozen + 1.0, "{r:?}");
     assert!(r.adapted > r.frozen + 0.3, "{r:?}");
-    assert!(r.updates >= 30, "{r:?}");
+    assert!(r.oracle > r.frozen + 0.3, "{r:?}");
+    assert!(r.y_early.is_some_and(|y| y > 0.5), "{r:?}");
+    assert!(r.detection.is_some_and(|d| d <= 50.0), "{r:?}");
+    assert_eq!((r.fallback, r.updates), (0, 0), "{r:?}");
     // The references: doing nothing beats flailing (uniform torques pay the control cost).
     assert!(r.zero > r.random + 10.0, "{r:?}");
     assert_eq!(r.better_seeds, Some(1));

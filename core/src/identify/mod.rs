@@ -119,6 +119,9 @@ pub struct Update {
     pub z: f32,
     /// A joint range moved.
     pub limit: bool,
+    /// A joint was at a stop (the transition stayed out of the dynamics fit: its error says
+    /// how the stop was met, not whether the model is right).
+    pub stop: bool,
 }
 
 /// Counters of an identifier.
@@ -337,6 +340,7 @@ impl Identifier {
                 }
             }
         }
+        up.stop = stopped;
         if stopped {
             self.counters.stops += 1;
         } else if let Some(s_inv) = s_inv {

@@ -90,6 +90,16 @@ pub enum Event {
         /// Alarms so far.
         count: u32,
     },
+    /// The fine-tuning fallback started: after a fault, the identified model still left
+    /// this much unexplained ([`FirmwareConfig::fallback`]).
+    ///
+    /// [`FirmwareConfig::fallback`]: crate::FirmwareConfig::fallback
+    FineTuneStarted {
+        /// Episode (0-based) after which it started.
+        episode: u32,
+        /// That episode's [`EpisodeReport::residual`].
+        residual: f32,
+    },
     /// An episode ended.
     Episode(EpisodeReport),
     /// A fine-tuning update completed.
@@ -180,10 +190,16 @@ impl fmt::Display for Event {
                 "fault detected in episode {episode} at tick {tick} (alarm {count}): \
                  the arm moves unlike its model"
             ),
+            Self::FineTuneStarted { episode, residual } => write!(
+                f,
+                "fine-tuning fallback started after episode {episode}: the identified model \
+                 leaves a residual of {residual:.2}"
+            ),
             Self::Episode(e) => write!(
                 f,
-                "episode {} return {:.3} final distance {:.4} updates {} rollbacks {}",
-                e.index, e.dense_return, e.final_distance, e.updates, e.rollbacks
+                "episode {} return {:.3} final distance {:.4} residual {:.2} updates {} \
+                 rollbacks {}",
+                e.index, e.dense_return, e.final_distance, e.residual, e.updates, e.rollbacks
             ),
             Self::Update {
                 count,
@@ -222,4 +238,8 @@ pub struct EpisodeReport {
     pub rollbacks: u32,
     /// True when the fault had been announced before this episode ended.
     pub after_fault: bool,
+    /// The identifier's mean normalised prediction error over the episode's transitions
+    /// (each capped at the detector's cap): ≈ 1 while its model explains the arm, 0 when it
+    /// judged none (detection off). What decides the fine-tuning fallback.
+    pub residual: f32,
 }

@@ -48,7 +48,9 @@ mod tests_persist;
 pub use blob::BlobError;
 pub use board::{Board, LogSink, MotorCommand};
 pub use event::{EpisodeReport, Event};
-pub use firmware::{AdaptWhen, Firmware, FirmwareConfig, PlanWhen, StoredReward, TickReport};
+pub use firmware::{
+    AdaptWhen, Fallback, Firmware, FirmwareConfig, PlanWhen, StoredReward, TickReport,
+};
 pub use persist::{Flash, FlashError, RamFlash, SlotError};
 pub use sensor::{Field, Rejection, SensorFrame, SensorLimits};
 pub use sim::{RunError, SimBoard, SimEpisode, SimSetup, run_episodes};

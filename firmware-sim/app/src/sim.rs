@@ -38,7 +38,14 @@ pub struct SimSetup {
     /// Replace every reading of this tick number (counted from 0) by a NaN angle, to test
     /// the firmware's sensor checks.
     pub nan_at_tick: Option<u64>,
+    /// From the injection on, the motors apply the command sent this many ticks earlier (a
+    /// drive bus with latency; at most [`MAX_DRIVE_LAG`], 0: none). A fault no arm edit
+    /// expresses: the identifier's context cannot explain it.
+    pub drive_lag: u8,
 }
+
+/// Largest [`SimSetup::drive_lag`].
+pub const MAX_DRIVE_LAG: usize = 4;
 
 /// Dense return of an episode as the env computed it (the ground truth the CSV reports).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -92,6 +99,8 @@ pub struct SimBoard<'b, L: FnMut(&Event), F: Flash = NoFlash> {
     finished: Option<SimEpisode>,
     env_errors: u32,
     flash: Option<F>,
+    /// The last commands sent, newest first ([`SimSetup::drive_lag`]).
+    sent: [[f32; 2]; MAX_DRIVE_LAG],
 }
 
 impl<'b, L: FnMut(&Event)> SimBoard<'b, L, NoFlash> {
@@ -114,6 +123,7 @@ impl<'b, L: FnMut(&Event)> SimBoard<'b, L, NoFlash> {
             finished: None,
             env_errors: 0,
             flash: None,
+            sent: [[0.0; 2]; MAX_DRIVE_LAG],
         };
         b.maybe_inject();
         Ok(b)
@@ -138,6 +148,7 @@ impl<'b, L: FnMut(&Event), F: Flash> SimBoard<'b, L, F> {
             finished: self.finished,
             env_errors: self.env_errors,
             flash: Some(flash),
+            sent: self.sent,
         }
     }
 
@@ -288,7 +299,15 @@ impl<L: FnMut(&Event), F: Flash> Board for SimBoard<'_, L, F> {
     }
 
     fn write_motors(&mut self, cmd: MotorCommand) {
-        match self.env.step(cmd.0) {
+        let lag = usize::from(self.setup.drive_lag).min(MAX_DRIVE_LAG);
+        let applied = if self.injected && lag > 0 {
+            self.sent[lag - 1]
+        } else {
+            cmd.0
+        };
+        self.sent.copy_within(0..MAX_DRIVE_LAG - 1, 1);
+        self.sent[0] = cmd.0;
+        match self.env.step(applied) {
             Ok(o) => {
                 self.ep_return += o.reward_dist + o.reward_ctrl;
                 self.last_distance = o.distance;

@@ -141,6 +141,11 @@ pub struct Counters {
     pub planned_ticks: u32,
     /// Ticks the planner could not plan (the proposal was sent).
     pub plan_failures: u32,
+    /// The first episode fine-tuned by the fallback ([`AdaptWhen::Unexplained`]); 0 while it
+    /// has not started.
+    ///
+    /// [`AdaptWhen::Unexplained`]: crate::AdaptWhen::Unexplained
+    pub fallback_episode: u32,
 }
 
 impl Counters {
@@ -168,5 +173,6 @@ impl Counters {
         persist_restarts: 0,
         planned_ticks: 0,
         plan_failures: 0,
+        fallback_episode: 0,
     };
 }

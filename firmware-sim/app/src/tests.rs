@@ -43,6 +43,7 @@ pub(crate) fn setup(fault_at: Option<u32>) -> SimSetup {
         fault: FaultSpec::parse("actuator").expect("spec"),
         fault_at_episode: fault_at,
         nan_at_tick: None,
+        drive_lag: 0,
         fault_at_tick: 0,
         announce: true,
     }
@@ -52,12 +53,19 @@ fn firmware(cfg: FirmwareConfig) -> Box<Firmware> {
     Box::new(Firmware::new(cfg))
 }
 
-/// A config that finishes a whole fine-tuning step in one tick, so tests need few ticks.
+/// The study's on-device loop: the defaults, fine-tuning from the fault on (not only as the
+/// fallback), what the tests of the fine-tuning machinery run.
+pub(crate) const STUDY: FirmwareConfig = FirmwareConfig {
+    adapt: AdaptWhen::AfterFault,
+    ..FirmwareConfig::DEFAULT
+};
+
+/// [`STUDY`] finishing a whole fine-tuning step in one tick, so tests need few ticks.
 pub(crate) fn fast_cfg() -> FirmwareConfig {
     FirmwareConfig {
         slice_flop: u64::MAX,
         candidates: 16,
-        ..FirmwareConfig::DEFAULT
+        ..STUDY
     }
 }
 
@@ -118,6 +126,7 @@ fn nan_sensor_reading_is_rejected_and_counted() {
     let mut rejections = Vec::new();
     let s = SimSetup {
         nan_at_tick: Some(7),
+        drive_lag: 0,
         ..setup(None)
     };
     let mut board = SimBoard::new(s, &b, |e: &Event| {

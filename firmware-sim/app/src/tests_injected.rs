@@ -39,6 +39,7 @@ fn run(
         fault: FaultSpec::parse(fault).expect("spec"),
         fault_at_episode: fault_at,
         nan_at_tick: None,
+        drive_lag: 0,
         fault_at_tick: 0,
         announce: true,
     };
@@ -229,7 +230,7 @@ fn a_motor_wired_backwards_adapting_never_ends_worse_than_frozen() {
         fault,
         Some(5),
         episodes,
-        FirmwareConfig::DEFAULT,
+        crate::tests::STUDY,
     );
     assert_eq!(adapted.mode, Mode::Adapting);
     assert!(adapted.counters.updates > 0);

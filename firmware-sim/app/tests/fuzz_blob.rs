@@ -627,6 +627,7 @@ fn an_action_box_of_infinite_width_is_refused() {
         fault: FaultSpec::parse("actuator").unwrap(),
         fault_at_episode: None,
         nan_at_tick: None,
+        drive_lag: 0,
         fault_at_tick: 0,
         announce: true,
     };

@@ -181,9 +181,24 @@ struct Cli {
     /// RK4 steps per 20 ms in the rollouts (0: the arm's own, 2; 1 halves the cost).
     #[arg(long, default_value_t = PlanConfig::DEFAULT.substeps, value_name = "N")]
     plan_substeps: u32,
-    /// No fine-tuning in the adapted run (identification and planning only).
+    /// No fine-tuning in the adapted run (identification and planning only): the same as
+    /// `--fine-tune never`.
     #[arg(long)]
     no_fine_tune: bool,
+    /// When the adapted run fine-tunes: `unexplained` (the firmware's default: after a fault,
+    /// once the identified model leaves two alarm-free episodes in a row with a mean
+    /// normalised prediction error ≥ --fallback-residual), `after-fault` (from the fault on,
+    /// the study's on-device adaptation) or `never`.
+    #[arg(long, value_enum, default_value_t = FineTune::Unexplained)]
+    fine_tune: FineTune,
+    /// The fallback's residual threshold (`--fine-tune unexplained`).
+    #[arg(long, default_value_t = FirmwareConfig::DEFAULT.fallback.residual, value_name = "Z")]
+    fallback_residual: f32,
+    /// With the fault, the drive applies the command sent this many ticks earlier (0–4: a
+    /// bus latency no arm edit expresses; `--fault normal --drive-lag 1` is the lag alone).
+    #[arg(long, default_value_t = 0, value_name = "TICKS",
+          value_parser = clap::value_parser!(u8).range(0..=4))]
+    drive_lag: u8,
 }
 
 /// What the local refinement acts with.
@@ -195,6 +210,14 @@ enum RefineReadout {
     Argmax,
 }
 
+/// `--fine-tune`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum FineTune {
+    Unexplained,
+    AfterFault,
+    Never,
+}
+
 /// One run's per-episode record.
 #[derive(Clone, Copy, Debug, Default)]
 struct Row {
@@ -203,6 +226,8 @@ struct Row {
     distance: f32,
     updates: u32,
     rollbacks: u32,
+    /// The identifier's mean normalised prediction error over the episode.
+    residual: f32,
 }
 
 struct RunOut {
@@ -244,12 +269,16 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
 /// The adapted run's configuration: fine-tuning after the fault unless --no-fine-tune, and
 /// the planner unless --no-plan.
 fn adapted_config(cli: &Cli) -> FirmwareConfig {
-    let adapt = if cli.no_fine_tune {
-        AdaptWhen::Never
-    } else {
-        AdaptWhen::AfterFault
+    let adapt = match (cli.no_fine_tune, cli.fine_tune) {
+        (true, _) | (false, FineTune::Never) => AdaptWhen::Never,
+        (false, FineTune::Unexplained) => AdaptWhen::Unexplained,
+        (false, FineTune::AfterFault) => AdaptWhen::AfterFault,
     };
     FirmwareConfig {
+        fallback: faultflow_firmware::Fallback {
+            residual: cli.fallback_residual,
+            ..FirmwareConfig::DEFAULT.fallback
+        },
         plan: (!cli.no_plan).then_some(PlanConfig {
             samples: cli.plan_samples,
             horizon: cli.plan_horizon,
@@ -278,10 +307,15 @@ fn run(
     fw_out: Option<&mut Option<Box<Firmware>>>,
     flash: Option<&mut DeviceFlash>,
 ) -> Result<RunOut> {
+    let residuals = std::cell::RefCell::new(Vec::with_capacity(episodes as usize));
     let board = SimBoard::new(setup, blob, |e: &Event| {
+        if let Event::Episode(r) = e {
+            residuals.borrow_mut().push(r.residual);
+        }
         // Return-guard rollbacks are counted in the summary; only the unusual ones are shown.
         let shown = match e {
             Event::SafeMode(_)
+            | Event::FineTuneStarted { .. }
             | Event::Restored { .. }
             | Event::Persisted { .. }
             | Event::PersistFailed { .. } => true,
@@ -299,10 +333,14 @@ fn run(
         }
     })
     .map_err(|e| anyhow!("simulator: {e}"))?;
-    match flash {
+    let mut out = match flash {
         Some(f) => drive(cfg, board.with_flash(f), episodes, fw_out),
         None => drive(cfg, board, episodes, fw_out),
+    }?;
+    for (row, z) in out.rows.iter_mut().zip(residuals.into_inner()) {
+        row.residual = z;
     }
+    Ok(out)
 }
 
 fn drive<L: FnMut(&Event), F: Flash>(
@@ -319,6 +357,7 @@ fn drive<L: FnMut(&Event), F: Flash>(
             distance: sim.final_distance,
             updates: c.updates,
             rollbacks: c.rollbacks,
+            residual: 0.0,
         })
     })
     .map_err(|e| anyhow!("{e}"))?;
@@ -393,6 +432,7 @@ fn pretrain(cli: &Cli) -> Result<Vec<u8>> {
         fault: FaultSpec::HEALTHY,
         fault_at_episode: None,
         nan_at_tick: None,
+        drive_lag: 0,
         fault_at_tick: 0,
         announce: true,
     };
@@ -451,7 +491,7 @@ fn mean(xs: impl Iterator<Item = f32>) -> f64 {
 
 fn write_csv(path: &Path, fault_at: u32, a: &[Row], b: Option<&[Row]>) -> Result<()> {
     let mut s = String::from(
-        "episode,phase,return_adapted,return_unadapted,updates,rollbacks,distance_adapted,distance_unadapted\n",
+        "episode,phase,return_adapted,return_unadapted,updates,rollbacks,distance_adapted,distance_unadapted,residual_adapted\n",
     );
     for (i, r) in a.iter().enumerate() {
         let phase = if (i as u32) < fault_at {
@@ -465,8 +505,8 @@ fn write_csv(path: &Path, fault_at: u32, a: &[Row], b: Option<&[Row]>) -> Result
             .map(|r| format!("{:.6}", r.distance))
             .unwrap_or_default();
         s.push_str(&format!(
-            "{i},{phase},{:.6},{u},{},{},{:.6},{ud}\n",
-            r.ret, r.updates, r.rollbacks, r.distance
+            "{i},{phase},{:.6},{u},{},{},{:.6},{ud},{:.4}\n",
+            r.ret, r.updates, r.rollbacks, r.distance, r.residual
         ));
     }
     fs::write(path, s).with_context(|| format!("write {}", path.display()))
@@ -535,6 +575,7 @@ fn real_main() -> Result<()> {
         fault,
         fault_at_episode: Some(cli.fault_at_episode),
         nan_at_tick: None,
+        drive_lag: cli.drive_lag,
         fault_at_tick: cli.fault_at_tick,
         announce: !cli.unannounced,
     };
@@ -599,7 +640,8 @@ fn real_main() -> Result<()> {
          \"return_before_fault\": {:.4}, \"return_after_fault\": {:.4}, \
          \"adapted_last10\": {:.4}, \"unadapted_last10\": {}, \"updates\": {}, \
          \"rollbacks\": {}, \"episodes_recorded\": {}, \"episodes_skipped\": {}, \"mode\": \"{:?}\", \
-         \"booted_from\": \"{}\", \"flash_writes\": {}}}",
+         \"booted_from\": \"{}\", \"flash_writes\": {}, \"planned_ticks\": {}, \
+         \"fallback_episode\": {}}}",
         cli.fault,
         cli.seed,
         cli.episodes,
@@ -619,6 +661,13 @@ fn real_main() -> Result<()> {
         adapted.final_mode,
         adapted.booted_from,
         c.persist_writes,
+        c.planned_ticks,
+        // The first fine-tuned episode of the fallback, `null` when it never started.
+        if c.fallback_episode > 0 {
+            c.fallback_episode.to_string()
+        } else {
+            "null".into()
+        },
     );
     fs::write(cli.out.join("summary.json"), format!("{json}\n"))?;
     println!("{json}");

@@ -7,11 +7,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// The main job on built-in defaults: the device blob on the firmware's own code path
-/// (desktop board, the Cortex-M4F's per-tick budget), each fault at a severity that
-/// hurts: adapted on the device vs the same blob frozen vs the healthy arm, with R* (the
-/// host's best policy for that arm), zero and random action on the same episodes. Prints
-/// the table (pre-fault, right after, frozen, adapted, R*, recovery y) and writes
-/// demo.png, demo.csv (per seed), demo.json (means), episodes.csv.
+/// (desktop board, the Cortex-M4F's per-tick budget), each fault at a severity that hurts,
+/// injected mid-episode and never announced. On the same episodes: the firmware's defaults
+/// (it detects the fault, identifies the arm and plans on it; fine-tuning only as the
+/// fallback), the oracle (the same, planning on the true arm), the study's fine-tuning loop
+/// (the old adaptation), the same blob frozen and on the healthy arm, R* (the host's best
+/// policy for that arm), zero and random action. Prints the table (recovery y over episodes
+/// 5–25 and 150–200 after the fault, the ticks to detection, whether the fallback started)
+/// and writes demo.png (the fault and its detection marked), demo.csv (per seed), demo.json
+/// (means), episodes.csv.
 #[derive(clap::Args)]
 pub struct Args {
     /// Output folder.

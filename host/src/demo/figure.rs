@@ -33,7 +33,13 @@ pub(super) fn chart(fault: &str, ts: &[Traces], healthy: u32) -> Chart {
     // legend carries its level instead of a line that would flatten the others.
     let random = ts.iter().map(|t| mean(&t.random[h..])).sum::<f64>() / ts.len().max(1) as f64;
     let curves = [
-        line("adapted on the device", 0, &|t| Some(&t.adapted)),
+        // The oracle first: the defaults, drawn over it, mostly hide it (identification
+        // costs almost nothing).
+        line("oracle (plans on the true arm)", 0, &|t| Some(&t.oracle)),
+        line("firmware defaults (identify + plan)", 0, &|t| {
+            Some(&t.adapted)
+        }),
+        line("old fine-tuning loop", 0, &|t| Some(&t.fine_tune)),
         line("frozen (same blob)", 0, &|t| Some(&t.frozen)),
         line("healthy arm (same blob)", 0, &|t| Some(&t.healthy)),
         line("R* (host's policy for this arm, frozen)", h, &|t| {
@@ -50,6 +56,27 @@ pub(super) fn chart(fault: &str, ts: &[Traces], healthy: u32) -> Chart {
         x_label: "episode (1 s of robot time each)".into(),
         y_label: "dense return, 10-episode mean".into(),
         curves: curves.into_iter().flatten().collect(),
-        markers: vec![(f64::from(healthy), "fault".into())],
+        markers: detection_marker(ts, healthy),
+    }
+}
+
+/// The fault's episode, and where the firmware noticed it (the median over seeds; a tick is
+/// 1/50 of an episode, so a detection within the episode shares the fault's line).
+fn detection_marker(ts: &[Traces], healthy: u32) -> Vec<(f64, String)> {
+    let fault = f64::from(healthy);
+    let mut d: Vec<u32> = ts.iter().filter_map(|t| t.detection).collect();
+    d.sort_unstable();
+    match d.get(d.len() / 2) {
+        None => vec![(fault, "fault (never detected)".into())],
+        Some(&ticks) if ticks < 50 => {
+            vec![(fault, format!("fault, detected {ticks} ticks later"))]
+        }
+        Some(&ticks) => {
+            let at = fault + f64::from(super::runs::FAULT_AT_TICK + ticks) / 50.0;
+            vec![
+                (fault, "fault".into()),
+                (at, format!("detected (+{ticks} ticks)")),
+            ]
+        }
     }
 }

@@ -128,9 +128,13 @@ pub fn run(d: &Demo) -> Result<Report> {
     let w = window(d.healthy, d.after);
     let (w0, w1) = (w.start - d.healthy as usize, w.end - d.healthy as usize);
     println!(
-        "device blob: {source}. Means over {} seeds; healthy arm, frozen, adapted, R*, zero and \
-         random over episodes {w0}–{w1} after the fault, on the same episodes; pre-fault: the \
+        "device blob: {source}. Faults unannounced at tick {} of the fault's episode. Means \
+         over {} seeds of episodes {w0}–{w1} after the fault, on the same episodes: adapted = \
+         the firmware's defaults (detect, identify, plan; fine-tuning only as the fallback), \
+         oracle = planning on the true arm, old fine-tuning = the study's loop without \
+         planning; y (5–25) = the defaults over episodes 5–25 after the fault; pre-fault: the \
          episodes before it; right after: frozen, the first 10 after it.",
+        runs::FAULT_AT_TICK,
         d.seeds
     );
     table::print(&mean_rows, d.seeds);

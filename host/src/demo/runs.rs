@@ -1,6 +1,8 @@
-//! The demo's runs through the firmware's own code path on the desktop board: the blob
-//! adapting after the fault, frozen, on the healthy arm, R\* frozen, and the open-loop
-//! zero and random references, all on the same episodes.
+//! The demo's runs through the firmware's own code path on the desktop board: the blob with
+//! the firmware's defaults (it notices the fault, identifies the arm and plans on it), the
+//! same with the arm's true model (the oracle), the study's fine-tuning loop (the old
+//! adaptation), frozen, on the healthy arm, R\* frozen, and the open-loop zero and random
+//! references, all on the same episodes.
 
 use anyhow::{Result, anyhow};
 use faultflow_core::{FaultSpec, SplitMix64};
@@ -20,7 +22,10 @@ pub const QUALITY_SEED: u64 = 1000;
 #[derive(Debug)]
 pub(super) struct Traces {
     pub(super) adapted: Vec<f32>,
-    pub(super) adapted_params: Vec<f32>,
+    /// The defaults planning on the arm's true model (no identification error).
+    pub(super) oracle: Vec<f32>,
+    /// The study's loop: fine-tuning from the detected fault on, no planning.
+    pub(super) fine_tune: Vec<f32>,
     pub(super) frozen: Vec<f32>,
     pub(super) healthy: Vec<f32>,
     pub(super) rstar: Option<Vec<f32>>,
@@ -28,42 +33,95 @@ pub(super) struct Traces {
     pub(super) random: Vec<f32>,
     pub(super) distance_adapted: Vec<f32>,
     pub(super) updates: u32,
+    /// Ticks from the fault to the firmware's first alarm (defaults; `None`: never).
+    pub(super) detection: Option<u32>,
+    /// The defaults' fine-tuning fallback started.
+    pub(super) fallback: bool,
 }
 
 /// The tick of the fault episode at which the fault is injected (unannounced).
 pub(super) const FAULT_AT_TICK: u32 = 23;
 
-/// The firmware's defaults with `seed`, adapting after the fault or never. Planning on the
-/// identified plant (a default) stays on when adapting; a run that never adapts is the frozen
-/// reference ([`FirmwareConfig::FROZEN`]: no planning either).
-pub(super) fn firmware_config(seed: u64, adapt: AdaptWhen, keep_replay: bool) -> FirmwareConfig {
-    let base = if adapt == AdaptWhen::Never {
-        FirmwareConfig::FROZEN
-    } else {
-        FirmwareConfig::DEFAULT
-    };
-    FirmwareConfig {
-        seed,
-        adapt,
-        keep_replay_on_fault: keep_replay,
-        ..base
-    }
+/// The firmware's configurations the demo runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Run {
+    /// The defaults: identification, planning, fine-tuning only as the fallback.
+    Defaults,
+    /// The study's on-device loop: fine-tuning from the fault on, no planning.
+    FineTune,
+    /// [`FirmwareConfig::FROZEN`]: neither fine-tuning nor planning.
+    Frozen,
 }
 
-/// Episodes of one firmware run (returns, final distances, fine-tuning steps).
+/// `run`'s configuration with `seed`.
+pub(super) fn firmware_config(seed: u64, run: Run) -> FirmwareConfig {
+    let base = match run {
+        Run::Defaults => FirmwareConfig::DEFAULT,
+        Run::FineTune => FirmwareConfig {
+            adapt: AdaptWhen::AfterFault,
+            plan: None,
+            ..FirmwareConfig::DEFAULT
+        },
+        Run::Frozen => FirmwareConfig::FROZEN,
+    };
+    FirmwareConfig { seed, ..base }
+}
+
+/// What one firmware run did besides its episodes.
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct RunInfo {
+    /// Fine-tuning steps finished.
+    pub(super) updates: u32,
+    /// The first alarm: (episode, tick).
+    pub(super) first_detection: Option<(u32, u32)>,
+    /// The fine-tuning fallback started.
+    pub(super) fallback: bool,
+}
+
+/// Episodes of one firmware run (returns, final distances) and what it did.
 pub(super) fn firmware_run(
     blob: &[u8],
     setup: SimSetup,
     cfg: FirmwareConfig,
     episodes: u32,
-) -> Result<(Vec<SimEpisode>, u32)> {
+) -> Result<(Vec<SimEpisode>, RunInfo)> {
     let mut board =
         SimBoard::new(setup, blob, |_: &Event| {}).map_err(|e| anyhow!("simulator: {e}"))?;
     let mut fw = Box::new(Firmware::new(cfg));
     let mut eps = Vec::with_capacity(episodes as usize);
     run_episodes(&mut fw, &mut board, episodes, |e, _| eps.push(e))
         .map_err(|e| anyhow!("{} (seed {}): {e}", setup.fault, setup.seed))?;
-    Ok((eps, fw.counters().updates))
+    let info = RunInfo {
+        updates: fw.counters().updates,
+        first_detection: fw.first_detection(),
+        fallback: fw.counters().fallback_episode > 0,
+    };
+    Ok((eps, info))
+}
+
+/// The defaults planning on the arm's true model: at every tick the plant's own (healthy
+/// before the fault, faulted from its tick on, ramping with a progressive fault): what
+/// identification could give at best.
+fn oracle_run(blob: &[u8], setup: SimSetup, seed: u64, episodes: u32) -> Result<Vec<f32>> {
+    let mut board =
+        SimBoard::new(setup, blob, |_: &Event| {}).map_err(|e| anyhow!("simulator: {e}"))?;
+    let mut fw = Box::new(Firmware::new(firmware_config(seed, Run::Defaults)));
+    fw.boot(&mut board)
+        .map_err(|e| anyhow!("oracle run: firmware did not boot: {e}"))?;
+    let mut r = Vec::with_capacity(episodes as usize);
+    // One command a tick; the bound only guards against a stalled board.
+    let limit = u64::from(episodes + 2) * (faultflow_core::device::EPISODE_LEN as u64 + 2);
+    for _ in 0..limit {
+        if r.len() == episodes as usize {
+            return Ok(r);
+        }
+        fw.set_plan_model(Some(*board.env().plant().model()));
+        fw.tick(&mut board);
+        if let Some(e) = board.take_finished() {
+            r.push(e.dense_return);
+        }
+    }
+    anyhow::bail!("oracle run of {} stalled ({:?})", setup.fault, fw.mode())
 }
 
 pub(super) fn open_loop(
@@ -89,10 +147,11 @@ pub(super) fn healthy_trace(blob: &[u8], seed: u64, episodes: u32) -> Result<Vec
         fault: FaultSpec::HEALTHY,
         fault_at_episode: None,
         nan_at_tick: None,
+        drive_lag: 0,
         fault_at_tick: 0,
         announce: true,
     };
-    let cfg = firmware_config(seed, AdaptWhen::Never, true);
+    let cfg = firmware_config(seed, Run::Frozen);
     Ok(returns(&firmware_run(blob, setup, cfg, episodes)?.0))
 }
 
@@ -112,35 +171,25 @@ pub(super) fn traces(
         fault,
         fault_at_episode: Some(healthy),
         nan_at_tick: None,
+        drive_lag: 0,
         // Mid-episode and never announced: the firmware has to notice it.
         fault_at_tick: FAULT_AT_TICK,
         announce: false,
     };
-    let (adapted, updates) = firmware_run(
-        blob,
-        setup,
-        firmware_config(seed, AdaptWhen::AfterFault, true),
-        n,
-    )?;
-    let (adapted_params, _) = firmware_run(
-        blob,
-        setup,
-        firmware_config(seed, AdaptWhen::AfterFault, false),
-        n,
-    )?;
-    let frozen = firmware_run(
-        blob,
-        setup,
-        firmware_config(seed, AdaptWhen::Never, true),
-        n,
-    )?
-    .0;
+    let (adapted, info) = firmware_run(blob, setup, firmware_config(seed, Run::Defaults), n)?;
+    let (fine_tune, _) = firmware_run(blob, setup, firmware_config(seed, Run::FineTune), n)?;
+    let frozen = firmware_run(blob, setup, firmware_config(seed, Run::Frozen), n)?.0;
+    let oracle = oracle_run(blob, setup, seed, n)?;
     let rstar = rstar
         .map(|b| {
-            firmware_run(b, setup, firmware_config(seed, AdaptWhen::Never, true), n)
-                .map(|r| returns(&r.0))
+            firmware_run(b, setup, firmware_config(seed, Run::Frozen), n).map(|r| returns(&r.0))
         })
         .transpose()?;
+    let len = faultflow_core::device::EPISODE_LEN as u32;
+    let fault_tick = healthy * len + FAULT_AT_TICK;
+    let detection = info
+        .first_detection
+        .map(|(e, t)| (e * len + t).saturating_sub(fault_tick));
     let zero = open_loop(setup, n, |_| MotorCommand::ZERO)?;
     let mut rng = SplitMix64::new(seed ^ 0x00D3_3D0A_11CE);
     let random = open_loop(setup, n, |_| {
@@ -149,13 +198,16 @@ pub(super) fn traces(
     Ok(Traces {
         distance_adapted: adapted.iter().map(|e| e.final_distance).collect(),
         adapted: returns(&adapted),
-        adapted_params: returns(&adapted_params),
+        oracle,
+        fine_tune: returns(&fine_tune),
         frozen: returns(&frozen),
         healthy: healthy_run.to_vec(),
         rstar,
         zero,
         random,
-        updates,
+        updates: info.updates,
+        detection,
+        fallback: info.fallback,
     })
 }
 
@@ -167,6 +219,7 @@ pub fn healthy_quality(blob: &[u8]) -> Result<Quality> {
         fault: FaultSpec::HEALTHY,
         fault_at_episode: None,
         nan_at_tick: None,
+        drive_lag: 0,
         fault_at_tick: 0,
         announce: true,
     };

@@ -3,11 +3,11 @@
 
 use super::blob::device_blob;
 use super::runs::mean;
-use super::runs::{firmware_config, firmware_run, returns};
+use super::runs::{Run, firmware_config, firmware_run, returns};
 use super::settings::Demo;
 use anyhow::{Result, anyhow};
 use faultflow_core::FaultSpec;
-use faultflow_firmware::{AdaptWhen, SimSetup};
+use faultflow_firmware::SimSetup;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -40,16 +40,12 @@ pub fn find_severities(d: &Demo, threshold: f64) -> Result<Vec<Severity>> {
                     fault: spec,
                     fault_at_episode: Some(d.healthy),
                     nan_at_tick: None,
+                    drive_lag: 0,
                     fault_at_tick: 0,
                     announce: true,
                 };
-                firmware_run(
-                    &blob,
-                    setup,
-                    firmware_config(seed, AdaptWhen::Never, true),
-                    n,
-                )
-                .map(|(e, _)| mean(&returns(&e)[h..]))
+                firmware_run(&blob, setup, firmware_config(seed, Run::Frozen), n)
+                    .map(|(e, _)| mean(&returns(&e)[h..]))
             })
             .collect::<Result<_>>()?;
         Ok(per_seed.iter().sum::<f64>() / per_seed.len() as f64)

@@ -1,5 +1,6 @@
-//! The demo's table: one row per fault and seed and their means, recovery y over the
-//! window of episodes 150–200 after the fault, the printed table and the CSV files.
+//! The demo's table: one row per fault and seed and their means, recovery y over episodes
+//! 5–25 after the fault (20 s of robot time) and over the window of episodes 150–200, the
+//! printed table and the CSV files.
 
 use super::runs::{Traces, mean};
 use anyhow::Result;
@@ -33,16 +34,28 @@ pub struct Row {
     pub healthy: f64,
     /// Frozen, the window.
     pub frozen: f64,
-    /// Adapted on the device with `params+buffer`, the window.
+    /// The firmware's defaults (identification, planning, the fine-tuning fallback), the
+    /// window.
     pub adapted: f64,
-    /// Adapted with `params` (the ring cleared at the fault), the window.
-    pub adapted_params: f64,
+    /// The defaults planning on the arm's true model (the oracle), the window.
+    pub oracle: f64,
+    /// The study's loop (fine-tuning from the detected fault on, no planning), the window.
+    pub fine_tune: f64,
     /// R\*, frozen, the window (`None`: no R\* blob for this fault and blob).
     pub rstar: Option<f64>,
-    /// Recovery y with `params+buffer`.
+    /// Recovery y of the defaults.
     pub y: Option<f64>,
-    /// Recovery y with `params`.
-    pub y_params: Option<f64>,
+    /// Recovery y of the defaults over episodes 5–25 after the fault.
+    pub y_early: Option<f64>,
+    /// Recovery y of the oracle.
+    pub y_oracle: Option<f64>,
+    /// Recovery y of the study's fine-tuning loop.
+    pub y_fine_tune: Option<f64>,
+    /// Ticks from the fault to the first alarm (the mean row: the median over seeds that
+    /// detected; `None`: never detected).
+    pub detection: Option<f64>,
+    /// Seeds where the fine-tuning fallback started (0 or 1 for a seed's row).
+    pub fallback: usize,
     /// Final fingertip distance, adapted, the window (m).
     pub distance: f64,
     /// Zero action, the window.
@@ -51,7 +64,7 @@ pub struct Row {
     pub random: f64,
     /// Frozen's loss against healthy on the window (fraction of the healthy return).
     pub loss: f64,
-    /// Fine-tuning steps the firmware finished (`params+buffer`).
+    /// Fine-tuning steps the defaults finished (the fallback's).
     pub updates: u32,
     /// Seeds where adapted beat frozen (mean row only).
     pub better_seeds: Option<usize>,
@@ -62,6 +75,12 @@ pub struct Row {
 fn recovery(adapted: f64, frozen: f64, rstar: Option<f64>) -> Option<f64> {
     let r = rstar?;
     (r - frozen >= MIN_GAP).then(|| (adapted - frozen) / (r - frozen))
+}
+
+/// Episodes 5–25 after the fault (20 s of robot time; fewer in a shorter run).
+pub(super) fn early(healthy: u32, after: u32) -> std::ops::Range<usize> {
+    let (h, a) = (healthy as usize, after as usize);
+    h + 5.min(a.saturating_sub(1))..h + 26.min(a)
 }
 
 /// The window of episodes 150–200 after the fault (or the last quarter of shorter runs).
@@ -80,8 +99,12 @@ pub(super) fn row(fault: &str, seed: u64, t: &Traces, healthy: u32, after: u32) 
     let m = |v: &[f32]| mean(&v[w.clone()]);
     let frozen = m(&t.frozen);
     let adapted = m(&t.adapted);
-    let adapted_params = m(&t.adapted_params);
+    let oracle = m(&t.oracle);
+    let fine_tune = m(&t.fine_tune);
     let rstar = t.rstar.as_deref().map(m);
+    let e = early(healthy, after);
+    let me = |v: &[f32]| mean(&v[e.clone()]);
+    let y_early = recovery(me(&t.adapted), me(&t.frozen), t.rstar.as_deref().map(me));
     let healthy_w = m(&t.healthy);
     Row {
         fault: fault.into(),
@@ -91,10 +114,15 @@ pub(super) fn row(fault: &str, seed: u64, t: &Traces, healthy: u32, after: u32) 
         healthy: healthy_w,
         frozen,
         adapted,
-        adapted_params,
+        oracle,
+        fine_tune,
         rstar,
         y: recovery(adapted, frozen, rstar),
-        y_params: recovery(adapted_params, frozen, rstar),
+        y_early,
+        y_oracle: recovery(oracle, frozen, rstar),
+        y_fine_tune: recovery(fine_tune, frozen, rstar),
+        detection: t.detection.map(f64::from),
+        fallback: usize::from(t.fallback),
         distance: m(&t.distance_adapted),
         zero: m(&t.zero),
         random: m(&t.random),
@@ -126,10 +154,15 @@ pub(super) fn mean_row(rows: &[Row]) -> Row {
         healthy: avg(&|r| r.healthy),
         frozen: avg(&|r| r.frozen),
         adapted: avg(&|r| r.adapted),
-        adapted_params: avg(&|r| r.adapted_params),
+        oracle: avg(&|r| r.oracle),
+        fine_tune: avg(&|r| r.fine_tune),
         rstar: avg_opt(&|r| r.rstar),
         y: avg_opt(&|r| r.y),
-        y_params: avg_opt(&|r| r.y_params),
+        y_early: avg_opt(&|r| r.y_early),
+        y_oracle: avg_opt(&|r| r.y_oracle),
+        y_fine_tune: avg_opt(&|r| r.y_fine_tune),
+        detection: median(rows.iter().filter_map(|r| r.detection).collect()),
+        fallback: rows.iter().map(|r| r.fallback).sum(),
         distance: avg(&|r| r.distance),
         zero: avg(&|r| r.zero),
         random: avg(&|r| r.random),
@@ -137,6 +170,16 @@ pub(super) fn mean_row(rows: &[Row]) -> Row {
         updates: (avg(&|r| f64::from(r.updates))).round() as u32,
         better_seeds: Some(rows.iter().filter(|r| r.adapted > r.frozen).count()),
         study: rows[0].study,
+    }
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
     }
 }
 
@@ -155,15 +198,16 @@ pub(super) fn write_episodes(
     results: &[Traces],
 ) -> Result<()> {
     let mut s = String::from(
-        "fault,seed,episode,adapted,adapted_params,frozen,healthy,rstar,zero,random,distance_adapted\n",
+        "fault,seed,episode,adapted,oracle,fine_tune,frozen,healthy,rstar,zero,random,distance_adapted\n",
     );
     for (&(i, seed), t) in jobs.iter().zip(results) {
         for e in 0..t.adapted.len() {
             s.push_str(&format!(
-                "{},{seed},{e},{:.4},{:.4},{:.4},{:.4},{},{:.4},{:.4},{:.4}\n",
+                "{},{seed},{e},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{:.4},{:.4}\n",
                 faults[i].0,
                 t.adapted[e],
-                t.adapted_params[e],
+                t.oracle[e],
+                t.fine_tune[e],
                 t.frozen[e],
                 t.healthy[e],
                 t.rstar
@@ -181,27 +225,34 @@ pub(super) fn write_episodes(
 /// Prints the table of the mean rows (markdown).
 pub(super) fn print(mean_rows: &[Row], seeds: u64) {
     println!(
-        "| fault | pre-fault | right after | healthy arm | frozen | adapted | R* | y | adapted (params) | y (params) | better than frozen | final distance (m) | zero | random | study CFN |"
+        "| fault | pre-fault | right after | healthy arm | frozen | adapted | oracle | old fine-tuning | R* | y | y (5–25) | y oracle | y old fine-tuning | detected after (ticks) | fallback | better than frozen | final distance (m) | zero | study CFN |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!(
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
     for r in mean_rows {
         println!(
-            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.2} | {} | {}/{} | {:.3} | {:.2} | {:.2} | {} |",
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {} | {} | {} | {} | {}/{} | {}/{} | {:.3} | {:.2} | {} |",
             r.fault,
             r.pre_fault,
             r.right_after,
             r.healthy,
             r.frozen,
             r.adapted,
+            r.oracle,
+            r.fine_tune,
             fmt_opt(r.rstar),
             fmt_opt(r.y),
-            r.adapted_params,
-            fmt_opt(r.y_params),
+            fmt_opt(r.y_early),
+            fmt_opt(r.y_oracle),
+            fmt_opt(r.y_fine_tune),
+            r.detection.map_or("never".into(), |d| format!("{d:.0}")),
+            r.fallback,
+            seeds,
             r.better_seeds.unwrap_or(0),
             seeds,
             r.distance,
             r.zero,
-            r.random,
             r.study.map_or("—".into(), |v| format!("{v:.1}"))
         );
     }
@@ -210,11 +261,11 @@ pub(super) fn print(mean_rows: &[Row], seeds: u64) {
 /// `demo.csv`: one line per fault and seed.
 pub(super) fn write_csv(path: &Path, seed_rows: &[Row]) -> Result<()> {
     let mut csv = String::from(
-        "fault,seed,pre_fault,right_after,healthy,frozen,adapted,adapted_params,rstar,y,y_params,distance,zero,random,loss,updates\n",
+        "fault,seed,pre_fault,right_after,healthy,frozen,adapted,oracle,fine_tune,rstar,y,y_early,y_oracle,y_fine_tune,detection_ticks,fallback,distance,zero,random,loss,updates\n",
     );
     for r in seed_rows {
         csv.push_str(&format!(
-            "{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{:.4},{:.4},{:.4},{:.4},{}\n",
+            "{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}\n",
             r.fault,
             r.seed.unwrap_or(0),
             r.pre_fault,
@@ -222,10 +273,15 @@ pub(super) fn write_csv(path: &Path, seed_rows: &[Row]) -> Result<()> {
             r.healthy,
             r.frozen,
             r.adapted,
-            r.adapted_params,
+            r.oracle,
+            r.fine_tune,
             csv_opt(r.rstar),
             csv_opt(r.y),
-            csv_opt(r.y_params),
+            csv_opt(r.y_early),
+            csv_opt(r.y_oracle),
+            csv_opt(r.y_fine_tune),
+            r.detection.map_or(String::new(), |d| format!("{d:.0}")),
+            r.fallback,
             r.distance,
             r.zero,
             r.random,

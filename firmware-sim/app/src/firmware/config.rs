@@ -17,7 +17,11 @@ pub const GUARD_MAX: usize = 16;
 pub enum AdaptWhen {
     /// Never (the unadapted baseline).
     Never,
-    /// From the fault announcement on (the study's on-device adaptation).
+    /// After a fault (announced or detected), once the identified model is seen not to
+    /// explain the arm ([`FirmwareConfig::fallback`]): fine-tuning as the fallback for what
+    /// the context cannot express. The default.
+    Unexplained,
+    /// From the fault (announced or detected) on: the study's on-device adaptation.
     AfterFault,
     /// Always (pre-training on the healthy arm with the very same loop).
     Always,
@@ -31,6 +35,34 @@ pub enum PlanWhen {
     AfterFault,
     /// Every tick.
     Always,
+}
+
+/// The fine-tuning fallback's trigger: after a fault, `episodes` episodes in a row whose
+/// [`residual`](crate::EpisodeReport::residual) is at least `residual`. From then on the
+/// firmware fine-tunes and no longer plans (the model it would plan on is the one that does
+/// not explain the arm).
+///
+/// Why a residual: on the faults the identifier's context expresses, its model predicts the
+/// arm to within the noise it is told to expect within an episode of the alarm, and planning
+/// on it recovers what a host-adapted specialist does; fine-tuning adds nothing there
+/// (`docs/results/planning/`) and costs the tick's time. What the context cannot express (a
+/// drive that lags) leaves the residual high, and planning on that model does harm: then the
+/// policy's own data is the only teacher left.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fallback {
+    /// The mean normalised prediction error at and above which an episode counts as
+    /// unexplained.
+    pub residual: f32,
+    /// Unexplained episodes in a row before fine-tuning starts (≥ 1).
+    pub episodes: u32,
+}
+
+impl Fallback {
+    /// The defaults (see [`FALLBACK_RESIDUAL_DEFAULT`]).
+    pub const DEFAULT: Self = Self {
+        residual: FALLBACK_RESIDUAL_DEFAULT,
+        episodes: 5,
+    };
 }
 
 /// The terminal reward written into the ring (the only non-zero one; the fine-tuner's target
@@ -94,6 +126,8 @@ pub struct FirmwareConfig {
     pub act_average: f32,
     /// When to fine-tune.
     pub adapt: AdaptWhen,
+    /// When [`AdaptWhen::Unexplained`] starts fine-tuning.
+    pub fallback: Fallback,
     /// Keep the ring's pre-fault episodes at the announcement (`params+buffer`) or clear it
     /// (`params`).
     pub keep_replay_on_fault: bool,
@@ -152,8 +186,19 @@ pub const PERSIST_BYTES_DEFAULT: u32 = 512;
 /// write per 10-episode snapshot it would be ≈ 2.3 days).
 pub const PERSIST_EVERY_DEFAULT: u32 = 500;
 
-/// Firmware defaults for the STM32F405 (see the crate README for how they were measured).
-pub const SLICE_FLOP_DEFAULT: u64 = 500_000;
+/// Fine-tuning FLOPs per tick: 1, i.e. one unit (one matched state, ≈ 450,000 FLOP at H 56;
+/// a unit is never split). On the STM32F405 the tick that fine-tunes (the fallback, which
+/// does not plan) then takes identification + selection + one unit, inside half the 20 ms
+/// tick; the study loop's first budget, 500,000 (two units), took 12.9 ms. A step spans 201
+/// ticks (four episodes): 40 updates in 200 episodes instead of 99.
+pub const SLICE_FLOP_DEFAULT: u64 = 1;
+/// [`Fallback::residual`]'s default, with [`Fallback::DEFAULT`]'s 5 episodes. Desktop board,
+/// unannounced faults, 5 seeds, the identifier's residual per episode after the fault: on the
+/// 9 study faults, 4 magnitudes past them and 3 progressive faults the highest 5-episode run
+/// never stays above 8.6 (joint stops met episode after episode: the contact is the part of
+/// the arm the model gets least right); a drive that lags one or two ticks, which no context
+/// expresses, stays at 12–20 from its first episode (the detector's cap is 20).
+pub const FALLBACK_RESIDUAL_DEFAULT: f32 = 12.0;
 /// Candidates per action selection on the device.
 pub const CANDIDATES_DEFAULT: u32 = 64;
 /// Decay of the acting Polyak average ([`FirmwareConfig::act_average`]): at one update per
@@ -192,7 +237,8 @@ impl FirmwareConfig {
         refine_width: 0.3,
         refine_mean: true,
         act_average: ACT_AVERAGE_DEFAULT,
-        adapt: AdaptWhen::AfterFault,
+        adapt: AdaptWhen::Unexplained,
+        fallback: Fallback::DEFAULT,
         keep_replay_on_fault: true,
         stored_reward: StoredReward::SparseDist,
         fine_tune: FineTuneConfig {
@@ -214,8 +260,9 @@ impl FirmwareConfig {
             train_flow: true,
             train_retrieval: true,
             form: FlowForm::REFERENCE,
-            // A step spans about two episodes at this budget (H 56: 99 slices).
-            spare_oldest: 2,
+            // A step spans four episodes at one unit a tick (201 slices): the episodes begun
+            // while it runs evict only ones it does not read.
+            spare_oldest: 4,
         },
         slice_flop: SLICE_FLOP_DEFAULT,
         slice_reserve_us: 1_000,
@@ -249,6 +296,14 @@ impl FirmwareConfig {
             if !self.detect {
                 return Err("plan needs detect (it plans on the identifier's model)");
             }
+        }
+        if !(self.fallback.residual.is_finite() && self.fallback.residual > 0.0)
+            || self.fallback.episodes == 0
+        {
+            return Err("fallback needs a positive residual and at least one episode");
+        }
+        if self.adapt == AdaptWhen::Unexplained && !self.detect {
+            return Err("adapt Unexplained needs detect (the residual is the identifier's)");
         }
         if self.tick_us == 0 {
             return Err("tick_us is 0");

@@ -23,7 +23,10 @@
 //!    uniform candidates, then the flow-weighted mean of 32 more in a ±0.3 box around it
 //!    ([`FirmwareConfig::refine`]), which scores better than argmax over 4096 candidates.
 //! 6. Adaptation: one bounded slice of the sliced flow-matching step,
-//!    [`FirmwareConfig::slice_flop`] FLOPs, when the board clock says there is time left.
+//!    [`FirmwareConfig::slice_flop`] FLOPs (one matched state by default), when the board
+//!    clock says there is time left. By default ([`AdaptWhen::Unexplained`]) fine-tuning is
+//!    the fallback: it starts only when, after a fault, the identifier's model keeps leaving
+//!    a residual it cannot explain ([`Fallback`]), and planning stops then.
 //! 7. Persistence: a running flash write of the last-good copy programs
 //!    [`FirmwareConfig::persist_bytes_per_tick`] more bytes, when there is time left
 //!    (see [`persist`]).
@@ -40,11 +43,11 @@
 //!
 //! # Why the ring is not written while a step reads it
 //!
-//! A step reads `B` sampled episodes over many ticks (≈ 90 MFLOP in slices at H 56, about
-//! two episodes). Starting an episode in a full ring evicts the oldest, which a running step
+//! A step reads `B` sampled episodes over many ticks (≈ 90 MFLOP at H 56, 201 one-state
+//! slices: about four episodes). Starting an episode in a full ring evicts the oldest, which a running step
 //! may be reading; the core would then abandon the step (`ReplayChanged`) and the work would
 //! be lost. So minibatches leave out the ring's oldest episodes
-//! ([`FineTuneConfig::spare_oldest`], 2 by default): the episodes recorded while a step runs
+//! ([`FineTuneConfig::spare_oldest`], 4 by default): the episodes recorded while a step runs
 //! evict only episodes it does not read. An episode that would evict one it does read is not
 //! recorded (counted in [`Counters::episodes_skipped`]; with the defaults it does not
 //! happen), and a new step only starts on an episode's first tick.
@@ -107,7 +110,7 @@ use faultflow_core::bundle::ObsNorm;
 use faultflow_core::device::{ACTION, DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN, STATE};
 use faultflow_core::identify::{Identifier, Reading};
 use faultflow_core::plan::Planner;
-use faultflow_core::reacher::PlantState;
+use faultflow_core::reacher::{PlantState, ReacherModel};
 use faultflow_core::{
     ActionBox, DeviceAdapter, DeviceBundle, Params, SampleMode, SplitMix64, select_action_in,
 };
@@ -169,6 +172,12 @@ pub struct Firmware {
     planner: Planner,
     /// The target of the last accepted reading (the planner's cost reads it).
     target: [f32; 2],
+    /// This episode's capped normalised errors: sum and count ([`EpisodeReport::residual`]).
+    residual: (f32, u32),
+    /// Unexplained episodes in a row since the fault ([`Fallback`]).
+    unexplained: u32,
+    /// A model to plan on instead of the identifier's ([`Firmware::set_plan_model`]).
+    plan_model: Option<ReacherModel<f32>>,
 }
 
 impl Firmware {
@@ -209,6 +218,9 @@ impl Firmware {
             first_detection: None,
             planner: Planner::new(cfg.seed ^ faultflow_core::plan::STREAM),
             target: [0.0; 2],
+            residual: (0.0, 0),
+            unexplained: 0,
+            plan_model: None,
         }
     }
 
@@ -324,6 +336,8 @@ impl Firmware {
         self.boot_source = BootSource::Factory;
         self.last_reading = None;
         self.first_detection = None;
+        self.residual = (0.0, 0);
+        self.unexplained = 0;
     }
 
     /// The adaptation state (networks, ring, optimiser).
@@ -341,6 +355,13 @@ impl Firmware {
     /// The identifier (its `ĉ`, counters and detector), when detection is on.
     pub fn identifier(&self) -> Option<&Identifier> {
         self.identifier.as_ref()
+    }
+
+    /// Plans on `model` instead of the identifier's from now on (`None`: the identifier's
+    /// again; a boot keeps it). For comparisons on a simulator, which knows the arm: the
+    /// oracle that plans without identification error. A real board has no model to give.
+    pub fn set_plan_model(&mut self, model: Option<ReacherModel<f32>>) {
+        self.plan_model = model;
     }
 
     /// The first alarm of the change detector since boot: (episode, tick of the episode).
@@ -515,7 +536,8 @@ impl Firmware {
         }
         self.recent.clear();
         self.best_recent = f32::NEG_INFINITY;
-        if self.cfg.adapt != AdaptWhen::Never {
+        self.unexplained = 0;
+        if self.cfg.adapt == AdaptWhen::AfterFault {
             self.mode = Mode::Adapting;
         }
         self.adapter.replay.len() as u32
@@ -530,8 +552,19 @@ impl Firmware {
         };
         let cfg = &self.cfg.identify;
         let last = self.last_reading.take();
-        let alarm = id.read(cfg, last.as_ref().map(|(p, u)| (p, *u)), r).alarm;
-        if !alarm {
+        let up = id.read(cfg, last.as_ref().map(|(p, u)| (p, *u)), r);
+        if last.is_some() && !up.stop {
+            // A failed prediction counts as the cap, as the detector counts it.
+            let cap = cfg.detect.cap;
+            let z = if up.z.is_finite() {
+                up.z.clamp(0.0, cap)
+            } else {
+                cap
+            };
+            self.residual.0 += z;
+            self.residual.1 += 1;
+        }
+        if !up.alarm {
             return;
         }
         let count = id.counters().alarms;
@@ -641,6 +674,7 @@ impl Firmware {
     }
 
     fn finish_episode<B: Board>(&mut self, board: &mut B) -> EpisodeReport {
+        let (sum, n) = core::mem::take(&mut self.residual);
         let report = EpisodeReport {
             index: self.episode,
             dense_return: self.ep_return,
@@ -648,8 +682,10 @@ impl Firmware {
             updates: self.counters.updates,
             rollbacks: self.counters.rollbacks,
             after_fault: self.fault_latched,
+            residual: if n > 0 { sum / n as f32 } else { 0.0 },
         };
         board.log(&Event::Episode(report));
+        self.judge_residual(board, &report);
         self.episode += 1;
         self.t = 0;
         self.have_prev = false;
@@ -658,6 +694,32 @@ impl Firmware {
             self.guard_return(board, report.dense_return);
         }
         report
+    }
+
+    /// The fallback's trigger ([`Fallback`]): after a fault, fine-tuning starts once the
+    /// identified model has left `episodes` episodes in a row unexplained. Alarms do not
+    /// reset the count: a model that cannot explain the arm keeps re-identifying.
+    fn judge_residual<B: Board>(&mut self, board: &mut B, report: &EpisodeReport) {
+        if self.cfg.adapt != AdaptWhen::Unexplained
+            || !self.fault_latched
+            || self.mode != Mode::Control
+        {
+            return;
+        }
+        let fb = self.cfg.fallback;
+        self.unexplained = if report.residual >= fb.residual {
+            self.unexplained + 1
+        } else {
+            0
+        };
+        if self.unexplained >= fb.episodes {
+            self.mode = Mode::Adapting;
+            self.counters.fallback_episode = report.index + 1;
+            board.log(&Event::FineTuneStarted {
+                episode: report.index,
+                residual: report.residual,
+            });
+        }
     }
 
     /// The command for the policy's `proposal`: the planner's on the identifier's model when
@@ -669,12 +731,17 @@ impl Firmware {
         if self.cfg.plan_when == PlanWhen::AfterFault && !self.fault_latched {
             return proposal;
         }
+        // The fallback runs because this model does not explain the arm: not planned on.
+        if self.counters.fallback_episode > 0 {
+            return proposal;
+        }
         let state = PlantState {
             qpos: [r.q[0], r.q[1], self.target[0], self.target[1]],
             qvel: [r.v[0], r.v[1], 0.0, 0.0],
         };
         let left = EPISODE_LEN.saturating_sub(self.t) as u32;
-        match self.planner.plan(cfg, id.model(), state, proposal, left) {
+        let model = self.plan_model.as_ref().unwrap_or(id.model());
+        match self.planner.plan(cfg, model, state, proposal, left) {
             Ok(out) => {
                 self.counters.planned_ticks += 1;
                 out.action
