@@ -30,6 +30,14 @@ FAULTS = {
     "damping-xml": "dampingxml",
     "actuator-xml": "actuatorxml",
 }
+# Faults with an R* that are not in the default list.
+MORE_RSTAR = {
+    # Progressive faults: the settled arm's R* (all four settle after 5,000 steps, damping
+    # too; structural~10000 only at episode 200, so over 150-200 its R* is the end state's).
+    "damping~5000": "damping1",
+    "structural~10000": "structural1",
+    "rom~5000+damping~5000+actuator~5000+structural~5000": "all1",
+}
 
 
 def run(args, out, fault, seed, extra, blob=None, baseline=True):
@@ -72,7 +80,7 @@ def main():
     jobs = []
     with ThreadPoolExecutor(args.jobs) as ex:
         for f in faults:
-            stem = FAULTS.get(f)
+            stem = FAULTS.get(f) or MORE_RSTAR.get(f)
             blob = os.path.join(RSTAR, f"{stem}.ffpb") if stem else None
             for s in range(args.first_seed, args.first_seed + args.seeds):
                 d = os.path.join(args.out, "runs", f"{f}-s{s}")

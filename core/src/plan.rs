@@ -281,7 +281,9 @@ impl Planner {
         {
             return Ok(*m);
         }
-        let mut m = ReacherModel::<Fast32>::new(&model.params).map_err(|_| PlanError::BadState)?;
+        // Converted, not derived again from the parameters: the same constants (the test below)
+        // without the f64 derivation, soft float on the M4F (≈ 0.1 M instructions a rebuild).
+        let mut m: ReacherModel<Fast32> = model.convert();
         if substeps > 0 && substeps != m.frame_skip {
             // The same 20 ms in fewer, longer steps.
             m.h = m.h * Fast32(m.frame_skip as f32) / Fast32(substeps as f32);

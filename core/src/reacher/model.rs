@@ -196,6 +196,40 @@ impl<R: Real> ReacherModel<R> {
         })
     }
 
+    /// The same model in another scalar type, each constant converted (`f64` in between):
+    /// what [`new`](Self::new) in that type gives whenever `R → f64 → S` rounds as
+    /// `f64 → S` does (`f32` to [`Fast32`](crate::real::Fast32), both `f32`: bit for bit),
+    /// without the `f64` derivation (soft float on the M4F).
+    pub fn convert<S: Real>(&self) -> ReacherModel<S> {
+        let c = |x: R| S::from_f64(x.to_f64());
+        let c2 = |x: [R; 2]| x.map(c);
+        ReacherModel {
+            params: self.params,
+            m1: c(self.m1),
+            m00: c(self.m00),
+            m01: c(self.m01),
+            m11: c(self.m11),
+            p1: c2(self.p1),
+            c1: c2(self.c1),
+            fingertip: c2(self.fingertip),
+            gear: c2(self.gear),
+            damping: c2(self.damping),
+            ctrl_limit: c(self.ctrl_limit),
+            limits: self.limits.map(|l| {
+                l.map(|l| JointLimit {
+                    lo: c(l.lo),
+                    hi: c(l.hi),
+                    invweight0: c(l.invweight0),
+                })
+            }),
+            solimp: self.solimp.map(c),
+            stiffness: c(self.stiffness),
+            damping_b: c(self.damping_b),
+            h: c(self.h),
+            frame_skip: self.frame_skip,
+        }
+    }
+
     /// The arm mass matrix at joint-1 angle `q1`.
     pub fn mass_matrix(&self, q1: R) -> [[R; 2]; 2] {
         let g = self.coupling(q1).0;
@@ -225,6 +259,28 @@ impl<R: Real> ReacherModel<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The planner converts the identifier's `f32` model instead of deriving it again: the
+    /// two must be the same model, constant for constant, on any arm.
+    #[test]
+    fn converting_an_f32_model_to_fast32_is_deriving_it_in_fast32() {
+        use crate::FaultSpec;
+        use crate::real::Fast32;
+        for spec in [
+            "normal",
+            "rom+damping+actuator+structural",
+            "gear[0]=-200",
+            "damping-xml+actuator-xml",
+            "structural@2",
+            "density=3000",
+        ] {
+            let f = FaultSpec::parse(spec).unwrap();
+            let p = f.params_at(&ReacherParams::HEALTHY, u64::MAX);
+            let derived = ReacherModel::<Fast32>::new(&p).unwrap();
+            let converted = ReacherModel::<f32>::new(&p).unwrap().convert::<Fast32>();
+            assert_eq!(converted, derived, "{spec}");
+        }
+    }
 
     #[test]
     fn healthy_mass_properties_match_reference_readme() {
