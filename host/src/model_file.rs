@@ -61,14 +61,13 @@ pub fn evaluate(
         let ev = eval_blob(&bytes, model, &cfg, first, episodes, seed, opts)?;
         return Ok((Kind::Blob, ev));
     }
-    if opts.context.is_some() || opts.context_noise != 0.0 {
+    if opts.context_noise != 0.0 {
         bail!(
-            "--context and --context-noise are for a conditioned CFlowNet model; {} is a \
-             baseline's actor",
+            "--context-noise is for a conditioned CFlowNet model; {} is a baseline's actor",
             model.display()
         );
     }
-    let mut policy = crate::rl::model_from_bytes(model, &bytes)?;
+    let mut policy = crate::rl::model_from_bytes_with(model, &bytes, opts.context)?;
     Ok((
         Kind::Actor,
         crate::planned::evaluate_with(policy.as_mut(), opts.plan, &cfg, first, episodes, seed)?,

@@ -36,6 +36,8 @@ fn spec(algo: Algo, steps: u64, hyper: HyperArgs, eval_every: u64) -> RunSpec {
         transfer: None,
         faultflow_version: "test".into(),
         stop_at_return: None,
+        arms: None,
+        context: None,
     }
 }
 

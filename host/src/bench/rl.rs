@@ -326,6 +326,8 @@ pub fn run(o: &RlBench) -> Result<RlReport> {
                             eval_seed: 0,
                             eval_at_start: false,
                             final_episodes: 0,
+                            arms: None,
+                            context: None,
                         };
                         crate::rl::ppo::train(&mut run, &lc, &mut st, &Progress::new(n, true))
                             .map(drop)

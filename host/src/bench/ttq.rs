@@ -307,6 +307,8 @@ fn train_one(o: &TtqBench, algo: Algo, flags: &str, steps: u64, out: &Path) -> R
         transfer: None,
         faultflow_version: env!("CARGO_PKG_VERSION").into(),
         stop_at_return: stop,
+        arms: None,
+        context: None,
     };
     rl::train(&spec, out, false, o.quiet)
 }

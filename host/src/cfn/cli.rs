@@ -107,7 +107,8 @@ pub struct CfnArgs {
     /// the four faults at a random severity, the coded presets, combinations and random
     /// edits; docs/conditioned.md), `none` (every episode on --env), or env names separated by
     /// `;`, one drawn uniformly per episode. With a distribution, --env is the evaluations'
-    /// arm. adapt trains on its --env unless given --arms.
+    /// arm. adapt trains on its --env unless given --arms. Also for td3, ddpg and sac
+    /// (each episode the arm a cfn run of the same seed draws).
     #[arg(long, value_name = "study|none|ENV;ENV...")]
     pub arms: Option<String>,
     /// Leave one fault family out of `--arms study` (its kind, preset and edits), for an
@@ -117,7 +118,8 @@ pub struct CfnArgs {
     /// Condition the flow network on the fault context c (its state: the observation, then
     /// c): `true` (the arm's true c), `noisy:SIGMA` (plus Gaussian noise of std SIGMA per
     /// episode and per step), `robust` (always the healthy c: the same network without the
-    /// context), or `none` (unconditioned). Needs --observed-parent.
+    /// context), or `none` (unconditioned). Needs --observed-parent. Also for td3, ddpg and
+    /// sac: c appended to the actor's and the critics' observation.
     #[arg(long, value_name = "none|true|noisy:SIGMA|robust")]
     pub context: Option<String>,
 }

@@ -5,11 +5,16 @@
 //! - [`ContextFeed`]: what a conditioned run feeds as `c` while training (`--context`);
 //! - [`compose`]: the network's state from the observation and `c`;
 //! - [`Feeder`]: the `c` of each step of a training episode (true, noisy or healthy);
-//! - [`Hull`]: the range of `c` a run trained on, which its blob records.
+//! - [`Hull`]: the range of `c` a run trained on, which its blob records
+//!   ([`trained_range`]).
+//!
+//! The baselines' conditioned runs ([`crate::rl`]) use the same feed, state and range.
 
+use super::arms::{ArmDistribution, ArmSampler};
 use anyhow::{Result, anyhow, bail};
 use faultflow_core::context::{BOUNDS, CONDITIONED_STATE, CTX, Context};
-use faultflow_core::{OBS, SplitMix64};
+use faultflow_core::env::{EnvConfig, ReacherEnv};
+use faultflow_core::{OBS, ReacherParams, SplitMix64};
 use serde::{Deserialize, Serialize};
 
 /// What a conditioned run feeds its network as `c` while training (`--context`).
@@ -178,6 +183,44 @@ impl Hull {
         }
         out
     }
+}
+
+/// The true context of the arm `env`'s next step moves (a ramping fault moves it).
+pub fn arm_context(env: &ReacherEnv<f64>) -> Context {
+    let c = env.config();
+    Context::of(&c.faults.params_at(&c.base, env.steps_since_onset()))
+}
+
+/// The range of `c` a run fed `feed` trained on over its first `episodes` episodes: the
+/// true `c` of the arms `arms` drew for them from `seed` (noise is an augmentation, not the
+/// range), or without a distribution `env`'s arm from onset to settled; the healthy point for
+/// the robust feed.
+pub fn trained_range(
+    feed: ContextFeed,
+    arms: Option<&ArmDistribution>,
+    env: &EnvConfig,
+    seed: u64,
+    episodes: u64,
+) -> Result<Hull> {
+    let mut hull = Hull::default();
+    match (feed, arms) {
+        (ContextFeed::Robust, _) => hull.add(&Context::healthy().0),
+        (_, Some(arms)) => {
+            let arms = ArmSampler::new(arms)?;
+            for e in 0..episodes {
+                let d = arms.draw_for(seed, e)?;
+                hull.add(&Context::of(&d.faults.params_at(&ReacherParams::HEALTHY, 0)).0);
+            }
+        }
+        (_, None) => {
+            let settle = env.faults.settle_steps();
+            for k in 0..=16 {
+                let p = env.faults.params_at(&env.base, settle * k / 16);
+                hull.add(&Context::of(&p).0);
+            }
+        }
+    }
+    Ok(hull)
 }
 
 #[cfg(test)]

@@ -16,7 +16,7 @@
 
 use super::agent::{Agent, Counters, Saved, State};
 use super::arms::ArmSampler;
-use super::conditioned::{ContextFeed, Feeder, Hull, compose};
+use super::conditioned::{ContextFeed, Feeder, Hull, arm_context, compose, trained_range};
 use super::config::CfnConfig;
 use super::episodes::{Ep, episode_ring, from_flat, minibatch};
 use super::policy::{ContextSource, FlowPolicy};
@@ -32,7 +32,7 @@ use faultflow_core::env::EPISODE_LEN as LEN;
 use faultflow_core::env::{ReacherEnv, RewardKind};
 use faultflow_core::nn::{Params, RetrievalNet};
 use faultflow_core::sampler::{ActionBox, SampleMode};
-use faultflow_core::{ACT, OBS, ReacherParams, SplitMix64};
+use faultflow_core::{ACT, OBS, SplitMix64};
 use rand_core::Rng;
 use std::path::{Path, PathBuf};
 
@@ -91,36 +91,14 @@ fn retrieval_at<const S: usize, const H: usize>(
     Ok(out)
 }
 
-/// The true context of the arm `env`'s next step moves.
-fn true_context(env: &ReacherEnv<f64>) -> Context {
-    let c = env.config();
-    Context::of(&c.faults.params_at(&c.base, env.steps_since_onset()))
-}
-
 /// The range of `c` a conditioned run of `episodes` episodes trained on (what its blob
 /// records), recomputed from its config: the draws of its arms (their true `c`: noise is an
 /// augmentation, not the range), or its env's arm from onset to settled; the healthy point for
 /// the robust feed; a Stage-3 run's source's range too.
 fn trained_hull<const S: usize, const H: usize>(cfg: &CfnConfig, episodes: u64) -> Result<Hull> {
-    let mut hull = Hull::default();
-    match (cfg.context, &cfg.arms) {
-        (Some(ContextFeed::Robust), _) => hull.add(&Context::healthy().0),
-        (_, Some(arms)) => {
-            let arms = ArmSampler::new(arms)?;
-            for e in 0..episodes {
-                let d = arms.draw_for(cfg.seed, e)?;
-                hull.add(&Context::of(&d.faults.params_at(&ReacherParams::HEALTHY, 0)).0);
-            }
-        }
-        (_, None) => {
-            let env = cfg.env_config(RewardKind::Dense)?;
-            let settle = env.faults.settle_steps();
-            for k in 0..=16 {
-                let p = env.faults.params_at(&env.base, settle * k / 16);
-                hull.add(&Context::of(&p).0);
-            }
-        }
-    }
+    let feed = cfg.context.unwrap_or(ContextFeed::True);
+    let env = cfg.env_config(RewardKind::Dense)?;
+    let mut hull = trained_range(feed, cfg.arms.as_ref(), &env, cfg.seed, episodes)?;
     if let Some(from) = cfg.from.as_ref().filter(|_| cfg.transfer != Transfer::None) {
         let src = run_config(Path::new(from))?;
         let st = load_from::<S, H>(Path::new(from))?;
@@ -279,7 +257,7 @@ fn train_h<const S: usize, const H: usize>(
         // The context fed at each state (unconditioned runs neither compute nor draw it).
         let mut feeder = conditioned.then(|| Feeder::new(feed, ep_base.fork(3)));
         let mut context = |env: &ReacherEnv<f64>| match feeder.as_mut() {
-            Some(f) => f.next(&true_context(env)),
+            Some(f) => f.next(&arm_context(env)),
             None => Context::default().0,
         };
         let mut ep = Ep::<S>::zeroed();

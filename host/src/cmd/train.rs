@@ -1,7 +1,9 @@
 //! `faultflow train`.
 
 use anyhow::{Result, bail};
+use faultflow_host::cfn::arms::ArmDistribution;
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
+use faultflow_host::cfn::conditioned::ContextFeed;
 use faultflow_host::env::{RewardArg, stored_env};
 use faultflow_host::eval::EVAL_SEED;
 use faultflow_host::rl::{self, HyperArgs, RunSpec};
@@ -117,6 +119,18 @@ pub fn run(args: Args) -> Result<ExitCode> {
         }
         Algo::Td3 | Algo::Ddpg | Algo::Sac | Algo::Ppo => {
             let steps = steps.unwrap_or(DEFAULT_STEPS);
+            // The CFlowNet's --arms, --leave-out and --context, read the same way.
+            let arms = match &cfn.arms {
+                Some(a) => ArmDistribution::parse(a, cfn.leave_out)?,
+                None if cfn.leave_out.is_some() => bail!("--leave-out needs --arms study"),
+                None => None,
+            };
+            let context = cfn
+                .context
+                .as_deref()
+                .map(ContextFeed::parse)
+                .transpose()?
+                .flatten();
             RunSpec {
                 algo,
                 env: stored_env(&env)?,
@@ -132,6 +146,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 transfer: None,
                 faultflow_version: env!("CARGO_PKG_VERSION").into(),
                 stop_at_return: eval.stop_at_return,
+                arms,
+                context,
             }
         }
     };

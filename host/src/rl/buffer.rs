@@ -7,9 +7,10 @@ use serde::{Deserialize, Serialize};
 
 pub use faultflow_core::{ACT, OBS};
 
-/// The ring. Grows up to `capacity`, then overwrites the oldest transition.
+/// The ring of transitions whose states are `S` wide (the observation, or it and a fault
+/// context). Grows up to `capacity`, then overwrites the oldest transition.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Buffer {
+pub struct Buffer<const S: usize = OBS> {
     capacity: usize,
     next: usize,
     obs: Vec<f32>,
@@ -19,15 +20,15 @@ pub struct Buffer {
     not_done: Vec<f32>,
 }
 
-/// A sampled minibatch in network layout: critic inputs `[s, a]` (`B × 12`), next states
-/// (`B × 10`), states (`B × 10`), rewards and not-done flags.
+/// A sampled minibatch in network layout: critic inputs `[s, a]` (`B × (S + 2)`), next
+/// states (`B × S`), states (`B × S`), rewards and not-done flags.
 #[derive(Clone, Debug, Default)]
 pub struct Batch {
-    /// `B × (OBS + ACT)`: state then action, row by row.
+    /// `B × (S + ACT)`: state then action, row by row.
     pub sa: Vec<f32>,
-    /// `B × OBS`.
+    /// `B × S`.
     pub s: Vec<f32>,
-    /// `B × OBS`.
+    /// `B × S`.
     pub s2: Vec<f32>,
     /// `B`.
     pub r: Vec<f32>,
@@ -35,7 +36,7 @@ pub struct Batch {
     pub nd: Vec<f32>,
 }
 
-impl Buffer {
+impl<const S: usize> Buffer<S> {
     /// An empty ring of `capacity` transitions.
     pub fn new(capacity: usize) -> Self {
         Self {
@@ -65,7 +66,7 @@ impl Buffer {
     }
 
     /// Adds a transition (overwrites the oldest when full).
-    pub fn push(&mut self, s: &[f32; OBS], a: &[f32; ACT], r: f32, s2: &[f32; OBS], done: bool) {
+    pub fn push(&mut self, s: &[f32; S], a: &[f32; ACT], r: f32, s2: &[f32; S], done: bool) {
         let nd = if done { 0.0 } else { 1.0 };
         if self.len() < self.capacity {
             self.obs.extend_from_slice(s);
@@ -75,10 +76,10 @@ impl Buffer {
             self.not_done.push(nd);
         } else {
             let i = self.next;
-            self.obs[i * OBS..(i + 1) * OBS].copy_from_slice(s);
+            self.obs[i * S..(i + 1) * S].copy_from_slice(s);
             self.act[i * ACT..(i + 1) * ACT].copy_from_slice(a);
             self.rew[i] = r;
-            self.next_obs[i * OBS..(i + 1) * OBS].copy_from_slice(s2);
+            self.next_obs[i * S..(i + 1) * S].copy_from_slice(s2);
             self.not_done[i] = nd;
         }
         self.next = (self.next + 1) % self.capacity;
@@ -94,12 +95,11 @@ impl Buffer {
         out.nd.clear();
         for _ in 0..n {
             let i = rng.below(len) as usize;
-            let s = &self.obs[i * OBS..(i + 1) * OBS];
+            let s = &self.obs[i * S..(i + 1) * S];
             out.sa.extend_from_slice(s);
             out.sa.extend_from_slice(&self.act[i * ACT..(i + 1) * ACT]);
             out.s.extend_from_slice(s);
-            out.s2
-                .extend_from_slice(&self.next_obs[i * OBS..(i + 1) * OBS]);
+            out.s2.extend_from_slice(&self.next_obs[i * S..(i + 1) * S]);
             out.r.push(self.rew[i]);
             out.nd.push(self.not_done[i]);
         }
@@ -112,7 +112,7 @@ mod tests {
 
     #[test]
     fn ring_overwrites_oldest_and_samples_rows_intact() {
-        let mut b = Buffer::new(3);
+        let mut b = Buffer::<OBS>::new(3);
         for k in 0..5 {
             let v = k as f32;
             b.push(&[v; OBS], &[v; ACT], v, &[v + 0.5; OBS], k == 4);

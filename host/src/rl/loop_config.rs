@@ -1,7 +1,9 @@
 //! What the baselines' training loops ([`super::offpolicy`], [`super::ppo`]) need beyond the
 //! learner: the env, seeds, budget and evaluation settings, and the env's fault clock on a
-//! resume.
+//! resume; for a conditioned run, the arms and the context it feeds.
 
+use crate::cfn::arms::ArmSampler;
+use crate::cfn::conditioned::ContextFeed;
 use crate::eval::Policy;
 use crate::run::{EvalRow, FinalEval, RunDir};
 use crate::train_loop::{record_eval, record_final};
@@ -9,7 +11,7 @@ use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv};
 
 /// What the training loops need.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct LoopConfig {
     /// Training env.
     pub env: EnvConfig,
@@ -27,6 +29,12 @@ pub struct LoopConfig {
     pub eval_at_start: bool,
     /// Fresh episodes of the evaluation at the end (0: none).
     pub final_episodes: usize,
+    /// The arms training episodes draw (episode `k` from
+    /// [`arm_stream`](crate::cfn::arms::arm_stream)`(seed, k)`, as a CFlowNet run draws
+    /// them); `None`: every episode on `env`.
+    pub arms: Option<ArmSampler>,
+    /// The context a conditioned learner is fed (`None`: unconditioned).
+    pub context: Option<ContextFeed>,
 }
 
 impl LoopConfig {

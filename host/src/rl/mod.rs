@@ -10,6 +10,8 @@
 //! - [`td3`] (with [`twin`] critics), [`ddpg`], [`sac`] with the loop in [`offpolicy`];
 //!   [`ppo`]; [`loop_config`]: what both loops need;
 //! - [`actor`]: the exported actor (`model.json`) and loading it as a policy;
+//!   [`context`]: conditioned learners (`--arms`, `--context`), their evaluated context and
+//!   its export;
 //! - [`train`](mod@train): `train`, `adapt` and `export` of a run folder; [`warmup`]: the
 //!   default warm-up and runs that would never update.
 
@@ -18,6 +20,7 @@
 
 pub mod actor;
 pub mod buffer;
+pub mod context;
 pub mod ddpg;
 pub mod gaussian;
 pub mod hyper;
@@ -34,7 +37,8 @@ pub mod twin;
 pub mod warmup;
 
 pub use actor::{
-    ACTOR_FORMAT, ActorExport, Exportable, ExportedPolicy, model_from_bytes, parse_model,
+    ACTOR_FORMAT, ActorExport, Exportable, ExportedPolicy, model_from_bytes, model_from_bytes_with,
+    parse_model, parse_model_with,
 };
 pub use hyper::{Hyper, HyperArgs, OffCommon};
 pub use loop_config::{LoopConfig, fast_forward_env};

@@ -16,6 +16,8 @@ pub enum Stream {
     Update = 3,
     /// Env resets, per episode.
     Episode = 4,
+    /// A conditioned run's context noise (`--context noisy:SIGMA`), per episode.
+    Context = 5,
 }
 
 /// The generator for (`stream`, `index`) of `seed`.

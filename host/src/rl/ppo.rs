@@ -231,6 +231,7 @@ impl<const H1: usize, const H2: usize> Ppo<H1, H2> {
                 eps: 1e-8,
             }),
             net: &self.p.pi,
+            context: None,
         })
         .unwrap_or_default()
     }

@@ -60,30 +60,36 @@ struct Work {
     dy: Vec<f32>,
 }
 
-type Actor<const H1: usize, const H2: usize> = Mlp<OBS, H1, H2, { 2 * ACT }>;
+type Actor<const H1: usize, const H2: usize, const S: usize = OBS> = Mlp<S, H1, H2, { 2 * ACT }>;
 
-/// SAC learner.
+/// SAC learner on `S`-wide states (the observation, or it and the fault context: `SA` is
+/// `S + ACT`, the critics' input, spelled out because stable Rust cannot compute it).
 #[derive(Serialize, Deserialize)]
-pub struct Sac<const H1: usize, const H2: usize> {
+pub struct Sac<
+    const H1: usize,
+    const H2: usize,
+    const S: usize = OBS,
+    const SA: usize = { OBS + ACT },
+> {
     /// Hyperparameters.
     pub hp: SacHyper,
     /// Actor: means then raw log-stds.
-    pub actor: Actor<H1, H2>,
+    pub actor: Actor<H1, H2, S>,
     /// Twin critics.
-    pub critics: [Critic<H1, H2>; 2],
+    pub critics: [Critic<H1, H2, SA>; 2],
     /// Their targets.
-    pub critics_t: [Critic<H1, H2>; 2],
+    pub critics_t: [Critic<H1, H2, SA>; 2],
     /// ln α.
     pub log_alpha: Scalar,
-    actor_opt: Opt<Actor<H1, H2>>,
-    critic_opts: [Opt<Critic<H1, H2>>; 2],
+    actor_opt: Opt<Actor<H1, H2, S>>,
+    critic_opts: [Opt<Critic<H1, H2, SA>>; 2],
     alpha_opt: Opt<Scalar>,
     #[serde(skip)]
     work: Work,
     #[serde(skip)]
-    grad_a: Option<Actor<H1, H2>>,
+    grad_a: Option<Actor<H1, H2, S>>,
     #[serde(skip)]
-    lanes: Vec<Lane<H1, H2>>,
+    lanes: Vec<Lane<H1, H2, SA>>,
 }
 
 fn adam(lr: f32) -> AdamConfig {
@@ -111,11 +117,15 @@ fn sample_rows(y: &[f32], eps: &[f32], sq: &mut Vec<Squashed>) -> Vec<f32> {
     lp
 }
 
-impl<const H1: usize, const H2: usize> Sac<H1, H2> {
+impl<const H1: usize, const H2: usize, const S: usize, const SA: usize> Sac<H1, H2, S, SA> {
     /// Fresh networks from `rng`.
     pub fn new(hp: SacHyper, rng: &mut SplitMix64) -> Self {
-        let actor = Actor::<H1, H2>::init(rng);
-        let critics = [Critic::<H1, H2>::init(rng), Critic::<H1, H2>::init(rng)];
+        const { assert!(SA == S + ACT) };
+        let actor = Actor::<H1, H2, S>::init(rng);
+        let critics = [
+            Critic::<H1, H2, SA>::init(rng),
+            Critic::<H1, H2, SA>::init(rng),
+        ];
         Self {
             hp,
             actor,
@@ -148,8 +158,7 @@ impl<const H1: usize, const H2: usize> Sac<H1, H2> {
         let lp = sample_rows(&w.a2.y, eps2, &mut sq);
         w.qt.x.clear();
         for i in 0..b {
-            w.qt.x
-                .extend_from_slice(&w.batch.s2[i * OBS..(i + 1) * OBS]);
+            w.qt.x.extend_from_slice(&w.batch.s2[i * S..(i + 1) * S]);
             w.qt.x
                 .extend(sq[i * ACT..(i + 1) * ACT].iter().map(|s| s.a));
         }
@@ -163,11 +172,11 @@ impl<const H1: usize, const H2: usize> Sac<H1, H2> {
     /// (`work.a`, noise `work.eps`) into `grad_a`.
     fn actor_grad(&mut self, alpha: f32) {
         let b = self.work.batch.r.len();
-        let grad_a = self.grad_a.get_or_insert_with(Actor::<H1, H2>::zeroed);
+        let grad_a = self.grad_a.get_or_insert_with(Actor::<H1, H2, S>::zeroed);
         let w = &mut self.work;
         w.q.x.clear();
         for i in 0..b {
-            w.q.x.extend_from_slice(&w.batch.s[i * OBS..(i + 1) * OBS]);
+            w.q.x.extend_from_slice(&w.batch.s[i * S..(i + 1) * S]);
             w.q.x
                 .extend(w.sq[i * ACT..(i + 1) * ACT].iter().map(|s| s.a));
         }
@@ -204,13 +213,15 @@ impl<const H1: usize, const H2: usize> Sac<H1, H2> {
     }
 }
 
-impl<const H1: usize, const H2: usize> OffPolicyAgent for Sac<H1, H2> {
-    fn greedy(&self, obs: &[f32; OBS]) -> [f32; ACT] {
+impl<const H1: usize, const H2: usize, const S: usize, const SA: usize> OffPolicyAgent<S>
+    for Sac<H1, H2, S, SA>
+{
+    fn greedy(&self, obs: &[f32; S]) -> [f32; ACT] {
         let y = self.actor.forward_one(Act::Relu, obs);
         [y[0].tanh(), y[1].tanh()]
     }
 
-    fn explore(&self, obs: &[f32; OBS], rng: &mut SplitMix64) -> [f32; ACT] {
+    fn explore(&self, obs: &[f32; S], rng: &mut SplitMix64) -> [f32; ACT] {
         let y = self.actor.forward_one(Act::Relu, obs);
         std::array::from_fn(|j| {
             let ls = y[ACT + j].clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1);
@@ -225,7 +236,7 @@ impl<const H1: usize, const H2: usize> OffPolicyAgent for Sac<H1, H2> {
         self.alpha_opt = Opt::new(adam(lr));
     }
 
-    fn update(&mut self, buf: &Buffer, rng: &mut SplitMix64) -> Result<()> {
+    fn update(&mut self, buf: &Buffer<S>, rng: &mut SplitMix64) -> Result<()> {
         let hp = self.hp;
         let b = hp.batch;
         buf.sample(b, rng, &mut self.work.batch);

@@ -2,6 +2,8 @@
 
 use super::hyper::Hyper;
 use super::loop_config::LoopConfig;
+use crate::cfn::arms::{ArmDistribution, ArmSampler};
+use crate::cfn::conditioned::ContextFeed;
 use crate::train_loop::{Algo, Transfer};
 use anyhow::{Context, Result, bail};
 use faultflow_core::env::EnvConfig;
@@ -43,6 +45,14 @@ pub struct RunSpec {
     /// the whole budget). Left out of `config.json` when unset, so older runs resume.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stop_at_return: Option<f64>,
+    /// Where training episodes take their arm (`--arms`; `None`: always `env`, which is
+    /// then only the evaluations' arm otherwise). Left out when unset, so older runs resume.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arms: Option<ArmDistribution>,
+    /// The fault context fed to a conditioned learner (`--context`; `None`: unconditioned).
+    /// Off-policy algorithms only. Left out when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub context: Option<ContextFeed>,
 }
 
 fn is_zero(n: &usize) -> bool {
@@ -74,6 +84,7 @@ impl RunSpec {
             bail!("--eval-episodes must be positive");
         }
         crate::train_loop::check_stop_at(self.stop_at_return)?;
+        self.check_conditioning()?;
         Ok(LoopConfig {
             env: self.env_config()?,
             seed: self.seed,
@@ -84,6 +95,33 @@ impl RunSpec {
             // Stage 3 scores the transferred (or fresh) policy before its first update.
             eval_at_start: self.from.is_some(),
             final_episodes: self.final_episodes,
+            arms: self.arms.as_ref().map(ArmSampler::new).transpose()?,
+            context: self.context,
         })
+    }
+
+    /// Refuses `--arms` and `--context` where they are not built: PPO (on-policy, its own
+    /// loop) and a Stage-3 run (adapting a conditioned baseline is not built).
+    pub fn check_conditioning(&self) -> Result<()> {
+        if self.arms.is_none() && self.context.is_none() {
+            return Ok(());
+        }
+        if self.algo == Algo::Ppo {
+            bail!(
+                "--arms and --context are for the off-policy algorithms (td3, ddpg, sac), not ppo"
+            );
+        }
+        if self.from.is_some() {
+            bail!("adapting a baseline trained with --arms or --context is not built");
+        }
+        if let Some(c) = &self.context {
+            c.check()?;
+        }
+        Ok(())
+    }
+
+    /// Whether the learner reads the fault context.
+    pub fn conditioned(&self) -> bool {
+        self.context.is_some()
     }
 }

@@ -68,31 +68,37 @@ struct Work {
     da: Vec<f32>,
 }
 
-type Actor<const H1: usize, const H2: usize> = Mlp<OBS, H1, H2, ACT>;
+type Actor<const H1: usize, const H2: usize, const S: usize = OBS> = Mlp<S, H1, H2, ACT>;
 
-/// TD3/DDPG learner with `H1`-`H2` hidden layers.
+/// TD3/DDPG learner with `H1`-`H2` hidden layers on `S`-wide states (`SA` = `S + ACT`, the
+/// critics' input, as for [`super::sac::Sac`]).
 #[derive(Serialize, Deserialize)]
-pub struct Td3<const H1: usize, const H2: usize> {
+pub struct Td3<
+    const H1: usize,
+    const H2: usize,
+    const S: usize = OBS,
+    const SA: usize = { OBS + ACT },
+> {
     /// Hyperparameters.
     pub hp: Td3Hyper,
     /// Actor.
-    pub actor: Actor<H1, H2>,
+    pub actor: Actor<H1, H2, S>,
     /// Target actor.
-    pub actor_t: Actor<H1, H2>,
+    pub actor_t: Actor<H1, H2, S>,
     /// Critics (one for DDPG).
-    pub critics: Vec<Critic<H1, H2>>,
+    pub critics: Vec<Critic<H1, H2, SA>>,
     /// Target critics.
-    pub critics_t: Vec<Critic<H1, H2>>,
-    actor_opt: Opt<Actor<H1, H2>>,
-    critic_opts: Vec<Opt<Critic<H1, H2>>>,
+    pub critics_t: Vec<Critic<H1, H2, SA>>,
+    actor_opt: Opt<Actor<H1, H2, S>>,
+    critic_opts: Vec<Opt<Critic<H1, H2, SA>>>,
     /// Updates done (drives the policy delay).
     pub updates: u64,
     #[serde(skip)]
     work: Work,
     #[serde(skip)]
-    grad_a: Option<Actor<H1, H2>>,
+    grad_a: Option<Actor<H1, H2, S>>,
     #[serde(skip)]
-    lanes: Vec<Lane<H1, H2>>,
+    lanes: Vec<Lane<H1, H2, SA>>,
 }
 
 fn adam(lr: f32) -> AdamConfig {
@@ -102,12 +108,13 @@ fn adam(lr: f32) -> AdamConfig {
     }
 }
 
-impl<const H1: usize, const H2: usize> Td3<H1, H2> {
+impl<const H1: usize, const H2: usize, const S: usize, const SA: usize> Td3<H1, H2, S, SA> {
     /// Fresh networks (PyTorch default init) from `rng`; targets start as copies.
     pub fn new(hp: Td3Hyper, rng: &mut SplitMix64) -> Self {
-        let actor = Actor::<H1, H2>::init(rng);
+        const { assert!(SA == S + ACT) };
+        let actor = Actor::<H1, H2, S>::init(rng);
         let n = if hp.twin { 2 } else { 1 };
-        let critics: Vec<_> = (0..n).map(|_| Critic::<H1, H2>::init(rng)).collect();
+        let critics: Vec<_> = (0..n).map(|_| Critic::<H1, H2, SA>::init(rng)).collect();
         Self {
             hp,
             actor_t: actor.clone(),
@@ -134,8 +141,7 @@ impl<const H1: usize, const H2: usize> Td3<H1, H2> {
         self.actor_t.forward(Act::Relu, &mut w.at);
         w.qt.x.clear();
         for i in 0..b {
-            w.qt.x
-                .extend_from_slice(&w.batch.s2[i * OBS..(i + 1) * OBS]);
+            w.qt.x.extend_from_slice(&w.batch.s2[i * S..(i + 1) * S]);
             for j in 0..ACT {
                 let mut a = w.at.y[i * ACT + j].tanh();
                 if hp.policy_noise > 0.0 {
@@ -151,12 +157,14 @@ impl<const H1: usize, const H2: usize> Td3<H1, H2> {
     }
 }
 
-impl<const H1: usize, const H2: usize> OffPolicyAgent for Td3<H1, H2> {
-    fn greedy(&self, obs: &[f32; OBS]) -> [f32; ACT] {
+impl<const H1: usize, const H2: usize, const S: usize, const SA: usize> OffPolicyAgent<S>
+    for Td3<H1, H2, S, SA>
+{
+    fn greedy(&self, obs: &[f32; S]) -> [f32; ACT] {
         self.actor.forward_one(Act::Relu, obs).map(f32::tanh)
     }
 
-    fn explore(&self, obs: &[f32; OBS], rng: &mut SplitMix64) -> [f32; ACT] {
+    fn explore(&self, obs: &[f32; S], rng: &mut SplitMix64) -> [f32; ACT] {
         let a = self.greedy(obs);
         a.map(|x| (x + self.hp.expl_noise * normal(rng)).clamp(-1.0, 1.0))
     }
@@ -169,7 +177,7 @@ impl<const H1: usize, const H2: usize> OffPolicyAgent for Td3<H1, H2> {
         self.updates = 0;
     }
 
-    fn update(&mut self, buf: &Buffer, rng: &mut SplitMix64) -> Result<()> {
+    fn update(&mut self, buf: &Buffer<S>, rng: &mut SplitMix64) -> Result<()> {
         let hp = self.hp;
         buf.sample(hp.batch, rng, &mut self.work.batch);
         self.targets(&mut || normal(rng));
@@ -194,23 +202,23 @@ impl<const H1: usize, const H2: usize> OffPolicyAgent for Td3<H1, H2> {
         self.actor.forward(Act::Relu, &mut w.a);
         w.q.x.clear();
         for i in 0..b {
-            w.q.x.extend_from_slice(&w.batch.s[i * OBS..(i + 1) * OBS]);
+            w.q.x.extend_from_slice(&w.batch.s[i * S..(i + 1) * S]);
             w.q.x
                 .extend(w.a.y[i * ACT..(i + 1) * ACT].iter().map(|u| u.tanh()));
         }
         self.critics[0].forward(Act::Relu, &mut w.q);
         w.dq.clear();
         w.dq.resize(b, -1.0 / b as f32);
-        w.dsa.resize(b * (OBS + ACT), 0.0);
+        w.dsa.resize(b * SA, 0.0);
         self.critics[0].backward(Act::Relu, &mut w.q, &w.dq, None, Some(&mut w.dsa));
         w.da.clear();
         for i in 0..b {
             for j in 0..ACT {
-                let a = w.q.x[i * (OBS + ACT) + OBS + j];
-                w.da.push(w.dsa[i * (OBS + ACT) + OBS + j] * (1.0 - a * a));
+                let a = w.q.x[i * SA + S + j];
+                w.da.push(w.dsa[i * SA + S + j] * (1.0 - a * a));
             }
         }
-        let grad_a = self.grad_a.get_or_insert_with(Actor::<H1, H2>::zeroed);
+        let grad_a = self.grad_a.get_or_insert_with(Actor::<H1, H2, S>::zeroed);
         grad_a.fill(0.0);
         self.actor
             .backward(Act::Relu, &mut w.a, &w.da, Some(grad_a), None);

@@ -3,7 +3,8 @@
 //! ([`export`]), each dispatched to the learner and its networks' widths.
 
 use super::actor::Exportable;
-use super::buffer::Buffer;
+use super::buffer::{ACT, Buffer, OBS};
+use super::context::ContextExport;
 use super::hyper::default_start_steps;
 use super::hyper::{Hyper, OffCommon};
 use super::noise::{Stream, stream};
@@ -13,11 +14,14 @@ use super::sac::Sac;
 use super::spec::RunSpec;
 use super::td3::Td3;
 use super::warmup::no_update_reason;
+use crate::cfn::conditioned::trained_range;
 use crate::run::{RunDir, decode_checkpoint, read_checkpoint};
 use crate::train_loop::{Algo, EvalProtocol, Progress, RunSummary, Transfer};
 use crate::width::with_width;
 use anyhow::{Context, Result, bail};
 use faultflow_core::SplitMix64;
+use faultflow_core::context::CONDITIONED_STATE;
+use faultflow_core::env::EPISODE_LEN;
 use std::path::Path;
 
 /// One run to make: its spec, its folder, and where it starts from (nothing, or a Stage-1
@@ -31,7 +35,7 @@ struct Launch<'a> {
     from: Option<(&'a Path, Transfer)>,
 }
 
-fn off_run<A: OffPolicyAgent + Exportable>(
+fn off_run<const S: usize, A: OffPolicyAgent<S> + Exportable>(
     launch: Launch,
     common: OffCommon,
     batch: usize,
@@ -47,7 +51,7 @@ fn off_run<A: OffPolicyAgent + Exportable>(
     let lc = spec.loop_config()?;
     let mut run = RunDir::create(out, &serde_json::to_value(spec)?, resume)?;
     run.set_stop_at(spec.stop_at_return);
-    let mut st = match run.load_checkpoint::<OffState<A>>()? {
+    let mut st = match run.load_checkpoint::<OffState<A, S>>()? {
         Some(st) => st,
         None => {
             let mut rng = stream(spec.seed, Stream::Init, 0);
@@ -61,7 +65,7 @@ fn off_run<A: OffPolicyAgent + Exportable>(
             if let Some((src, transfer)) = from
                 && transfer != Transfer::None
             {
-                let ck = read_checkpoint::<OffState<A>>(&src.join("checkpoint.bin"))?;
+                let ck = read_checkpoint::<OffState<A, S>>(&src.join("checkpoint.bin"))?;
                 st.agent = ck.state.agent;
                 st.agent.reset_optimisers();
                 if transfer == Transfer::ParamsBuffer {
@@ -79,26 +83,60 @@ fn off_run<A: OffPolicyAgent + Exportable>(
     let progress = Progress::new(spec.steps, quiet);
     let fin = offpolicy::train(&mut run, &lc, common.start_steps, batch, &mut st, &progress)?;
     progress.finish();
-    let summary = close(
-        &mut run,
-        &st.agent.export(spec.algo),
-        st.env_steps,
-        st.updates,
-    )?;
+    let actor = with_context(st.agent.export(spec.algo), spec, st.env_steps)?;
+    let summary = close(&mut run, &actor, st.env_steps, st.updates)?;
     Ok(summary.with_final(fin))
 }
 
-/// An off-policy run at widths `H1`-`H2`: TD3 (and DDPG) or SAC, as the spec says.
-fn off_run_at<const H1: usize, const H2: usize>(launch: Launch) -> Result<RunSummary> {
+/// The context section of a conditioned run's exported actor after `env_steps` env steps:
+/// the range of `c` its episodes trained on (`None`: unconditioned).
+fn context_export(spec: &RunSpec, env_steps: u64) -> Result<Option<ContextExport>> {
+    let Some(feed) = spec.context else {
+        return Ok(None);
+    };
+    let env = spec.env_config()?;
+    // Every episode is EPISODE_LEN steps; one cut by the budget still trained on its arm.
+    let episodes = env_steps.div_ceil(EPISODE_LEN as u64);
+    let hull = trained_range(feed, spec.arms.as_ref(), &env, spec.seed, episodes)?;
+    Ok(Some(ContextExport::new(hull.bounds())))
+}
+
+/// The exported actor `actor` with its context section when the run is conditioned.
+fn with_context(
+    mut actor: serde_json::Value,
+    spec: &RunSpec,
+    env_steps: u64,
+) -> Result<serde_json::Value> {
+    if let (Some(ctx), Some(o)) = (context_export(spec, env_steps)?, actor.as_object_mut()) {
+        o.insert("context".into(), serde_json::to_value(ctx)?);
+    }
+    Ok(actor)
+}
+
+/// An off-policy run at widths `H1`-`H2` on `S`-wide states (`SA` = `S + ACT`): TD3 (and
+/// DDPG) or SAC, as the spec says.
+fn off_run_s<const H1: usize, const H2: usize, const S: usize, const SA: usize>(
+    launch: Launch,
+) -> Result<RunSummary> {
     let spec = launch.spec;
     match spec.hyper {
-        Hyper::Td3 { common, hp } => {
-            off_run(launch, common, hp.batch, |r| Td3::<H1, H2>::new(hp, r))
-        }
-        Hyper::Sac { common, hp } => {
-            off_run(launch, common, hp.batch, |r| Sac::<H1, H2>::new(hp, r))
-        }
+        Hyper::Td3 { common, hp } => off_run::<S, _>(launch, common, hp.batch, |r| {
+            Td3::<H1, H2, S, SA>::new(hp, r)
+        }),
+        Hyper::Sac { common, hp } => off_run::<S, _>(launch, common, hp.batch, |r| {
+            Sac::<H1, H2, S, SA>::new(hp, r)
+        }),
         Hyper::Ppo { .. } => bail!("internal: PPO is not off-policy"),
+    }
+}
+
+/// An off-policy run at widths `H1`-`H2`, conditioned or not as the spec says.
+fn off_run_at<const H1: usize, const H2: usize>(launch: Launch) -> Result<RunSummary> {
+    if launch.spec.conditioned() {
+        const C: usize = CONDITIONED_STATE;
+        off_run_s::<H1, H2, C, { C + ACT }>(launch)
+    } else {
+        off_run_s::<H1, H2, OBS, { OBS + ACT }>(launch)
     }
 }
 
@@ -256,35 +294,43 @@ pub fn export(spec: &RunSpec, run_dir: &Path, out: &Path) -> Result<()> {
 }
 
 /// The exported actor of a checkpoint's bytes (`what` names them in errors): the whole
-/// checkpoint is checked and decoded, replay data included.
+/// checkpoint is checked and decoded, replay data included; a conditioned run's with its
+/// context section.
 pub fn actor_from_checkpoint(
     spec: &RunSpec,
     what: &str,
     bytes: &[u8],
 ) -> Result<serde_json::Value> {
-    type V = Result<serde_json::Value>;
-    fn off<A: OffPolicyAgent + Exportable>(w: &str, b: &[u8], algo: Algo) -> V {
-        Ok(decode_checkpoint::<OffState<A>>(w, b)?
-            .state
-            .agent
-            .export(algo))
+    type V = Result<(serde_json::Value, u64)>;
+    fn off<const S: usize, A: OffPolicyAgent<S> + Exportable>(w: &str, b: &[u8], algo: Algo) -> V {
+        let st = decode_checkpoint::<OffState<A, S>>(w, b)?.state;
+        Ok((st.agent.export(algo), st.env_steps))
     }
-    fn td3e<const H1: usize, const H2: usize>(w: &str, b: &[u8], a: Algo) -> V {
-        off::<Td3<H1, H2>>(w, b, a)
+    fn td3e<const H1: usize, const H2: usize>(w: &str, b: &[u8], a: Algo, c: bool) -> V {
+        const C: usize = CONDITIONED_STATE;
+        if c {
+            off::<C, Td3<H1, H2, C, { C + ACT }>>(w, b, a)
+        } else {
+            off::<OBS, Td3<H1, H2>>(w, b, a)
+        }
     }
-    fn sace<const H1: usize, const H2: usize>(w: &str, b: &[u8], a: Algo) -> V {
-        off::<Sac<H1, H2>>(w, b, a)
+    fn sace<const H1: usize, const H2: usize>(w: &str, b: &[u8], a: Algo, c: bool) -> V {
+        const C: usize = CONDITIONED_STATE;
+        if c {
+            off::<C, Sac<H1, H2, C, { C + ACT }>>(w, b, a)
+        } else {
+            off::<OBS, Sac<H1, H2>>(w, b, a)
+        }
     }
     fn ppoe<const H1: usize, const H2: usize>(w: &str, b: &[u8]) -> V {
-        Ok(decode_checkpoint::<PpoState<H1, H2>>(w, b)?
-            .state
-            .agent
-            .export())
+        let st = decode_checkpoint::<PpoState<H1, H2>>(w, b)?.state;
+        Ok((st.agent.export(), st.env_steps))
     }
-    let (w, b) = (what, bytes);
-    match spec.hyper {
-        Hyper::Td3 { common, .. } => with_width!(RL, common.hidden, td3e(w, b, spec.algo)),
-        Hyper::Sac { common, .. } => with_width!(RL, common.hidden, sace(w, b, spec.algo)),
+    let (w, b, c) = (what, bytes, spec.conditioned());
+    let (actor, env_steps) = match spec.hyper {
+        Hyper::Td3 { common, .. } => with_width!(RL, common.hidden, td3e(w, b, spec.algo, c)),
+        Hyper::Sac { common, .. } => with_width!(RL, common.hidden, sace(w, b, spec.algo, c)),
         Hyper::Ppo { hidden, .. } => with_width!(RL, hidden, ppoe(w, b)),
-    }
+    }?;
+    with_context(actor, spec, env_steps)
 }

@@ -12,30 +12,34 @@ use anyhow::Result;
 use faultflow_core::Params;
 use rayon::prelude::*;
 
-/// A critic `Q(s, a)`.
-pub type Critic<const H1: usize, const H2: usize> = Mlp<{ OBS + ACT }, H1, H2, 1>;
+/// A critic `Q(s, a)` of `SA`-wide inputs: an `SA − ACT`-wide state, then the action.
+pub type Critic<const H1: usize, const H2: usize, const SA: usize = { OBS + ACT }> =
+    Mlp<SA, H1, H2, 1>;
 
 /// One critic's work arrays (not saved).
-pub struct Lane<const H1: usize, const H2: usize> {
+pub struct Lane<const H1: usize, const H2: usize, const SA: usize = { OBS + ACT }> {
     tr: Trace,
     dq: Vec<f32>,
     dx: Vec<f32>,
-    grad: Critic<H1, H2>,
+    grad: Critic<H1, H2, SA>,
 }
 
 /// Work arrays for `n` critics.
-pub fn lanes<const H1: usize, const H2: usize>(n: usize) -> Vec<Lane<H1, H2>> {
+pub fn lanes<const H1: usize, const H2: usize, const SA: usize>(n: usize) -> Vec<Lane<H1, H2, SA>> {
     (0..n)
         .map(|_| Lane {
             tr: Trace::default(),
             dq: Vec::new(),
             dx: Vec::new(),
-            grad: Critic::<H1, H2>::zeroed(),
+            grad: Critic::<H1, H2, SA>::zeroed(),
         })
         .collect()
 }
 
-fn ensure<const H1: usize, const H2: usize>(lanes: &mut Vec<Lane<H1, H2>>, n: usize) {
+fn ensure<const H1: usize, const H2: usize, const SA: usize>(
+    lanes: &mut Vec<Lane<H1, H2, SA>>,
+    n: usize,
+) {
     if lanes.len() < n {
         *lanes = self::lanes(n);
     }
@@ -48,10 +52,10 @@ fn one_of<R>(n: usize, f: impl FnOnce() -> R) -> R {
 }
 
 /// Every critic's forward pass of `x`, into its lane's trace.
-fn forward_all<const H1: usize, const H2: usize>(
-    critics: &[Critic<H1, H2>],
+fn forward_all<const H1: usize, const H2: usize, const SA: usize>(
+    critics: &[Critic<H1, H2, SA>],
     x: &[f32],
-    lanes: &mut [Lane<H1, H2>],
+    lanes: &mut [Lane<H1, H2, SA>],
 ) {
     critics
         .par_iter()
@@ -65,17 +69,17 @@ fn forward_all<const H1: usize, const H2: usize>(
         });
 }
 
-/// `out[i] = min_k Q_k(x_i)` over `critics` for the rows of `x` (`batch × (OBS + ACT)`).
-pub fn min_q<const H1: usize, const H2: usize>(
-    critics: &[Critic<H1, H2>],
+/// `out[i] = min_k Q_k(x_i)` over `critics` for the rows of `x` (`batch × SA`).
+pub fn min_q<const H1: usize, const H2: usize, const SA: usize>(
+    critics: &[Critic<H1, H2, SA>],
     x: &[f32],
-    lanes: &mut Vec<Lane<H1, H2>>,
+    lanes: &mut Vec<Lane<H1, H2, SA>>,
     out: &mut Vec<f32>,
 ) {
     ensure(lanes, critics.len());
     forward_all(critics, x, lanes);
     out.clear();
-    out.resize(x.len() / (OBS + ACT), f32::INFINITY);
+    out.resize(x.len() / SA, f32::INFINITY);
     for l in &lanes[..critics.len()] {
         for (o, q) in out.iter_mut().zip(&l.tr.y) {
             *o = o.min(*q);
@@ -85,13 +89,13 @@ pub fn min_q<const H1: usize, const H2: usize>(
 
 /// One Adam step of every critic on `scale/2 · Σ_i (Q_k(x_i) − y_i)²`: the output gradient
 /// is `scale · (Q_k − y)` (TD3: scale 2/batch, the mean squared error; SAC: 1/batch).
-pub fn regress<const H1: usize, const H2: usize>(
-    critics: &mut [Critic<H1, H2>],
-    opts: &mut [Opt<Critic<H1, H2>>],
+pub fn regress<const H1: usize, const H2: usize, const SA: usize>(
+    critics: &mut [Critic<H1, H2, SA>],
+    opts: &mut [Opt<Critic<H1, H2, SA>>],
     x: &[f32],
     y: &[f32],
     scale: f32,
-    lanes: &mut Vec<Lane<H1, H2>>,
+    lanes: &mut Vec<Lane<H1, H2, SA>>,
 ) -> Result<()> {
     let n = critics.len();
     ensure(lanes, n);
@@ -117,16 +121,16 @@ pub fn regress<const H1: usize, const H2: usize>(
 /// The gradient of `scale · Σ_i min_k Q_k(x_i)` with respect to the action columns of `x`,
 /// each row through the critic that is its minimum (the first on ties), into `ga`
 /// (`batch × ACT`). The critics are not changed.
-pub fn min_q_action_grad<const H1: usize, const H2: usize>(
-    critics: &[Critic<H1, H2>],
+pub fn min_q_action_grad<const H1: usize, const H2: usize, const SA: usize>(
+    critics: &[Critic<H1, H2, SA>],
     x: &[f32],
     scale: f32,
-    lanes: &mut Vec<Lane<H1, H2>>,
+    lanes: &mut Vec<Lane<H1, H2, SA>>,
     ga: &mut Vec<f32>,
 ) {
     let n = critics.len();
     ensure(lanes, n);
-    let b = x.len() / (OBS + ACT);
+    let b = x.len() / SA;
     forward_all(critics, x, lanes);
     // Which critic is each row's minimum.
     let arg: Vec<usize> = (0..b)
@@ -148,7 +152,7 @@ pub fn min_q_action_grad<const H1: usize, const H2: usize>(
             one_of(n, || {
                 l.dq.clear();
                 l.dq.extend(arg.iter().map(|&a| if a == k { scale } else { 0.0 }));
-                l.dx.resize(b * (OBS + ACT), 0.0);
+                l.dx.resize(b * SA, 0.0);
                 c.backward(Act::Relu, &mut l.tr, &l.dq, None, Some(&mut l.dx));
             })
         });
@@ -157,7 +161,7 @@ pub fn min_q_action_grad<const H1: usize, const H2: usize>(
     for l in &lanes[..n] {
         for i in 0..b {
             for j in 0..ACT {
-                ga[i * ACT + j] += l.dx[i * (OBS + ACT) + OBS + j];
+                ga[i * ACT + j] += l.dx[i * SA + SA - ACT + j];
             }
         }
     }
@@ -196,13 +200,13 @@ mod tests {
             .unwrap();
         let mut par = critics.clone();
         let mut par_opts: Vec<_> = (0..2).map(|_| Opt::new(cfg)).collect();
-        let mut lanes = lanes::<256, 256>(2);
+        let mut lanes = lanes::<256, 256, { OBS + ACT }>(2);
         pool.install(|| regress(&mut par, &mut par_opts, &x, &y, 1.0 / b as f32, &mut lanes))
             .unwrap();
         for k in 0..2 {
             let mut one = vec![critics[k].clone()];
             let mut opt = vec![Opt::new(cfg)];
-            let mut l = super::lanes::<256, 256>(1);
+            let mut l = super::lanes::<256, 256, { OBS + ACT }>(1);
             pool.install(|| regress(&mut one, &mut opt, &x, &y, 1.0 / b as f32, &mut l))
                 .unwrap();
             assert_eq!(one[0], par[k]);
@@ -214,7 +218,7 @@ mod tests {
         let b = 33;
         let (critics, x, y) = batch::<16, 16>(5, b);
         // The minimum, against the per-sample core code.
-        let mut lanes = lanes::<16, 16>(0);
+        let mut lanes = lanes::<16, 16, { OBS + ACT }>(0);
         let mut m = Vec::new();
         min_q(&critics, &x, &mut lanes, &mut m);
         for i in 0..b {
@@ -238,7 +242,7 @@ mod tests {
         for k in 0..2 {
             let mut one = vec![critics[k].clone()];
             let mut opt = vec![Opt::new(cfg)];
-            let mut l = super::lanes::<16, 16>(1);
+            let mut l = super::lanes::<16, 16, { OBS + ACT }>(1);
             regress(&mut one, &mut opt, &x, &y, 2.0 / b as f32, &mut l).unwrap();
             assert_eq!(one[0], par[k]);
             assert_ne!(one[0], critics[k]);
