@@ -74,8 +74,15 @@ fn eval(dir: &Path, env: &str, context: Option<ContextSource>) -> anyhow::Result
         ..ReadoutOpts::default()
     };
     let m = dir.join("model.json");
-    let (_, e) =
-        faultflow_host::model_file::evaluate(&m, env, RewardConvention::V2, 0, 4, 1000, opts)?;
+    let (_, e) = faultflow_host::model_file::evaluate(
+        &m,
+        env,
+        RewardConvention::V2Prestep,
+        0,
+        4,
+        1000,
+        opts,
+    )?;
     Ok(e.ret.mean)
 }
 
