@@ -45,8 +45,9 @@ pub struct RunSpec {
     /// the whole budget). Left out of `config.json` when unset, so older runs resume.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stop_at_return: Option<f64>,
-    /// Where training episodes take their arm (`--arms`; `None`: always `env`, which is
-    /// then only the evaluations' arm otherwise). Left out when unset, so older runs resume.
+    /// Where training episodes take their arm (`--arms`; `None`: every episode on `env`; with
+    /// a distribution `env` is only the evaluations' arm). Left out when unset, so older runs
+    /// resume.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arms: Option<ArmDistribution>,
     /// The fault context fed to a conditioned learner (`--context`; `None`: unconditioned).
