@@ -281,8 +281,9 @@ impl Planner {
         {
             return Ok(*m);
         }
-        // Converted, not derived again from the parameters: the same constants (the test below)
-        // without the f64 derivation, soft float on the M4F (≈ 0.1 M instructions a rebuild).
+        // Converted, not derived again from the parameters: the same constants (the reacher
+        // model's `converting_an_f32_model_to_fast32_is_deriving_it_in_fast32`) without the f64
+        // derivation, soft float on the M4F.
         let mut m: ReacherModel<Fast32> = model.convert();
         if substeps > 0 && substeps != m.frame_skip {
             // The same 20 ms in fewer, longer steps.

@@ -526,51 +526,17 @@ impl Identifier {
             return;
         }
         self.built_from = self.ctx;
-        let built = self.ctx.arm(&self.base).and_then(|p| {
-            // Only the gears, dampings or ranges moved (what the filter and the range
-            // evidence change on most transitions): those constants are the parameters
-            // themselves, so patch them; the f64 mass properties (soft float on the M4F, most
-            // of a rebuild) are derived again only when the body changed.
-            match patched(&self.model, &p) {
-                Some(m) => Ok(m),
-                None => ReacherModel::new(&p),
-            }
-        });
+        // Mostly the drive moved (the filter, the range evidence): `rederive` keeps the mass
+        // properties then.
+        let built = self
+            .ctx
+            .arm(&self.base)
+            .and_then(|p| self.model.rederive(&p));
         match built {
             Ok(m) => self.model = m,
             Err(_) => self.counters.failures += 1,
         }
     }
-}
-
-/// `model` with `p`'s gears, dampings and ranges, when `p` differs from `model`'s parameters in
-/// nothing else and no joint gains or loses a limit: what [`ReacherModel::new`] gives for `p`,
-/// constant for constant (the test beside it).
-fn patched(model: &ReacherModel<f32>, p: &ReacherParams) -> Option<ReacherModel<f32>> {
-    let same_body = ReacherParams {
-        gear: model.params.gear,
-        damping: model.params.damping,
-        joint_range: model.params.joint_range,
-        ..*p
-    } == model.params;
-    if !same_body || p.validate().is_err() {
-        return None;
-    }
-    let mut m = *model;
-    for j in 0..2 {
-        match (&mut m.limits[j], p.joint_range[j]) {
-            (Some(l), Some([lo, hi])) => {
-                l.lo = lo as f32;
-                l.hi = hi as f32;
-            }
-            (None, None) => {}
-            _ => return None,
-        }
-    }
-    m.gear = p.gear.map(|x| x as f32);
-    m.damping = p.damping.map(|x| x as f32);
-    m.params = *p;
-    Some(m)
 }
 
 /// `P Jᵀ` (N × 2).

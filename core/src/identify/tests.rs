@@ -145,23 +145,3 @@ fn garbage_in_never_panics_and_never_leaves_bounds() {
         assert!(c.arm(&ReacherParams::HEALTHY).is_ok());
     }
 }
-
-/// The identifier patches its model when only the gears, dampings or ranges moved: the patch
-/// must be the model `ReacherModel::new` derives, constant for constant.
-#[test]
-fn a_patched_model_is_the_derived_one() {
-    let base = ReacherModel::<f32>::new(&ReacherParams::HEALTHY).unwrap();
-    let mut p = ReacherParams::HEALTHY;
-    p.gear = [-150.0, 60.0];
-    p.damping = [3.0, 0.2];
-    p.joint_range[1] = Some([-1.2, 0.7]);
-    let m = super::patched(&base, &p).expect("only gears, dampings, ranges moved");
-    assert_eq!(m, ReacherModel::<f32>::new(&p).unwrap());
-    // A body change or a limit appearing is derived again, not patched.
-    let mut q = p;
-    q.link0_length = 0.12;
-    assert!(super::patched(&base, &q).is_none());
-    let mut r = p;
-    r.joint_range[0] = Some([-1.0, 1.0]);
-    assert!(super::patched(&base, &r).is_none());
-}

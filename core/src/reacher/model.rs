@@ -196,6 +196,39 @@ impl<R: Real> ReacherModel<R> {
         })
     }
 
+    /// The model of `p`: [`new`](Self::new)'s, reusing this model's mass properties when `p`
+    /// differs from its parameters only in the gears, dampings and ranges (and no joint gains
+    /// or loses a limit). Those constants are the parameters themselves; the mass properties
+    /// (f64, soft float on the M4F) are most of a derivation, and an identifier refitting the
+    /// drive moves only these.
+    pub fn rederive(&self, p: &ReacherParams) -> Result<Self, ParamError> {
+        let same_body = ReacherParams {
+            gear: self.params.gear,
+            damping: self.params.damping,
+            joint_range: self.params.joint_range,
+            ..*p
+        } == self.params;
+        if !same_body {
+            return Self::new(p);
+        }
+        p.validate()?;
+        let mut m = *self;
+        for (lim, range) in m.limits.iter_mut().zip(p.joint_range) {
+            match (lim, range) {
+                (Some(l), Some([lo, hi])) => {
+                    l.lo = R::from_f64(lo);
+                    l.hi = R::from_f64(hi);
+                }
+                (None, None) => {}
+                _ => return Self::new(p),
+            }
+        }
+        m.gear = p.gear.map(R::from_f64);
+        m.damping = p.damping.map(R::from_f64);
+        m.params = *p;
+        Ok(m)
+    }
+
     /// The same model in another scalar type, each constant converted (`f64` in between):
     /// what [`new`](Self::new) in that type gives whenever `R → f64 → S` rounds as
     /// `f64 → S` does (`f32` to [`Fast32`](crate::real::Fast32), both `f32`: bit for bit),
@@ -259,6 +292,30 @@ impl<R: Real> ReacherModel<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The identifier rederives its model as the drive is refitted: the result must be `new`'s,
+    /// constant for constant, whether the mass properties are reused or not.
+    #[test]
+    fn a_rederived_model_is_the_derived_one() {
+        let base = ReacherModel::<f32>::new(&ReacherParams::HEALTHY).unwrap();
+        let mut p = ReacherParams::HEALTHY;
+        p.gear = [-150.0, 60.0];
+        p.damping = [3.0, 0.2];
+        p.joint_range[1] = Some([-1.2, 0.7]);
+        let mut body = p;
+        body.link0_length = 0.12;
+        let mut limit = p;
+        limit.joint_range[0] = Some([-1.0, 1.0]);
+        for q in [p, body, limit] {
+            assert_eq!(
+                base.rederive(&q).unwrap(),
+                ReacherModel::<f32>::new(&q).unwrap()
+            );
+        }
+        let mut bad = p;
+        bad.damping[0] = -1.0;
+        assert!(base.rederive(&bad).is_err());
+    }
 
     /// The planner converts the identifier's `f32` model instead of deriving it again: the
     /// two must be the same model, constant for constant, on any arm.

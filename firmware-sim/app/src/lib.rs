@@ -53,5 +53,5 @@ pub use firmware::{
 };
 pub use persist::{Flash, FlashError, RamFlash, SlotError};
 pub use sensor::{Field, Rejection, SensorFrame, SensorLimits};
-pub use sim::{RunError, SimBoard, SimEpisode, SimSetup, run_episodes};
+pub use sim::{RunError, SimBoard, SimEpisode, SimSetup, run_episodes, run_episodes_with};
 pub use status::{BootSource, Counters, Mode, RollbackCause, SafeReason};

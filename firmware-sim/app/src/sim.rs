@@ -255,12 +255,26 @@ pub fn run_episodes<L: FnMut(&Event), F: Flash>(
     fw: &mut Firmware,
     board: &mut SimBoard<'_, L, F>,
     episodes: u32,
+    each: impl FnMut(SimEpisode, &Counters),
+) -> Result<(), RunError> {
+    run_episodes_with(fw, board, episodes, |_, _| {}, each)
+}
+
+/// [`run_episodes`], calling `before_tick` with the firmware and the board before every tick
+/// (a comparison that tells the firmware what the simulator knows, e.g.
+/// [`Firmware::set_plan_model`]).
+pub fn run_episodes_with<L: FnMut(&Event), F: Flash>(
+    fw: &mut Firmware,
+    board: &mut SimBoard<'_, L, F>,
+    episodes: u32,
+    mut before_tick: impl FnMut(&mut Firmware, &SimBoard<'_, L, F>),
     mut each: impl FnMut(SimEpisode, &Counters),
 ) -> Result<(), RunError> {
     fw.boot(board).map_err(RunError::Safe)?;
     let mut done = 0u32;
     let mut idle = 0u64;
     while done < episodes {
+        before_tick(fw, board);
         let r = fw.tick(board);
         idle += 1;
         if r.episode.is_some()

@@ -160,7 +160,7 @@ struct ChipBoard<'c, L: FnMut(&Event)> {
     last_tick: Cell<u64>,
     /// Ticks (without a flash write) busier than half the tick, and the last of them.
     ticks_over_half: Cell<u32>,
-    last_over_half: Cell<(u64, u32)>,
+    last_over_half: Cell<u64>,
 }
 
 impl<L: FnMut(&Event)> ChipBoard<'_, L> {
@@ -242,9 +242,19 @@ fn log_event(e: &Event) {
     }
 }
 
-/// Mean of `xs[lo..hi]` (0 for an empty range).
-/// Runs the firmware until `out` holds one dense return per episode.
-fn run_episodes<L: FnMut(&Event)>(fw: &mut Firmware, board: &mut ChipBoard<'_, L>, out: &mut [f32]) {
+/// Half of `cfg`'s tick in instructions (one a cycle): the busy time a tick may take.
+fn half_tick(cfg: &FirmwareConfig) -> u64 {
+    CPU_HZ * u64::from(cfg.tick_us) / 2_000_000
+}
+
+/// Runs the firmware until `out` holds one dense return per episode, recording the busiest
+/// ticks on the board.
+fn run_episodes<L: FnMut(&Event)>(
+    fw: &mut Firmware,
+    board: &mut ChipBoard<'_, L>,
+    out: &mut [f32],
+) {
+    let half = half_tick(fw.config());
     let mut done = 0usize;
     while done < out.len() {
         let persisting = fw.persisting();
@@ -256,9 +266,9 @@ fn run_episodes<L: FnMut(&Event)>(fw: &mut Firmware, board: &mut ChipBoard<'_, L
         };
         let busy = board.last_tick.get();
         max.set(max.get().max(busy));
-        if !persisting && busy > CPU_HZ * u64::from(fw.config().tick_us) / 2_000_000 {
+        if !persisting && busy > half {
             board.ticks_over_half.set(board.ticks_over_half.get() + 1);
-            board.last_over_half.set((fw.counters().ticks, fw.counters().fallback_episode));
+            board.last_over_half.set(fw.counters().ticks);
         }
         if let Some(ep) = report.episode {
             if let Some(r) = out.get_mut(ep.index as usize) {
@@ -362,7 +372,7 @@ fn main() -> ! {
             max_persist_tick: Cell::new(0),
             last_tick: Cell::new(0),
             ticks_over_half: Cell::new(0),
-            last_over_half: Cell::new((0, 0)),
+            last_over_half: Cell::new(0),
         }
     };
     let new_board = || board_with(flash_blob());
@@ -593,8 +603,8 @@ fn main() -> ! {
     };
     // Half the tick to spare (issue 32): a planning tick (identification, selection, planning)
     // and a fine-tuning tick (the fallback: identification, selection, one slice, no
-    // planning) each fit in half of it, and no tick of the run was busier.
-    let half_tick = CPU_HZ * u64::from(adapting.tick_us) / 2_000_000;
+    // planning) each fit in half of it.
+    let half_tick = half_tick(&adapting);
     let plan_tick = id_insn + select_insn + plan_insn;
     let fallback_tick = id_insn + select_insn + max_slice;
     let max_tick = board.max_tick.get();
@@ -602,8 +612,8 @@ fn main() -> ! {
     // deadline, by design): those ticks are only held to the deadline (overruns).
     let max_persist_tick = board.max_persist_tick.get();
     // The run's busiest ticks are reported (`max_tick_instructions`, `ticks_over_half`), not
-    // held to half: an episode's boundary also closes the episode and reads the next one's
-    // first state (about 0.2 M instructions more than a planning tick).
+    // held to half: when the identifier's geometry estimate moves it derives its model again
+    // (f64 mass properties, soft float), up to 0.2 M instructions more than a planning tick.
     let fits = plan_tick <= half_tick && fallback_tick <= half_tick;
     // The fault came in unannounced: adapting at all needs the detector.
     let ok = finite
@@ -649,7 +659,7 @@ fn main() -> ! {
         max_tick,
         max_persist_tick,
         board.ticks_over_half.get(),
-        board.last_over_half.get().0,
+        board.last_over_half.get(),
         c.fallback_episode,
         mean(returns, h.saturating_sub(10), h),
         after_fault,

@@ -186,8 +186,8 @@ struct Cli {
     #[arg(long)]
     no_fine_tune: bool,
     /// When the adapted run fine-tunes: `unexplained` (the firmware's default: after a fault,
-    /// once the identified model leaves two alarm-free episodes in a row with a mean
-    /// normalised prediction error ≥ --fallback-residual), `after-fault` (from the fault on,
+    /// once the identified model leaves 5 episodes in a row with a mean normalised prediction
+    /// error ≥ --fallback-residual; planning stops then), `after-fault` (from the fault on,
     /// the study's on-device adaptation) or `never`.
     #[arg(long, value_enum, default_value_t = FineTune::Unexplained)]
     fine_tune: FineTune,
@@ -197,7 +197,7 @@ struct Cli {
     /// With the fault, the drive applies the command sent this many ticks earlier (0–4: a
     /// bus latency no arm edit expresses; `--fault normal --drive-lag 1` is the lag alone).
     #[arg(long, default_value_t = 0, value_name = "TICKS",
-          value_parser = clap::value_parser!(u8).range(0..=4))]
+          value_parser = clap::value_parser!(u8).range(0..=faultflow_firmware::sim::MAX_DRIVE_LAG as i64))]
     drive_lag: u8,
 }
 
@@ -266,8 +266,8 @@ fn config(cli: &Cli, adapt: AdaptWhen) -> FirmwareConfig {
     cfg
 }
 
-/// The adapted run's configuration: fine-tuning after the fault unless --no-fine-tune, and
-/// the planner unless --no-plan.
+/// The adapted run's configuration: fine-tuning as --fine-tune says (never with
+/// --no-fine-tune), the planner unless --no-plan.
 fn adapted_config(cli: &Cli) -> FirmwareConfig {
     let adapt = match (cli.no_fine_tune, cli.fine_tune) {
         (true, _) | (false, FineTune::Never) => AdaptWhen::Never,

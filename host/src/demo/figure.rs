@@ -61,18 +61,19 @@ pub(super) fn chart(fault: &str, ts: &[Traces], healthy: u32) -> Chart {
 }
 
 /// The fault's episode, and where the firmware noticed it (the median over seeds; a tick is
-/// 1/50 of an episode, so a detection within the episode shares the fault's line).
+/// 1/`EPISODE_LEN` of an episode, so a detection within the episode shares the fault's line).
 fn detection_marker(ts: &[Traces], healthy: u32) -> Vec<(f64, String)> {
+    let len = faultflow_core::device::EPISODE_LEN as u32;
     let fault = f64::from(healthy);
     let mut d: Vec<u32> = ts.iter().filter_map(|t| t.detection).collect();
     d.sort_unstable();
     match d.get(d.len() / 2) {
         None => vec![(fault, "fault (never detected)".into())],
-        Some(&ticks) if ticks < 50 => {
+        Some(&ticks) if ticks < len => {
             vec![(fault, format!("fault, detected {ticks} ticks later"))]
         }
         Some(&ticks) => {
-            let at = fault + f64::from(super::runs::FAULT_AT_TICK + ticks) / 50.0;
+            let at = fault + f64::from(super::runs::FAULT_AT_TICK + ticks) / f64::from(len);
             vec![
                 (fault, "fault".into()),
                 (at, format!("detected (+{ticks} ticks)")),

@@ -8,7 +8,7 @@ use anyhow::{Result, anyhow};
 use faultflow_core::{FaultSpec, SplitMix64};
 use faultflow_firmware::board::MotorCommand;
 use faultflow_firmware::{
-    AdaptWhen, Event, Firmware, FirmwareConfig, SimBoard, SimEpisode, SimSetup, run_episodes,
+    AdaptWhen, Event, Firmware, FirmwareConfig, SimBoard, SimEpisode, SimSetup, run_episodes_with,
 };
 use serde::Serialize;
 
@@ -85,11 +85,29 @@ pub(super) fn firmware_run(
     cfg: FirmwareConfig,
     episodes: u32,
 ) -> Result<(Vec<SimEpisode>, RunInfo)> {
+    run_on_board(blob, setup, cfg, episodes, false)
+}
+
+/// [`firmware_run`]; with `oracle`, the firmware plans at every tick on the plant's own model
+/// (healthy before the fault, faulted from its tick on, ramping with a progressive fault):
+/// what identification could give at best.
+fn run_on_board(
+    blob: &[u8],
+    setup: SimSetup,
+    cfg: FirmwareConfig,
+    episodes: u32,
+    oracle: bool,
+) -> Result<(Vec<SimEpisode>, RunInfo)> {
     let mut board =
         SimBoard::new(setup, blob, |_: &Event| {}).map_err(|e| anyhow!("simulator: {e}"))?;
     let mut fw = Box::new(Firmware::new(cfg));
     let mut eps = Vec::with_capacity(episodes as usize);
-    run_episodes(&mut fw, &mut board, episodes, |e, _| eps.push(e))
+    let tell = |fw: &mut Firmware, b: &SimBoard<'_, _>| {
+        if oracle {
+            fw.set_plan_model(Some(*b.env().plant().model()));
+        }
+    };
+    run_episodes_with(&mut fw, &mut board, episodes, tell, |e, _| eps.push(e))
         .map_err(|e| anyhow!("{} (seed {}): {e}", setup.fault, setup.seed))?;
     let info = RunInfo {
         updates: fw.counters().updates,
@@ -97,31 +115,6 @@ pub(super) fn firmware_run(
         fallback: fw.counters().fallback_episode > 0,
     };
     Ok((eps, info))
-}
-
-/// The defaults planning on the arm's true model: at every tick the plant's own (healthy
-/// before the fault, faulted from its tick on, ramping with a progressive fault): what
-/// identification could give at best.
-fn oracle_run(blob: &[u8], setup: SimSetup, seed: u64, episodes: u32) -> Result<Vec<f32>> {
-    let mut board =
-        SimBoard::new(setup, blob, |_: &Event| {}).map_err(|e| anyhow!("simulator: {e}"))?;
-    let mut fw = Box::new(Firmware::new(firmware_config(seed, Run::Defaults)));
-    fw.boot(&mut board)
-        .map_err(|e| anyhow!("oracle run: firmware did not boot: {e}"))?;
-    let mut r = Vec::with_capacity(episodes as usize);
-    // One command a tick; the bound only guards against a stalled board.
-    let limit = u64::from(episodes + 2) * (faultflow_core::device::EPISODE_LEN as u64 + 2);
-    for _ in 0..limit {
-        if r.len() == episodes as usize {
-            return Ok(r);
-        }
-        fw.set_plan_model(Some(*board.env().plant().model()));
-        fw.tick(&mut board);
-        if let Some(e) = board.take_finished() {
-            r.push(e.dense_return);
-        }
-    }
-    anyhow::bail!("oracle run of {} stalled ({:?})", setup.fault, fw.mode())
 }
 
 pub(super) fn open_loop(
@@ -179,7 +172,8 @@ pub(super) fn traces(
     let (adapted, info) = firmware_run(blob, setup, firmware_config(seed, Run::Defaults), n)?;
     let (fine_tune, _) = firmware_run(blob, setup, firmware_config(seed, Run::FineTune), n)?;
     let frozen = firmware_run(blob, setup, firmware_config(seed, Run::Frozen), n)?.0;
-    let oracle = oracle_run(blob, setup, seed, n)?;
+    let oracle =
+        returns(&run_on_board(blob, setup, firmware_config(seed, Run::Defaults), n, true)?.0);
     let rstar = rstar
         .map(|b| {
             firmware_run(b, setup, firmware_config(seed, Run::Frozen), n).map(|r| returns(&r.0))
