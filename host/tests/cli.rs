@@ -1,14 +1,10 @@
 //! The `faultflow` binary as a user runs it: exit codes, tables, JSON and one-line errors.
 
+mod common;
+
+use common::faultflow;
 use std::path::PathBuf;
 use std::process::{Command, Output};
-
-fn faultflow(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_faultflow"))
-        .args(args)
-        .output()
-        .expect("run faultflow")
-}
 
 fn data(p: &str) -> String {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

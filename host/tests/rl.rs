@@ -1,24 +1,13 @@
 //! The baselines end to end: bad input, resume checks, bit-identical resume, determinism and
 //! a small learning regression (TD3 must improve on its starting policy).
 
+mod common;
+
+use common::{faultflow, tmp};
 use faultflow_host::env::RewardArg;
 use faultflow_host::rl::{self, HyperArgs, RunSpec};
 use faultflow_host::train_loop::{Algo, RunSummary};
 use std::path::PathBuf;
-use std::process::Command;
-
-fn faultflow(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_faultflow"))
-        .args(args)
-        .output()
-        .expect("run faultflow")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ff-rl-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
 
 fn spec(algo: Algo, steps: u64, hyper: HyperArgs, eval_every: u64) -> RunSpec {
     RunSpec {
@@ -67,7 +56,7 @@ fn bad_input_is_a_one_line_error() {
         "{err}"
     );
     assert_eq!(err.trim().lines().count(), 1, "{err}");
-    let d = tmp("badenv");
+    let d = tmp("rl", "badenv");
     let out = d.display().to_string();
     let o = faultflow(&["train", "--algo", "td3", "--env", "broken", "--out", &out]);
     assert!(!o.status.success());
@@ -83,7 +72,7 @@ fn bad_input_is_a_one_line_error() {
 
 #[test]
 fn resume_with_another_config_is_refused_and_adapt_eval_export_work() {
-    let d = tmp("cli");
+    let d = tmp("rl", "cli");
     let out = d.display().to_string();
     let base = [
         "train",
@@ -167,7 +156,7 @@ fn resume_with_another_config_is_refused_and_adapt_eval_export_work() {
 /// Runs `spec` to `mid` env steps, then resumes to the end; and runs it in one go. Both must
 /// give the same evaluations and the same final checkpoint state.
 fn resume_is_bit_identical(spec: RunSpec, mid: u64, name: &str) {
-    let d = tmp(name);
+    let d = tmp("rl", name);
     let whole = rl::train(&spec, &d.join("whole"), false, true).unwrap();
     let again = rl::train(&spec, &d.join("again"), false, true).unwrap();
     let first = RunSpec {
@@ -238,7 +227,7 @@ fn td3_learns_on_a_small_network() {
     };
     let mut s = spec(Algo::Td3, 4000, h, 500);
     s.eval_episodes = 10;
-    let d = tmp("learn");
+    let d = tmp("rl", "learn");
     let r = rl::train(&s, &d, false, true).unwrap();
     let rets: Vec<f64> = r.evals.iter().map(|e| e.return_mean).collect();
     eprintln!("td3 small: {rets:?}");

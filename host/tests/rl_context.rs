@@ -3,6 +3,9 @@
 //! run resumes bit-identically, and `eval` feeds `c` to a conditioned actor and refuses
 //! `--context` for an unconditioned one.
 
+mod common;
+
+use common::{faultflow, tmp};
 use faultflow_core::context::{CONDITIONED_STATE, LAYOUT};
 use faultflow_core::env::RewardConvention;
 use faultflow_host::cfn::arms::{ArmDistribution, Family};
@@ -12,21 +15,8 @@ use faultflow_host::env::RewardArg;
 use faultflow_host::rl::mlp::Mlp;
 use faultflow_host::rl::{self, ActorExport, HyperArgs, RunSpec};
 use faultflow_host::train_loop::Algo;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn faultflow(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_faultflow"))
-        .args(args)
-        .output()
-        .expect("run faultflow")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ff-rlctx-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+use std::path::Path;
+use std::process::Output;
 
 fn fails_with(o: &Output, needle: &str) {
     let err = String::from_utf8_lossy(&o.stderr);
@@ -109,7 +99,7 @@ fn the_config_round_trips_and_is_absent_when_unset() {
 
 #[test]
 fn a_conditioned_actor_reads_obs_and_c_and_eval_feeds_it() {
-    let d = tmp("sac");
+    let d = tmp("rlctx", "sac");
     let s = spec(Algo::Sac, 300, Some(ContextFeed::True));
     rl::train(&s, &d, false, true).unwrap();
     let m = model(&d);
@@ -145,7 +135,7 @@ fn a_conditioned_actor_reads_obs_and_c_and_eval_feeds_it() {
 
 #[test]
 fn an_unconditioned_actor_refuses_context_and_has_no_context_section() {
-    let d = tmp("plain");
+    let d = tmp("rlctx", "plain");
     // Over the arms, without a context: an unconditioned network (10 inputs).
     let s = spec(Algo::Td3, 200, None);
     rl::train(&s, &d, false, true).unwrap();
@@ -176,7 +166,7 @@ fn an_unconditioned_actor_refuses_context_and_has_no_context_section() {
 #[test]
 fn conditioned_runs_resume_bit_identically() {
     for (algo, name) in [(Algo::Sac, "sac"), (Algo::Ddpg, "ddpg")] {
-        let d = tmp(&format!("resume-{name}"));
+        let d = tmp("rlctx", &format!("resume-{name}"));
         let s = spec(algo, 400, Some(ContextFeed::Noisy(0.05)));
         rl::train(&s, &d.join("whole"), false, true).unwrap();
         let first = RunSpec {
@@ -212,7 +202,7 @@ fn conditioned_runs_resume_bit_identically() {
 
 #[test]
 fn where_conditioning_is_not_built_it_is_refused() {
-    let d = tmp("refused");
+    let d = tmp("rlctx", "refused");
     let out = d.display().to_string();
     let o = faultflow(&[
         "train",

@@ -3,21 +3,9 @@
 //! beside the in-process resume tests of `rl.rs` (a child forked while a run folder is locked
 //! briefly holds that lock too).
 
-use std::path::PathBuf;
-use std::process::Command;
+mod common;
 
-fn faultflow(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_faultflow"))
-        .args(args)
-        .output()
-        .expect("run faultflow")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ff-warmup-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+use common::{faultflow, tmp};
 
 /// `start_steps` of the run folder `d`'s `config.json`.
 fn start_steps_of(d: &std::path::Path) -> u64 {
@@ -30,7 +18,7 @@ fn start_steps_of(d: &std::path::Path) -> u64 {
 
 #[test]
 fn default_warm_up_fits_the_budget_and_idle_runs_are_flagged() {
-    let d = tmp("warmup");
+    let d = tmp("warmup", "warmup");
     let run = |dir: &str, extra: &[&str]| {
         let out = d.join(dir).display().to_string();
         let mut args = vec![
