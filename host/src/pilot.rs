@@ -418,20 +418,7 @@ pub fn figure(p: &Pilot, path: &Path) -> Result<()> {
 /// Per algorithm, a median drop.
 pub type Medians = Vec<(Algo, f64)>;
 
-/// The median of `xs` (NaN when empty).
-pub fn median(xs: &[f64]) -> f64 {
-    let mut v: Vec<f64> = xs.to_vec();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
+pub use crate::stats::median;
 
 /// Per algorithm (in first-seen order), the median drop of `rows` on `env`.
 pub fn medians_on(rows: &[PilotRow], env: &str) -> Vec<(Algo, f64)> {

@@ -33,6 +33,21 @@ pub struct Summary {
     pub ci95: f64,
 }
 
+/// The median of `xs` (NaN when empty).
+pub fn median(xs: &[f64]) -> f64 {
+    let mut v: Vec<f64> = xs.to_vec();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
 /// Summarises `xs` (NaN for an empty sample).
 pub fn summarize(xs: &[f64]) -> Summary {
     let n = xs.len();

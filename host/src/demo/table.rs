@@ -161,7 +161,10 @@ pub(super) fn mean_row(rows: &[Row]) -> Row {
         y_early: avg_opt(&|r| r.y_early),
         y_oracle: avg_opt(&|r| r.y_oracle),
         y_fine_tune: avg_opt(&|r| r.y_fine_tune),
-        detection: median(rows.iter().filter_map(|r| r.detection).collect()),
+        detection: {
+            let d: Vec<f64> = rows.iter().filter_map(|r| r.detection).collect();
+            (!d.is_empty()).then(|| crate::stats::median(&d))
+        },
         fallback: rows.iter().map(|r| r.fallback).sum(),
         distance: avg(&|r| r.distance),
         zero: avg(&|r| r.zero),
@@ -170,16 +173,6 @@ pub(super) fn mean_row(rows: &[Row]) -> Row {
         updates: (avg(&|r| f64::from(r.updates))).round() as u32,
         better_seeds: Some(rows.iter().filter(|r| r.adapted > r.frozen).count()),
         study: rows[0].study,
-    }
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(v[n / 2]),
-        _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
     }
 }
 
