@@ -34,6 +34,7 @@ pub use limits::{LimitEvidence, LimitNews};
 
 use crate::context::{CTX, Context, damping_code, damping_of_code};
 use crate::reacher::{ParamError, Plant, PlantState, ReacherModel, ReacherParams};
+use crate::real::Fast32;
 use core::f64::consts::PI;
 
 /// The context components the dynamics filter estimates: gears and damping. (The link
@@ -44,6 +45,11 @@ pub const DYN: [usize; 4] = [0, 1, 2, 3];
 const N: usize = DYN.len();
 /// Change of a `ĉ` component (context units) below which the model is not rebuilt.
 pub const REBUILD: f32 = 1e-5;
+/// Innovations beyond this (normalised, two degrees of freedom; after an alarm has opened the
+/// covariance) are kept out of the dynamics fit: no gear or damping explains them, a joint
+/// stop the range estimate does not know yet does, and fitting one drives the gears to
+/// their bounds.
+pub const GATE: f64 = 100.0;
 
 /// One reading of the arm as the identifier needs it (the firmware's sensor frame).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -174,15 +180,20 @@ fn kin_of(c: &Context) -> [f32; 3] {
 }
 
 /// One plant step from `r` under `u` with `model`; the next `(q, v)`.
+///
+/// The step runs in [`Fast32`]: `libm`'s `sincosf` evaluates in `f64`, soft float on the
+/// M4F, and five steps a transition made them half its cost. The `f32` trigonometry's error
+/// (below `1e-6`) is far under the readings' noise the filter assumes.
 fn predict(model: &ReacherModel<f32>, r: &Reading, u: [f32; 2]) -> Option<([f32; 2], [f32; 2])> {
+    let f = |x: [f32; 4]| x.map(Fast32);
     let state = PlantState {
-        qpos: [r.q[0], r.q[1], 0.0, 0.0],
-        qvel: [r.v[0], r.v[1], 0.0, 0.0],
+        qpos: f([r.q[0], r.q[1], 0.0, 0.0]),
+        qvel: f([r.v[0], r.v[1], 0.0, 0.0]),
     };
-    let mut p = Plant::new(*model, state).ok()?;
-    p.step(u).ok()?;
+    let mut p = Plant::new(model.convert::<Fast32>(), state).ok()?;
+    p.step(u.map(Fast32)).ok()?;
     let s = p.state();
-    Some(([s.qpos[0], s.qpos[1]], [s.qvel[0], s.qvel[1]]))
+    Some(([s.qpos[0].0, s.qpos[1].0], [s.qvel[0].0, s.qvel[1].0]))
 }
 
 impl Identifier {
@@ -343,7 +354,9 @@ impl Identifier {
         up.stop = stopped;
         if stopped {
             self.counters.stops += 1;
-        } else if let Some(s_inv) = s_inv {
+        } else if let Some(s_inv) = s_inv
+            && quad(&s_inv, r64) <= GATE
+        {
             self.kalman(cfg, &jac, &s_inv, r64);
         }
         self.kin
