@@ -195,7 +195,7 @@ pub const SLICE_FLOP_DEFAULT: u64 = 1;
 /// [`Fallback::residual`]'s default, with [`Fallback::DEFAULT`]'s 5 episodes. Desktop board,
 /// unannounced faults, 5 seeds, the identifier's residual per episode after the fault: on the
 /// 9 study faults, 4 magnitudes past them and 3 progressive faults the highest 5-episode run
-/// never stays above 8.6 (joint stops met episode after episode: the contact is the part of
+/// never stays above 7.1 (8.6 before the identifier's innovation gate; joint stops met episode after episode: the contact is the part of
 /// the arm the model gets least right); a drive that lags one or two ticks, which no context
 /// expresses, stays at 12–20 from its first episode (the detector's cap is 20).
 pub const FALLBACK_RESIDUAL_DEFAULT: f32 = 12.0;
