@@ -37,6 +37,15 @@ fn blob_in(seed: u64, form: faultflow_core::FlowForm) -> Vec<u8> {
     buf
 }
 
+/// The flow network of blob `b` as the firmware loads it at boot (what a factory reload or
+/// a boot without a valid flash slot must give back).
+pub(crate) fn factory_flow(b: &[u8]) -> DeviceFlowNet {
+    let mut flow = DeviceFlowNet::zeroed();
+    let mut retr = DeviceRetrievalNet::zeroed();
+    crate::blob::load_into(b, &mut flow, &mut retr, crate::blob::Target::Both).expect("load");
+    flow
+}
+
 pub(crate) fn setup(fault_at: Option<u32>) -> SimSetup {
     SimSetup {
         seed: 3,
@@ -49,7 +58,8 @@ pub(crate) fn setup(fault_at: Option<u32>) -> SimSetup {
     }
 }
 
-fn firmware(cfg: FirmwareConfig) -> Box<Firmware> {
+/// A firmware on the heap (it is ≈ 100 KB; test threads have small stacks).
+pub(crate) fn firmware(cfg: FirmwareConfig) -> Box<Firmware> {
     Box::new(Firmware::new(cfg))
 }
 

@@ -11,8 +11,8 @@ use crate::persist::{
 };
 use crate::sim::SimBoard;
 use crate::status::{BootSource, Mode, SafeReason};
-use crate::tests::{blob, fast_cfg, setup};
-use faultflow_core::device::{DeviceFlowNet, DeviceRetrievalNet, EPISODE_LEN};
+use crate::tests::{blob, factory_flow, fast_cfg, setup};
+use faultflow_core::device::{DeviceFlowNet, EPISODE_LEN};
 use faultflow_core::nn::FlowNet;
 use faultflow_core::{Params, SplitMix64};
 use std::boxed::Box;
@@ -24,13 +24,6 @@ fn bits<P: Params<f32>>(p: &P) -> Vec<u32> {
     (0..P::BLOCKS)
         .flat_map(|i| p.block(i).iter().map(|x| x.to_bits()))
         .collect()
-}
-
-fn factory_flow(b: &[u8]) -> DeviceFlowNet {
-    let mut flow = DeviceFlowNet::zeroed();
-    let mut retr = DeviceRetrievalNet::zeroed();
-    blob::load_into(b, &mut flow, &mut retr, blob::Target::Both).expect("load");
-    flow
 }
 
 fn perturbed<P: Params<f32> + Clone>(base: &P, k: f32) -> P {

@@ -92,6 +92,8 @@
 mod adapt;
 mod config;
 mod slots;
+#[cfg(test)]
+mod tests;
 
 pub use config::*;
 
