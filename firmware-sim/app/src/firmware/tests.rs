@@ -404,3 +404,320 @@ fn planning_starts_at_the_fault_and_stops_at_the_fallback() {
     assert_eq!(fw.counters().planned_ticks, 1);
     assert_eq!(fw.counters().plan_failures, 0);
 }
+
+// --- The guard -----------------------------------------------------------------------------
+
+/// Everything written since command `from` was zero torque.
+fn all_zero<B>(b: &Writes<B>, from: usize) -> bool {
+    b.cmds[from..].iter().all(|c| *c == MotorCommand::ZERO)
+}
+
+/// A flow network gone NaN while controlling: the selection rolls back to last-good and acts
+/// on it in the same tick.
+#[test]
+fn a_nan_network_is_rolled_back_and_the_tick_still_acts() {
+    let log = RefCell::new(Vec::new());
+    let mut b = board(healthy(), SHIPPED, &log);
+    let mut fw = firmware(FirmwareConfig::DEFAULT);
+    fw.boot(&mut b).expect("boot");
+    fw.tick(&mut b);
+    fw.adapter_mut().flow.fill(f32::NAN);
+    let cmd = fw.tick(&mut b).command;
+    let c = *fw.counters();
+    assert_eq!((c.rollbacks, c.failed_selections), (1, 0), "{c:?}");
+    assert!(log.borrow().contains(&Event::RolledBack {
+        cause: RollbackCause::NonFiniteWeights,
+        count: 1
+    }));
+    assert_eq!(&fw.adapter().flow, &factory_flow(SHIPPED));
+    assert!(cmd.0.iter().all(|x| x.is_finite()) && cmd != MotorCommand::ZERO);
+    assert_eq!(b.cmds.last(), Some(&cmd));
+    assert_eq!(fw.mode(), Mode::Control);
+}
+
+/// While adapting the firmware acts with the average in last-good; when that one is broken
+/// the factory weights come back from the blob into both copies.
+#[test]
+fn a_nan_acting_average_is_replaced_by_the_factory_weights() {
+    let log = RefCell::new(Vec::new());
+    let mut b = board(healthy(), SHIPPED, &log);
+    // Always: adapting from boot (the ring is empty, so no step runs in these ticks).
+    let mut fw = firmware(FirmwareConfig {
+        adapt: AdaptWhen::Always,
+        ..FirmwareConfig::DEFAULT
+    });
+    fw.boot(&mut b).expect("boot");
+    assert!(fw.averaging());
+    fw.last_good.fill(f32::NAN);
+    // The fine-tuned weights differ from the factory's: the reload must overwrite them too.
+    fw.adapter_mut().flow.set(0, 0.5);
+    let cmd = fw.tick(&mut b).command;
+    let factory = factory_flow(SHIPPED);
+    assert_eq!(fw.last_good(), &factory);
+    assert_eq!(&fw.adapter().flow, &factory);
+    let c = *fw.counters();
+    assert_eq!(
+        (c.rollbacks, c.failed_selections, c.updates),
+        (1, 0, 0),
+        "{c:?}"
+    );
+    assert!(cmd.0.iter().all(|x| x.is_finite()) && cmd != MotorCommand::ZERO);
+    assert_eq!(fw.mode(), Mode::Adapting);
+}
+
+/// Nothing finite to roll back to: safe mode, zero torque from that tick on.
+#[test]
+fn a_nan_network_without_a_good_copy_enters_safe_mode() {
+    let log = RefCell::new(Vec::new());
+    let mut b = board(healthy(), SHIPPED, &log);
+    let mut fw = firmware(FirmwareConfig::DEFAULT);
+    fw.boot(&mut b).expect("boot");
+    // A command went out before: safe mode must not hold it.
+    assert_ne!(fw.tick(&mut b).command, MotorCommand::ZERO);
+    fw.adapter_mut().flow.fill(f32::NAN);
+    fw.last_good.fill(f32::NAN);
+    let from = b.cmds.len();
+    assert_eq!(fw.tick(&mut b).command, MotorCommand::ZERO);
+    assert_eq!(fw.mode(), Mode::Safe(SafeReason::Policy));
+    assert!(log.borrow().contains(&Event::SafeMode(SafeReason::Policy)));
+    let c = *fw.counters();
+    assert_eq!((c.rollbacks, c.failed_selections), (1, 1), "{c:?}");
+    // Every write of that tick was zero torque.
+    assert!(b.cmds.len() > from && all_zero(&b, from));
+    ticks_stay_safe(&mut fw, &mut b, SafeReason::Policy);
+}
+
+/// The return guard: a NaN episode return counts as a collapse (a NaN compares false with
+/// the floor, so it must be caught explicitly) and restores last-good.
+#[test]
+fn a_nan_return_rolls_back_as_a_collapse() {
+    let log = RefCell::new(Vec::new());
+    let mut b = board(healthy(), SHIPPED, &log);
+    let mut fw = firmware(FirmwareConfig {
+        guard_window: 1,
+        act_average: 0.0,
+        ..FirmwareConfig::DEFAULT
+    });
+    fw.boot(&mut b).expect("boot");
+    fw.guard_return(&mut b, -5.0);
+    assert_eq!(fw.counters().rollbacks, 0);
+    // Fine-tuning moved the weights; the collapse must put last-good back.
+    fw.adapter_mut().flow.set(0, 0.5);
+    fw.guard_return(&mut b, f32::NAN);
+    let c = *fw.counters();
+    assert_eq!((c.rollbacks, c.collapse_rollbacks), (1, 1), "{c:?}");
+    assert_eq!(
+        log.borrow().last(),
+        Some(&Event::RolledBack {
+            cause: RollbackCause::ReturnCollapse,
+            count: 1
+        })
+    );
+    assert_eq!(&fw.adapter().flow, fw.last_good());
+    assert_eq!(&fw.adapter().flow, &factory_flow(SHIPPED));
+}
+
+/// A NaN reading is refused before the identifier and the policy see it: the identifier
+/// judges two transitions fewer (the one into it and the one out of it), the policy never
+/// fails on it, the tick sends zero torque.
+#[test]
+fn a_nan_reading_reaches_neither_the_identifier_nor_the_policy() {
+    let run = |nan_at_tick| {
+        let log = RefCell::new(Vec::new());
+        let s = SimSetup {
+            nan_at_tick,
+            ..healthy()
+        };
+        let mut b = board(s, SHIPPED, &log);
+        let mut fw = firmware(FirmwareConfig::DEFAULT);
+        fw.boot(&mut b).expect("boot");
+        let cmds: Vec<_> = (0..20).map(|_| fw.tick(&mut b).command).collect();
+        let id = *fw.identifier().expect("detect").counters();
+        (cmds, id, *fw.counters(), b.cmds)
+    };
+    let (_, clean, _, _) = run(None);
+    let (cmds, id, c, written) = run(Some(7));
+    assert_eq!(id.transitions + 2, clean.transitions);
+    assert_eq!((id.failures, id.alarms), (0, 0));
+    assert_eq!((c.rejected_readings, c.non_finite_readings), (1, 1));
+    assert_eq!((c.failed_selections, c.rollbacks), (0, 0), "{c:?}");
+    assert_eq!(cmds[7], MotorCommand::ZERO);
+    assert_eq!(written[7], MotorCommand::ZERO);
+    assert!(cmds[6] != MotorCommand::ZERO && cmds[8] != MotorCommand::ZERO);
+}
+
+/// A reading that passes the sensor bounds but whose normalised observation is not finite
+/// (an extreme `obs_norm`) is refused the same way (zero torque, counted as unavailable, not
+/// fed to the identifier or the policy).
+///
+/// What the code does, and a gap (reported, not changed here): the raw frame passed its
+/// checks, so `read` resets the run of rejections before it refuses the observation; such
+/// refusals never add up to `max_rejections` and never enter safe mode. The arm gets zero
+/// torque every tick while the mode says `Control`.
+#[test]
+fn a_non_finite_observation_is_refused_every_tick() {
+    let log = RefCell::new(Vec::new());
+    let mut b = board(healthy(), SHIPPED, &log);
+    let max = 3;
+    let mut fw = firmware(FirmwareConfig {
+        max_rejections: max,
+        ..FirmwareConfig::DEFAULT
+    });
+    fw.boot(&mut b).expect("boot");
+    fw.tick(&mut b);
+    let transitions = fw.identifier().expect("detect").counters().transitions;
+    let norm = fw.obs_norm;
+    fw.obs_norm.mean = [-3.0e38; STATE];
+    fw.obs_norm.scale = [10.0; STATE];
+    let from = b.cmds.len();
+    let n = 3 * max;
+    for _ in 0..n {
+        assert_eq!(fw.tick(&mut b).command, MotorCommand::ZERO);
+    }
+    assert!(all_zero(&b, from));
+    let c = *fw.counters();
+    assert_eq!(
+        (c.rejected_readings, c.non_finite_readings),
+        (n, 0),
+        "{c:?}"
+    );
+    assert_eq!((c.failed_selections, c.rollbacks), (0, 0), "{c:?}");
+    assert_eq!(
+        fw.identifier().expect("detect").counters().transitions,
+        transitions
+    );
+    assert_eq!(
+        count(&log, |e| *e
+            == Event::SensorRejected(Rejection::Unavailable)),
+        n as usize
+    );
+    // The gap: no safe mode however long it lasts.
+    assert_eq!((fw.rejections_in_row, fw.mode()), (1, Mode::Control));
+    // A sane normalisation again: control resumes.
+    fw.obs_norm = norm;
+    assert_ne!(fw.tick(&mut b).command, MotorCommand::ZERO);
+}
+
+// --- Safe mode -----------------------------------------------------------------------------
+
+/// Checks the ticks after safe mode was entered: zero torque written exactly once a tick, no
+/// sensor read, no fault polled, nothing counted but the tick, the schedule kept.
+fn ticks_stay_safe<B: Board>(fw: &mut Firmware, b: &mut Writes<B>, why: SafeReason) {
+    let before = *fw.counters();
+    let (writes, reads, t0) = (b.cmds.len(), b.reads, b.now_us());
+    // Poisoned weights change nothing here: safe mode does not touch them.
+    fw.adapter_mut().flow.fill(f32::NAN);
+    let n = 2 * EPISODE_LEN + 1;
+    for _ in 0..n {
+        let r = fw.tick(b);
+        assert_eq!((r.command, r.episode), (MotorCommand::ZERO, None));
+    }
+    assert_eq!(fw.mode(), Mode::Safe(why));
+    assert_eq!(b.cmds.len() - writes, n);
+    assert!(all_zero(b, writes));
+    assert_eq!(b.reads, reads, "safe mode read the sensors");
+    assert!(!fw.fault_latched, "safe mode polled the fault input");
+    let tick = u64::from(fw.cfg.tick_us);
+    assert!(
+        b.now_us() - t0 >= (n as u64 - 1) * tick,
+        "safe mode stopped waiting"
+    );
+    let after = *fw.counters();
+    assert_eq!(
+        after,
+        Counters {
+            ticks: before.ticks + n as u64,
+            ..before
+        }
+    );
+}
+
+/// A refused blob or configuration boots into safe mode with zero torque, and ticks stay
+/// there (the board announces a fault all along: safe mode does not react to it).
+#[test]
+fn a_refused_blob_or_config_boots_into_safe_mode() {
+    let mut flipped = SHIPPED.to_vec();
+    flipped[SHIPPED.len() / 2] ^= 0x10;
+    let bad_cfg = FirmwareConfig {
+        tick_us: 0,
+        ..FirmwareConfig::DEFAULT
+    };
+    let crc = |r: &SafeReason| {
+        matches!(
+            r,
+            SafeReason::Blob(BlobError::Bundle(BundleError::CrcMismatch { .. }))
+        )
+    };
+    type Check = fn(&SafeReason) -> bool;
+    let cases: [(&[u8], FirmwareConfig, Check); 3] = [
+        (&flipped, FirmwareConfig::DEFAULT, crc),
+        (&[], FirmwareConfig::DEFAULT, |r| {
+            *r == SafeReason::Blob(BlobError::Missing)
+        }),
+        (SHIPPED, bad_cfg, |r| {
+            *r == SafeReason::Config("tick_us is 0")
+        }),
+    ];
+    for (blob, cfg, expected) in cases {
+        let log = RefCell::new(Vec::new());
+        let mut b = board(announcing(), blob, &log);
+        let mut fw = firmware(cfg);
+        let why = fw.boot(&mut b).expect_err("refused input booted");
+        assert!(expected(&why), "{why:?}");
+        assert_eq!(fw.mode(), Mode::Safe(why));
+        assert_eq!(b.cmds, [MotorCommand::ZERO], "boot must stop the motors");
+        assert_eq!(*log.borrow(), [Event::SafeMode(why)]);
+        ticks_stay_safe(&mut fw, &mut b, why);
+        assert_eq!(log.borrow().len(), 1, "{:?}", log.borrow());
+    }
+}
+
+/// Sensors that keep failing are safe mode; readings that come back do not leave it (safe
+/// mode reads nothing), only a boot does.
+#[test]
+fn safe_mode_is_kept_until_a_boot() {
+    use crate::fault_injector::{FaultInjector, InjectedFaults};
+    let log = RefCell::new(Vec::new());
+    let max = 3;
+    // The first `max` readings are lost, every later one is fine.
+    let faults = InjectedFaults {
+        drop_every: Some(1),
+        intermittent: Some((u64::from(max), u64::MAX / 2)),
+        ..InjectedFaults::default()
+    };
+    let sim = SimBoard::new(healthy(), SHIPPED, |e: &Event| log.borrow_mut().push(*e));
+    let mut b = Writes::new(FaultInjector::new(sim.expect("board"), faults));
+    let mut fw = firmware(FirmwareConfig {
+        max_rejections: max,
+        ..FirmwareConfig::DEFAULT
+    });
+    fw.boot(&mut b).expect("boot");
+    for _ in 0..max {
+        assert_eq!(fw.tick(&mut b).command, MotorCommand::ZERO);
+    }
+    let why = SafeReason::Sensors(Rejection::Unavailable);
+    assert_eq!(fw.mode(), Mode::Safe(why));
+    assert_eq!(fw.counters().rejected_readings, max);
+    assert!(all_zero(&b, 0));
+    ticks_stay_safe(&mut fw, &mut b, why);
+    assert_eq!(b.inner.reads(), u64::from(max));
+    // A boot starts afresh and controls again.
+    fw.boot(&mut b).expect("boot");
+    assert_eq!(fw.mode(), Mode::Control);
+    assert_eq!(fw.counters().rejected_readings, 0);
+    assert_ne!(fw.tick(&mut b).command, MotorCommand::ZERO);
+}
+
+/// Before its first boot the firmware is off: zero torque, no reading, no panic.
+#[test]
+fn an_unbooted_firmware_writes_zero_torque() {
+    let log = RefCell::new(Vec::new());
+    let mut b = board(announcing(), SHIPPED, &log);
+    let mut fw = firmware(FirmwareConfig::DEFAULT);
+    for _ in 0..3 {
+        assert_eq!(fw.tick(&mut b).command, MotorCommand::ZERO);
+    }
+    assert_eq!(fw.mode(), Mode::Off);
+    assert_eq!((b.cmds.len(), b.reads), (3, 0));
+    assert!(all_zero(&b, 0) && log.borrow().is_empty() && !fw.fault_latched);
+}
