@@ -233,7 +233,7 @@ impl Firmware {
         self.rng = SplitMix64::new(self.cfg.seed);
         self.planner = Planner::new(self.cfg.seed ^ faultflow_core::plan::STREAM);
         if let Err(e) = self.cfg.check() {
-            return Err(self.enter_safe(board, SafeReason::Config(e)));
+            return Err(self.boot_safe(board, SafeReason::Config(e)));
         }
         let a = &mut self.adapter;
         let info = match blob::load_into(
@@ -243,7 +243,7 @@ impl Firmware {
             Target::Both,
         ) {
             Ok(info) => info,
-            Err(e) => return Err(self.enter_safe(board, SafeReason::Blob(e))),
+            Err(e) => return Err(self.boot_safe(board, SafeReason::Blob(e))),
         };
         a.tuner.reset();
         a.replay.clear();
@@ -287,9 +287,16 @@ impl Firmware {
         Ok(())
     }
 
+    /// Safe mode from boot: the motors stop now (boot is not a tick, nothing else writes).
+    fn boot_safe<B: Board>(&mut self, board: &mut B, why: SafeReason) -> SafeReason {
+        board.write_motors(MotorCommand::ZERO);
+        self.enter_safe(board, why)
+    }
+
+    /// Safe mode from inside a tick, which then writes its one command: zero (the `Board`
+    /// contract is one write a tick; on a simulated board a second write is a second step).
     fn enter_safe<B: Board>(&mut self, board: &mut B, why: SafeReason) -> SafeReason {
         self.mode = Mode::Safe(why);
-        board.write_motors(MotorCommand::ZERO);
         board.log(&Event::SafeMode(why));
         why
     }
@@ -594,13 +601,15 @@ impl Firmware {
             .and_then(|f| self.history.check(&limits, &f, driven, dt).map(|()| f));
         match frame {
             Ok(f) => {
-                self.rejections_in_row = 0;
                 let mut o = [0.0; STATE];
                 self.obs_norm.apply(&f.observation(), &mut o);
                 // `t` is this state's index in the episode: 0 after a boundary, `LEN` for the last.
                 self.cfg.fine_tune.form.observe(&mut o, self.t, EPISODE_LEN);
                 let d = f.distance();
                 if o.iter().all(|x| x.is_finite()) && d.is_finite() {
+                    // Only a reading the policy can use ends a run of rejections: one whose
+                    // observation overflows every tick must still reach safe mode.
+                    self.rejections_in_row = 0;
                     self.target = f.target;
                     let tip = [
                         f.tip_minus_target[0] + f.target[0],

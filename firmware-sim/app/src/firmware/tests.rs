@@ -482,8 +482,9 @@ fn a_nan_network_without_a_good_copy_enters_safe_mode() {
     assert!(log.borrow().contains(&Event::SafeMode(SafeReason::Policy)));
     let c = *fw.counters();
     assert_eq!((c.rollbacks, c.failed_selections), (1, 1), "{c:?}");
-    // Every write of that tick was zero torque.
-    assert!(b.cmds.len() > from && all_zero(&b, from));
+    // That tick wrote once, zero torque.
+    assert_eq!(b.cmds.len() - from, 1);
+    assert!(all_zero(&b, from));
     ticks_stay_safe(&mut fw, &mut b, SafeReason::Policy);
 }
 
@@ -548,12 +549,9 @@ fn a_nan_reading_reaches_neither_the_identifier_nor_the_policy() {
 
 /// A reading that passes the sensor bounds but whose normalised observation is not finite
 /// (an extreme `obs_norm`) is refused the same way (zero torque, counted as unavailable, not
-/// fed to the identifier or the policy).
-///
-/// What the code does, and a gap (reported, not changed here): the raw frame passed its
-/// checks, so `read` resets the run of rejections before it refuses the observation; such
-/// refusals never add up to `max_rejections` and never enter safe mode. The arm gets zero
-/// torque every tick while the mode says `Control`.
+/// fed to the identifier or the policy), and `max_rejections` of them in a row are safe mode
+/// like any other run of bad readings (the run used to be reset by the raw frame passing its
+/// checks, so the arm sat at zero torque every tick with the mode saying `Control`).
 #[test]
 fn a_non_finite_observation_is_refused_every_tick() {
     let log = RefCell::new(Vec::new());
@@ -574,11 +572,14 @@ fn a_non_finite_observation_is_refused_every_tick() {
     for _ in 0..n {
         assert_eq!(fw.tick(&mut b).command, MotorCommand::ZERO);
     }
+    // One write a tick, the safe-mode tick's included.
+    assert_eq!(b.cmds.len() - from, n as usize);
     assert!(all_zero(&b, from));
     let c = *fw.counters();
+    // Safe mode after `max`: no reading after it.
     assert_eq!(
         (c.rejected_readings, c.non_finite_readings),
-        (n, 0),
+        (max, 0),
         "{c:?}"
     );
     assert_eq!((c.failed_selections, c.rollbacks), (0, 0), "{c:?}");
@@ -589,13 +590,16 @@ fn a_non_finite_observation_is_refused_every_tick() {
     assert_eq!(
         count(&log, |e| *e
             == Event::SensorRejected(Rejection::Unavailable)),
-        n as usize
+        max as usize
     );
-    // The gap: no safe mode however long it lasts.
-    assert_eq!((fw.rejections_in_row, fw.mode()), (1, Mode::Control));
-    // A sane normalisation again: control resumes.
+    assert_eq!(
+        fw.mode(),
+        Mode::Safe(SafeReason::Sensors(Rejection::Unavailable))
+    );
+    // Safe mode holds until a boot, however sane the normalisation is again.
     fw.obs_norm = norm;
-    assert_ne!(fw.tick(&mut b).command, MotorCommand::ZERO);
+    assert_eq!(fw.tick(&mut b).command, MotorCommand::ZERO);
+    assert!(matches!(fw.mode(), Mode::Safe(_)));
 }
 
 // --- Safe mode -----------------------------------------------------------------------------
@@ -698,6 +702,8 @@ fn safe_mode_is_kept_until_a_boot() {
     let why = SafeReason::Sensors(Rejection::Unavailable);
     assert_eq!(fw.mode(), Mode::Safe(why));
     assert_eq!(fw.counters().rejected_readings, max);
+    // One write a tick (boot writes none when it succeeds), all zero.
+    assert_eq!(b.cmds.len(), max as usize);
     assert!(all_zero(&b, 0));
     ticks_stay_safe(&mut fw, &mut b, why);
     assert_eq!(b.inner.reads(), u64::from(max));
