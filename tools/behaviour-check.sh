@@ -42,7 +42,7 @@
 # CSV/JSON, the PNG figures, ...) and the stdout of the commands whose stdout is their result
 # (sim-check, env, eval --json, demo, the firmware runs, QEMU: SCRATCH/stdout/), except
 #   - checkpoint.bin and checkpoint.prev.bin: they store the eval rows with their wall_s and the wall-clock offset of
-#     the run (host/src/run.rs, Checkpoint), so it differs on every run; the trainer state in
+#     the run (host/src/run/dir.rs, Checkpoint), so it differs on every run; the trainer state in
 #     it is covered by the exports from it and by the adapt runs that start from it;
 #   - run.lock, sweep.lock: empty lock files;
 #   - logs/ (the sweep's per-cell logs) and SCRATCH/logs/ (stderr): progress and timings;

@@ -10,31 +10,24 @@
 //! - [`rl`]: the TD3, DDPG, SAC and PPO baselines;
 //! - [`train_loop`]: what the CFlowNet and baseline loops share (algorithms, transfers,
 //!   evaluation rows, progress, the run summary); [`width`]: the built-in network widths;
-//! - [`run`], [`atomic`], [`integrity`]: the run folder every trainer writes, atomically and
-//!   checksummed; [`run_config`]:
-//!   its typed `config.json` (a CFlowNet or a baseline run);
-//! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals; [`model_file`]:
-//!   an exported model file of either kind, evaluated; [`planned`]: any policy with the
-//!   device's identification and planning around it (`eval --plan`);
+//! - [`run`]: the run folder every trainer writes, atomically and checksummed: its typed
+//!   `config.json`, its exported model file (either kind, evaluated) and `faultflow check`;
+//! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals; [`planned`]: any
+//!   policy with the device's identification and planning around it (`eval --plan`);
 //! - [`sweep`], [`pilot`], [`metrics`], [`report`]: experiment files, the severity pilot,
 //!   the study's metrics and tables;
-//! - [`check`]: `faultflow check`, what in a run, a sweep or a model file is sound;
 //! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`; [`usage`]: CPU load and
 //!   memory from `/proc`.
 
 pub mod arm;
-pub mod atomic;
 pub mod bench;
 pub mod cfn;
-pub mod check;
 pub mod demo;
 pub mod env;
 pub mod eval;
 pub mod identify;
-pub mod integrity;
 pub mod kernels;
 pub mod metrics;
-pub mod model_file;
 pub mod pilot;
 pub mod planned;
 pub mod plot;
@@ -42,7 +35,6 @@ pub mod reference;
 pub mod report;
 pub mod rl;
 pub mod run;
-pub mod run_config;
 pub mod sim_check;
 pub mod stats;
 pub mod sweep;

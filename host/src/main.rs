@@ -77,7 +77,7 @@ fn quiet_on_broken_pipe() {
 
 fn main() -> ExitCode {
     quiet_on_broken_pipe();
-    faultflow_host::run::die_with_parent();
+    faultflow_host::run::dir::die_with_parent();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) if !e.use_stderr() => e.exit(),

@@ -136,7 +136,7 @@ pub fn evaluate_file(
     episodes: usize,
     seed: u64,
 ) -> Result<Evaluation> {
-    let (_, ev) = crate::model_file::evaluate(
+    let (_, ev) = crate::run::model_file::evaluate(
         model,
         env,
         RewardConvention::default(),
@@ -245,7 +245,7 @@ pub fn write(p: &Pilot, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut files = Vec::new();
     let f = out.join(FILE);
-    crate::atomic::write_json(&f, p)?;
+    crate::run::atomic::write_json(&f, p)?;
     files.push(f);
     let mut csv = String::from("algo,seed,env,kind,severity,healthy,return,drop,distance\n");
     for r in &p.rows {
@@ -263,10 +263,10 @@ pub fn write(p: &Pilot, out: &Path) -> Result<Vec<PathBuf>> {
         ));
     }
     let f = out.join("pilot.csv");
-    crate::atomic::write(&f, csv.as_bytes())?;
+    crate::run::atomic::write(&f, csv.as_bytes())?;
     files.push(f);
     let f = out.join("pilot.md");
-    crate::atomic::write(&f, markdown(p).as_bytes())?;
+    crate::run::atomic::write(&f, markdown(p).as_bytes())?;
     files.push(f);
     let f = out.join("drop-vs-severity.png");
     figure(p, &f)?;

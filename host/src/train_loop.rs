@@ -4,7 +4,7 @@
 //! of a finished run.
 
 use crate::eval::{Policy, evaluate, evaluate_from};
-use crate::run::{ClockAt, EvalRow, FinalEval, RunDir};
+use crate::run::dir::{ClockAt, EvalRow, FinalEval, RunDir};
 use anyhow::Result;
 use faultflow_core::env::EnvConfig;
 use serde::{Deserialize, Serialize};

@@ -294,7 +294,7 @@ fn a_closed_stdout_is_not_a_panic() {
 /// checkpoint with a one-line error that says how to go on, and `faultflow check` reports it.
 #[test]
 fn damaged_run_files_are_caught() {
-    use faultflow_host::integrity::{open_bytes, open_json};
+    use faultflow_host::run::integrity::{open_bytes, open_json};
     let dir = std::env::temp_dir().join(format!("ff-damage-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let out = dir.join("run");
@@ -328,7 +328,7 @@ fn damaged_run_files_are_caught() {
         }
     }
     let ck = std::fs::read(out.join("checkpoint.bin")).unwrap();
-    let magic = faultflow_host::run::CHECKPOINT_MAGIC;
+    let magic = faultflow_host::run::dir::CHECKPOINT_MAGIC;
     let step = (ck.len() * 8 / 4000).max(1);
     for bit in (0..ck.len() * 8).step_by(step) {
         let mut b = ck.clone();

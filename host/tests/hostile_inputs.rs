@@ -131,7 +131,7 @@ fn reference_files_never_panic() {
 fn exported_actors_never_panic() {
     let sealed = include_str!("data/actor-td3-16.json").to_string();
     // Unsealed too, so mutations reach the structure behind the checksum.
-    let v = faultflow_host::integrity::open_json("a", &sealed).unwrap();
+    let v = faultflow_host::run::integrity::open_json("a", &sealed).unwrap();
     let plain = serde_json::to_string(&v).unwrap();
     faultflow_host::rl::parse_model("a", &plain).unwrap();
     hammer(
@@ -153,9 +153,9 @@ fn exported_actors_never_panic() {
 /// checksum (the decoder itself must refuse them or decode something, never panic).
 #[test]
 fn checkpoints_never_panic() {
-    use faultflow_host::integrity::{open_bytes, seal_bytes};
-    use faultflow_host::run::CHECKPOINT_MAGIC;
-    use faultflow_host::run_config::RunConfig;
+    use faultflow_host::run::config::RunConfig;
+    use faultflow_host::run::dir::CHECKPOINT_MAGIC;
+    use faultflow_host::run::integrity::{open_bytes, seal_bytes};
     let dir = std::env::temp_dir().join(format!("ff-hostile-ck-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_faultflow"))

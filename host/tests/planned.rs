@@ -3,8 +3,8 @@
 use faultflow_core::env::RewardConvention;
 use faultflow_core::plan::PlanConfig;
 use faultflow_host::cfn::policy::ReadoutOpts;
-use faultflow_host::model_file;
 use faultflow_host::planned::{PlanEval, PlanModel};
+use faultflow_host::run::model_file;
 use std::path::Path;
 
 const BLOB: &str = "../firmware-sim/blobs/reacher-h56-log.ffpb";

@@ -5,8 +5,8 @@
 
 use faultflow_core::{ACT, OBS};
 use faultflow_host::eval::{EVAL_SEED, Policy, evaluate};
-use faultflow_host::run::{read_evals, read_final_eval};
-use faultflow_host::run_config::RunConfig;
+use faultflow_host::run::config::RunConfig;
+use faultflow_host::run::dir::{read_evals, read_final_eval};
 use faultflow_host::train_loop::EvalProtocol;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -367,10 +367,10 @@ fn a_resumed_adapt_keeps_its_protocol() {
         let cfg_path = split.join("config.json");
         // (A hand edit would be refused as damage: re-seal it as faultflow writes it.)
         let text = std::fs::read_to_string(&cfg_path).unwrap();
-        let mut cfg = faultflow_host::integrity::open_json("config", &text).unwrap();
+        let mut cfg = faultflow_host::run::integrity::open_json("config", &text).unwrap();
         assert_eq!(cfg["steps"], 100);
         cfg["steps"] = 300.into();
-        let sealed = faultflow_host::integrity::seal_json(&cfg).unwrap();
+        let sealed = faultflow_host::run::integrity::seal_json(&cfg).unwrap();
         std::fs::write(&cfg_path, sealed).unwrap();
         adapt(&split, "300", true);
         assert_eq!(curve(&whole), curve(&split), "{name}");
@@ -432,7 +432,7 @@ fn stop_at_return_ends_at_the_first_evaluation_that_reaches_it() {
             ];
             args.extend(&flags);
             ok(&faultflow(&args));
-            let done = faultflow_host::run::read_done(&out).unwrap().unwrap();
+            let done = faultflow_host::run::dir::read_done(&out).unwrap().unwrap();
             assert_eq!(done.env_steps, trained, "{algo} {target}");
             let last = curve(&out).last().copied().unwrap();
             assert_eq!(last.0, trained, "{algo} {target}");

@@ -168,10 +168,10 @@ fn resume_is_bit_identical(spec: RunSpec, mid: u64, name: &str) {
     // Pretend the first leg was the requested run: rewrite its steps and resume.
     // (Re-sealed as faultflow writes it: a hand edit would be refused as damage.)
     let text = std::fs::read_to_string(split.join("config.json")).unwrap();
-    let mut cfg = faultflow_host::integrity::open_json("config", &text).unwrap();
+    let mut cfg = faultflow_host::run::integrity::open_json("config", &text).unwrap();
     assert_eq!(cfg["steps"], mid);
     cfg["steps"] = spec.steps.into();
-    let sealed = faultflow_host::integrity::seal_json(&cfg).unwrap();
+    let sealed = faultflow_host::run::integrity::seal_json(&cfg).unwrap();
     std::fs::write(split.join("config.json"), sealed).unwrap();
     let resumed = rl::train(&spec, &split, true, true).unwrap();
     let key = |s: &RunSummary| {

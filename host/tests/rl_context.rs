@@ -55,7 +55,7 @@ fn spec(algo: Algo, steps: u64, context: Option<ContextFeed>) -> RunSpec {
 
 fn model(dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("model.json")).unwrap();
-    faultflow_host::integrity::open_json("model", &text).unwrap()
+    faultflow_host::run::integrity::open_json("model", &text).unwrap()
 }
 
 fn eval(dir: &Path, env: &str, context: Option<ContextSource>) -> anyhow::Result<f64> {
@@ -64,7 +64,7 @@ fn eval(dir: &Path, env: &str, context: Option<ContextSource>) -> anyhow::Result
         ..ReadoutOpts::default()
     };
     let m = dir.join("model.json");
-    let (_, e) = faultflow_host::model_file::evaluate(
+    let (_, e) = faultflow_host::run::model_file::evaluate(
         &m,
         env,
         RewardConvention::V2Prestep,
@@ -177,9 +177,9 @@ fn conditioned_runs_resume_bit_identically() {
         rl::train(&first, &split, false, true).unwrap();
         // The first leg as the requested run: its steps rewritten and re-sealed, resumed.
         let text = std::fs::read_to_string(split.join("config.json")).unwrap();
-        let mut cfg = faultflow_host::integrity::open_json("config", &text).unwrap();
+        let mut cfg = faultflow_host::run::integrity::open_json("config", &text).unwrap();
         cfg["steps"] = s.steps.into();
-        let sealed = faultflow_host::integrity::seal_json(&cfg).unwrap();
+        let sealed = faultflow_host::run::integrity::seal_json(&cfg).unwrap();
         std::fs::write(split.join("config.json"), sealed).unwrap();
         rl::train(&s, &split, true, true).unwrap();
         let evals = |p: &Path| {

@@ -10,7 +10,7 @@ use crate::rl::ppo::{Ppo, PpoState};
 use crate::rl::sac::Sac;
 use crate::rl::td3::Td3;
 use crate::rl::{LoopConfig, ddpg, sac_defaults, td3_defaults};
-use crate::run::RunDir;
+use crate::run::dir::RunDir;
 use crate::train_loop::{Algo, Progress};
 use crate::usage::process_cpu_s;
 use anyhow::{Result, anyhow};

@@ -12,7 +12,7 @@ use crate::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use crate::cfn::train::{RunOptions, train as cfn_train};
 use crate::env::RewardArg;
 use crate::rl::{self, HyperArgs, RunSpec};
-use crate::run::ClockAt;
+use crate::run::dir::ClockAt;
 use crate::train_loop::{Algo, RunSummary, Transfer};
 use crate::usage::{CpuSample, process_cpu_s};
 use anyhow::{Context, Result, bail};

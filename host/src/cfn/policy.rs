@@ -247,7 +247,7 @@ impl Default for ReadoutOpts {
 /// Evaluates the blob `bytes` (read from `path`, which errors name) on `cfg`, on episodes
 /// `first..first + episodes` of the evaluation stream of `seed`: the argmax policy over the
 /// blob's eval candidates unless `opts` says otherwise. Model files of either kind go
-/// through [`crate::model_file::evaluate`], which reads the file once and calls this.
+/// through [`crate::run::model_file::evaluate`], which reads the file once and calls this.
 pub fn eval_blob(
     bytes: &[u8],
     path: &Path,

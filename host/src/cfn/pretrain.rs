@@ -140,7 +140,7 @@ pub fn pretrain_to(
 pub fn save<const H: usize>(p: &Pretrained<H>, path: &Path) -> Result<()> {
     let mut bytes = MAGIC.to_vec();
     bytes.extend(postcard::to_stdvec(p).context("cannot encode retrieval network")?);
-    crate::atomic::write(path, &bytes)
+    crate::run::atomic::write(path, &bytes)
 }
 
 /// Loads a network saved by [`save`], checking its width.

@@ -22,7 +22,7 @@ use super::episodes::{Ep, episode_ring, from_flat, minibatch};
 use super::policy::{ContextSource, FlowPolicy};
 use super::select::BatchedSampler;
 use super::step::{BatchStats, BatchedTuner, observe};
-use crate::run::RunDir;
+use crate::run::dir::RunDir;
 use crate::train_loop::{Progress, RunSummary, Transfer, record_eval, record_final};
 use crate::width::with_width;
 use anyhow::{Context as _, Result, anyhow, bail};
@@ -66,9 +66,9 @@ fn train_w<const H: usize>(cfg: &CfnConfig, opts: &RunOptions) -> Result<RunSumm
 /// Loads a Stage 1 checkpoint for transfer.
 fn load_from<const S: usize, const H: usize>(from: &Path) -> Result<State<S, H>> {
     let p = from.join("checkpoint.bin");
-    let state = match crate::run::read_checkpoint::<State<S, H>>(&p) {
+    let state = match crate::run::dir::read_checkpoint::<State<S, H>>(&p) {
         Ok(ck) => ck.state,
-        Err(e) => match crate::run::read_checkpoint::<Saved<S, H>>(&p) {
+        Err(e) => match crate::run::dir::read_checkpoint::<Saved<S, H>>(&p) {
             Ok(ck) => ck.state.into(),
             Err(_) => return Err(e.context(format!("cannot transfer from {}", from.display()))),
         },
@@ -139,7 +139,7 @@ fn write_arms_log(dir: &Path, cfg: &CfnConfig, episodes: u64) -> Result<Option<s
         // Quoted: an edit's value may hold a comma (`fingertip_pos=a,b`).
         csv.push_str(&format!("{e},{},\"{}\"\n", d.family, d.faults));
     }
-    crate::atomic::write(&dir.join("arms.csv"), csv.as_bytes())?;
+    crate::run::atomic::write(&dir.join("arms.csv"), csv.as_bytes())?;
     Ok(Some(serde_json::to_value(counts)?))
 }
 
@@ -359,7 +359,7 @@ fn train_h<const S: usize, const H: usize>(
         if let (Some(counts), Some(m)) = (arm_counts, stats.as_object_mut()) {
             m.insert("arms".into(), counts);
         }
-        crate::atomic::write_json(&run.path().join("train_stats.json"), &stats)?;
+        crate::run::atomic::write_json(&run.path().join("train_stats.json"), &stats)?;
     }
     Ok(RunSummary::of(&run, c.env_steps, c.updates, model).with_final(final_eval))
 }
@@ -395,14 +395,14 @@ fn conditioning(cfg: &CfnConfig) -> &'static str {
 
 /// The config of a CFlowNet run folder.
 fn run_config(run_dir: &Path) -> Result<CfnConfig> {
-    CfnConfig::from_json(run_dir, crate::run::read_config(run_dir)?)
+    CfnConfig::from_json(run_dir, crate::run::dir::read_config(run_dir)?)
 }
 
 /// Writes the model blob of the latest checkpoint of the run `cfg` in `run_dir` to `out`
 /// (format version 4 with the trained range of `c` for a conditioned run, else 3).
 pub fn export(cfg: &CfnConfig, run_dir: &Path, out: &Path) -> Result<usize> {
     let bytes = with_width!(CFN, cfg.hidden, export_w(run_dir, cfg))?;
-    crate::atomic::write(out, &bytes)?;
+    crate::run::atomic::write(out, &bytes)?;
     Ok(bytes.len())
 }
 

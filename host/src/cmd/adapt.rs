@@ -6,7 +6,7 @@ use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use faultflow_host::env::stored_env;
 use faultflow_host::eval::EVAL_SEED;
 use faultflow_host::rl;
-use faultflow_host::run_config::RunConfig;
+use faultflow_host::run::config::RunConfig;
 use faultflow_host::train_loop::{
     EvalProtocol, FINAL_EVAL_EPISODES, STAGE3_EVAL_EPISODES, STAGE3_EVAL_EVERY, Transfer,
 };
@@ -87,7 +87,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         seed: eval_seed,
         final_episodes,
     };
-    let from_cfg = faultflow_host::run::read_config(&from)
+    let from_cfg = faultflow_host::run::dir::read_config(&from)
         .map_err(|e| anyhow::anyhow!("--from {}: not a run folder ({e:#})", from.display()))?;
     match RunConfig::from_json(&from, from_cfg)? {
         RunConfig::Cfn(src) => {

@@ -1,7 +1,7 @@
 //! `faultflow check`.
 
 use anyhow::Result;
-use faultflow_host::check::{self, State};
+use faultflow_host::run::check::{self, State};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

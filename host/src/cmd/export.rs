@@ -1,7 +1,7 @@
 //! `faultflow export`.
 
 use anyhow::Result;
-use faultflow_host::run_config::RunConfig;
+use faultflow_host::run::config::RunConfig;
 use faultflow_host::{cfn, rl};
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -100,7 +100,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let table = identify::table(&o, &study.faults);
     let write = |name: &str, text: &str| {
-        faultflow_host::atomic::write(&args.out.join(name), text.as_bytes())
+        faultflow_host::run::atomic::write(&args.out.join(name), text.as_bytes())
     };
     write("detection.csv", &identify::detection_csv(&o))?;
     write("context_error.csv", &identify::context_csv(&o))?;

@@ -35,7 +35,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         if !p.exists() {
             bail!("cannot read {}", p.display());
         }
-        let rows = faultflow_host::run::read_evals(r)?;
+        let rows = faultflow_host::run::dir::read_evals(r)?;
         let mut c = Curve {
             label: r.file_name().map_or_else(
                 || r.display().to_string(),

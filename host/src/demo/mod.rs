@@ -144,7 +144,7 @@ pub fn run(d: &Demo) -> Result<Report> {
         healthy: quality,
         faults: mean_rows,
     };
-    crate::atomic::write_json(&d.out.join("demo.json"), &report)?;
+    crate::run::atomic::write_json(&d.out.join("demo.json"), &report)?;
     table::write_episodes(&d.out.join("episodes.csv"), &faults, &jobs, &results)?;
     let png = d.out.join("demo.png");
     write_grid_png(

@@ -93,6 +93,6 @@ pub fn find_severities(d: &Demo, threshold: f64) -> Result<Vec<Severity>> {
             if s.reached { "yes" } else { "no: range's end" }
         );
     }
-    crate::atomic::write_json(&d.out.join("severities.json"), &out)?;
+    crate::run::atomic::write_json(&d.out.join("severities.json"), &out)?;
     Ok(out)
 }

@@ -212,7 +212,7 @@ pub(super) fn write_episodes(
             ));
         }
     }
-    crate::atomic::write(path, s.as_bytes())
+    crate::run::atomic::write(path, s.as_bytes())
 }
 
 /// Prints the table of the mean rows (markdown).
@@ -282,5 +282,5 @@ pub(super) fn write_csv(path: &Path, seed_rows: &[Row]) -> Result<()> {
             r.updates
         ));
     }
-    crate::atomic::write(path, csv.as_bytes())
+    crate::run::atomic::write(path, csv.as_bytes())
 }

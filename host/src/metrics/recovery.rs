@@ -41,7 +41,7 @@
 //! is refused with a [`CurveError`].
 
 use super::study::asymptote;
-use crate::run::EvalRow;
+use crate::run::dir::EvalRow;
 use std::fmt;
 
 /// Settings of the recovery metrics.

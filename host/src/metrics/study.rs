@@ -9,12 +9,12 @@
 //!   spacing is 20 × 5,000 = 0.10 M steps, which is what the study reports for CFlowNets on
 //!   two faults;
 //! - **execution time per 1 M env steps**: wall seconds of training × 10⁶ / env steps;
-//! - **peak memory**: the run's peak resident set (`done.json`, see [`crate::run::Done`]);
+//! - **peak memory**: the run's peak resident set (`done.json`, see [`crate::run::dir::Done`]);
 //! - **retention**: fault asymptotic ÷ normal asymptotic × 100 %, the study's ratio. Returns
 //!   here are negative (costs), so 100 % is "as good as healthy" and *more* than 100 % means the
 //!   fault costs return.
 
-use crate::run::EvalRow;
+use crate::run::dir::EvalRow;
 
 /// Settings of the curve metrics (a sweep file's `[metrics]` table).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -3,8 +3,8 @@
 
 use crate::metrics;
 use crate::metrics::CurveMetrics;
-use crate::run::read_evals;
-use crate::run::{Done, EvalRow};
+use crate::run::dir::read_evals;
+use crate::run::dir::{Done, EvalRow};
 use crate::stats::summarize;
 use crate::sweep::{Cell, Plan, read_plan};
 use crate::train_loop::Algo;
@@ -23,7 +23,7 @@ pub struct CellResult {
     /// The curve metrics of `rows`.
     pub metrics: CurveMetrics,
     /// Its `final_eval.json` (Stage 3: the final policy on fresh episodes), if any.
-    pub final_eval: Option<crate::run::FinalEval>,
+    pub final_eval: Option<crate::run::dir::FinalEval>,
 }
 
 /// A row of the comparison tables: an algorithm with one of its transfers.
@@ -189,7 +189,7 @@ pub(super) fn gather(runs: &Path) -> Result<Data> {
         let rows = read_evals(&dir)?;
         let done = cell.done(runs)?;
         let m = metrics::curve_metrics(&rows, &plan.metrics);
-        let final_eval = crate::run::read_final_eval(&dir)?;
+        let final_eval = crate::run::dir::read_final_eval(&dir)?;
         cells.push(CellResult {
             cell: cell.clone(),
             rows,

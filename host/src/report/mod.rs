@@ -92,7 +92,7 @@ pub fn write_with(runs: &Path, out: &Path, min_gap: Option<f64>) -> Result<Writt
     let put = |md: &mut String, files: &mut Vec<PathBuf>, t: &Table| -> Result<()> {
         md.push_str(&t.markdown());
         let p = out.join(format!("{}.csv", t.name));
-        crate::atomic::write(&p, t.csv().as_bytes())?;
+        crate::run::atomic::write(&p, t.csv().as_bytes())?;
         files.push(p);
         Ok(())
     };
@@ -146,7 +146,7 @@ pub fn write_with(runs: &Path, out: &Path, min_gap: Option<f64>) -> Result<Writt
     figs.extend(recovery::figures(&rec, &vs, out)?);
     let rt = recovery::runs_table(&rec);
     let p = out.join(format!("{}.csv", rt.name));
-    crate::atomic::write(&p, rt.csv().as_bytes())?;
+    crate::run::atomic::write(&p, rt.csv().as_bytes())?;
     files.push(p);
     md.push_str("## The study's tables\n\n");
     for t in &tables {
@@ -154,7 +154,7 @@ pub fn write_with(runs: &Path, out: &Path, min_gap: Option<f64>) -> Result<Writt
     }
     let runs_t = tables::runs_table(&d);
     let p = out.join("runs.csv");
-    crate::atomic::write(&p, runs_t.csv().as_bytes())?;
+    crate::run::atomic::write(&p, runs_t.csv().as_bytes())?;
     files.push(p);
     figs.extend(figures::figures(&d, out)?);
     md.push_str("## Figures\n\n");
@@ -167,7 +167,7 @@ pub fn write_with(runs: &Path, out: &Path, min_gap: Option<f64>) -> Result<Writt
         files.push(p.clone());
     }
     let p = out.join("report.md");
-    crate::atomic::write(&p, md.as_bytes())?;
+    crate::run::atomic::write(&p, md.as_bytes())?;
     files.push(p.clone());
     Ok(Written {
         markdown: p,

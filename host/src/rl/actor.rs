@@ -161,7 +161,7 @@ pub fn parse_model_with(
     text: &str,
     source: Option<ContextSource>,
 ) -> Result<Box<dyn Policy>> {
-    let v = crate::integrity::open_json(what, text)?;
+    let v = crate::run::integrity::open_json(what, text)?;
     if v["format"].as_str() != Some(ACTOR_FORMAT) {
         bail!("{what} is not a {ACTOR_FORMAT} model");
     }

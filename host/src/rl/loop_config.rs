@@ -5,7 +5,7 @@
 use crate::cfn::arms::ArmSampler;
 use crate::cfn::conditioned::ContextFeed;
 use crate::eval::Policy;
-use crate::run::{EvalRow, FinalEval, RunDir};
+use crate::run::dir::{EvalRow, FinalEval, RunDir};
 use crate::train_loop::{record_eval, record_final};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::{EnvConfig, ReacherEnv};

@@ -18,7 +18,7 @@ use super::noise::{Stream, stream};
 use crate::cfn::conditioned::{ContextFeed, Feeder, arm_context, compose};
 use crate::cfn::policy::ContextSource;
 use crate::eval::Policy;
-use crate::run::{FinalEval, RunDir};
+use crate::run::dir::{FinalEval, RunDir};
 use crate::train_loop::Progress;
 use anyhow::{Result, anyhow};
 use faultflow_core::context::{BOUNDS, CONDITIONED_STATE, CTX};

@@ -14,7 +14,7 @@ use super::loop_config::{LoopConfig, fast_forward_env};
 use super::mlp::{Act, AdamState, Mlp, Opt, Trace};
 use super::noise::{Stream, normal, stream};
 use crate::eval::Policy;
-use crate::run::{FinalEval, RunDir};
+use crate::run::dir::{FinalEval, RunDir};
 use crate::train_loop::{Algo, Progress};
 use anyhow::{Result, anyhow};
 use faultflow_core::env::ReacherEnv;

@@ -15,7 +15,7 @@ use super::spec::RunSpec;
 use super::td3::Td3;
 use super::warmup::no_update_reason;
 use crate::cfn::conditioned::trained_range;
-use crate::run::{RunDir, decode_checkpoint, read_checkpoint};
+use crate::run::dir::{RunDir, decode_checkpoint, read_checkpoint};
 use crate::train_loop::{Algo, EvalProtocol, Progress, RunSummary, Transfer};
 use crate::width::with_width;
 use anyhow::{Context, Result, bail};
@@ -147,7 +147,10 @@ fn close(
     env_steps: u64,
     updates: u64,
 ) -> Result<RunSummary> {
-    let model = run.write_model("model.json", crate::integrity::seal_json(actor)?.as_bytes())?;
+    let model = run.write_model(
+        "model.json",
+        crate::run::integrity::seal_json(actor)?.as_bytes(),
+    )?;
     run.finish(env_steps)?;
     Ok(RunSummary::of(run, env_steps, updates, model))
 }
@@ -290,7 +293,7 @@ pub fn export(spec: &RunSpec, run_dir: &Path, out: &Path) -> Result<()> {
     let ck = run_dir.join("checkpoint.bin");
     let bytes = std::fs::read(&ck).with_context(|| format!("cannot read {}", ck.display()))?;
     let v = actor_from_checkpoint(spec, &ck.display().to_string(), &bytes)?;
-    crate::atomic::write(out, crate::integrity::seal_json(&v)?.as_bytes())
+    crate::run::atomic::write(out, crate::run::integrity::seal_json(&v)?.as_bytes())
 }
 
 /// The exported actor of a checkpoint's bytes (`what` names them in errors): the whole

@@ -61,14 +61,14 @@ pub fn run(plan: &Plan, opts: &LocalOptions) -> Result<Outcome> {
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     let lock_path = out.join("sweep.lock");
-    let Some(lock) = crate::run::try_lock(&lock_path)? else {
+    let Some(lock) = crate::run::dir::try_lock(&lock_path)? else {
         bail!(
             "another sweep is running on {} (it holds {})",
             out.display(),
             lock_path.display()
         );
     };
-    crate::atomic::write_json(&out.join("sweep.json"), plan)?;
+    crate::run::atomic::write_json(&out.join("sweep.json"), plan)?;
 
     let status: Vec<Status> = plan
         .cells
@@ -215,7 +215,10 @@ fn run_cell(
     }
     // A killed sweep takes its cells with it (they would hold their run folders' locks
     // against the sweep's rerun).
-    cmd.env(crate::run::DIE_WITH_PARENT, std::process::id().to_string());
+    cmd.env(
+        crate::run::dir::DIE_WITH_PARENT,
+        std::process::id().to_string(),
+    );
     let status = cmd
         .status()
         .with_context(|| format!("cannot start {}", opts.program.display()))?;

@@ -44,8 +44,8 @@ impl Cell {
     }
 
     /// The done record of the run in `out` if it has finished all its env steps.
-    pub fn done(&self, out: &Path) -> Result<Option<crate::run::Done>> {
-        Ok(crate::run::read_done(&self.dir(out))?.filter(|d| d.env_steps >= self.steps))
+    pub fn done(&self, out: &Path) -> Result<Option<crate::run::dir::Done>> {
+        Ok(crate::run::dir::read_done(&self.dir(out))?.filter(|d| d.env_steps >= self.steps))
     }
 
     /// Whether the run in `out` has finished all its env steps (an unreadable record: no).

@@ -118,7 +118,7 @@ pub fn emit(plan: &Plan, slurm: &SlurmSpec) -> Result<Vec<PathBuf>> {
         ("submit.sh", submit),
     ] {
         let p = dir.join(name);
-        crate::atomic::write(&p, text.as_bytes())?;
+        crate::run::atomic::write(&p, text.as_bytes())?;
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
@@ -126,6 +126,6 @@ pub fn emit(plan: &Plan, slurm: &SlurmSpec) -> Result<Vec<PathBuf>> {
         }
         written.push(p);
     }
-    crate::atomic::write_json(&plan.out.join("sweep.json"), plan)?;
+    crate::run::atomic::write_json(&plan.out.join("sweep.json"), plan)?;
     Ok(written)
 }

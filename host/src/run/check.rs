@@ -1,6 +1,6 @@
 //! `faultflow check`: what in a run folder, a sweep folder or a model file is sound.
 //!
-//! Every file that carries a checksum is verified ([`crate::integrity`]), every file is
+//! Every file that carries a checksum is verified ([`crate::run::integrity`]), every file is
 //! parsed as its reader would; nothing is changed.
 
 use crate::cfn::policy::decode_flow;
@@ -58,7 +58,7 @@ pub fn model(path: &Path) -> Finding {
 
 /// A JSON file that read back: sound when it carries a checksum (which matched).
 fn sealed_state(text: &str) -> State {
-    if crate::integrity::is_sealed(text) {
+    if crate::run::integrity::is_sealed(text) {
         State::Sound
     } else {
         State::Unchecked
@@ -80,9 +80,9 @@ fn checkpoint(path: &Path) -> Finding {
     let r = (|| -> anyhow::Result<State> {
         let bytes = std::fs::read(path)?;
         let what = path.display().to_string();
-        match crate::integrity::open_bytes(&what, &bytes, crate::run::CHECKPOINT_MAGIC)? {
+        match crate::run::integrity::open_bytes(&what, &bytes, crate::run::dir::CHECKPOINT_MAGIC)? {
             Some(_) => Ok(State::Sound),
-            None if bytes.starts_with(crate::run::CHECKPOINT_MAGIC_V1) => Ok(State::Unchecked),
+            None if bytes.starts_with(crate::run::dir::CHECKPOINT_MAGIC_V1) => Ok(State::Unchecked),
             None => anyhow::bail!("not a faultflow checkpoint"),
         }
     })();
@@ -96,7 +96,7 @@ pub fn run_folder(dir: &Path) -> Vec<Finding> {
     let r = std::fs::read_to_string(&cfg)
         .map_err(anyhow::Error::from)
         .and_then(|text| {
-            crate::integrity::open_json(&cfg.display().to_string(), &text)?;
+            crate::run::integrity::open_json(&cfg.display().to_string(), &text)?;
             Ok(sealed_state(&text))
         });
     out.push(finding(cfg.clone(), r));
@@ -109,13 +109,13 @@ pub fn run_folder(dir: &Path) -> Vec<Finding> {
     if dir.join("evals.csv").exists() {
         out.push(finding(
             dir.join("evals.csv"),
-            crate::run::read_evals(dir).map(|_| State::Unchecked),
+            crate::run::dir::read_evals(dir).map(|_| State::Unchecked),
         ));
     }
     if dir.join("done.json").exists() {
         out.push(finding(
             dir.join("done.json"),
-            crate::run::read_done(dir).map(|_| State::Unchecked),
+            crate::run::dir::read_done(dir).map(|_| State::Unchecked),
         ));
     }
     for name in ["model.json", "model.ffpb"] {

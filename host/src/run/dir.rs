@@ -7,7 +7,7 @@
 //! - `checkpoint.bin`: everything needed to continue bit-identically (postcard encoding of
 //!   [`Checkpoint`]: the trainer's state with its replay data, the eval rows and the
 //!   wall-clock offset), written to a temp file and renamed, with a format tag and a CRC-32C
-//!   ([`crate::integrity`]); `checkpoint.prev.bin` is the one before it, kept so that a
+//!   ([`crate::run::integrity`]); `checkpoint.prev.bin` is the one before it, kept so that a
 //!   damaged checkpoint is not the end of the run;
 //! - `run.lock`: locked while a process trains in the folder (a second one is refused);
 //! - `model.*`: the final export (see [`RunDir::write_model`]);
@@ -17,7 +17,7 @@
 //! - `done.json`: written last, when the run has reached its final env step ([`Done`]); a
 //!   sweep treats a folder with it as finished.
 
-use crate::atomic;
+use crate::run::atomic;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::path::{Path, PathBuf};
@@ -287,7 +287,10 @@ impl RunDir {
                 );
             }
         } else {
-            atomic::write(&cfg_path, crate::integrity::seal_json(config)?.as_bytes())?;
+            atomic::write(
+                &cfg_path,
+                crate::run::integrity::seal_json(config)?.as_bytes(),
+            )?;
         }
         Ok(RunDir {
             dir: dir.to_path_buf(),
@@ -382,7 +385,7 @@ impl RunDir {
             state,
         };
         let body = postcard::to_stdvec(&ck).context("cannot encode checkpoint")?;
-        let bytes = crate::integrity::seal_bytes(CHECKPOINT_MAGIC, &body);
+        let bytes = crate::run::integrity::seal_bytes(CHECKPOINT_MAGIC, &body);
         let p = self.dir.join("checkpoint.bin");
         if p.exists() {
             // Keep the previous one (a hard link, so `checkpoint.bin` is never missing).
@@ -452,7 +455,7 @@ pub fn read_checkpoint<T: DeserializeOwned>(path: &Path) -> Result<Checkpoint<T>
 /// checkpoint's message says how to go on, looking for `checkpoint.prev.bin` beside it).
 pub fn decode_checkpoint<T: DeserializeOwned>(what: &str, bytes: &[u8]) -> Result<Checkpoint<T>> {
     let path = Path::new(what);
-    let body = match crate::integrity::open_bytes(what, bytes, CHECKPOINT_MAGIC) {
+    let body = match crate::run::integrity::open_bytes(what, bytes, CHECKPOINT_MAGIC) {
         Ok(Some(body)) => body,
         Ok(None) => bytes
             .strip_prefix(CHECKPOINT_MAGIC_V1.as_slice())
@@ -483,7 +486,7 @@ pub fn read_config(dir: &Path) -> Result<serde_json::Value> {
     let p = dir.join("config.json");
     let text =
         std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    crate::integrity::open_json(&p.display().to_string(), &text)
+    crate::run::integrity::open_json(&p.display().to_string(), &text)
 }
 
 fn diff_keys(a: &serde_json::Value, b: &serde_json::Value) -> Vec<String> {

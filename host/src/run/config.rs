@@ -22,7 +22,7 @@ pub enum RunConfig {
 impl RunConfig {
     /// Reads the `config.json` of the run folder `dir`.
     pub fn read(dir: &Path) -> Result<RunConfig> {
-        Self::from_json(dir, crate::run::read_config(dir)?)
+        Self::from_json(dir, crate::run::dir::read_config(dir)?)
     }
 
     /// The config of the run folder `dir` from its `config.json` read as JSON `v`: the
