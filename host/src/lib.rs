@@ -1,7 +1,7 @@
 //! faultflow on the desktop: the pieces behind the `faultflow` CLI.
 //!
 //! - [`reference`], [`sim_check`]: MuJoCo reference files and `faultflow sim-check`;
-//! - [`env`]: envs by name (faults, edits, presets, severities, coupled and progressive);
+//! - [`env_name`]: envs by name (faults, edits, presets, severities, coupled and progressive);
 //!   [`arm`]: arm files (any arm parameters, JSON or TOML);
 //! - [`kernels`]: batched GEMM forward/backward of the core's layers;
 //! - [`cfn`]: CFlowNet pre-training, training, adaptation and export;
@@ -23,7 +23,7 @@ pub mod arm;
 pub mod bench;
 pub mod cfn;
 pub mod demo;
-pub mod env;
+pub mod env_name;
 pub mod eval;
 pub mod identify;
 pub mod kernels;

@@ -4,7 +4,7 @@
 mod cmd;
 
 use clap::{Parser, Subcommand};
-use faultflow_host::env::ENV_HELP;
+use faultflow_host::env_name::ENV_HELP;
 use std::process::ExitCode;
 
 #[derive(Parser)]

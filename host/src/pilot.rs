@@ -13,7 +13,7 @@
 //! (argmax over the blob's candidates), as Stage 3's step-0 evaluation does.
 
 use crate::cfn::policy::ReadoutOpts;
-use crate::env::parse_env;
+use crate::env_name::parse_env;
 use crate::eval::Evaluation;
 use crate::sweep::read_plan;
 use crate::train_loop::Algo;

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{faultflow, tmp};
-use faultflow_host::env::RewardArg;
+use faultflow_host::env_name::RewardArg;
 use faultflow_host::rl::{self, HyperArgs, RunSpec};
 use faultflow_host::train_loop::{Algo, RunSummary};
 use std::path::PathBuf;

@@ -11,7 +11,7 @@ use faultflow_core::env::RewardConvention;
 use faultflow_host::cfn::arms::{ArmDistribution, Family};
 use faultflow_host::cfn::conditioned::ContextFeed;
 use faultflow_host::cfn::policy::{ContextSource, ReadoutOpts};
-use faultflow_host::env::RewardArg;
+use faultflow_host::env_name::RewardArg;
 use faultflow_host::rl::mlp::Mlp;
 use faultflow_host::rl::{self, ActorExport, HyperArgs, RunSpec};
 use faultflow_host::train_loop::Algo;

@@ -40,7 +40,7 @@ fn convention(reward: &str) -> PyResult<RewardConvention> {
 
 fn make_env(fault: &str, reward: &str, seed: u64) -> PyResult<ReacherEnv<f64>> {
     let cfg = EnvConfig {
-        faults: faultflow_host::env::parse_env(fault).map_err(bad_chain)?,
+        faults: faultflow_host::env_name::parse_env(fault).map_err(bad_chain)?,
         convention: convention(reward)?,
         kind: RewardKind::Dense,
         ..EnvConfig::default()
@@ -95,7 +95,7 @@ fn preset_faults() -> Vec<&'static str> {
 /// The canonical text of a fault name (ValueError if it is not one).
 #[pyfunction]
 fn check_fault(fault: &str) -> PyResult<String> {
-    let spec = faultflow_host::env::parse_env(fault).map_err(bad_chain)?;
+    let spec = faultflow_host::env_name::parse_env(fault).map_err(bad_chain)?;
     Ok(spec.to_string())
 }
 
@@ -163,7 +163,7 @@ impl Arm {
 
     /// Replaces the faults from now on; the episode and the state continue.
     fn set_fault(&mut self, fault: &str) -> PyResult<()> {
-        let spec = faultflow_host::env::parse_env(fault).map_err(bad_chain)?;
+        let spec = faultflow_host::env_name::parse_env(fault).map_err(bad_chain)?;
         self.env
             .inject(spec)
             .map_err(|e| bad(format!("env {fault:?}: {e}")))?;
@@ -342,7 +342,7 @@ impl Arms {
 
     /// Replaces the faults of every arm from now on.
     fn set_fault(&mut self, fault: &str) -> PyResult<()> {
-        let spec = faultflow_host::env::parse_env(fault).map_err(bad_chain)?;
+        let spec = faultflow_host::env_name::parse_env(fault).map_err(bad_chain)?;
         // All or none: a spec one arm refuses, every arm refuses (they share the base arm).
         for e in &mut self.envs {
             e.inject(spec)

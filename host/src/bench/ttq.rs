@@ -10,7 +10,7 @@
 use super::sim::speed_probe;
 use crate::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use crate::cfn::train::{RunOptions, train as cfn_train};
-use crate::env::RewardArg;
+use crate::env_name::RewardArg;
 use crate::rl::{self, HyperArgs, RunSpec};
 use crate::run::dir::ClockAt;
 use crate::train_loop::{Algo, RunSummary, Transfer};

@@ -209,7 +209,7 @@ impl ArmSampler {
                     bail!("--arms takes 1 to 100 env names");
                 }
                 envs.iter()
-                    .map(|e| crate::env::parse_env(e))
+                    .map(|e| crate::env_name::parse_env(e))
                     .collect::<Result<_>>()?
             }
         };

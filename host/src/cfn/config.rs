@@ -215,7 +215,7 @@ impl CfnConfig {
         if !(self.step.flow_adam.lr >= 0.0 && self.step.retrieval_adam.lr >= 0.0) {
             bail!("learning rates must be non-negative");
         }
-        crate::env::parse_env(&self.env)?;
+        crate::env_name::parse_env(&self.env)?;
         if !(0.0..1.0).contains(&self.ema) {
             bail!("--ema must be in [0, 1) (got {})", self.ema);
         }
@@ -255,7 +255,7 @@ impl CfnConfig {
     pub(super) fn env_config(&self, kind: RewardKind) -> Result<EnvConfig> {
         Ok(EnvConfig {
             base: ReacherParams::HEALTHY,
-            faults: crate::env::parse_env(&self.env)?,
+            faults: crate::env_name::parse_env(&self.env)?,
             kind,
             ..EnvConfig::default()
         })

@@ -33,7 +33,7 @@ pub struct Pretrained<const H: usize> {
 /// `n` whole episodes of uniform random actions on `env` (sparse reward stored), seeded.
 pub fn random_episodes(env: &str, n: usize, seed: u64) -> Result<Vec<Ep>> {
     let cfg = EnvConfig {
-        faults: crate::env::parse_env(env)?,
+        faults: crate::env_name::parse_env(env)?,
         kind: RewardKind::Sparse,
         ..EnvConfig::default()
     };

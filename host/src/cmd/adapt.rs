@@ -3,7 +3,7 @@
 use super::train::RunFolderArgs;
 use anyhow::Result;
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
-use faultflow_host::env::stored_env;
+use faultflow_host::env_name::stored_env;
 use faultflow_host::eval::EVAL_SEED;
 use faultflow_host::rl;
 use faultflow_host::run::config::RunConfig;

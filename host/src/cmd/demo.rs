@@ -91,6 +91,6 @@ fn parse_rstar(s: &str) -> std::result::Result<(String, PathBuf), String> {
     let (f, p) = s
         .split_once('=')
         .ok_or_else(|| format!("{s:?}: expected FAULT=FILE"))?;
-    faultflow_host::env::parse_env(f).map_err(|e| e.to_string())?;
+    faultflow_host::env_name::parse_env(f).map_err(|e| e.to_string())?;
     Ok((f.to_string(), PathBuf::from(p)))
 }

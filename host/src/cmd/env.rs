@@ -6,7 +6,7 @@ use faultflow_core::env::TARGET_DISC;
 use faultflow_core::fault::{FIELD_NAMES, FaultKind, Preset};
 use faultflow_core::reacher::reach;
 use faultflow_host::arm;
-use faultflow_host::env::{parse_env, resolve_env};
+use faultflow_host::env_name::{parse_env, resolve_env};
 use std::process::ExitCode;
 
 /// Show the arm an env name (or arm file) resolves to, as JSON: every parameter, the spec it

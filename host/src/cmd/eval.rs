@@ -3,7 +3,7 @@
 use anyhow::{Result, bail};
 use faultflow_core::plan::PlanConfig;
 use faultflow_host::cfn::policy::{ContextSource, Readout, ReadoutOpts};
-use faultflow_host::env::{RewardArg, parse_env};
+use faultflow_host::env_name::{RewardArg, parse_env};
 use faultflow_host::planned::{PlanEval, PlanModel};
 use faultflow_host::run::model_file::{self, Kind};
 use std::path::PathBuf;

@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 use faultflow_host::cfn::pretrain;
-use faultflow_host::env::stored_env;
+use faultflow_host::env_name::stored_env;
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -4,7 +4,7 @@ use anyhow::{Result, bail};
 use faultflow_host::cfn::arms::ArmDistribution;
 use faultflow_host::cfn::cli::{self as cfn_cli, CfnArgs, Common};
 use faultflow_host::cfn::conditioned::ContextFeed;
-use faultflow_host::env::{RewardArg, stored_env};
+use faultflow_host::env_name::{RewardArg, stored_env};
 use faultflow_host::eval::EVAL_SEED;
 use faultflow_host::rl::{self, HyperArgs, RunSpec};
 use faultflow_host::train_loop::{Algo, Transfer};

@@ -123,7 +123,7 @@ mod tests {
     fn built_in_rstar_blobs_decode_and_their_faults_parse() {
         for (i, (fault, bytes)) in RSTAR.iter().enumerate() {
             check_blob(bytes, fault).expect("R* blob");
-            crate::env::parse_env(fault).expect("R* fault name");
+            crate::env_name::parse_env(fault).expect("R* fault name");
             assert!(RSTAR[..i].iter().all(|(f, _)| f != fault), "{fault} twice");
         }
     }

@@ -56,7 +56,7 @@ pub fn run(d: &Demo) -> Result<Report> {
         .faults
         .iter()
         .map(|f| {
-            crate::env::parse_env(f)
+            crate::env_name::parse_env(f)
                 .map(|s| (f.clone(), s))
                 .map_err(|e| anyhow::anyhow!("--faults: {e}"))
         })

@@ -228,7 +228,7 @@ fn controls(
     let zero = jobs.first().and_then(|j| {
         let (seed, first, n) = j.episodes;
         let cfg = faultflow_core::env::EnvConfig {
-            faults: crate::env::parse_env(fault).ok()?,
+            faults: crate::env_name::parse_env(fault).ok()?,
             ..Default::default()
         };
         crate::eval::evaluate_from(&mut crate::eval::ZeroPolicy, &cfg, first, n, seed)

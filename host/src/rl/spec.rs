@@ -18,7 +18,7 @@ pub struct RunSpec {
     /// Env name.
     pub env: String,
     /// Reward convention (`v2` or `v5`).
-    pub reward: crate::env::RewardArg,
+    pub reward: crate::env_name::RewardArg,
     /// Seed.
     pub seed: u64,
     /// Env steps in all.
@@ -70,7 +70,7 @@ impl RunSpec {
     /// The env configuration (dense reward).
     pub fn env_config(&self) -> Result<EnvConfig> {
         Ok(EnvConfig {
-            faults: crate::env::parse_env(&self.env)?,
+            faults: crate::env_name::parse_env(&self.env)?,
             convention: self.reward.into(),
             ..EnvConfig::default()
         })

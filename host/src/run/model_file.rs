@@ -53,7 +53,7 @@ pub fn evaluate(
     let bytes =
         std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
     let cfg = EnvConfig {
-        faults: crate::env::parse_env(env)?,
+        faults: crate::env_name::parse_env(env)?,
         convention,
         ..Default::default()
     };

@@ -1,7 +1,7 @@
 //! The experiment file (`faultflow sweep FILE`): TOML naming algorithms, envs, transfers,
 //! seeds, step budgets and evaluation settings. `experiments/paper.toml` documents every key.
 
-use crate::env::parse_env;
+use crate::env_name::parse_env;
 use crate::metrics::MetricConfig;
 use crate::train_loop::{Algo, Transfer};
 use anyhow::{Context, Result, bail};
@@ -185,14 +185,14 @@ impl SweepFile {
                 .split('+')
                 .map(|item| {
                     let i = item.trim();
-                    if crate::env::is_arm_file(i) && Path::new(i).is_relative() {
+                    if crate::env_name::is_arm_file(i) && Path::new(i).is_relative() {
                         dir.join(i).display().to_string()
                     } else {
                         item.to_string()
                     }
                 })
                 .collect();
-            crate::env::stored_env(&items.join("+"))
+            crate::env_name::stored_env(&items.join("+"))
         };
         f.normal = resolve(&f.normal).context("normal")?;
         f.faults = f
