@@ -12,12 +12,17 @@
 //!   evaluation rows, progress, the run summary); [`width`]: the built-in network widths;
 //! - [`run`]: the run folder every trainer writes, atomically and checksummed: its typed
 //!   `config.json`, its exported model file (either kind, evaluated) and `faultflow check`;
-//! - [`eval`], [`stats`]: greedy evaluation and its confidence intervals; [`planned`]: any
+//! - [`eval`], `stats`: greedy evaluation and its confidence intervals; [`planned`]: any
 //!   policy with the device's identification and planning around it (`eval --plan`);
 //! - [`sweep`], [`pilot`], [`metrics`], [`report`]: experiment files, the severity pilot,
 //!   the study's metrics and tables;
-//! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`; [`usage`]: CPU load and
+//! - [`plot`]: PNG figures; [`bench`]: `faultflow bench ...`; `usage`: CPU load and
 //!   memory from `/proc`.
+//!
+//! A module is `pub` when another crate uses it (the `faultflow` binary, `python/`, `fuzz/`,
+//! `tests/`, the host's integration tests); `stats` and `usage` serve only this crate.
+//! `kernels` and `metrics` do too but stay `pub`: some of their items have no user in the
+//! crate outside tests.
 
 pub mod arm;
 pub mod bench;
@@ -36,8 +41,8 @@ pub mod report;
 pub mod rl;
 pub mod run;
 pub mod sim_check;
-pub mod stats;
+pub(crate) mod stats;
 pub mod sweep;
 pub mod train_loop;
-pub mod usage;
+pub(crate) mod usage;
 pub mod width;
