@@ -33,7 +33,7 @@ pub struct Pretrained<const H: usize> {
 /// `n` whole episodes of uniform random actions on `env` (sparse reward stored), seeded.
 pub fn random_episodes(env: &str, n: usize, seed: u64) -> Result<Vec<Ep>> {
     let cfg = EnvConfig {
-        faults: crate::env::parse_env(env)?,
+        faults: crate::env_name::parse_env(env)?,
         kind: RewardKind::Sparse,
         ..EnvConfig::default()
     };
@@ -140,7 +140,7 @@ pub fn pretrain_to(
 pub fn save<const H: usize>(p: &Pretrained<H>, path: &Path) -> Result<()> {
     let mut bytes = MAGIC.to_vec();
     bytes.extend(postcard::to_stdvec(p).context("cannot encode retrieval network")?);
-    crate::atomic::write(path, &bytes)
+    crate::run::atomic::write(path, &bytes)
 }
 
 /// Loads a network saved by [`save`], checking its width.

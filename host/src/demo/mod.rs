@@ -56,7 +56,7 @@ pub fn run(d: &Demo) -> Result<Report> {
         .faults
         .iter()
         .map(|f| {
-            crate::env::parse_env(f)
+            crate::env_name::parse_env(f)
                 .map(|s| (f.clone(), s))
                 .map_err(|e| anyhow::anyhow!("--faults: {e}"))
         })
@@ -144,7 +144,7 @@ pub fn run(d: &Demo) -> Result<Report> {
         healthy: quality,
         faults: mean_rows,
     };
-    crate::atomic::write_json(&d.out.join("demo.json"), &report)?;
+    crate::run::atomic::write_json(&d.out.join("demo.json"), &report)?;
     table::write_episodes(&d.out.join("episodes.csv"), &faults, &jobs, &results)?;
     let png = d.out.join("demo.png");
     write_grid_png(
