@@ -20,13 +20,15 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _native
-from ._native import EPISODE_LEN, EVAL_SEED, check_fault
+from ._native import EPISODE_LEN, EVAL_SEED, SHIPPED_BLOB, check_fault
 
 __all__ = [
     "ReacherEnv",
     "ReacherVectorEnv",
     "Policy",
     "load_policy",
+    "load_shipped_policy",
+    "SHIPPED_BLOB",
     "check_fault",
     "PRESET_FAULTS",
     "EVAL_SEED",
@@ -182,6 +184,14 @@ class Policy:
                  candidates: int | None = None):
         self._p = _native.Policy(str(path), seed, readout, candidates)
 
+    @classmethod
+    def shipped(cls, seed: int = EVAL_SEED, readout: str = "argmax",
+                candidates: int | None = None) -> "Policy":
+        """The shipped device blob, built into the package (see `load_shipped_policy`)."""
+        p = cls.__new__(cls)
+        p._p = _native.Policy.shipped(seed, readout, candidates)
+        return p
+
     @property
     def kind(self) -> str:
         """"cflownet" or "actor"."""
@@ -195,6 +205,13 @@ def load_policy(path, seed: int = EVAL_SEED, readout: str = "argmax",
                 candidates: int | None = None) -> Policy:
     """Loads a CFlowNet blob (`*.ffpb`) or an RL actor (`model.json`)."""
     return Policy(path, seed, readout, candidates)
+
+
+def load_shipped_policy(seed: int = EVAL_SEED, readout: str = "argmax",
+                        candidates: int | None = None) -> Policy:
+    """The shipped device blob (`firmware-sim/blobs/` + `SHIPPED_BLOB`), built into the
+    package: the same policy as `load_policy` on that file, from any folder."""
+    return Policy.shipped(seed, readout, candidates)
 
 
 def _make_vector(num_envs: int = 1, max_episode_steps: int | None = None,

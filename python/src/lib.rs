@@ -390,26 +390,55 @@ fn flow_policy_of_width(
     with_width!(CFN, h, flow_policy(bytes, seed, readout, m))
 }
 
+/// The shipped device blob, built into the module so that scripts find it from any folder
+/// (the file in the repository is the one the firmware embeds).
+const SHIPPED: &[u8] = include_bytes!("../../firmware-sim/blobs/reacher-h56-log.ffpb");
+/// Its file name, for messages and `faultflow.SHIPPED_BLOB`.
+const SHIPPED_NAME: &str = "reacher-h56-log.ffpb";
+
 fn load(path: &Path, seed: u64, readout: Readout, m: Option<u32>) -> anyhow::Result<Policy> {
     use anyhow::Context;
     let bytes =
         std::fs::read(path).with_context(|| format!("cannot read model {}", path.display()))?;
+    load_bytes(path, &bytes, seed, readout, m)
+}
+
+/// A model's bytes, named by `path` in messages: a CFlowNet blob by its magic, else an actor.
+fn load_bytes(
+    path: &Path,
+    bytes: &[u8],
+    seed: u64,
+    readout: Readout,
+    m: Option<u32>,
+) -> anyhow::Result<Policy> {
+    use anyhow::Context;
     if !bytes.starts_with(&faultflow_core::bundle::MAGIC) {
-        let inner = faultflow_host::rl::model_from_bytes(path, &bytes)?;
+        let inner = faultflow_host::rl::model_from_bytes(path, bytes)?;
         return Ok(Policy {
             inner,
             kind: "actor",
         });
     }
-    let (header, _) = faultflow_core::PolicyBundle::<OBS, ACT, 32, 32>::peek_header(&bytes)
+    let (header, _) = faultflow_core::PolicyBundle::<OBS, ACT, 32, 32>::peek_header(bytes)
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let h = header.dims.hidden as usize;
-    let inner = flow_policy_of_width(h, &bytes, seed, readout, m)
+    let inner = flow_policy_of_width(h, bytes, seed, readout, m)
         .with_context(|| format!("cannot load {}", path.display()))?;
     Ok(Policy {
         inner,
         kind: "cflownet",
     })
+}
+
+fn parse_readout(readout: &str) -> PyResult<Readout> {
+    match readout {
+        "argmax" => Ok(Readout::Argmax),
+        "mean" => Ok(Readout::Mean),
+        "sample" => Ok(Readout::Sample),
+        r => Err(bad(format!(
+            "readout must be argmax, mean or sample, not {r:?}"
+        ))),
+    }
 }
 
 #[pymethods]
@@ -419,20 +448,23 @@ impl Policy {
     #[new]
     #[pyo3(signature = (path, seed=faultflow_host::eval::EVAL_SEED, readout="argmax", candidates=None))]
     fn new(path: &str, seed: u64, readout: &str, candidates: Option<u32>) -> PyResult<Self> {
-        let readout = match readout {
-            "argmax" => Readout::Argmax,
-            "mean" => Readout::Mean,
-            "sample" => Readout::Sample,
-            r => {
-                return Err(bad(format!(
-                    "readout must be argmax, mean or sample, not {r:?}"
-                )));
-            }
-        };
+        let readout = parse_readout(readout)?;
         if candidates == Some(0) {
             return Err(bad("candidates must be positive"));
         }
         load(Path::new(path), seed, readout, candidates).map_err(bad_chain)
+    }
+
+    /// The shipped device blob (built into the module), read out as [`Policy::new`] reads a
+    /// file.
+    #[staticmethod]
+    #[pyo3(signature = (seed=faultflow_host::eval::EVAL_SEED, readout="argmax", candidates=None))]
+    fn shipped(seed: u64, readout: &str, candidates: Option<u32>) -> PyResult<Self> {
+        let readout = parse_readout(readout)?;
+        if candidates == Some(0) {
+            return Err(bad("candidates must be positive"));
+        }
+        load_bytes(Path::new(SHIPPED_NAME), SHIPPED, seed, readout, candidates).map_err(bad_chain)
     }
 
     /// "cflownet" or "actor".
@@ -463,5 +495,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(check_fault, m)?)?;
     m.add("EVAL_SEED", faultflow_host::eval::EVAL_SEED)?;
     m.add("EPISODE_LEN", faultflow_core::env::EPISODE_LEN)?;
+    m.add("SHIPPED_BLOB", SHIPPED_NAME)?;
     Ok(())
 }

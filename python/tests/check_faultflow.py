@@ -7,6 +7,7 @@ Exits 1 on the first failed check, with its message.
 """
 
 import argparse
+import os
 import sys
 import warnings
 
@@ -205,8 +206,19 @@ def policies_load_and_act():
         assert np.array_equal(act, q(obs))
         out.append(kind)
     raises(lambda: faultflow.load_policy(a.blob or a.actor, readout="max"), "readout must be")
+    # The built-in shipped blob is the file's policy, action for action, from any folder.
+    if a.blob is not None and os.path.basename(a.blob) == faultflow.SHIPPED_BLOB:
+        s, f = faultflow.load_shipped_policy(), faultflow.load_policy(a.blob)
+        assert s.kind == "cflownet"
+        env = faultflow.ReacherEnv("rom@1", seed=faultflow.EVAL_SEED)
+        obs, _ = env.reset()
+        for _ in range(50):
+            act = s(obs)
+            assert np.array_equal(act, f(obs)), (act, f(obs))
+            obs, *_ = env.step(act)
+        raises(lambda: faultflow.load_shipped_policy(readout="max"), "readout must be")
+        out.append("shipped")
     # Damaged files: our loaders' messages, never a crash.
-    import os
     import tempfile
     with tempfile.TemporaryDirectory() as d:
         for path in (a.blob, a.actor):

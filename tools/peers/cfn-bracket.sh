@@ -6,6 +6,7 @@
 # these do not.
 #
 # usage: tools/peers/cfn-bracket.sh PYTHON-WITH-TORCH [FAULTFLOW] [OUT-DIR]
+# PYTHON: one with tools/peers/requirements.txt installed (pip install -r it, in a venv).
 set -euo pipefail
 py=${1:?usage: cfn-bracket.sh PYTHON-WITH-TORCH [FAULTFLOW] [OUT-DIR]}
 ff=${2:-faultflow}

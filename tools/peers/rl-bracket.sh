@@ -5,6 +5,7 @@
 # against peers.md's fixed figures, or across a half-hour run, can be off by that much.
 #
 # usage: tools/peers/rl-bracket.sh PYTHON-WITH-SB3 [FAULTFLOW] [OUT-DIR]
+# PYTHON: one with tools/peers/requirements.txt installed (pip install -r it, in a venv).
 # SB3 runs 3,000 env steps per algorithm (its learning_starts steps, without updates, are
 # counted as free: that flatters SB3); ours `bench rl --repeats 3`.
 set -euo pipefail

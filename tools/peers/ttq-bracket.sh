@@ -7,6 +7,7 @@
 # first line of times.txt names the CPU and the boot time: a ratio holds on one machine.
 #
 # usage: tools/peers/ttq-bracket.sh PYTHON-WITH-SB3 [FAULTFLOW] [OUT-DIR] [OURS] [PEER]
+# PYTHON: one with tools/peers/requirements.txt installed (pip install -r it, in a venv).
 #   OURS: a `bench ttq --algos` name (default cfn, at its preset); PEER: sac or td3 (default sac)
 set -euo pipefail
 py=${1:?usage: ttq-bracket.sh PYTHON-WITH-SB3 [FAULTFLOW] [OUT-DIR] [OURS] [PEER]}

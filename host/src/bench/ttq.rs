@@ -102,8 +102,9 @@ pub struct TtqBench {
     /// Peers to run (sac, td3; "none": skip them).
     #[arg(long, value_delimiter = ',', default_value = "sac,td3")]
     pub peers: Vec<String>,
-    /// Python with stable-baselines3, torch, gymnasium and mujoco (else $FAULTFLOW_PYTHON,
-    /// else python3).
+    /// Python with the peers' packages: `pip install -r tools/peers/requirements.txt`
+    /// (stable-baselines3, torch, gymnasium[mujoco], mujoco; else $FAULTFLOW_PYTHON, else
+    /// python3).
     #[arg(long, default_value_t = default_python(), hide_default_value = true)]
     pub python: String,
     /// Env-step budget of each peer.
@@ -381,7 +382,11 @@ fn ours(o: &TtqBench, algo: Algo, root: &Path, cores: usize) -> Result<RunTtq> {
 /// Whether `python` can import the peers' packages (`Err`: why not).
 fn peer_python_ok(python: &str) -> Result<(), String> {
     let out = Command::new(python)
-        .args(["-c", "import stable_baselines3, torch, gymnasium, mujoco"])
+        // `imageio` and `packaging`: what gymnasium's Reacher-v5 imports (its mujoco extra).
+        .args([
+            "-c",
+            "import stable_baselines3, torch, gymnasium, mujoco, imageio, packaging",
+        ])
         .output()
         .map_err(|e| format!("cannot run {python}: {e}"))?;
     if out.status.success() {
@@ -394,7 +399,9 @@ fn peer_python_ok(python: &str) -> Result<(), String> {
             .unwrap_or("import failed")
             .trim()
             .to_string();
-        Err(format!("{python} lacks the peers' packages ({last})"))
+        Err(format!(
+            "{python} lacks the peers' packages ({last}): pip install -r tools/peers/requirements.txt"
+        ))
     }
 }
 
