@@ -184,16 +184,39 @@ fn kin_of(c: &Context) -> [f32; 3] {
 /// The step runs in [`Fast32`]: `libm`'s `sincosf` evaluates in `f64`, soft float on the
 /// M4F, and five steps a transition made them half its cost. The `f32` trigonometry's error
 /// (below `1e-6`) is far under the readings' noise the filter assumes.
-fn predict(model: &ReacherModel<f32>, r: &Reading, u: [f32; 2]) -> Option<([f32; 2], [f32; 2])> {
+fn predict(model: &ReacherModel<Fast32>, r: &Reading, u: [f32; 2]) -> Option<([f32; 2], [f32; 2])> {
     let f = |x: [f32; 4]| x.map(Fast32);
     let state = PlantState {
         qpos: f([r.q[0], r.q[1], 0.0, 0.0]),
         qvel: f([r.v[0], r.v[1], 0.0, 0.0]),
     };
-    let mut p = Plant::new(model.convert::<Fast32>(), state).ok()?;
+    let mut p = Plant::new(*model, state).ok()?;
     p.step(u.map(Fast32)).ok()?;
     let s = p.state();
     Some(([s.qpos[0].0, s.qpos[1].0], [s.qvel[0].0, s.qvel[1].0]))
+}
+
+/// `∂v_next/∂c` for the [`DYN`] components of `m`'s arm, by one perturbed plant step each.
+fn jacobian(m: &ReacherModel<Fast32>, prev: &Reading, u: [f32; 2], v0: [f32; 2]) -> [[f64; N]; 2] {
+    let mut jac = [[0.0; N]; 2];
+    for (k, &ci) in DYN.iter().enumerate() {
+        let mut pm = *m;
+        // The perturbation and d(physical)/d(context) for each component.
+        let (delta, per_unit) = if ci < 2 {
+            pm.gear[ci] += Fast32(2.0);
+            (2.0, 200.0)
+        } else {
+            pm.damping[ci - 2] += Fast32(0.1);
+            (0.1, 10.0)
+        };
+        if let Some((_, v1)) = predict(&pm, prev, u) {
+            for i in 0..2 {
+                let d = f64::from(v1[i] - v0[i]) / delta * per_unit;
+                jac[i][k] = if d.is_finite() { d } else { 0.0 };
+            }
+        }
+    }
+    jac
 }
 
 impl Identifier {
@@ -309,19 +332,23 @@ impl Identifier {
         if !(finite(prev) && finite(next) && u.iter().all(|x| x.is_finite())) {
             return up;
         }
-        let Some((_, pred_v)) = predict(&self.model, prev, u) else {
+        // Converted once: the prediction and the Jacobian's four steps share it.
+        let fast = self.model.convert::<Fast32>();
+        let Some((_, pred_v)) = predict(&fast, prev, u) else {
             self.counters.failures += 1;
             up.z = f32::NAN;
             up.alarm = self.alarm(cfg, f32::NAN);
             return up;
         };
         let r = [next.v[0] - pred_v[0], next.v[1] - pred_v[1]];
-        let jac = self.jacobian(prev, u, pred_v);
+        let jac = jacobian(&fast, prev, u, pred_v);
         let var_v = f64::from(cfg.sigma_v) * f64::from(cfg.sigma_v);
         let r64 = r.map(f64::from);
         let mut s_inv = self.innovation(&jac, var_v);
-        let e_dyn = match s_inv {
-            Some(s_inv) => quad(&s_inv, r64) as f32,
+        // The normalised innovation: the detector's evidence, and the gate's.
+        let mut e64 = s_inv.map(|s| quad(&s, r64));
+        let e_dyn = match e64 {
+            Some(e) => e as f32,
             None => {
                 // No usable innovation: no evidence either way.
                 self.counters.failures += 1;
@@ -334,8 +361,9 @@ impl Identifier {
         up.z = (e_dyn + e_kin) / 4.0;
         up.alarm = self.alarm(cfg, up.z);
         if up.alarm {
-            // The alarm re-opened the covariance: the update uses the opened one.
+            // The alarm re-opened the covariance: the update and the gate use the opened one.
             s_inv = self.innovation(&jac, var_v);
+            e64 = s_inv.map(|s| quad(&s, r64));
         }
 
         // Ranges first: a stop at the frontier of where the joint moved stays out of the
@@ -354,8 +382,8 @@ impl Identifier {
         up.stop = stopped;
         if stopped {
             self.counters.stops += 1;
-        } else if let Some(s_inv) = s_inv
-            && quad(&s_inv, r64) <= GATE
+        } else if let (Some(s_inv), Some(e)) = (s_inv, e64)
+            && e <= GATE
         {
             self.kalman(cfg, &jac, &s_inv, r64);
         }
@@ -373,30 +401,6 @@ impl Identifier {
             self.open(cfg);
         }
         alarm
-    }
-
-    /// `∂v_next/∂c` for the [`DYN`] components, by one perturbed plant step each.
-    fn jacobian(&self, prev: &Reading, u: [f32; 2], v0: [f32; 2]) -> [[f64; N]; 2] {
-        let mut jac = [[0.0; N]; 2];
-        let m = &self.model;
-        for (k, &ci) in DYN.iter().enumerate() {
-            let mut pm = *m;
-            // The perturbation and d(physical)/d(context) for each component.
-            let (delta, per_unit) = if ci < 2 {
-                pm.gear[ci] += 2.0;
-                (2.0, 200.0)
-            } else {
-                pm.damping[ci - 2] += 0.1;
-                (0.1, 10.0)
-            };
-            if let Some((_, v1)) = predict(&pm, prev, u) {
-                for i in 0..2 {
-                    let d = f64::from(v1[i] - v0[i]) / delta * per_unit;
-                    jac[i][k] = if d.is_finite() { d } else { 0.0 };
-                }
-            }
-        }
-        jac
     }
 
     /// `(J P Jᵀ + σ²I)⁻¹`.
