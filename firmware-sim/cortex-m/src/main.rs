@@ -611,10 +611,10 @@ fn main() -> ! {
     // A flash write takes the idle time a tick leaves (up to `slice_reserve_us` before the
     // deadline, by design): those ticks are only held to the deadline (overruns).
     let max_persist_tick = board.max_persist_tick.get();
-    // The run's busiest ticks are reported (`max_tick_instructions`, `ticks_over_half`), not
-    // held to half: when the identifier's geometry estimate moves it derives its model again
-    // (f64 mass properties, soft float), up to 0.2 M instructions more than a planning tick.
-    let fits = plan_tick <= half_tick && fallback_tick <= half_tick;
+    // And the run's busiest tick without a flash write (`max_tick_instructions`): the ticks
+    // where the identifier derives its model again (f64 mass properties, soft float, about
+    // 47,000 instructions more) fit in half too since its predictions run in `Fast32`.
+    let fits = plan_tick <= half_tick && fallback_tick <= half_tick && max_tick <= half_tick;
     // The fault came in unannounced: adapting at all needs the detector.
     let ok = finite
         && fits
