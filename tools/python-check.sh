@@ -43,11 +43,7 @@ fi
 echo "== wheel"
 # Built for the given interpreter, else the system's (the wheel is abi3): a new venv path
 # each run would make pyo3 rebuild.
-if [ $# -ge 1 ]; then
-    base_py=$("$py" -c 'import sys; print(sys.executable)')
-else
-    base_py=$(python3 -c 'import sys; print(sys.executable)')
-fi
+base_py=$("${1:-python3}" -c 'import sys; print(sys.executable)')
 if ! "$tmp/venv/bin/maturin" build --release -i "$base_py" -m python/Cargo.toml -o "$tmp/dist" >"$tmp/maturin.log" 2>&1; then
     tail -n 40 "$tmp/maturin.log"
     echo "python-check: the wheel does not build" >&2

@@ -430,15 +430,22 @@ fn load_bytes(
     })
 }
 
-fn parse_readout(readout: &str) -> PyResult<Readout> {
-    match readout {
-        "argmax" => Ok(Readout::Argmax),
-        "mean" => Ok(Readout::Mean),
-        "sample" => Ok(Readout::Sample),
-        r => Err(bad(format!(
-            "readout must be argmax, mean or sample, not {r:?}"
-        ))),
+/// A policy's read-out options, checked (one place for a file's and the shipped blob's).
+fn read_options(readout: &str, candidates: Option<u32>) -> PyResult<Readout> {
+    let readout = match readout {
+        "argmax" => Readout::Argmax,
+        "mean" => Readout::Mean,
+        "sample" => Readout::Sample,
+        r => {
+            return Err(bad(format!(
+                "readout must be argmax, mean or sample, not {r:?}"
+            )));
+        }
+    };
+    if candidates == Some(0) {
+        return Err(bad("candidates must be positive"));
     }
+    Ok(readout)
 }
 
 #[pymethods]
@@ -448,10 +455,7 @@ impl Policy {
     #[new]
     #[pyo3(signature = (path, seed=faultflow_host::eval::EVAL_SEED, readout="argmax", candidates=None))]
     fn new(path: &str, seed: u64, readout: &str, candidates: Option<u32>) -> PyResult<Self> {
-        let readout = parse_readout(readout)?;
-        if candidates == Some(0) {
-            return Err(bad("candidates must be positive"));
-        }
+        let readout = read_options(readout, candidates)?;
         load(Path::new(path), seed, readout, candidates).map_err(bad_chain)
     }
 
@@ -460,10 +464,7 @@ impl Policy {
     #[staticmethod]
     #[pyo3(signature = (seed=faultflow_host::eval::EVAL_SEED, readout="argmax", candidates=None))]
     fn shipped(seed: u64, readout: &str, candidates: Option<u32>) -> PyResult<Self> {
-        let readout = parse_readout(readout)?;
-        if candidates == Some(0) {
-            return Err(bad("candidates must be positive"));
-        }
+        let readout = read_options(readout, candidates)?;
         load_bytes(Path::new(SHIPPED_NAME), SHIPPED, seed, readout, candidates).map_err(bad_chain)
     }
 
